@@ -1,0 +1,1 @@
+"""Lateral-velocity estimators behind one interface."""

@@ -1,0 +1,1 @@
+"""Study layer: scenario grids, datasets and cache, runner, metrics, reports, command line."""

@@ -1,0 +1,293 @@
+"""Vehicle parameter types: frozen dataclasses loaded from TOML presets and validated on load.
+
+Units are in the field names (``_m``, ``_kg``, ``_nm`` ...) and in each field's metadata
+(:func:`vehicle.config.param`). Presets ship as package data under ``vehicle/data/presets``;
+:func:`load_vehicle` takes a preset name or the path of a user's own file.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from vehicle.config import ConfigError, check_range, from_mapping, load_toml, param
+
+GRAVITY_M_S2 = 9.81
+
+
+@dataclass(frozen=True, kw_only=True)
+class TyreParams:
+    """Magic Formula (Pacejka 2002 / MF 5.2 style) coefficients at zero camber, plus relaxation.
+
+    Coefficient names follow Pacejka, *Tire and Vehicle Dynamics*, 2nd ed.; all are
+    dimensionless. Sign convention: slip angle ``alpha = atan(v_y,wheel / |v_x,wheel|)``
+    (positive when the contact patch slides to the left) and the book's coefficients then give
+    a lateral force opposing it (``Fy < 0`` for ``alpha > 0``). Longitudinal slip ``kappa =
+    (omega R - v_x) / |v_x|`` gives ``Fx > 0`` for ``kappa > 0`` (driving).
+    """
+
+    fnomin_n: float = param("N", gt=0, doc="nominal wheel load FNOMIN")
+    unloaded_radius_m: float = param("m", gt=0, doc="unloaded radius R0")
+    relaxation_length_lateral_m: float = param("m", gt=0, doc="lateral relaxation length")
+    relaxation_length_longitudinal_m: float = param("m", gt=0, doc="long. relaxation length")
+    # Longitudinal, pure slip.
+    pcx1: float = param("1", gt=0)
+    pdx1: float = param("1", gt=0)
+    pdx2: float = param("1", default=0.0)
+    pex1: float = param("1")
+    pex2: float = param("1", default=0.0)
+    pex3: float = param("1", default=0.0)
+    pex4: float = param("1", default=0.0)
+    pkx1: float = param("1", gt=0)
+    pkx2: float = param("1", default=0.0)
+    pkx3: float = param("1", default=0.0)
+    phx1: float = param("1", default=0.0)
+    phx2: float = param("1", default=0.0)
+    pvx1: float = param("1", default=0.0)
+    pvx2: float = param("1", default=0.0)
+    # Lateral, pure slip.
+    pcy1: float = param("1", gt=0)
+    pdy1: float = param("1")
+    pdy2: float = param("1", default=0.0)
+    pey1: float = param("1")
+    pey2: float = param("1", default=0.0)
+    pey3: float = param("1", default=0.0)
+    pky1: float = param("1")
+    pky2: float = param("1", gt=0)
+    phy1: float = param("1", default=0.0)
+    phy2: float = param("1", default=0.0)
+    pvy1: float = param("1", default=0.0)
+    pvy2: float = param("1", default=0.0)
+    # Combined slip.
+    rbx1: float = param("1")
+    rbx2: float = param("1")
+    rcx1: float = param("1", gt=0)
+    rex1: float = param("1", default=0.0)
+    rhx1: float = param("1", default=0.0)
+    rby1: float = param("1")
+    rby2: float = param("1")
+    rby3: float = param("1", default=0.0)
+    rcy1: float = param("1", gt=0)
+    rey1: float = param("1", default=0.0)
+    rhy1: float = param("1", default=0.0)
+    rvy1: float = param("1", default=0.0)
+    rvy2: float = param("1", default=0.0)
+    rvy3: float = param("1", default=0.0)
+    rvy4: float = param("1", default=0.0)
+    rvy5: float = param("1", default=0.0)
+    rvy6: float = param("1", default=0.0)
+
+    def validate(self, prefix: str = "") -> None:
+        # Peak factor and cornering stiffness must have the signs the force convention needs.
+        if self.pdy1 * self.pky1 <= 0:
+            raise ConfigError(
+                f"{prefix}pky1: must have the sign of pdy1 (got pdy1={self.pdy1}, "
+                f"pky1={self.pky1})"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
+class PowertrainParams:
+    """Engine map, torque converter, automatic gearbox with shift schedule, final drive."""
+
+    engine_speed_breakpoints_rad_s: tuple[float, ...] = param("rad/s", gt=0)
+    throttle_breakpoints: tuple[float, ...] = param("1", ge=0, le=1)
+    #: rows: throttle breakpoints, columns: engine speed breakpoints.
+    engine_torque_map_nm: tuple[tuple[float, ...], ...] = param("N m")
+    engine_inertia_kgm2: float = param("kg m^2", gt=0)
+    idle_speed_rad_s: float = param("rad/s", gt=0)
+    idle_controller_gain_s_rad: float = param("s/rad", ge=0, doc="idle governor throttle/(rad/s)")
+    max_engine_speed_rad_s: float = param("rad/s", gt=0, doc="fuel cut-off speed")
+    converter_speed_ratio_breakpoints: tuple[float, ...] = param("1", ge=0, le=1)
+    converter_capacity_factor: tuple[float, ...] = param(
+        "rad/s/sqrt(N m)", gt=0, doc="K = pump speed / sqrt(pump torque)"
+    )
+    converter_torque_ratio: tuple[float, ...] = param("1", ge=1)
+    gear_ratios: tuple[float, ...] = param("1", gt=0)
+    final_drive_ratio: float = param("1", gt=0)
+    driveline_efficiency: float = param("1", gt=0, le=1)
+    driveline_inertia_kgm2: float = param("kg m^2", ge=0, doc="turbine+gearbox at the wheels")
+    driven_axle: str = param("", doc="'front' or 'rear'")
+    #: vehicle speed at which gear i upshifts to i+1, at zero and at full throttle.
+    upshift_speed_zero_throttle_kmh: tuple[float, ...] = param("km/h", gt=0)
+    upshift_speed_full_throttle_kmh: tuple[float, ...] = param("km/h", gt=0)
+    downshift_hysteresis_kmh: float = param("km/h", gt=0)
+    min_shift_interval_s: float = param("s", ge=0)
+
+    def validate(self, prefix: str = "") -> None:
+        n_thr, n_spd = len(self.throttle_breakpoints), len(self.engine_speed_breakpoints_rad_s)
+        if len(self.engine_torque_map_nm) != n_thr or any(
+            len(row) != n_spd for row in self.engine_torque_map_nm
+        ):
+            raise ConfigError(
+                f"{prefix}engine_torque_map_nm: expected {n_thr} rows of {n_spd} values "
+                "(throttle x engine speed)"
+            )
+        for name in ("engine_speed_breakpoints_rad_s", "throttle_breakpoints",
+                     "converter_speed_ratio_breakpoints"):
+            bp = getattr(self, name)
+            if len(bp) < 2 or any(b <= a for a, b in zip(bp, bp[1:], strict=False)):
+                raise ConfigError(f"{prefix}{name}: expected >= 2 strictly increasing values")
+        n_sr = len(self.converter_speed_ratio_breakpoints)
+        for name in ("converter_capacity_factor", "converter_torque_ratio"):
+            if len(getattr(self, name)) != n_sr:
+                raise ConfigError(f"{prefix}{name}: expected {n_sr} values (one per speed ratio)")
+        n_up = len(self.gear_ratios) - 1
+        for name in ("upshift_speed_zero_throttle_kmh", "upshift_speed_full_throttle_kmh"):
+            if len(getattr(self, name)) != n_up:
+                raise ConfigError(f"{prefix}{name}: expected {n_up} values (one per upshift)")
+        if self.driven_axle not in ("front", "rear"):
+            raise ConfigError(
+                f"{prefix}driven_axle: expected 'front' or 'rear', got {self.driven_axle!r}"
+            )
+        for row_i, row in enumerate(self.engine_torque_map_nm):
+            for col_i, v in enumerate(row):
+                check_range(f"{prefix}engine_torque_map_nm[{row_i}][{col_i}]", v, {"unit": "N m"})
+
+
+@dataclass(frozen=True, kw_only=True)
+class BrakeParams:
+    """Hydraulic brakes: torque proportional to pedal, fixed front/rear split."""
+
+    max_brake_torque_nm: float = param("N m", gt=0, doc="sum over four wheels at full pedal")
+    front_fraction: float = param("1", ge=0, le=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class VehicleParams:
+    """A four-wheel vehicle: body, suspension (roll), wheels, steering, resistances, subsystems.
+
+    Steering geometry: the road-wheel angle is ``steering_wheel_angle / steering_ratio`` at the
+    axle centre; each front wheel's angle follows Ackermann geometry scaled by
+    ``ackermann_fraction`` (0 = parallel steer, 1 = full Ackermann). The rear wheels do not
+    steer. Camber is zero.
+    """
+
+    name: str = param("")
+    mass_kg: float = param("kg", gt=0, doc="total mass")
+    sprung_mass_kg: float = param("kg", gt=0)
+    yaw_inertia_kgm2: float = param("kg m^2", gt=0, doc="total, about the CoG")
+    roll_inertia_kgm2: float = param("kg m^2", gt=0, doc="sprung mass about its roll axis")
+    cog_to_front_axle_m: float = param("m", gt=0)
+    cog_to_rear_axle_m: float = param("m", gt=0)
+    track_front_m: float = param("m", gt=0)
+    track_rear_m: float = param("m", gt=0)
+    cog_height_m: float = param("m", gt=0)
+    roll_centre_height_front_m: float = param("m", ge=0)
+    roll_centre_height_rear_m: float = param("m", ge=0)
+    roll_stiffness_front_nm_rad: float = param("N m/rad", gt=0)
+    roll_stiffness_rear_nm_rad: float = param("N m/rad", gt=0)
+    roll_damping_front_nms_rad: float = param("N m s/rad", ge=0)
+    roll_damping_rear_nms_rad: float = param("N m s/rad", ge=0)
+    wheel_radius_m: float = param("m", gt=0, doc="effective rolling radius")
+    wheel_inertia_kgm2: float = param("kg m^2", gt=0, doc="per wheel, spin axis")
+    steering_ratio: float = param("1", gt=0)
+    ackermann_fraction: float = param("1", ge=0, le=1)
+    max_steering_wheel_angle_rad: float = param("rad", gt=0)
+    width_m: float = param("m", gt=0)
+    length_m: float = param("m", gt=0)
+    drag_coefficient: float = param("1", ge=0)
+    frontal_area_m2: float = param("m^2", ge=0)
+    air_density_kg_m3: float = param("kg/m^3", gt=0, default=1.2)
+    rolling_resistance_coefficient: float = param("1", ge=0)
+    tyre: TyreParams = param("")
+    powertrain: PowertrainParams = param("")
+    brakes: BrakeParams = param("")
+
+    def validate(self, prefix: str = "") -> None:
+        if self.sprung_mass_kg >= self.mass_kg:
+            raise ConfigError(
+                f"{prefix}sprung_mass_kg: expected < mass_kg = {self.mass_kg} kg, got "
+                f"{self.sprung_mass_kg}"
+            )
+        for axle in ("front", "rear"):
+            h = getattr(self, f"roll_centre_height_{axle}_m")
+            if h >= self.cog_height_m:
+                raise ConfigError(
+                    f"{prefix}roll_centre_height_{axle}_m: expected below cog_height_m = "
+                    f"{self.cog_height_m} m, got {h}"
+                )
+
+    # Derived quantities: computed, never stored twice.
+    @property
+    def wheelbase_m(self) -> float:
+        return self.cog_to_front_axle_m + self.cog_to_rear_axle_m
+
+    @property
+    def unsprung_mass_per_wheel_kg(self) -> float:
+        return (self.mass_kg - self.sprung_mass_kg) / 4.0
+
+    @property
+    def static_axle_load_n(self) -> tuple[float, float]:
+        """Static (front, rear) axle loads in N."""
+        w = self.mass_kg * GRAVITY_M_S2
+        return (w * self.cog_to_rear_axle_m / self.wheelbase_m,
+                w * self.cog_to_front_axle_m / self.wheelbase_m)
+
+    @property
+    def roll_axis_height_at_cog_m(self) -> float:
+        f = self.cog_to_front_axle_m / self.wheelbase_m
+        return self.roll_centre_height_front_m + f * (
+            self.roll_centre_height_rear_m - self.roll_centre_height_front_m
+        )
+
+
+PRESETS_PACKAGE = "vehicle.data.presets"
+
+
+def available_presets() -> list[str]:
+    """Names of the vehicle presets shipped with the package."""
+    root = resources.files(PRESETS_PACKAGE)
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def load_vehicle(preset_or_path: str | Path = "sedan_d") -> VehicleParams:
+    """Load vehicle parameters from a shipped preset name or a TOML file path.
+
+    Parameters
+    ----------
+    preset_or_path : str or Path
+        A preset name (see :func:`available_presets`) or the path of a TOML file with the same
+        layout as the presets.
+
+    Raises
+    ------
+    ConfigError
+        Unknown preset (the message lists the known ones), unreadable file, or any invalid
+        field (the message names it).
+    """
+    path = Path(preset_or_path)
+    if path.suffix == ".toml" or path.exists():
+        data = load_toml(path)
+        source = str(path)
+    else:
+        names = available_presets()
+        if str(preset_or_path) not in names:
+            raise ConfigError(
+                f"vehicle preset {str(preset_or_path)!r} unknown; known presets: "
+                f"{', '.join(names)} (or give the path of a .toml file)"
+            )
+        res = resources.files(PRESETS_PACKAGE) / f"{preset_or_path}.toml"
+        data = load_toml(Path(str(res)))
+        source = f"preset {preset_or_path}"
+    try:
+        return from_mapping(VehicleParams, data)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def vehicle_from_mapping(data: dict) -> VehicleParams:
+    """Build and validate :class:`VehicleParams` from an already parsed mapping."""
+    return from_mapping(VehicleParams, data)
+
+
+def roll_gradient_rad_per_m_s2(p: VehicleParams) -> float:
+    """Steady-state roll angle per unit lateral acceleration (rad per m/s^2), rigid-axle sum."""
+    h_arm = p.cog_height_m - p.roll_axis_height_at_cog_m
+    k = p.roll_stiffness_front_nm_rad + p.roll_stiffness_rear_nm_rad
+    denom = k - p.sprung_mass_kg * GRAVITY_M_S2 * h_arm
+    if denom <= 0:
+        return math.inf
+    return p.sprung_mass_kg * h_arm / denom
