@@ -1,0 +1,237 @@
+"""The :class:`Estimator` interface every lateral-velocity estimator implements.
+
+Conventions (scikit-learn's): ``__init__`` stores its keyword arguments unchanged and does nothing
+else; everything learned or built at run time lives in attributes ending in ``_`` that appear only
+after :meth:`Estimator.fit` or :meth:`Estimator.reset`; :func:`clone` rebuilds an estimator from
+its parameters. Time steps come from the samples' time stamps, never from a constructor constant.
+A sample's channel that is missing, NaN or infinite is "no measurement" (the estimator predicts
+only); it is never passed on into the estimate.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar, Self
+
+import numpy as np
+import pandas as pd
+
+from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES
+
+#: Output names an estimator may return, with their SI units.
+OUTPUT_UNITS: dict[str, str] = {
+    "vy": "m/s",  # lateral velocity at the CoG, body frame, +left
+    "vx": "m/s",
+    "yaw_rate": "rad/s",
+    "vy_var": "m^2/s^2",  # variance of the vy estimate
+}
+#: Non-channel columns a dataset's samples table may carry next to the channels.
+BOOKKEEPING_COLUMNS: tuple[str, ...] = ("run_id",)
+
+
+class NotResetError(RuntimeError):
+    """``step`` was called before ``reset`` (or before ``fit`` for an estimator that learns)."""
+
+
+@dataclass(frozen=True)
+class Tags:
+    """What an estimator can do, for the study runner and the conformance check.
+
+    Parameters
+    ----------
+    needs_fit : bool
+        ``fit`` must be called on training streams before ``reset``/``step``.
+    gives_covariance : bool
+        The outputs include ``vy_var``.
+    """
+
+    needs_fit: bool = False
+    gives_covariance: bool = False
+
+
+class Estimator:
+    """Base class: a causal estimator of lateral velocity from the sensor channels.
+
+    Subclasses set :attr:`required_channels`, :attr:`outputs` and :attr:`tags`, and implement
+    :meth:`_reset` and :meth:`_step`; :meth:`step` and :meth:`run` are shared, so ``run`` equals
+    the ``step`` loop by construction.
+    """
+
+    #: Sensor channels (names from :data:`vehicle.channels.SENSOR_NAMES`) the estimator reads.
+    required_channels: ClassVar[tuple[str, ...]] = ()
+    #: Output names (keys of :data:`OUTPUT_UNITS`), ``"vy"`` first.
+    outputs: ClassVar[tuple[str, ...]] = ("vy",)
+    tags: ClassVar[Tags] = Tags()
+
+    # --- parameters -----------------------------------------------------------------------
+    @classmethod
+    def _param_names(cls) -> list[str]:
+        sig = inspect.signature(cls.__init__)
+        return [
+            n
+            for n, p in sig.parameters.items()
+            if n != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
+        ]
+
+    def get_params(self) -> dict[str, Any]:
+        """The constructor's keyword arguments, as stored by ``__init__``."""
+        return {name: getattr(self, name) for name in self._param_names()}
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
+        return f"{type(self).__name__}({args})"
+
+    # --- life cycle -----------------------------------------------------------------------
+    def fit(
+        self, streams: Iterable[pd.DataFrame], truths: Iterable[pd.DataFrame] | None = None
+    ) -> Self:
+        """Learn or tune from training streams with truth; a no-op for estimators that don't.
+
+        Parameters
+        ----------
+        streams : iterable of DataFrame
+            Sensor streams (column ``t`` plus sensor channels).
+        truths : iterable of DataFrame, optional
+            Matching truth tables (``t`` plus :data:`vehicle.channels.TRUTH_NAMES`).
+        """
+        return self
+
+    def reset(self) -> Self:
+        """Forget any previous stream; the next :meth:`step` starts a new one."""
+        self.t_prev_: float | None = None
+        self._reset()
+        return self
+
+    def step(self, sample: Mapping[str, float]) -> dict[str, float]:
+        """Consume one sample and return the estimate at its time stamp.
+
+        Parameters
+        ----------
+        sample : mapping
+            Channel name -> value in SI units, including ``t`` [s]. Missing, NaN or infinite
+            channels are treated as "no measurement"; other keys are ignored.
+
+        Returns
+        -------
+        dict
+            Output name -> value (see :attr:`outputs` and :data:`OUTPUT_UNITS`).
+        """
+        z = tuple(_finite_or_nan(sample.get(name, math.nan)) for name in self.required_channels)
+        return dict(zip(self.outputs, self._advance(float(sample["t"]), z), strict=True))
+
+    def run(self, stream: pd.DataFrame) -> pd.DataFrame:
+        """Reset, then estimate over a whole stream; equal to the :meth:`step` loop.
+
+        Parameters
+        ----------
+        stream : DataFrame
+            One run: column ``t`` [s] (strictly increasing) and at least
+            :attr:`required_channels`. Truth and ``run_id`` columns may be present and are
+            ignored (truth never reaches the estimator).
+
+        Returns
+        -------
+        DataFrame
+            Column ``t`` and one column per output.
+
+        Raises
+        ------
+        TypeError, ValueError
+            Not a DataFrame, several runs, an unknown column, a missing required channel,
+            or time stamps that are not finite and strictly increasing.
+        """
+        t, z = validate_stream(stream, self.required_channels)
+        self.reset()
+        out = np.empty((len(t), len(self.outputs)))
+        advance = self._advance
+        for k, (tk, zk) in enumerate(zip(t.tolist(), z.tolist(), strict=True)):
+            out[k] = advance(tk, tuple(zk))
+        frame = pd.DataFrame(out, columns=list(self.outputs))
+        frame.insert(0, "t", t)
+        return frame
+
+    def _advance(self, t: float, z: tuple[float, ...]) -> tuple[float, ...]:
+        try:
+            t_prev = self.t_prev_
+        except AttributeError:
+            raise NotResetError(f"{type(self).__name__}: call reset() before step()") from None
+        if not math.isfinite(t) or (t_prev is not None and t <= t_prev):
+            raise ValueError(
+                f"time stamps must be finite and strictly increasing: got t={t!r} after "
+                f"t={t_prev!r}"
+            )
+        dt = 0.0 if t_prev is None else t - t_prev
+        result = self._step(t, dt, z)
+        self.t_prev_ = t
+        return result
+
+    # --- to implement ---------------------------------------------------------------------
+    def _reset(self) -> None:
+        """Set the ``_`` state for a new stream."""
+
+    def _step(self, t: float, dt: float, z: tuple[float, ...]) -> tuple[float, ...]:
+        """Advance by ``dt`` [s] (0 on a stream's first sample) with readings ``z``.
+
+        ``z`` holds :attr:`required_channels` in order, NaN where there is no measurement.
+        Return the outputs in :attr:`outputs` order.
+        """
+        raise NotImplementedError
+
+
+def _finite_or_nan(value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return math.nan
+    return v if math.isfinite(v) else math.nan
+
+
+def clone(estimator: Estimator) -> Estimator:
+    """A new, unfitted estimator with the same parameters."""
+    return type(estimator)(**estimator.get_params())
+
+
+_KNOWN_COLUMNS = frozenset(("t", *SENSOR_NAMES, *TRUTH_NAMES, *BOOKKEEPING_COLUMNS))
+
+
+def validate_stream(
+    stream: pd.DataFrame, required: tuple[str, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Check a stream and return its time stamps and required channels as float arrays.
+
+    Non-finite channel values become NaN ("no measurement").
+
+    Returns
+    -------
+    t : ndarray, shape (n,)
+        Time stamps [s].
+    z : ndarray, shape (n, len(required))
+        Channel values in ``required`` order.
+    """
+    if not isinstance(stream, pd.DataFrame):
+        raise TypeError(
+            f"expected a pandas DataFrame with columns t, {', '.join(required)}; got "
+            f"{type(stream).__name__}"
+        )
+    unknown = sorted(str(c) for c in stream.columns if c not in _KNOWN_COLUMNS)
+    if unknown:
+        raise ValueError(
+            f"unknown column(s) {unknown}; streams hold t and the channels of "
+            "vehicle.channels (SENSOR_NAMES, TRUTH_NAMES) and run_id"
+        )
+    missing = [c for c in ("t", *required) if c not in stream.columns]
+    if missing:
+        raise ValueError(f"stream lacks required column(s) {missing}")
+    if "run_id" in stream.columns and stream["run_id"].nunique(dropna=False) > 1:
+        raise ValueError("stream holds several runs; split it by run_id first")
+    if len(stream) == 0:
+        raise ValueError("stream is empty")
+    t = stream["t"].to_numpy(dtype=float)
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise ValueError("time stamps t must be finite and strictly increasing")
+    z = stream.loc[:, list(required)].to_numpy(dtype=float, copy=True)
+    z[~np.isfinite(z)] = np.nan
+    return t, z

@@ -1,0 +1,47 @@
+"""Kinematic baseline: integrate ``dvy/dt = ay - r vx`` open loop.
+
+It uses no vehicle model and no feedback, so any sensor offset integrates into a drift that
+grows linearly with time: the motivation for every other estimator here.
+"""
+
+from __future__ import annotations
+
+import math
+
+from estimators.base import Estimator, Tags
+
+
+class KinematicIntegrator(Estimator):
+    """Open-loop integration of the body-frame kinematics.
+
+    Parameters
+    ----------
+    vy_initial : float
+        Lateral velocity at the first sample [m/s].
+
+    Notes
+    -----
+    Between samples the readings are held (zero-order hold, forward Euler), so the estimate at
+    ``t_k`` uses only samples before ``t_k``. A channel without a measurement keeps its last
+    valid reading (0 before the first), the way a CAN receiver holds a signal.
+    """
+
+    required_channels = ("ay", "yaw_rate", "vx")
+    outputs = ("vy",)
+    tags = Tags()
+
+    def __init__(self, vy_initial: float = 0.0) -> None:
+        self.vy_initial = vy_initial
+
+    def _reset(self) -> None:
+        self.vy_ = float(self.vy_initial)
+        self.held_ = [0.0, 0.0, 0.0]  # ay [m/s^2], yaw rate [rad/s], vx [m/s]
+
+    def _step(self, t: float, dt: float, z: tuple[float, ...]) -> tuple[float, ...]:
+        ay, r, vx = self.held_
+        self.vy_ += dt * (ay - r * vx)
+        held = self.held_
+        for i, v in enumerate(z):
+            if not math.isnan(v):
+                held[i] = v
+        return (self.vy_,)
