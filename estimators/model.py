@@ -1,0 +1,258 @@
+"""The estimators' 3-DOF single-track (bicycle) model, written once in CasADi.
+
+States (:class:`State`): longitudinal velocity ``vx`` [m/s], lateral velocity ``vy`` [m/s,
++left] and yaw rate ``yaw_rate`` [rad/s], all at the CoG in the body frame. Inputs
+(:class:`Input`): road-wheel angle [rad] (steering-wheel angle / steering ratio) and the measured
+longitudinal acceleration ``ax`` [m/s^2]. Outputs (:class:`Output`), named like the sensor
+channels they predict: ``yaw_rate``, ``ay`` (lateral acceleration at the CoG) and ``vx``.
+
+Equations (one axle force per axle, no roll, no load transfer)::
+
+    alpha_f = delta - atan2(vy + lf r, v)        v = sqrt(vx^2 + v0^2)
+    alpha_r =       - atan2(vy - lr r, v)
+    F_i     = D_i sin(C atan(B_i alpha_i))        B_i = K_i / (C D_i)
+    ay      = (F_f cos(delta) + F_r) / m
+    dvx/dt  = ax + r vy
+    dvy/dt  = ay - r vx
+    dr/dt   = (lf F_f cos(delta) - lr F_r) / Iz
+
+``K_i`` is the axle's cornering stiffness, 2 x :func:`vehicle.tyre.cornering_stiffness` at the
+static wheel load; ``D_i = mu_nominal x mu_y x Fz_i`` with ``mu_y`` from
+:func:`vehicle.tyre.peak_friction` at that load; ``C`` is the tyre's ``pcy1``. This simplified
+Magic Formula is deliberately different code from the plant's tyre law. ``v0`` (``low_speed_m_s``)
+keeps slip angles defined at standstill: no division by zero as ``|vx| -> 0``.
+
+The model is discretised by one classical Runge-Kutta step over the sample interval ``dt``,
+which is an input of every discrete function (taken from the time stamps). Jacobians come from
+:func:`casadi.jacobian`; each function is built once per parameter set and cached.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+from functools import lru_cache
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from vehicle.params import VehicleParams, load_vehicle
+
+
+class State(IntEnum):
+    """Index of each state in the state vector."""
+
+    VX = 0
+    VY = 1
+    YAW_RATE = 2
+
+
+class Input(IntEnum):
+    """Index of each input in the input vector."""
+
+    ROAD_WHEEL_ANGLE = 0
+    AX = 1
+
+
+class Output(IntEnum):
+    """Index of each output in the output vector (named like the sensor channel)."""
+
+    YAW_RATE = 0
+    AY = 1
+    VX = 2
+
+
+STATE_NAMES: tuple[str, ...] = tuple(s.name.lower() for s in State)
+#: Sensor channels the outputs predict, in :class:`Output` order.
+OUTPUT_CHANNELS: tuple[str, ...] = tuple(o.name.lower() for o in Output)
+N_X, N_U, N_Y = len(State), len(Input), len(Output)
+
+
+@dataclass(frozen=True)
+class AxleTyre:
+    """One axle's lateral force law ``D sin(C atan(B alpha))``, ``B = K / (C D)``.
+
+    Parameters
+    ----------
+    cornering_stiffness_n_rad : float
+        ``K``, slope at zero slip [N/rad], both tyres.
+    peak_force_n : float
+        ``D``, peak lateral force [N] at the nominal friction, both tyres.
+    shape : float
+        ``C`` [1].
+    """
+
+    cornering_stiffness_n_rad: float
+    peak_force_n: float
+    shape: float
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """Numbers of the single-track model (SI units)."""
+
+    mass_kg: float
+    yaw_inertia_kgm2: float
+    cog_to_front_axle_m: float
+    cog_to_rear_axle_m: float
+    steering_ratio: float
+    front: AxleTyre
+    rear: AxleTyre
+    low_speed_m_s: float
+
+
+def resolve_vehicle(vehicle: str | Path | VehicleParams) -> VehicleParams:
+    """A :class:`VehicleParams` from a preset name, a TOML path or the params themselves."""
+    return vehicle if isinstance(vehicle, VehicleParams) else load_vehicle(vehicle)
+
+
+def model_params(
+    vehicle: str | Path | VehicleParams = "sedan_d",
+    mu_nominal: float = 1.0,
+    low_speed_m_s: float = 1.0,
+) -> ModelParams:
+    """Derive the model's numbers from the vehicle's parameter file.
+
+    Parameters
+    ----------
+    vehicle : str, Path or VehicleParams
+        Preset name, TOML path, or parameters (the same files as the plant's).
+    mu_nominal : float
+        Road friction the model assumes [1]; never the true one.
+    low_speed_m_s : float
+        ``v0`` of the slip-angle regularisation [m/s], > 0.
+    """
+    from vehicle.tyre import cornering_stiffness, peak_friction  # numpy only, but lazy
+
+    if not mu_nominal > 0 or not low_speed_m_s > 0:
+        raise ValueError("mu_nominal and low_speed_m_s must be > 0")
+    p = resolve_vehicle(vehicle)
+    axles = []
+    for fz_axle in p.static_axle_load_n:
+        fz_wheel = fz_axle / 2.0
+        k = 2.0 * float(cornering_stiffness(fz_wheel, p.tyre))
+        _, mu_y = peak_friction(fz_wheel, p.tyre, mu=mu_nominal)
+        axles.append(AxleTyre(k, float(mu_y) * fz_axle, p.tyre.pcy1))
+    return ModelParams(
+        mass_kg=p.mass_kg,
+        yaw_inertia_kgm2=p.yaw_inertia_kgm2,
+        cog_to_front_axle_m=p.cog_to_front_axle_m,
+        cog_to_rear_axle_m=p.cog_to_rear_axle_m,
+        steering_ratio=p.steering_ratio,
+        front=axles[0],
+        rear=axles[1],
+        low_speed_m_s=low_speed_m_s,
+    )
+
+
+def axle_force(alpha: ca.SX, axle: AxleTyre) -> ca.SX:
+    """Lateral axle force [N] at slip angle ``alpha`` [rad] (positive force for positive alpha)."""
+    c, d = axle.shape, axle.peak_force_n
+    b = axle.cornering_stiffness_n_rad / (c * d)
+    return d * ca.sin(c * ca.atan(b * alpha))
+
+
+class SingleTrackModel:
+    """CasADi functions of the single-track model for one parameter set.
+
+    Attributes (all :class:`casadi.Function`, SX, dense)
+    ------------------------------------------------------
+    f : (x, u) -> dx/dt
+    h : (x, u) -> y
+    discrete : (x, u, dt) -> x_next
+    discrete_jac : (x, u, dt) -> (x_next, dx_next/dx)
+    h_jac : (x, u) -> (y, dy/dx)
+    linear : (x, u) -> (A, B, C, D), the continuous Jacobians of f and h
+    """
+
+    def __init__(self, params: ModelParams) -> None:
+        self.params = params
+        x = ca.SX.sym("x", N_X)
+        u = ca.SX.sym("u", N_U)
+        dt = ca.SX.sym("dt")
+        xdot, y = self._equations(x, u)
+        self.f = ca.Function("st_f", [x, u], [xdot], ["x", "u"], ["xdot"])
+        self.h = ca.Function("st_h", [x, u], [y], ["x", "u"], ["y"])
+        x_next = self._rk4(x, u, dt)
+        self.discrete = ca.Function("st_fd", [x, u, dt], [x_next], ["x", "u", "dt"], ["x_next"])
+        self.discrete_jac = ca.Function(
+            "st_fd_jac", [x, u, dt], [x_next, ca.jacobian(x_next, x)],
+            ["x", "u", "dt"], ["x_next", "F"],
+        )
+        self.h_jac = ca.Function("st_h_jac", [x, u], [y, ca.jacobian(y, x)], ["x", "u"],
+                                 ["y", "H"])
+        self.linear = ca.Function(
+            "st_linear", [x, u],
+            [ca.jacobian(xdot, x), ca.jacobian(xdot, u), ca.jacobian(y, x), ca.jacobian(y, u)],
+            ["x", "u"], ["A", "B", "C", "D"],
+        )
+
+    def _equations(self, x: ca.SX, u: ca.SX) -> tuple[ca.SX, ca.SX]:
+        p = self.params
+        vx, vy, r = x[State.VX], x[State.VY], x[State.YAW_RATE]
+        delta, ax = u[Input.ROAD_WHEEL_ANGLE], u[Input.AX]
+        lf, lr = p.cog_to_front_axle_m, p.cog_to_rear_axle_m
+        # Smooth speed floor instead of an `if`: slip angles stay defined at standstill.
+        v = ca.sqrt(vx * vx + p.low_speed_m_s**2)
+        alpha_f = delta - ca.atan2(vy + lf * r, v)
+        alpha_r = -ca.atan2(vy - lr * r, v)
+        fyf = axle_force(alpha_f, p.front) * ca.cos(delta)
+        fyr = axle_force(alpha_r, p.rear)
+        ay = (fyf + fyr) / p.mass_kg
+        xdot = ca.SX.zeros(N_X)
+        xdot[State.VX] = ax + r * vy
+        xdot[State.VY] = ay - r * vx
+        xdot[State.YAW_RATE] = (lf * fyf - lr * fyr) / p.yaw_inertia_kgm2
+        y = ca.SX.zeros(N_Y)
+        y[Output.YAW_RATE] = r
+        y[Output.AY] = ay
+        y[Output.VX] = vx
+        return xdot, y
+
+    def _rk4(self, x: ca.SX, u: ca.SX, dt: ca.SX) -> ca.SX:
+        # Inputs held over the interval (zero-order hold, as the samples are).
+        f = ca.Function("f", [x, u], [self._equations(x, u)[0]])
+        k1 = f(x, u)
+        k2 = f(x + dt / 2 * k1, u)
+        k3 = f(x + dt / 2 * k2, u)
+        k4 = f(x + dt * k3, u)
+        return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    def dynamics(self, t: float, x: np.ndarray, u: np.ndarray, params: object = None) -> np.ndarray:
+        """``dx/dt`` in python-control's signature ``f(t, x, u, params)`` (time-invariant)."""
+        return np.asarray(self.f(x, u)).ravel()
+
+    def output(self, t: float, x: np.ndarray, u: np.ndarray, params: object = None) -> np.ndarray:
+        """``y`` in python-control's signature ``h(t, x, u, params)``."""
+        return np.asarray(self.h(x, u)).ravel()
+
+    def lateral_linearisation(self, vx: float) -> tuple[np.ndarray, ...]:
+        """Linear lateral model at straight running, speed ``vx`` [m/s].
+
+        Returns
+        -------
+        A, B, C, D : ndarray
+            States (vy, yaw_rate), input road-wheel angle, outputs (yaw_rate, ay):
+            ``dx/dt = A x + B delta``, ``y = C x + D delta``; shapes (2, 2), (2, 1), (2, 2),
+            (2, 1).
+        """
+        x0 = np.zeros(N_X)
+        x0[State.VX] = vx
+        a, b, c, d = (np.asarray(m) for m in self.linear(x0, np.zeros(N_U)))
+        s = [State.VY, State.YAW_RATE]
+        o = [Output.YAW_RATE, Output.AY]
+        i = [Input.ROAD_WHEEL_ANGLE]
+        return a[np.ix_(s, s)], b[np.ix_(s, i)], c[np.ix_(o, s)], d[np.ix_(o, i)]
+
+
+@lru_cache(maxsize=32)
+def _cached(vehicle: str, mu_nominal: float, low_speed_m_s: float) -> SingleTrackModel:
+    return SingleTrackModel(model_params(vehicle, mu_nominal, low_speed_m_s))
+
+
+def single_track(
+    vehicle: str | Path = "sedan_d", mu_nominal: float = 1.0, low_speed_m_s: float = 1.0
+) -> SingleTrackModel:
+    """The (cached) model for a vehicle preset or TOML path; see :func:`model_params`."""
+    return _cached(str(vehicle), float(mu_nominal), float(low_speed_m_s))
