@@ -338,14 +338,17 @@ def esp_vx_estimate(
 
     1. Ground speed of each wheel, ``v_w = omega_w * R`` with ``R = vehicle.wheel_radius_m``
        (free rolling assumed).
-    2. Correct each corner to the CoG's longitudinal speed. A wheel at lateral position ``y``
-       (``+track/2`` left, ``-track/2`` right) moves forward at ``vx - r * y``. A front wheel's
-       speed is along its heading, steered by ``delta = steering_wheel_angle / steering_ratio``;
-       with its slip angle neglected, the wheel's velocity is along that heading, so its body-x
-       component is ``v_w * cos(delta)``. Hence ``vx_fl = v_fl cos(delta) + r t_f / 2``,
-       ``vx_fr = v_fr cos(delta) - r t_f / 2``, ``vx_rl = v_rl + r t_r / 2``,
-       ``vx_rr = v_rr - r t_r / 2``. The residual of the front correction is about
-       ``vx * delta * alpha_f`` (front slip angle ``alpha_f``, rad), second order.
+    2. Correct each corner to the CoG's longitudinal speed, with the measured yaw rate ``r``.
+       A rear wheel at lateral position ``y`` (``+t_r/2`` left, ``-t_r/2`` right) rolls at
+       ``vx - r y``, so ``vx_rl = v_rl + r t_r/2`` and ``vx_rr = v_rr - r t_r/2``. A front wheel
+       rolls along its heading, steered by ``delta = steering_wheel_angle / steering_ratio``
+       (parallel steer). Neglecting the front slip angle, the front axle centre moves along
+       that heading (lateral speed ``vx tan(delta)``), so a front wheel rolls at
+       ``(vx - r y) cos(delta) + vx tan(delta) sin(delta)``; inverted:
+       ``vx_fl = v_fl cos(delta) + r (t_f/2) cos(delta)^2`` and
+       ``vx_fr = v_fr cos(delta) - r (t_f/2) cos(delta)^2`` (the cos correction). The residual
+       of the front correction is about ``vx * delta * alpha_f`` (front slip angle
+       ``alpha_f``, rad): second order, under 0.5 % at delta = 0.1 rad, alpha_f = 0.05 rad.
     3. Combine. Braking (measured ``ax < ESP_BRAKING_AX_M_S2`` with the throttle below
        ``ESP_BRAKING_MAX_THROTTLE``): every wheel may carry brake slip, so take the fastest
        corrected wheel. Otherwise (driving, coasting): the mean of the non-driven axle's two
@@ -379,7 +382,7 @@ def esp_vx_estimate(
     """
     v = np.asarray(wheel_speeds, dtype=float) * vehicle.wheel_radius_m
     cos_d = np.cos(steering_wheel_angle / vehicle.steering_ratio)
-    half_f = 0.5 * vehicle.track_front_m * yaw_rate
+    half_f = 0.5 * vehicle.track_front_m * yaw_rate * cos_d**2
     half_r = 0.5 * vehicle.track_rear_m * yaw_rate
     corner = np.stack((v[0] * cos_d + half_f, v[1] * cos_d - half_f,
                        v[2] + half_r, v[3] - half_r))

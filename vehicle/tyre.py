@@ -299,6 +299,13 @@ def tyre_forces(
     if c.pvy1 or c.pvy2:
         fy += mufz * (c.pvy1 + c.pvy2 * dfz)
 
+    # Combined slip takes the slips divided by mu (similarity): the pure-slip curves narrow as
+    # 1/mu because K is not scaled, and the interaction must narrow with them, or at mu = 0.1
+    # both forces would peak together and the resultant reach 1.4 times the pure-slip peak.
+    inv_mu = 1.0 / mu
+    k *= inv_mu
+    t *= inv_mu
+
     # Combined slip, longitudinal weight Gxa (book 4.E50-4.E57).
     b = c.rbx2 * k
     b *= b

@@ -1,0 +1,91 @@
+"""Dataset folders on disk: ``runs.parquet`` and ``samples.parquet`` (the data contract).
+
+Writes are atomic: files go to a temporary folder beside the target, which is renamed into
+place only when complete, so an interruption never leaves a half-written dataset.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES
+from vehicle.simulate import Dataset
+
+RUNS_FILE = "runs.parquet"
+SAMPLES_FILE = "samples.parquet"
+META_FILE = "dataset.json"
+
+
+def dataset_hash(ds: Dataset) -> str:
+    """SHA-256 of the dataset's content (runs and samples, column order fixed), hex."""
+    h = hashlib.sha256()
+    for df in (ds.runs, ds.samples):
+        h.update(",".join(df.columns).encode())
+        h.update(pd.util.hash_pandas_object(df, index=False).values.tobytes())
+    return h.hexdigest()
+
+
+def save_dataset(ds: Dataset, folder: str | Path) -> Path:
+    """Write ``ds`` to ``folder`` atomically (replacing an existing dataset there).
+
+    Returns
+    -------
+    Path
+        The dataset folder.
+    """
+    folder = Path(folder)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+    try:
+        ds.runs.to_parquet(tmp / RUNS_FILE, index=False)
+        ds.samples.to_parquet(tmp / SAMPLES_FILE, index=False)
+        meta = dict(ds.attrs, hash=dataset_hash(ds), n_runs=len(ds.runs),
+                    n_samples=len(ds.samples))
+        (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True))
+        if folder.exists():
+            old = folder.with_name(f".{folder.name}.old")
+            if old.exists():
+                shutil.rmtree(old)
+            os.replace(folder, old)
+            os.replace(tmp, folder)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, folder)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return folder
+
+
+def load_dataset(folder: str | Path) -> Dataset:
+    """Read a dataset folder written by :func:`save_dataset` (or any tool following the contract).
+
+    Raises
+    ------
+    FileNotFoundError
+        If the folder or one of its parquet files is missing.
+    ValueError
+        If a required column is missing (named in the message).
+    """
+    folder = Path(folder)
+    for name in (RUNS_FILE, SAMPLES_FILE):
+        if not (folder / name).is_file():
+            raise FileNotFoundError(f"{folder / name}: missing (not a dataset folder?)")
+    runs = pd.read_parquet(folder / RUNS_FILE)
+    samples = pd.read_parquet(folder / SAMPLES_FILE)
+    for col in ("run_id", "manoeuvre", "speed_kmh", "mu", "seed"):
+        if col not in runs.columns:
+            raise ValueError(f"{folder / RUNS_FILE}: missing column {col!r}")
+    for col in ("run_id", "t", *SENSOR_NAMES, *TRUTH_NAMES):
+        if col not in samples.columns:
+            raise ValueError(f"{folder / SAMPLES_FILE}: missing column {col!r}")
+    meta_path = folder / META_FILE
+    attrs = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    return Dataset(runs=runs, samples=samples, attrs=attrs)

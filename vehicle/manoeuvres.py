@@ -1,0 +1,302 @@
+"""Manoeuvres: what the driver is asked to do in a run.
+
+A :class:`Scenario` describes one run (manoeuvre, speed, friction, parameters, seed). Runs of
+the same manoeuvre and duration are simulated together; each manoeuvre kind turns its
+scenarios into a *program* object that gives the steering-wheel angle and target speed at
+each step (open loop for the J-turn and sine steer, closed loop for the lane change) and
+collects per-run metadata such as cone hits.
+
+Every run starts with a run-in of :data:`RUN_IN_S` seconds of straight driving at the target
+speed, so the manoeuvre itself starts in steady state.
+
+ISO 3888-1 double lane change, as implemented here (vehicle width ``w``): section 1, 15 m,
+lane width 1.1 w + 0.25 m; section 2, 30 m, free; section 3, 25 m, lane width 1.2 w + 0.25 m;
+section 4, 25 m, free; section 5, 15 m (the standard's length; some implementations use
+30 m), lane width 1.3 w + 0.25 m. The 3.5 m offset is measured between the outer cone lines
+of sections 1 and 3 (the cone line on the side away from the change), and sections 1 and 5
+share that outer cone line. Cones stand on both edges of sections 1, 3 and 5 at every
+:data:`CONE_SPACING_M` metres, ends included. A cone is hit when it lies inside the car's
+plan-view rectangle at any instant checked (every 10 ms).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from vehicle.config import ConfigError
+from vehicle.params import VehicleParams
+
+RUN_IN_S = 2.0
+CONE_SPACING_M = 5.0
+KINDS = ("jturn", "sine", "dlc", "launch")
+DIRECTIONS = ("left", "right", "left_right")
+
+# Lane-change record layout (m): approach, first DLC, straight between, second DLC, run-out.
+DLC_APPROACH_M = 60.0
+DLC_GAP_M = 110.0
+DLC_RUNOUT_M = 30.0
+ISO3888_SECTIONS_M = (15.0, 30.0, 25.0, 25.0, 15.0)
+ISO3888_OFFSET_M = 3.5
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """One run.
+
+    Parameters
+    ----------
+    manoeuvre : str
+        ``jturn``, ``sine``, ``dlc`` or ``launch`` (start from rest and accelerate to the
+        target speed with full throttle, straight).
+    speed_kmh : float
+        Target speed, km/h (0 < speed <= 200).
+    mu : float
+        Road friction coefficient (0 < mu <= 1.5).
+    direction : str
+        ``left``/``right`` (J-turn, sine: sign of the first steer); ``left_right`` for the
+        reference's left DLC followed by a right DLC (``left`` or ``right`` for one DLC).
+    steering_wheel_angle_deg : float
+        J-turn hold angle / sine amplitude, deg at the steering wheel.
+    steering_rate_deg_s : float
+        J-turn ramp rate, deg/s at the steering wheel.
+    frequency_hz : float
+        Sine-steer frequency (one full period is steered).
+    duration_s : float, optional
+        Record length including the run-in; default depends on the manoeuvre (12 s for a
+        J-turn, run-in + 1.5 periods + 4 s for a sine, the course length over the speed for
+        a DLC, 20 s for a launch).
+    seed : int
+        Seed of every random draw for this run (sensor noise and offsets).
+    """
+
+    manoeuvre: str
+    speed_kmh: float
+    mu: float
+    direction: str = "left"
+    steering_wheel_angle_deg: float = 0.0
+    steering_rate_deg_s: float = 400.0
+    frequency_hz: float = 0.5
+    duration_s: float | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.manoeuvre not in KINDS:
+            raise ConfigError(f"manoeuvre: expected one of {KINDS}, got {self.manoeuvre!r}")
+        if self.direction not in DIRECTIONS:
+            raise ConfigError(f"direction: expected one of {DIRECTIONS}, got {self.direction!r}")
+        if self.manoeuvre != "dlc" and self.direction == "left_right":
+            raise ConfigError("direction: 'left_right' only applies to manoeuvre 'dlc'")
+        if not (0.0 < self.speed_kmh <= 200.0):
+            raise ConfigError(f"speed_kmh: expected 0 < speed <= 200 [km/h], got {self.speed_kmh}")
+        if not (0.0 < self.mu <= 1.5):
+            raise ConfigError(f"mu: expected 0 < mu <= 1.5 [1], got {self.mu}")
+        for name in ("steering_wheel_angle_deg",):
+            v = getattr(self, name)
+            if not (0.0 <= v <= 720.0):
+                raise ConfigError(f"{name}: expected 0..720 [deg], got {v}")
+        if not (self.steering_rate_deg_s > 0):
+            raise ConfigError(f"steering_rate_deg_s: expected > 0 [deg/s], got "
+                              f"{self.steering_rate_deg_s}")
+        if not (0.0 < self.frequency_hz <= 5.0):
+            raise ConfigError(f"frequency_hz: expected 0 < f <= 5 [Hz], got {self.frequency_hz}")
+        if self.duration_s is not None and not (RUN_IN_S < self.duration_s <= 600.0):
+            raise ConfigError(f"duration_s: expected {RUN_IN_S} < d <= 600 [s], got "
+                              f"{self.duration_s}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed: expected a non-negative integer, got {self.seed!r}")
+
+    @property
+    def speed_m_s(self) -> float:
+        return self.speed_kmh / 3.6
+
+    @property
+    def record_duration_s(self) -> float:
+        """Record length (s), run-in included."""
+        if self.duration_s is not None:
+            return self.duration_s
+        if self.manoeuvre == "jturn":
+            return 12.0
+        if self.manoeuvre == "sine":
+            return RUN_IN_S + 1.5 / self.frequency_hz + 4.0
+        if self.manoeuvre == "launch":
+            return 20.0
+        n_dlc = 2 if self.direction == "left_right" else 1
+        length = DLC_APPROACH_M + n_dlc * sum(ISO3888_SECTIONS_M) + DLC_RUNOUT_M
+        length += DLC_GAP_M * (n_dlc - 1)
+        return round(length / self.speed_m_s, 3)
+
+    def as_row(self) -> dict:
+        row = dataclasses.asdict(self)
+        row["duration_s"] = self.record_duration_s
+        return row
+
+
+def _sign(direction: str) -> float:
+    return 1.0 if direction.startswith("left") else -1.0
+
+
+class OpenLoopProgram:
+    """J-turn, sine steer and launch: steering as a function of time, constant target speed."""
+
+    def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
+        self.kind = scenarios[0].manoeuvre
+        self.sign = np.array([_sign(s.direction) for s in scenarios])
+        self.amp = np.radians([s.steering_wheel_angle_deg for s in scenarios])
+        self.rate = np.radians([s.steering_rate_deg_s for s in scenarios])
+        self.freq = np.array([s.frequency_hz for s in scenarios])
+        self.target = np.array([s.speed_m_s for s in scenarios])
+        self.n = len(scenarios)
+
+    def initial_speed(self) -> np.ndarray:
+        return np.zeros(self.n) if self.kind == "launch" else self.target.copy()
+
+    def controls(self, t: float, state) -> tuple[np.ndarray, np.ndarray]:
+        """(steering-wheel angle in rad, target speed in m/s) at time ``t``."""
+        tm = t - RUN_IN_S
+        if self.kind == "jturn":
+            sw = np.minimum(self.rate * max(tm, 0.0), self.amp)
+        elif self.kind == "sine":
+            phase = np.clip(tm * self.freq, 0.0, 1.0)
+            sw = self.amp * np.sin(2 * np.pi * phase)
+        else:
+            sw = np.zeros(self.n)
+        return self.sign * sw, self.target
+
+    def check(self, t: float, state) -> None:  # nothing to check for open-loop runs
+        return None
+
+    def metadata(self) -> dict[str, np.ndarray]:
+        return {"cone_hits": np.full(self.n, -1)}
+
+
+@dataclass(frozen=True)
+class Iso3888Course:
+    """Geometry of one ISO 3888-1 double lane change for a vehicle width (m)."""
+
+    vehicle_width_m: float
+
+    @property
+    def lane_widths_m(self) -> tuple[float, float, float]:
+        w = self.vehicle_width_m
+        return (1.1 * w + 0.25, 1.2 * w + 0.25, 1.3 * w + 0.25)
+
+    def lane_centres_m(self) -> tuple[float, float, float]:
+        """Lateral centre of sections 1, 3 and 5 for a change to the left (+y)."""
+        w1, w3, w5 = self.lane_widths_m
+        outer = -w1 / 2
+        return 0.0, outer + ISO3888_OFFSET_M + w3 / 2, outer + w5 / 2
+
+    def gated_sections(self, x_start: float, sign: float) -> list[tuple[float, float, float,
+                                                                          float]]:
+        """(x_from, x_to, y_centre, width) of sections 1, 3, 5."""
+        s = np.cumsum((0.0,) + ISO3888_SECTIONS_M) + x_start
+        c1, c3, c5 = self.lane_centres_m()
+        w1, w3, w5 = self.lane_widths_m
+        return [(s[0], s[1], sign * c1, w1), (s[2], s[3], sign * c3, w3),
+                (s[4], s[5], sign * c5, w5)]
+
+    def cones(self, x_start: float, sign: float) -> np.ndarray:
+        """Cone positions (m), shape (k, 2)."""
+        pts = []
+        for x0, x1, yc, width in self.gated_sections(x_start, sign):
+            n = int(round((x1 - x0) / CONE_SPACING_M)) + 1
+            xs = np.linspace(x0, x1, n)
+            for edge in (-1.0, 1.0):
+                pts.extend((x, yc + edge * width / 2) for x in xs)
+        return np.array(pts)
+
+
+def _smoothstep(u: np.ndarray) -> np.ndarray:
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * u * (10 - 15 * u + 6 * u * u)
+
+
+class LaneChangeProgram:
+    """ISO 3888-1 double lane change(s) with the pure-pursuit driver at constant target speed.
+
+    The reference path runs through the centres of the gated sections and blends between them
+    over the free sections with a quintic smoothstep.
+    """
+
+    def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
+        from vehicle.driver import PathFollower
+
+        self.n = len(scenarios)
+        self.target = np.array([s.speed_m_s for s in scenarios])
+        self.course = Iso3888Course(vehicle.width_m)
+        self.half_len = vehicle.length_m / 2
+        self.half_w = vehicle.width_m / 2
+        self.centre_offset = (vehicle.cog_to_front_axle_m - vehicle.cog_to_rear_axle_m) / 2
+        length = max(s.record_duration_s * s.speed_m_s for s in scenarios) + 50.0
+        x = np.arange(-20.0, length, 0.25)
+        ys = np.zeros((self.n, x.size))
+        cones = []
+        for i, s in enumerate(scenarios):
+            signs = {"left": [1.0], "right": [-1.0], "left_right": [1.0, -1.0]}[s.direction]
+            run_cones = []
+            for k, sign in enumerate(signs):
+                x0 = DLC_APPROACH_M + k * (sum(ISO3888_SECTIONS_M) + DLC_GAP_M)
+                ys[i] += self._path(x, x0, sign)
+                run_cones.append(self.course.cones(x0, sign))
+            cones.append(np.concatenate(run_cones))
+        n_cones = max(len(c) for c in cones)
+        self.cones = np.full((self.n, n_cones, 2), np.nan)
+        for i, c in enumerate(cones):
+            self.cones[i, : len(c)] = c
+        self.hit = np.zeros((self.n, n_cones), dtype=bool)
+        self.path_x, self.path_y = x, ys
+        self.driver = PathFollower(
+            self.n, x, ys, vehicle.wheelbase_m, vehicle.steering_ratio,
+            vehicle.max_steering_wheel_angle_rad,
+        )
+        self._last_check = -np.inf
+
+    def _path(self, x: np.ndarray, x0: float, sign: float) -> np.ndarray:
+        """Reference lateral offset (m) for one DLC starting at ``x0``; 0 outside it."""
+        (a0, a1, c1, _), (b0, b1, c3, _), (d0, d1, c5, _) = self.course.gated_sections(x0, sign)
+        y = np.where(x < a1, c1, 0.0)
+        y = np.where((x >= a1) & (x < b0), c1 + (c3 - c1) * _smoothstep((x - a1) / (b0 - a1)), y)
+        y = np.where((x >= b0) & (x <= b1), c3, y)
+        y = np.where((x > b1) & (x < d0), c3 + (c5 - c3) * _smoothstep((x - b1) / (d0 - b1)), y)
+        # After the exit lane, drift back onto the original line over 20 m.
+        y = np.where(x >= d0, c5 * (1 - _smoothstep((x - d1) / 20.0)), y)
+        return np.where(x < a0, 0.0, y)
+
+    def initial_speed(self) -> np.ndarray:
+        return self.target.copy()
+
+    def controls(self, t: float, state) -> tuple[np.ndarray, np.ndarray]:
+        sw = self.driver(state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, self._dt)
+        return sw, self.target
+
+    def set_dt(self, dt: float) -> None:
+        self._dt = dt
+
+    def check(self, t: float, state) -> None:
+        """Mark cones inside the car's rectangle (every 10 ms)."""
+        if t - self._last_check < 0.01 - 1e-9:
+            return
+        self._last_check = t
+        dx = self.cones[:, :, 0] - state.x_m[:, None]
+        dy = self.cones[:, :, 1] - state.y_m[:, None]
+        c, s = np.cos(state.yaw_rad)[:, None], np.sin(state.yaw_rad)[:, None]
+        lx = c * dx + s * dy - self.centre_offset
+        ly = -s * dx + c * dy
+        inside = (np.abs(lx) <= self.half_len) & (np.abs(ly) <= self.half_w)
+        self.hit |= np.nan_to_num(inside, nan=0).astype(bool)
+
+    def metadata(self) -> dict[str, np.ndarray]:
+        return {"cone_hits": self.hit.sum(axis=1)}
+
+
+def make_program(scenarios: list[Scenario], vehicle: VehicleParams):
+    """Program object for a group of runs of one manoeuvre kind."""
+    kinds = {s.manoeuvre for s in scenarios}
+    if len(kinds) != 1:
+        raise ValueError(f"one manoeuvre kind per group, got {sorted(kinds)}")
+    if scenarios[0].manoeuvre == "dlc":
+        return LaneChangeProgram(scenarios, vehicle)
+    return OpenLoopProgram(scenarios, vehicle)

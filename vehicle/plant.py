@@ -1,0 +1,310 @@
+"""The truth plant: a four-wheel vehicle with roll, wheel spin, transient tyres and powertrain.
+
+Degrees of freedom (per run, vectorized over a batch): planar position and heading; body
+longitudinal, lateral and yaw velocity; sprung-mass roll angle and rate (about a roll axis
+through the front and rear roll centres, coupled to the lateral motion); four wheel spin
+speeds; per-wheel transient longitudinal and lateral slip (first-order relaxation lengths);
+engine speed (torque converter, automatic gearbox with a shift schedule, open differential);
+two first-order filtered accelerations that drive the quasi-static load transfer (a stand-in
+for pitch and suspension lag, time constant :data:`LOAD_TRANSFER_TAU_S`).
+
+Axes: ISO 8855 body axes, x forward, y left, z up; yaw positive counter-clockwise seen from
+above; roll positive right side down (so a left turn, ay > 0, rolls the body positive).
+Wheel order everywhere: FL, FR, RL, RR (:data:`WHEELS`).
+
+Integration: fixed step (1 ms by default) semi-implicit Euler. Forces are evaluated from the
+current state; velocities and wheel speeds are advanced first, and the slip states are then
+advanced with the new velocities. This symplectic ordering keeps the stiff tyre-spring and
+wheel-spin oscillations stable at 1 ms. Brake and rolling-resistance torques act as Coulomb
+friction on the wheel (they can stop a wheel but never reverse it), so braking at a standstill
+cannot produce a negative wheel speed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from vehicle.params import GRAVITY_M_S2, VehicleParams
+from vehicle.powertrain import Powertrain
+from vehicle.tyre import tyre_forces
+
+WHEELS = ("fl", "fr", "rl", "rr")
+LOAD_TRANSFER_TAU_S = 0.05
+#: below this speed (m/s) the slip-state decay uses this speed instead, so tyre forces relax
+#: to zero at a standstill instead of oscillating undamped.
+LOW_SPEED_M_S = 0.5
+
+
+@dataclass
+class PlantState:
+    """State of a batch of ``n`` runs; arrays of shape (n,) or (n, 4) for per-wheel states."""
+
+    x_m: np.ndarray
+    y_m: np.ndarray
+    yaw_rad: np.ndarray
+    vx_m_s: np.ndarray
+    vy_m_s: np.ndarray
+    yaw_rate_rad_s: np.ndarray
+    roll_rad: np.ndarray
+    roll_rate_rad_s: np.ndarray
+    wheel_speed_rad_s: np.ndarray
+    slip_long: np.ndarray
+    slip_lat: np.ndarray
+    engine_speed_rad_s: np.ndarray
+    gear: np.ndarray
+    time_since_shift_s: np.ndarray
+    ax_filt_m_s2: np.ndarray
+    ay_filt_m_s2: np.ndarray
+
+    def copy(self) -> PlantState:
+        return PlantState(**{f.name: getattr(self, f.name).copy() for f in fields(self)})
+
+    def select(self, idx: np.ndarray) -> PlantState:
+        return PlantState(**{f.name: getattr(self, f.name)[idx].copy() for f in fields(self)})
+
+    def is_finite(self) -> np.ndarray:
+        """Per-run flag: every state finite."""
+        ok = np.ones(self.vx_m_s.shape, dtype=bool)
+        for f in fields(self):
+            v = getattr(self, f.name)
+            ok &= np.isfinite(v).reshape(v.shape[0], -1).all(axis=1)
+        return ok
+
+
+@dataclass
+class PlantOutputs:
+    """Per-step outputs the simulator records (arrays of shape (n,) or (n, 4))."""
+
+    ax_m_s2: np.ndarray  # kinematic acceleration at the CoG, body x
+    ay_m_s2: np.ndarray  # kinematic acceleration at the CoG, body y
+    imu_ax_m_s2: np.ndarray  # specific force measured by the body IMU along its x axis
+    imu_ay_m_s2: np.ndarray  # ... along its y axis (roll tilts gravity into it)
+    fz_n: np.ndarray
+    fx_n: np.ndarray
+    fy_n: np.ndarray
+    road_wheel_angle_rad: np.ndarray  # (n, 4)
+
+
+class Plant:
+    """The vectorized vehicle model for one :class:`VehicleParams` set.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        Vehicle, tyre, powertrain and brake parameters.
+    """
+
+    def __init__(self, params: VehicleParams) -> None:
+        p = params
+        self.p = p
+        self.pt = Powertrain(p.powertrain)
+        a, b = p.cog_to_front_axle_m, p.cog_to_rear_axle_m
+        self.wheel_x = np.array([a, a, -b, -b])
+        self.wheel_y = np.array([p.track_front_m, -p.track_front_m,
+                                 p.track_rear_m, -p.track_rear_m]) / 2
+        self.side = np.array([-1.0, 1.0, -1.0, 1.0])  # tyre mounting: -1 left, +1 right
+        self.front = np.array([True, True, False, False])
+        self.driven = self.front if p.powertrain.driven_axle == "front" else ~self.front
+        m, ms = p.mass_kg, p.sprung_mass_kg
+        L = p.wheelbase_m
+        self.h_roll_arm = p.cog_height_m - p.roll_axis_height_at_cog_m
+        # Lateral/roll coupling: [m, -ms h; -ms h, I_roll_axis] [dvy, droll_rate] = rhs.
+        mass_matrix = np.array([[m, -ms * self.h_roll_arm], [-ms * self.h_roll_arm,
+                                                              p.roll_inertia_kgm2]])
+        self.mass_matrix_inv = np.linalg.inv(mass_matrix)
+        wheel_static = np.array(p.static_axle_load_n).repeat(2) / 2
+        self.fz_static = wheel_static
+        # Per-axle share of the sprung and unsprung mass for the lateral load transfer.
+        ms_front, ms_rear = ms * b / L, ms * a / L
+        mu_axle = 2 * p.unsprung_mass_per_wheel_kg
+        self.k_roll = np.array([p.roll_stiffness_front_nm_rad, p.roll_stiffness_rear_nm_rad])
+        self.c_roll = np.array([p.roll_damping_front_nms_rad, p.roll_damping_rear_nms_rad])
+        self.track = np.array([p.track_front_m, p.track_rear_m])
+        self.lat_geom = np.array([
+            ms_front * p.roll_centre_height_front_m + mu_axle * p.wheel_radius_m,
+            ms_rear * p.roll_centre_height_rear_m + mu_axle * p.wheel_radius_m,
+        ])
+        self.wheel_inertia = np.where(
+            self.driven, p.wheel_inertia_kgm2 + p.powertrain.driveline_inertia_kgm2 / 2,
+            p.wheel_inertia_kgm2,
+        )
+        self.brake_share = np.array([p.brakes.front_fraction] * 2
+                                    + [1 - p.brakes.front_fraction] * 2) / 2
+
+    # ------------------------------------------------------------------ initial state
+    def steady_state(self, speed_m_s: np.ndarray) -> PlantState:
+        """Straight running at ``speed_m_s`` (m/s) in the gear the schedule would hold.
+
+        Wheels roll freely, engine speed is the turbine speed plus a few per cent of converter
+        slip; the driver's speed controller trims the rest during the run-in.
+        """
+        v = np.asarray(speed_m_s, dtype=float)
+        n = v.shape[0]
+        z = np.zeros(n)
+        gear = self.pt.gear_for_speed(v)
+        omega = np.repeat((v / self.p.wheel_radius_m)[:, None], 4, axis=1)
+        turbine = self.pt.ratios[gear] * v / self.p.wheel_radius_m
+        engine = np.maximum(turbine / 0.95, self.p.powertrain.idle_speed_rad_s)
+        return PlantState(
+            x_m=z.copy(), y_m=z.copy(), yaw_rad=z.copy(), vx_m_s=v.copy(), vy_m_s=z.copy(),
+            yaw_rate_rad_s=z.copy(), roll_rad=z.copy(), roll_rate_rad_s=z.copy(),
+            wheel_speed_rad_s=omega, slip_long=np.zeros((n, 4)), slip_lat=np.zeros((n, 4)),
+            engine_speed_rad_s=engine, gear=gear.astype(int),
+            time_since_shift_s=np.full(n, 10.0), ax_filt_m_s2=z.copy(), ay_filt_m_s2=z.copy(),
+        )
+
+    # ------------------------------------------------------------------ kinematics
+    def road_wheel_angles(self, steering_wheel_angle: np.ndarray) -> np.ndarray:
+        """Per-wheel steer angle (rad), shape (n, 4), Ackermann blended by its fraction."""
+        delta = steering_wheel_angle / self.p.steering_ratio
+        out = np.zeros(delta.shape + (4,))
+        f = self.p.ackermann_fraction
+        if f > 0:
+            L, t = self.p.wheelbase_m, self.p.track_front_m
+            tan_d = np.tan(delta)
+            d_left = np.arctan2(L * tan_d, L - 0.5 * t * tan_d)
+            d_right = np.arctan2(L * tan_d, L + 0.5 * t * tan_d)
+            out[:, 0] = (1 - f) * delta + f * d_left
+            out[:, 1] = (1 - f) * delta + f * d_right
+        else:
+            out[:, 0] = delta
+            out[:, 1] = delta
+        return out
+
+    def _wheel_velocities(
+        self, s: PlantState, cos_d: np.ndarray, sin_d: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Wheel-centre velocity in each wheel's frame: (longitudinal, lateral), m/s."""
+        vxw = s.vx_m_s[:, None] - s.yaw_rate_rad_s[:, None] * self.wheel_y
+        vyw = s.vy_m_s[:, None] + s.yaw_rate_rad_s[:, None] * self.wheel_x
+        return vxw * cos_d + vyw * sin_d, -vxw * sin_d + vyw * cos_d
+
+    def wheel_loads(self, s: PlantState) -> np.ndarray:
+        """Vertical wheel loads (N), shape (n, 4), never negative."""
+        p = self.p
+        dfz_long = p.mass_kg * s.ax_filt_m_s2 * p.cog_height_m / p.wheelbase_m / 2
+        roll_moment = (self.k_roll * s.roll_rad[:, None]
+                       + self.c_roll * s.roll_rate_rad_s[:, None])
+        dfz_lat = (roll_moment + self.lat_geom * s.ay_filt_m_s2[:, None]) / self.track
+        fz = np.empty(s.wheel_speed_rad_s.shape)
+        fz[:, 0] = self.fz_static[0] - dfz_long - dfz_lat[:, 0]
+        fz[:, 1] = self.fz_static[1] - dfz_long + dfz_lat[:, 0]
+        fz[:, 2] = self.fz_static[2] + dfz_long - dfz_lat[:, 1]
+        fz[:, 3] = self.fz_static[3] + dfz_long + dfz_lat[:, 1]
+        return np.maximum(fz, 0.0)
+
+    # ------------------------------------------------------------------ one step
+    def step(
+        self,
+        s: PlantState,
+        steering_wheel_angle: np.ndarray,
+        throttle: np.ndarray,
+        brake: np.ndarray,
+        mu: np.ndarray,
+        dt: float,
+    ) -> PlantOutputs:
+        """Advance ``s`` in place by ``dt`` seconds and return this step's outputs.
+
+        Parameters
+        ----------
+        s : PlantState
+            Batch state, modified in place.
+        steering_wheel_angle : array (n,)
+            Steering-wheel angle, rad (+ left).
+        throttle, brake : array (n,)
+            Driver pedals, 0..1.
+        mu : array (n,)
+            Road friction under the car, > 0.
+        dt : float
+            Step, s.
+        """
+        p = self.p
+        R = p.wheel_radius_m
+        delta = self.road_wheel_angles(steering_wheel_angle)
+        cos_d, sin_d = np.cos(delta), np.sin(delta)
+        fz = self.wheel_loads(s)
+
+        # Tyre forces from the transient slip states.
+        alpha = np.arctan(s.slip_lat)
+        fx_w, fy_w = tyre_forces(s.slip_long, alpha, fz, mu[:, None], p.tyre, self.side)
+        fx_b = fx_w * cos_d - fy_w * sin_d
+        fy_b = fx_w * sin_d + fy_w * cos_d
+
+        # Body.
+        v = s.vx_m_s
+        drag = 0.5 * p.air_density_kg_m3 * p.drag_coefficient * p.frontal_area_m2 * v * np.abs(v)
+        fx_sum = fx_b.sum(axis=1) - drag
+        fy_sum = fy_b.sum(axis=1)
+        mz = (self.wheel_x * fy_b - self.wheel_y * fx_b).sum(axis=1)
+        ms, h = p.sprung_mass_kg, self.h_roll_arm
+        r = s.yaw_rate_rad_s
+        dvx = fx_sum / p.mass_kg + r * s.vy_m_s
+        rhs_lat = fy_sum - p.mass_kg * r * v
+        rhs_roll = (ms * h * r * v + ms * GRAVITY_M_S2 * h * np.sin(s.roll_rad)
+                    - self.k_roll.sum() * s.roll_rad - self.c_roll.sum() * s.roll_rate_rad_s)
+        mi = self.mass_matrix_inv
+        dvy = mi[0, 0] * rhs_lat + mi[0, 1] * rhs_roll
+        droll_rate = mi[1, 0] * rhs_lat + mi[1, 1] * rhs_roll
+        dr = mz / p.yaw_inertia_kgm2
+        ax = dvx - r * s.vy_m_s
+        ay = dvy + r * v
+
+        # Powertrain: engine -> converter -> gearbox -> open differential.
+        ratio = self.pt.ratios[s.gear]
+        w_driven = s.wheel_speed_rad_s[:, self.driven].mean(axis=1)
+        turbine = ratio * w_driven
+        thr_eff = self.pt.effective_throttle(throttle, s.engine_speed_rad_s)
+        t_engine = self.pt.engine_torque(thr_eff, s.engine_speed_rad_s)
+        t_pump, t_turbine = self.pt.converter(s.engine_speed_rad_s, turbine)
+        eff = np.where(t_turbine >= 0, p.powertrain.driveline_efficiency,
+                       1.0 / p.powertrain.driveline_efficiency)
+        t_axle = t_turbine * ratio * eff
+        t_drive = np.where(self.driven, t_axle[:, None] / self.driven.sum(), 0.0)
+
+        # Wheels: drive and tyre torque explicitly, brakes and rolling resistance as Coulomb
+        # friction (applied after, limited to stopping the wheel).
+        t_brake = (brake[:, None] * p.brakes.max_brake_torque_nm * self.brake_share
+                   + p.rolling_resistance_coefficient * fz * R)
+        w_free = s.wheel_speed_rad_s + dt * (t_drive - fx_w * R) / self.wheel_inertia
+        w_new = np.sign(w_free) * np.maximum(np.abs(w_free) - dt * t_brake / self.wheel_inertia,
+                                             0.0)
+
+        # Advance everything but the slip states.
+        s.engine_speed_rad_s = np.maximum(
+            s.engine_speed_rad_s + dt * (t_engine - t_pump) / p.powertrain.engine_inertia_kgm2,
+            0.0,
+        )
+        s.wheel_speed_rad_s = w_new
+        s.vx_m_s = v + dt * dvx
+        s.vy_m_s = s.vy_m_s + dt * dvy
+        s.yaw_rate_rad_s = r + dt * dr
+        s.roll_rate_rad_s = s.roll_rate_rad_s + dt * droll_rate
+        s.roll_rad = s.roll_rad + dt * s.roll_rate_rad_s
+        c, sn = np.cos(s.yaw_rad), np.sin(s.yaw_rad)
+        s.x_m = s.x_m + dt * (s.vx_m_s * c - s.vy_m_s * sn)
+        s.y_m = s.y_m + dt * (s.vx_m_s * sn + s.vy_m_s * c)
+        s.yaw_rad = s.yaw_rad + dt * s.yaw_rate_rad_s
+        s.ax_filt_m_s2 = s.ax_filt_m_s2 + dt / LOAD_TRANSFER_TAU_S * (ax - s.ax_filt_m_s2)
+        s.ay_filt_m_s2 = s.ay_filt_m_s2 + dt / LOAD_TRANSFER_TAU_S * (ay - s.ay_filt_m_s2)
+
+        # Slip states with the new velocities (semi-implicit).
+        v_long, v_lat = self._wheel_velocities(s, cos_d, sin_d)
+        v_eff = np.maximum(np.abs(v_long), LOW_SPEED_M_S)
+        tyre = p.tyre
+        s.slip_long = s.slip_long + dt / tyre.relaxation_length_longitudinal_m * (
+            (s.wheel_speed_rad_s * R - v_long) - v_eff * s.slip_long)
+        s.slip_lat = s.slip_lat + dt / tyre.relaxation_length_lateral_m * (
+            v_lat - v_eff * s.slip_lat)
+
+        # Gearbox decision for the next step (speed seen by the TCU: non-driven wheels).
+        v_tcu = s.wheel_speed_rad_s[:, ~self.driven].mean(axis=1) * R
+        new_gear = self.pt.scheduled_gear(s.gear, v_tcu, throttle, s.time_since_shift_s)
+        shifted = new_gear != s.gear
+        s.time_since_shift_s = np.where(shifted, 0.0, s.time_since_shift_s + dt)
+        s.gear = new_gear
+
+        imu_ay = ay * np.cos(s.roll_rad) + GRAVITY_M_S2 * np.sin(s.roll_rad)
+        return PlantOutputs(ax_m_s2=ax, ay_m_s2=ay, imu_ax_m_s2=ax, imu_ay_m_s2=imu_ay,
+                            fz_n=fz, fx_n=fx_w, fy_n=fy_w, road_wheel_angle_rad=delta)

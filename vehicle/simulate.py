@@ -1,0 +1,253 @@
+"""Batch simulation: many runs integrated together, recorded, turned into sensor streams.
+
+Runs of one manoeuvre kind and record length are integrated as one vectorized batch with a
+fixed step (:data:`DEFAULT_DT_S` = 1 ms, semi-implicit Euler, see :mod:`vehicle.plant`). The
+plant's ideal sensor signals are recorded at every step (1 kHz) and handed to
+:func:`vehicle.sensors.measure`, which produces the 200 Hz sensor channels; truth channels
+are recorded at the 200 Hz output instants directly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from itertools import groupby
+
+import numpy as np
+import pandas as pd
+
+from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES, WHEEL_SPEED_NAMES
+from vehicle.driver import SpeedController
+from vehicle.manoeuvres import Scenario, make_program
+from vehicle.params import VehicleParams, load_vehicle
+from vehicle.plant import Plant
+
+DEFAULT_DT_S = 0.001
+OUTPUT_RATE_HZ = 200.0
+MAX_BATCH = 512
+
+#: Diagnostics kept at 200 Hz by :func:`simulate_batch` (not part of the dataset contract).
+DIAGNOSTICS = ("x_m", "y_m", "yaw_rad", "ay_m_s2", "ax_m_s2", "roll_rate_rad_s",
+               "engine_speed_rad_s", "gear", "throttle", "brake", "steering_wheel_angle",
+               "wheel_speed_min_rad_s", "fz_min_n")
+
+
+class _Refs:
+    """References to the current state arrays (cheaper than a copy between output instants)."""
+
+    __slots__ = ("engine_speed_rad_s", "gear", "wheel_speed_rad_s", "yaw_rate_rad_s")
+
+    def __init__(self, s) -> None:
+        for name in self.__slots__:
+            setattr(self, name, getattr(s, name))
+
+
+class SimulationError(RuntimeError):
+    """A run left the plant's valid domain (non-finite state); names the scenario."""
+
+
+@dataclass
+class BatchResult:
+    """Raw result of one batch: 200 Hz truth and diagnostics, 1 kHz ideal sensor signals."""
+
+    scenarios: list[Scenario]
+    t: np.ndarray  # (n_out,) s at 200 Hz
+    truth: dict[str, np.ndarray]  # (n_runs, n_out)
+    diagnostics: dict[str, np.ndarray]  # (n_runs, n_out)
+    ideal: dict[str, np.ndarray]  # (n_runs, n_steps + 1) at 1/dt
+    t_ideal: np.ndarray
+    metadata: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def simulate_batch(
+    scenarios: Sequence[Scenario],
+    vehicle: VehicleParams,
+    dt: float = DEFAULT_DT_S,
+) -> BatchResult:
+    """Integrate one batch of runs sharing a manoeuvre kind and record length.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        Runs to integrate together (same manoeuvre, same ``record_duration_s``).
+    vehicle : VehicleParams
+        The plant's parameters.
+    dt : float
+        Integration step, s; must divide the 200 Hz output interval.
+
+    Raises
+    ------
+    SimulationError
+        If a run's state becomes non-finite (the message names the scenario).
+    """
+    scenarios = list(scenarios)
+    durations = {s.record_duration_s for s in scenarios}
+    if len(durations) != 1:
+        raise ValueError(f"one record length per batch, got {sorted(durations)}")
+    every = round(1.0 / (OUTPUT_RATE_HZ * dt))
+    if not np.isclose(every * dt * OUTPUT_RATE_HZ, 1.0):
+        raise ValueError(f"dt: expected a divisor of {1 / OUTPUT_RATE_HZ} s, got {dt}")
+    duration = durations.pop()
+    n_steps = int(round(duration / dt))
+    n = len(scenarios)
+    plant = Plant(vehicle)
+    program = make_program(scenarios, vehicle)
+    if hasattr(program, "set_dt"):
+        program.set_dt(dt)
+    mu = np.array([s.mu for s in scenarios])
+    state = plant.steady_state(program.initial_speed())
+    speed_ctl = SpeedController(n, initial_throttle=np.where(program.initial_speed() > 0,
+                                                             0.15, 0.0))
+    launch = scenarios[0].manoeuvre == "launch"
+
+    n_out = n_steps // every + 1
+    ideal_names = SENSOR_NAMES[:-1]  # everything but vx, which the ESP estimates
+    ideal = {k: np.empty((n, n_steps + 1), dtype=np.float32) for k in ideal_names}
+    truth = {k: np.empty((n, n_out)) for k in TRUTH_NAMES}
+    diag = {k: np.empty((n, n_out)) for k in DIAGNOSTICS}
+
+    for k in range(n_steps + 1):
+        t = k * dt
+        sw, target = program.controls(t, state)
+        throttle, brake = speed_ctl(target, state.vx_m_s, dt)
+        if launch:
+            throttle = np.where(state.vx_m_s < target, 1.0, throttle)
+        # Plant.step rebinds (never mutates) the state arrays, so this keeps the state at t_k.
+        s0 = state.copy() if k % every == 0 else _Refs(state)
+        out = plant.step(state, sw, throttle, brake, mu, dt)
+        program.check(t, state)
+        ideal["steering_wheel_angle"][:, k] = sw
+        ideal["throttle"][:, k] = throttle
+        ideal["engine_speed"][:, k] = s0.engine_speed_rad_s
+        ideal["gear"][:, k] = s0.gear
+        for j, name in enumerate(WHEEL_SPEED_NAMES):
+            ideal[name][:, k] = s0.wheel_speed_rad_s[:, j]
+        ideal["ax"][:, k] = out.imu_ax_m_s2
+        ideal["ay"][:, k] = out.imu_ay_m_s2
+        ideal["yaw_rate"][:, k] = s0.yaw_rate_rad_s
+        if k % every == 0:
+            i = k // every
+            truth["true_vx"][:, i] = s0.vx_m_s
+            truth["true_vy"][:, i] = s0.vy_m_s
+            truth["true_yaw_rate"][:, i] = s0.yaw_rate_rad_s
+            truth["true_sideslip"][:, i] = np.arctan2(s0.vy_m_s, s0.vx_m_s)
+            truth["true_roll"][:, i] = s0.roll_rad
+            truth["mu"][:, i] = mu
+            for name, val in (
+                ("x_m", s0.x_m), ("y_m", s0.y_m), ("yaw_rad", s0.yaw_rad),
+                ("ay_m_s2", out.ay_m_s2), ("ax_m_s2", out.ax_m_s2),
+                ("roll_rate_rad_s", s0.roll_rate_rad_s),
+                ("engine_speed_rad_s", s0.engine_speed_rad_s), ("gear", s0.gear),
+                ("throttle", throttle), ("brake", brake), ("steering_wheel_angle", sw),
+                ("wheel_speed_min_rad_s", s0.wheel_speed_rad_s.min(axis=1)),
+                ("fz_min_n", out.fz_n.min(axis=1)),
+            ):
+                diag[name][:, i] = val
+        if k % 100 == 0:
+            bad = ~state.is_finite()
+            if bad.any():
+                s = scenarios[int(np.flatnonzero(bad)[0])]
+                raise SimulationError(f"non-finite plant state at t = {t:.3f} s in {s}")
+    # The last recorded step's "after" state is never needed: records are at t_k.
+    return BatchResult(
+        scenarios=scenarios,
+        t=np.arange(n_out) * every * dt,
+        truth=truth,
+        diagnostics=diag,
+        ideal=ideal,
+        t_ideal=np.arange(n_steps + 1) * dt,
+        metadata=program.metadata(),
+    )
+
+
+@dataclass
+class Dataset:
+    """A simulated dataset in the data-contract layout.
+
+    Attributes
+    ----------
+    runs : pandas.DataFrame
+        One row per run: ``run_id``, the scenario fields, ``cone_hits`` (-1 when not a DLC).
+    samples : pandas.DataFrame
+        One row per 200 Hz sample: ``run_id``, ``t``, sensor columns, truth columns.
+    attrs : dict
+        Provenance (vehicle preset, sensor spec, integration step, package version).
+    """
+
+    runs: pd.DataFrame
+    samples: pd.DataFrame
+    attrs: dict = field(default_factory=dict)
+
+    def stream(self, run_id: int) -> pd.DataFrame:
+        """The samples of one run (sensor and truth columns), index reset."""
+        s = self.samples[self.samples["run_id"] == run_id]
+        if s.empty:
+            raise KeyError(f"run_id {run_id} not in dataset (0..{len(self.runs) - 1})")
+        return s.reset_index(drop=True)
+
+
+def _group_key(s: Scenario) -> tuple:
+    return (s.manoeuvre, s.record_duration_s)
+
+
+def simulate(
+    scenarios: Sequence[Scenario],
+    vehicle: VehicleParams | str = "sedan_d",
+    sensors="default",
+    dt: float = DEFAULT_DT_S,
+    max_batch: int = MAX_BATCH,
+    progress: Callable[[int], None] | None = None,
+) -> Dataset:
+    """Simulate scenarios and return the dataset (sensor streams and truth at 200 Hz).
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        Runs; ``run_id`` is the position in this sequence.
+    vehicle : VehicleParams or str
+        Plant parameters, or a preset name / TOML path.
+    sensors : SensorSpec or str
+        Sensor specification, or a spec name / TOML path.
+    dt : float
+        Integration step, s (default 1 ms).
+    max_batch : int
+        Most runs integrated together (memory bound).
+    progress : callable, optional
+        Called with the number of runs just finished.
+    """
+    from vehicle.sensors import load_sensor_spec, measure
+
+    scenarios = list(scenarios)
+    if not scenarios:
+        raise ValueError("scenarios: expected at least one scenario")
+    vp = load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle
+    spec = load_sensor_spec(sensors) if isinstance(sensors, str) else sensors
+    order = sorted(range(len(scenarios)), key=lambda i: _group_key(scenarios[i]))
+    frames: dict[int, pd.DataFrame] = {}
+    cone_hits = np.full(len(scenarios), -1)
+    for _, grp in groupby(order, key=lambda i: _group_key(scenarios[i])):
+        idx = list(grp)
+        for c0 in range(0, len(idx), max_batch):
+            chunk = idx[c0:c0 + max_batch]
+            res = simulate_batch([scenarios[i] for i in chunk], vp, dt)
+            t_out, chans = measure(res.ideal, res.t_ideal, spec, vp,
+                                   [scenarios[i].seed for i in chunk])
+            if len(t_out) != len(res.t) or not np.allclose(t_out, res.t, atol=1e-9):
+                raise RuntimeError("sensor output grid does not match the truth grid")
+            for j, run_id in enumerate(chunk):
+                cols = {"run_id": np.full(len(res.t), run_id, dtype=np.int64), "t": res.t}
+                cols.update({k: np.asarray(chans[k][j], dtype=float) for k in SENSOR_NAMES})
+                cols.update({k: res.truth[k][j] for k in TRUTH_NAMES})
+                frames[run_id] = pd.DataFrame(cols)
+                cone_hits[run_id] = res.metadata["cone_hits"][j]
+            if progress is not None:
+                progress(len(chunk))
+    runs = pd.DataFrame([s.as_row() for s in scenarios])
+    runs.insert(0, "run_id", np.arange(len(scenarios), dtype=np.int64))
+    runs["cone_hits"] = cone_hits
+    samples = pd.concat([frames[i] for i in range(len(scenarios))], ignore_index=True)
+    from vehicle import __version__
+
+    attrs = {"vehicle": vp.name, "sensors": getattr(spec, "name", str(sensors)),
+             "dt_s": dt, "version": __version__}
+    return Dataset(runs=runs, samples=samples, attrs=attrs)
