@@ -105,8 +105,36 @@ class FastFunction:
             raise FloatingPointError(f"{self.fn.name()}: generated code reported an error")
         return self._out
 
+    @property
+    def inputs(self) -> list[np.ndarray]:
+        """The input buffers, read by :meth:`call`."""
+        return self._in
+
+    @property
+    def outputs(self) -> list[np.ndarray]:
+        """The output buffers, written by :meth:`call`."""
+        return self._out
+
+    def call(self) -> None:
+        """Evaluate on the current input buffers into the output buffers (fastest path)."""
+        if self._lib is None:
+            result = self.fn(*self._in)
+            result = result if isinstance(result, tuple) else (result,)
+            for buf, value in zip(self._out, result, strict=True):
+                buf[...] = np.asarray(value).reshape(buf.shape, order="F")
+        elif self._c_fn(self._args, self._res, self._iw, self._w, 0) != 0:
+            raise FloatingPointError(f"{self.fn.name()}: generated code reported an error")
+
     def __reduce__(self):
-        return (compiled, (self.fn,))
+        # Buffers travel with it: an estimator may keep its state in them.
+        return (_restore, (self.fn, [b.copy() for b in self._in], [b.copy() for b in self._out]))
+
+
+def _restore(fn: casadi.Function, ins: list[np.ndarray], outs: list[np.ndarray]) -> FastFunction:
+    fast = compiled(fn)
+    for buf, value in zip(fast.inputs + fast.outputs, ins + outs, strict=True):
+        buf[...] = value
+    return fast
 
 
 def densified(fn: casadi.Function) -> casadi.Function:

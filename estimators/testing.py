@@ -352,8 +352,8 @@ def check_pickle(est: Estimator) -> None:
     for rec in records[:100]:
         ready.step(rec)
     twin = pickle.loads(pickle.dumps(ready))
-    a = [[ready.step(r)[o] for o in est.outputs] for r in records[100:]]
-    b = [[twin.step(r)[o] for o in est.outputs] for r in records[100:]]
+    a = [list(ready.step(r).values()) for r in records[100:]]
+    b = [list(twin.step(r).values()) for r in records[100:]]
     if not np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True):
         _fail(name, "an estimator unpickled mid-stream continues differently")
 
