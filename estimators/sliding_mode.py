@@ -1,0 +1,41 @@
+"""Sliding-mode observer on the linear single-track model, with a boundary layer."""
+
+from __future__ import annotations
+
+import math
+
+from estimators.observers import ScheduledObserver
+
+
+class SlidingModeObserver(ScheduledObserver):
+    """Luenberger structure plus a switching term, smoothed by a boundary layer.
+
+    ``dx/dt = A x + B delta + L (e + rho * sat(e / phi))`` with ``e = y - C x - D delta``
+    (per channel: yaw rate, ay). Design choice: a boundary layer ``sat`` (here ``tanh``, smooth)
+    rather than a super-twisting law: inside the layer ``|e| < phi`` the observer is linear, so it
+    does not chatter on sensor noise, and outside it the switching gain ``rho`` pulls large
+    errors in faster than the linear term, robust to the model error a friction change causes.
+    ``phi`` is about 1.5 x the measurement noise (incl. model error) of each channel.
+
+    Parameters
+    ----------
+    switching_gain : tuple of 2 float
+        ``rho`` for (yaw_rate [rad/s], ay [m/s^2]).
+    boundary_layer : tuple of 2 float
+        ``phi`` for (yaw_rate [rad/s], ay [m/s^2]), > 0.
+    vehicle, mu_nominal, pole_factor, low_speed_m_s
+        See :class:`estimators.observers.ScheduledObserver`.
+    """
+
+    def __init__(self, vehicle: str = "sedan_d", mu_nominal: float = 1.0,
+                 pole_factor: float = 1.5, low_speed_m_s: float = 1.0,
+                 switching_gain: tuple[float, float] = (0.02, 0.4),
+                 boundary_layer: tuple[float, float] = (0.012, 0.4)) -> None:
+        super().__init__(vehicle, mu_nominal, pole_factor, low_speed_m_s)
+        self.switching_gain = switching_gain
+        self.boundary_layer = boundary_layer
+
+    def correction(self, e_r: float, e_ay: float) -> tuple[float, float]:
+        rho_r, rho_a = self.switching_gain
+        phi_r, phi_a = self.boundary_layer
+        return e_r + rho_r * math.tanh(e_r / phi_r), e_ay + rho_a * math.tanh(e_ay / phi_a)
