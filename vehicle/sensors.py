@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -112,7 +113,7 @@ class ChannelSpec:
         """Raise :class:`ConfigError` naming the first field out of its range."""
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
                 raise ConfigError(f"{prefix}{f.name}: expected a number, got {value!r}")
             check_range(f"{prefix}{f.name}", float(value), f.metadata)
 
@@ -253,13 +254,25 @@ class _Stream:
     first: np.ndarray  # (n_runs,) arrival instant of message 0, s
     period: float  # s
 
+    def index(self, query: np.ndarray) -> np.ndarray:
+        """Flat indices into ``values`` of the latest message arrived at each ``query`` time.
+
+        ``query`` has shape (m,) (the same times for every run) or (n_runs, m). Before a run's
+        first arrival the index is that of its first message (the first value held backwards).
+        """
+        n_runs, n_msg = self.values.shape
+        # (query - first) / period in one pass, floored and clipped in place: this runs on the
+        # full output grid of every channel, so temporaries are kept to one.
+        k = np.asarray(query, dtype=float) / self.period
+        k = (k[None, :] if k.ndim == 1 else k) - (self.first / self.period - _EPS)[:, None]
+        np.floor(k, out=k)
+        np.clip(k, 0, n_msg - 1, out=k)
+        k += (np.arange(n_runs) * n_msg)[:, None]
+        return k.astype(np.intp)
+
     def hold(self, query: np.ndarray) -> np.ndarray:
-        """Latest arrived value at each query time (n_runs, m) or (m,); first value before it."""
-        k = np.floor((query - self.first[:, None]) / self.period + _EPS)
-        idx = np.clip(k, 0, self.values.shape[1] - 1).astype(np.intp)
-        if idx.shape[0] != self.values.shape[0]:
-            idx = np.broadcast_to(idx, (self.values.shape[0], idx.shape[1]))
-        return np.take_along_axis(self.values, idx, axis=1)
+        """Latest arrived value at each query time, shape (n_runs, m); see :meth:`index`."""
+        return self.values.ravel().take(self.index(query))
 
 
 def _n_messages(duration_s: float, period_s: float) -> int:
@@ -448,7 +461,7 @@ def _validate(
         if not np.issubdtype(x.dtype, np.floating):
             x = x.astype(float)
         # One reduction is cheap; only a non-finite sum needs the element-wise search.
-        if not np.isfinite(np.sum(x, dtype=float)):
+        if not np.isfinite(np.sum(x)):
             bad = ~np.isfinite(x)
             if bad.any():
                 run, j = np.argwhere(bad)[0]
@@ -529,18 +542,24 @@ def measure(
     streams: dict[str, _Stream] = {}
     # The four wheel speeds travel in one message: they share the front-left draw's phase.
     wheel_phase_u = draws[WHEEL_SPEED_NAMES[0]].phase_u
+    wheel_first: np.ndarray | None = None
     for name in IDEAL_SIGNAL_NAMES:
         cs = spec.channel(name)
         period = 1.0 / cs.rate_hz
         u = wheel_phase_u if name in WHEEL_SPEED_NAMES else draws[name].phase_u
         phase = u * period
+        first = t0 + phase + cs.delay_s
+        if name in WHEEL_SPEED_NAMES:
+            # One array object for the four wheels, so the output indexing is shared.
+            wheel_first = first if wheel_first is None else wheel_first
+            first = wheel_first
         # Message k samples the plant at t0 + phase + k * period: the latest record at or
         # before it. Sampling first keeps the float32 input uncopied.
         idx = np.floor((phase[:, None] + period * np.arange(n_msg[name])) / dt + _EPS)
         idx = np.clip(idx, 0, n_t - 1).astype(np.intp)
         sampled = np.take_along_axis(x[name], idx, axis=1).astype(float)
         values = _finish(name, sampled, cs, draws[name])
-        streams[name] = _Stream(values, t0 + phase + cs.delay_s, period)
+        streams[name] = _Stream(values, first, period)
 
     # ESP vx: computed as each wheel-speed message is ready, from what the ESP has then.
     ws = streams[WHEEL_SPEED_NAMES[0]]
@@ -564,5 +583,14 @@ def measure(
     values = _finish("vx", est_stream.hold(sample_at), cs, draws["vx"])
     streams["vx"] = _Stream(values, ws.first + cs.delay_s, period)
 
-    channels = {name: streams[name].hold(t_out[None, :]) for name in SENSOR_NAMES}
+    channels: dict[str, np.ndarray] = {}
+    last_key, idx = None, None
+    for name in SENSOR_NAMES:
+        st = streams[name]
+        # The four wheel speeds (adjacent in SENSOR_NAMES) share one arrival schedule: index
+        # the output grid once for them; only the latest index array is kept alive.
+        key = (id(st.first), st.period, st.values.shape[1])
+        if key != last_key:
+            last_key, idx = key, st.index(t_out)
+        channels[name] = st.values.ravel().take(idx)
     return t_out, channels
