@@ -18,7 +18,8 @@ heading, y to its left).
     Longitudinal slip ``(omega R - v_x) / |v_x|``; clipped to +-1e6 (the curves are flat there)
     so that no product overflows.
 ``fz`` (N)
-    Wheel load. ``fz <= 0`` (wheel lifted) gives exactly zero force. Load sensitivity uses
+    Wheel load. ``fz <= 0`` (wheel lifted) gives exactly zero force; loads above 1e12 N are
+    clipped there (only so that no product overflows). Load sensitivity uses
     ``dfz = (fz - FNOMIN) / FNOMIN``; above ``4 FNOMIN`` the load-dependent coefficients are held at
     their ``4 FNOMIN`` values and the forces grow in proportion to the load (the book's linear
     law would make the lateral peak coefficient vanish near ``7.8 FNOMIN``).
@@ -26,7 +27,15 @@ heading, y to its left).
     Road friction, ``lambda_mu``: the book's tyre was measured on a road with ``mu = 1``. It scales
     the peak factors Dx, Dy and, as in MF 5.2 (not the 2nd edition's digressive ``lambda'_mu``),
     the vertical shifts SVx, SVy, SVyk. The slip stiffnesses are not scaled (B = K / (C D)
-    absorbs it). Must be finite and > 0.
+    absorbs it). Must be > 0 (accepted range [1e-6, 1e3], so that no product overflows;
+    a ValueError names ``mu`` otherwise). Because K is kept, the pure-slip curves narrow as
+    ``1/mu``; for the rest of the force field to narrow with them, the horizontal shifts SHx,
+    SHy are scaled by ``mu`` too (``lambda_Hx = lambda_Hy = mu``) and the combined-slip functions
+    take ``kappa / mu`` and ``alpha* / mu``. The result is an exact similarity law,
+    ``F(kappa, alpha*; mu) = mu F(kappa / mu, alpha* / mu; 1)``: the slope at zero slip does not
+    depend on ``mu`` and the combined-slip resultant keeps the same bound on every road. With the
+    book's unscaled combined functions the resultant would reach 1.4 times the pure-slip peak at
+    ``mu = 0.1`` (both forces peak at slips too small for the weights to act).
 ``side``
     +1 for a tyre on the right of the car, -1 for one on the left. The shifts (PHY1, PVY1,
     RHX1, RBY3, RVY*, and the PEY3 asymmetry) make one tyre handed, like ply-steer and conicity.
@@ -53,16 +62,19 @@ at ``fz = FNOMIN``):
   beside it (at ``alpha* = -RHX1``) it is ``1 / Gxa0``, at most 0.45 % above 1.
   ``DVyk = mu_y Fz (RVY1 + RVY2 dfz) cos(atan(RVY4 alpha*))`` uses the signed ``mu_y < 0``; with
   RVY6 < 0 the kappa-induced side force ``SVyk`` of a right tyre points left under traction and
-  right under braking, up to 210 N at 4 kN near ``|kappa| = 0.08``, fading with ``|alpha|``
+  right under braking, up to 210 N at 4 kN near ``|kappa| = 0.1``, fading with ``|alpha|``
   (RVY4 = 35); mirrored on the left, so straight braking of a symmetric car gives no net side
   force.
 - Departure from the book: with RCX1 = 1.092 and RCY1 = 1.081 > 1 the book's weights
   ``cos(C atan(.))`` turn negative at large slip (``|alpha| > ~32 deg`` for Fx,
-  ``|kappa| > ~1.3`` for Fy) and would reverse the force by up to 14 %; a reduction factor
-  cannot reverse a friction force, so both weights are clipped at 0.
+  ``|kappa| > ~1.3`` for Fy, at ``mu = 1``) and would reverse the force by up to 14 % and 13 %;
+  a reduction factor cannot reverse a friction force, so both weights are clipped at 0.
 
-Resultant bound (measured over wide grids, fz in [0, 12 kN], mu in [0.1, 1.2]): ``|F|`` stays
-below ``1.01 * max(mu_x, mu_y) * fz`` (:data:`RESULTANT_MARGIN`).
+Resultant bound: the published combined-slip weights let Fx stay at 96 % of its peak while Fy
+reaches 42 % of its own (near ``kappa = 0.17 mu``, ``alpha = -0.053 mu``), so ``|F|`` exceeds
+``max(mu_x, mu_y) fz`` by up to 1.2 % at FNOMIN, 0.5 % above 8 kN, and 3.09 % as ``fz -> 0``
+(coefficients extrapolated to ``dfz = -1``); these are maxima found by optimisation, the same on
+every road. :data:`RESULTANT_MARGIN` states the bound with headroom.
 """
 
 from __future__ import annotations
@@ -83,11 +95,14 @@ __all__ = [
 ]
 
 #: Stated bound: ``|(Fx, Fy)| <= (1 + RESULTANT_MARGIN) * max(mu_x, mu_y) * fz``.
-RESULTANT_MARGIN = 0.01
+RESULTANT_MARGIN = 0.035
 
 # Load-law cap (dfz at 4 FNOMIN): keeps the peak coefficients' signs for the book's set.
 _DFZ_MAX = 3.0
 _KAPPA_MAX = 1.0e6
+# Bounds that only keep every intermediate finite (slips / mu are squared; so is fz).
+_MU_MIN, _MU_MAX = 1.0e-6, 1.0e3
+_FZ_MAX = 1.0e12
 _HALF_PI = 0.5 * math.pi
 
 
@@ -177,9 +192,11 @@ def _finite(name: str, x: ArrayLike) -> np.ndarray:
 
 def _friction(mu: ArrayLike) -> np.ndarray:
     mu = np.asarray(mu, dtype=np.float64)
-    # NaN fails mu > 0 too, so one combined test covers NaN, inf and mu <= 0.
-    if not ((mu > 0.0) & (mu < np.inf)).all():
-        raise ValueError(f"mu: expected finite road friction > 0, got min {np.min(mu)!r}")
+    # NaN fails any comparison, so one combined test covers NaN, inf and the range.
+    if not ((mu >= _MU_MIN) & (mu <= _MU_MAX)).all():
+        bad = mu[~((mu >= _MU_MIN) & (mu <= _MU_MAX))].flat[0] if mu.ndim else mu
+        raise ValueError(
+            f"mu: expected road friction in [{_MU_MIN:g}, {_MU_MAX:g}] (> 0), got {float(bad)!r}")
     return mu
 
 
@@ -191,7 +208,7 @@ def _side(side: ArrayLike) -> np.ndarray:
 
 
 def _load(fz: np.ndarray, c: _Coef) -> tuple[np.ndarray, np.ndarray]:
-    fz = np.maximum(fz, 0.0)
+    fz = np.minimum(np.maximum(fz, 0.0), _FZ_MAX)
     return fz, np.minimum(fz * c.inv_fz0 - 1.0, _DFZ_MAX)
 
 
@@ -264,7 +281,9 @@ def tyre_forces(
     mufz = mu * fz
 
     # Longitudinal, pure slip (book 4.E9-4.E18).
-    kx = k + (c.phx1 + c.phx2 * dfz)
+    kx = c.phx1 + c.phx2 * dfz
+    kx *= mu  # SHx, scaled for similarity (see the module notes)
+    kx += k
     mux = c.pdx1 + c.pdx2 * dfz
     bx = (c.pkx1 + c.pkx2 * dfz) * np.exp(c.pkx3 * dfz)
     bx /= (c.cx * mux) * mu
@@ -280,7 +299,9 @@ def tyre_forces(
         fx += mufz * (c.pvx1 + c.pvx2 * dfz)
 
     # Lateral, pure slip (book 4.E19-4.E30), zero camber.
-    ay = t + (c.phy1 + c.phy2 * dfz)
+    ay = c.phy1 + c.phy2 * dfz
+    ay *= mu  # SHy
+    ay += t
     muy = c.pdy1 + c.pdy2 * dfz  # signed, sign of PDY1
     u = fz * c.inv_pky2_fz0
     u *= u
@@ -299,9 +320,7 @@ def tyre_forces(
     if c.pvy1 or c.pvy2:
         fy += mufz * (c.pvy1 + c.pvy2 * dfz)
 
-    # Combined slip takes the slips divided by mu (similarity): the pure-slip curves narrow as
-    # 1/mu because K is not scaled, and the interaction must narrow with them, or at mu = 0.1
-    # both forces would peak together and the resultant reach 1.4 times the pure-slip peak.
+    # Combined slip sees the slips divided by mu (similarity, see the module notes).
     inv_mu = 1.0 / mu
     k *= inv_mu
     t *= inv_mu
@@ -376,7 +395,7 @@ def cornering_stiffness(fz: ArrayLike, p: TyreParams) -> np.ndarray:
     ndarray
         Cornering stiffness (N/rad), float64, shape of ``fz``.
     """
-    fz = np.maximum(_finite("fz", fz), 0.0)
+    fz = np.minimum(np.maximum(_finite("fz", fz), 0.0), _FZ_MAX)
     c = _coef(p)
     u = fz * c.inv_pky2_fz0
     return np.asarray(c.abs_pky1_fz0 * 2.0 * u / (1.0 + u * u))
