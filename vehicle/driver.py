@@ -10,6 +10,11 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def _clip(x, lo, hi):
+    # np.clip's Python wrapper costs 3x two ufunc calls on the small arrays of a batch step.
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 @dataclass(frozen=True, kw_only=True)
 class SpeedControllerGains:
     """PI speed control with a feed-forward of the road load.
@@ -53,12 +58,12 @@ class SpeedController:
         saturated = ((u >= 1.0) & (err > 0)) | ((u <= -1.0) & (err < 0))
         self.integral = np.where(
             saturated, self.integral,
-            np.clip(self.integral + dt * g.ki_per_m * err, -g.integrator_limit,
+            _clip(self.integral + dt * g.ki_per_m * err, -g.integrator_limit,
                     g.integrator_limit),
         )
-        u = np.clip(u_p + self.integral, -1.0, 1.0)
-        throttle = np.clip(u, 0.0, 1.0)
-        brake = np.clip(-u * g.brake_gain, 0.0, 1.0)
+        u = _clip(u_p + self.integral, -1.0, 1.0)
+        throttle = _clip(u, 0.0, 1.0)
+        brake = _clip(-u * g.brake_gain, 0.0, 1.0)
         return throttle, brake
 
 
@@ -100,17 +105,17 @@ class PathFollower:
         ld = np.maximum(g.lookahead_min_m, g.lookahead_time_s * np.abs(vx))
         # Look-ahead point: along the course (x axis) ld ahead, approximately on the path.
         xt = x + ld * np.cos(yaw)
-        idx = np.clip(np.searchsorted(self.path_x, xt), 1, len(self.path_x) - 1)
+        idx = _clip(np.searchsorted(self.path_x, xt), 1, len(self.path_x) - 1)
         x0, x1 = self.path_x[idx - 1], self.path_x[idx]
         rows = np.arange(len(x))
         y0, y1 = self.path_y[rows, idx - 1], self.path_y[rows, idx]
-        yt = y0 + (y1 - y0) * np.clip((xt - x0) / (x1 - x0), 0.0, 1.0)
+        yt = y0 + (y1 - y0) * _clip((xt - x0) / (x1 - x0), 0.0, 1.0)
         dx, dy = xt - x, yt - y
         eta = np.arctan2(dy, dx) - yaw
         dist = np.hypot(dx, dy)
         delta = np.arctan2(2.0 * self.wheelbase * np.sin(eta), dist)
-        target = np.clip(delta * self.ratio, -self.max_sw, self.max_sw)
-        rate = np.clip((target - self.sw) / g.steering_lag_s, -g.max_steering_rate_rad_s,
+        target = _clip(delta * self.ratio, -self.max_sw, self.max_sw)
+        rate = _clip((target - self.sw) / g.steering_lag_s, -g.max_steering_rate_rad_s,
                        g.max_steering_rate_rad_s)
         self.sw = self.sw + dt * rate
         return self.sw

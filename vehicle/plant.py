@@ -35,6 +35,8 @@ LOAD_TRANSFER_TAU_S = 0.05
 #: below this speed (m/s) the slip-state decay uses this speed instead, so tyre forces relax
 #: to zero at a standstill instead of oscillating undamped.
 LOW_SPEED_M_S = 0.5
+#: cycle of the transmission controller (shift decisions), s.
+TCU_PERIOD_S = 0.01
 
 
 @dataclass
@@ -107,6 +109,9 @@ class Plant:
         self.side = np.array([-1.0, 1.0, -1.0, 1.0])  # tyre mounting: -1 left, +1 right
         self.front = np.array([True, True, False, False])
         self.driven = self.front if p.powertrain.driven_axle == "front" else ~self.front
+        self.driven_idx = np.flatnonzero(self.driven)
+        self.free_idx = np.flatnonzero(~self.driven)
+        self.driven_share = self.driven / self.driven.sum()
         m, ms = p.mass_kg, p.sprung_mass_kg
         L = p.wheelbase_m
         self.h_roll_arm = p.cog_height_m - p.roll_axis_height_at_cog_m
@@ -204,6 +209,7 @@ class Plant:
         brake: np.ndarray,
         mu: np.ndarray,
         dt: float,
+        tcu_due: bool = True,
     ) -> PlantOutputs:
         """Advance ``s`` in place by ``dt`` seconds and return this step's outputs.
 
@@ -219,6 +225,9 @@ class Plant:
             Road friction under the car, > 0.
         dt : float
             Step, s.
+        tcu_due : bool
+            Whether the transmission controller runs this step (it runs on its own cycle,
+            :data:`TCU_PERIOD_S`; the caller decides).
         """
         p = self.p
         R = p.wheel_radius_m
@@ -253,7 +262,8 @@ class Plant:
 
         # Powertrain: engine -> converter -> gearbox -> open differential.
         ratio = self.pt.ratios[s.gear]
-        w_driven = s.wheel_speed_rad_s[:, self.driven].mean(axis=1)
+        wd = s.wheel_speed_rad_s[:, self.driven_idx]
+        w_driven = 0.5 * (wd[:, 0] + wd[:, 1])
         turbine = ratio * w_driven
         thr_eff = self.pt.effective_throttle(throttle, s.engine_speed_rad_s)
         t_engine = self.pt.engine_torque(thr_eff, s.engine_speed_rad_s)
@@ -261,7 +271,7 @@ class Plant:
         eff = np.where(t_turbine >= 0, p.powertrain.driveline_efficiency,
                        1.0 / p.powertrain.driveline_efficiency)
         t_axle = t_turbine * ratio * eff
-        t_drive = np.where(self.driven, t_axle[:, None] / self.driven.sum(), 0.0)
+        t_drive = self.driven_share * t_axle[:, None]
 
         # Wheels: drive and tyre torque explicitly, brakes and rolling resistance as Coulomb
         # friction (applied after, limited to stopping the wheel).
@@ -298,12 +308,14 @@ class Plant:
         s.slip_lat = s.slip_lat + dt / tyre.relaxation_length_lateral_m * (
             v_lat - v_eff * s.slip_lat)
 
-        # Gearbox decision for the next step (speed seen by the TCU: non-driven wheels).
-        v_tcu = s.wheel_speed_rad_s[:, ~self.driven].mean(axis=1) * R
-        new_gear = self.pt.scheduled_gear(s.gear, v_tcu, throttle, s.time_since_shift_s)
-        shifted = new_gear != s.gear
-        s.time_since_shift_s = np.where(shifted, 0.0, s.time_since_shift_s + dt)
-        s.gear = new_gear
+        # Gearbox decision for the next cycle (speed seen by the TCU: non-driven wheels).
+        if tcu_due:
+            wn = s.wheel_speed_rad_s[:, self.free_idx]
+            v_tcu = 0.5 * (wn[:, 0] + wn[:, 1]) * R
+            new_gear = self.pt.scheduled_gear(s.gear, v_tcu, throttle, s.time_since_shift_s)
+            shifted = new_gear != s.gear
+            s.time_since_shift_s = np.where(shifted, 0.0, s.time_since_shift_s + TCU_PERIOD_S)
+            s.gear = new_gear
 
         imu_ay = ay * np.cos(s.roll_rad) + GRAVITY_M_S2 * np.sin(s.roll_rad)
         return PlantOutputs(ax_m_s2=ax, ay_m_s2=ay, imu_ax_m_s2=ax, imu_ay_m_s2=imu_ay,

@@ -28,12 +28,25 @@ class Powertrain:
     p: PowertrainParams
 
     @cached_property
-    def _map(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return (
-            np.asarray(self.p.throttle_breakpoints, dtype=float),
-            np.asarray(self.p.engine_speed_breakpoints_rad_s, dtype=float),
-            np.asarray(self.p.engine_torque_map_nm, dtype=float),
-        )
+    def _map(self) -> tuple[np.ndarray, tuple[int, int], float, float, float, float]:
+        """The torque map resampled onto a regular grid (steps of 0.01 throttle and 1 rad/s).
+
+        Bilinear interpolation on a regular refinement of a bilinear table is exact wherever a
+        fine cell lies inside one original cell, so the resampled map differs from the table
+        only within one fine cell of an original breakpoint; a regular grid makes each lookup
+        a handful of array operations instead of two searches.
+        """
+        thr_bp = np.asarray(self.p.throttle_breakpoints, dtype=float)
+        spd_bp = np.asarray(self.p.engine_speed_breakpoints_rad_s, dtype=float)
+        table = np.asarray(self.p.engine_torque_map_nm, dtype=float)
+        thr = np.linspace(thr_bp[0], thr_bp[-1], int(round((thr_bp[-1] - thr_bp[0]) / 0.01)) + 1)
+        n_spd = int(np.ceil(spd_bp[-1] - spd_bp[0])) + 1
+        spd = np.linspace(spd_bp[0], spd_bp[-1], n_spd)
+        by_speed = np.array([np.interp(spd, spd_bp, row) for row in table])
+        fine = np.array([np.interp(thr, thr_bp, col) for col in by_speed.T]).T
+        t_scale = (len(thr) - 1) / (thr[-1] - thr[0])
+        s_scale = (len(spd) - 1) / (spd[-1] - spd[0])
+        return np.ascontiguousarray(fine).ravel(), fine.shape, thr[0], t_scale, spd[0], s_scale
 
     @cached_property
     def ratios(self) -> np.ndarray:
@@ -54,24 +67,23 @@ class Powertrain:
         engine_speed : array
             Engine speed, rad/s.
         """
-        thr_bp, spd_bp, table = self._map
-        thr = np.clip(throttle, thr_bp[0], thr_bp[-1])
-        spd = np.clip(engine_speed, spd_bp[0], spd_bp[-1])
-        i = np.clip(np.searchsorted(thr_bp, thr) - 1, 0, len(thr_bp) - 2)
-        j = np.clip(np.searchsorted(spd_bp, spd) - 1, 0, len(spd_bp) - 2)
-        u = (thr - thr_bp[i]) / (thr_bp[i + 1] - thr_bp[i])
-        v = (spd - spd_bp[j]) / (spd_bp[j + 1] - spd_bp[j])
-        t00 = table[i, j]
-        t01 = table[i, j + 1]
-        t10 = table[i + 1, j]
-        t11 = table[i + 1, j + 1]
-        return (1 - u) * ((1 - v) * t00 + v * t01) + u * ((1 - v) * t10 + v * t11)
+        flat, (n_t, n_s), t0, t_scale, s0, s_scale = self._map
+        u = np.minimum(np.maximum((throttle - t0) * t_scale, 0.0), n_t - 1.000001)
+        v = np.minimum(np.maximum((engine_speed - s0) * s_scale, 0.0), n_s - 1.000001)
+        i = u.astype(np.intp)
+        j = v.astype(np.intp)
+        u -= i
+        v -= j
+        k = i * n_s + j
+        t00, t01 = flat[k], flat[k + 1]
+        t10, t11 = flat[k + n_s], flat[k + n_s + 1]
+        return (1 - u) * (t00 + v * (t01 - t00)) + u * (t10 + v * (t11 - t10))
 
     def effective_throttle(self, throttle: np.ndarray, engine_speed: np.ndarray) -> np.ndarray:
         """Driver throttle plus the idle governor, with fuel cut-off above the maximum speed."""
-        idle = np.clip(
-            self.p.idle_controller_gain_s_rad * (self.p.idle_speed_rad_s - engine_speed), 0.0, 0.3
-        )
+        idle = np.minimum(np.maximum(
+            self.p.idle_controller_gain_s_rad * (self.p.idle_speed_rad_s - engine_speed), 0.0),
+            0.3)
         thr = np.maximum(throttle, idle)
         return np.where(engine_speed > self.p.max_engine_speed_rad_s, 0.0, thr)
 

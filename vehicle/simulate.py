@@ -9,9 +9,12 @@ are recorded at the 200 Hz output instants directly.
 
 from __future__ import annotations
 
+import copy
+import multiprocessing as mp
+import os
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
-from itertools import groupby
 
 import numpy as np
 import pandas as pd
@@ -20,7 +23,8 @@ from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES, WHEEL_SPEED_NAMES
 from vehicle.driver import SpeedController
 from vehicle.manoeuvres import Scenario, make_program
 from vehicle.params import VehicleParams, load_vehicle
-from vehicle.plant import Plant
+from vehicle.plant import TCU_PERIOD_S, Plant
+from vehicle.sensors import SensorSpec, load_sensor_spec, measure
 
 DEFAULT_DT_S = 0.001
 OUTPUT_RATE_HZ = 200.0
@@ -30,16 +34,6 @@ MAX_BATCH = 512
 DIAGNOSTICS = ("x_m", "y_m", "yaw_rad", "ay_m_s2", "ax_m_s2", "roll_rate_rad_s",
                "engine_speed_rad_s", "gear", "throttle", "brake", "steering_wheel_angle",
                "wheel_speed_min_rad_s", "fz_min_n")
-
-
-class _Refs:
-    """References to the current state arrays (cheaper than a copy between output instants)."""
-
-    __slots__ = ("engine_speed_rad_s", "gear", "wheel_speed_rad_s", "yaw_rate_rad_s")
-
-    def __init__(self, s) -> None:
-        for name in self.__slots__:
-            setattr(self, name, getattr(s, name))
 
 
 class SimulationError(RuntimeError):
@@ -64,12 +58,16 @@ def simulate_batch(
     vehicle: VehicleParams,
     dt: float = DEFAULT_DT_S,
 ) -> BatchResult:
-    """Integrate one batch of runs sharing a manoeuvre kind and record length.
+    """Integrate one batch of runs sharing a manoeuvre kind.
+
+    Runs of different record lengths are integrated together up to the longest one; each
+    run's record is valid up to its own ``record_duration_s`` (the plant is causal and every
+    run is independent of the others, so the extra steps change nothing before that).
 
     Parameters
     ----------
     scenarios : sequence of Scenario
-        Runs to integrate together (same manoeuvre, same ``record_duration_s``).
+        Runs to integrate together (same manoeuvre).
     vehicle : VehicleParams
         The plant's parameters.
     dt : float
@@ -81,13 +79,10 @@ def simulate_batch(
         If a run's state becomes non-finite (the message names the scenario).
     """
     scenarios = list(scenarios)
-    durations = {s.record_duration_s for s in scenarios}
-    if len(durations) != 1:
-        raise ValueError(f"one record length per batch, got {sorted(durations)}")
     every = round(1.0 / (OUTPUT_RATE_HZ * dt))
     if not np.isclose(every * dt * OUTPUT_RATE_HZ, 1.0):
         raise ValueError(f"dt: expected a divisor of {1 / OUTPUT_RATE_HZ} s, got {dt}")
-    duration = durations.pop()
+    duration = max(s.record_duration_s for s in scenarios)
     n_steps = int(round(duration / dt))
     n = len(scenarios)
     plant = Plant(vehicle)
@@ -101,6 +96,7 @@ def simulate_batch(
     launch = scenarios[0].manoeuvre == "launch"
 
     n_out = n_steps // every + 1
+    tcu_every = max(1, round(TCU_PERIOD_S / dt))
     ideal_names = SENSOR_NAMES[:-1]  # everything but vx, which the ESP estimates
     ideal = {k: np.empty((n, n_steps + 1), dtype=np.float32) for k in ideal_names}
     truth = {k: np.empty((n, n_out)) for k in TRUTH_NAMES}
@@ -112,9 +108,9 @@ def simulate_batch(
         throttle, brake = speed_ctl(target, state.vx_m_s, dt)
         if launch:
             throttle = np.where(state.vx_m_s < target, 1.0, throttle)
-        # Plant.step rebinds (never mutates) the state arrays, so this keeps the state at t_k.
-        s0 = state.copy() if k % every == 0 else _Refs(state)
-        out = plant.step(state, sw, throttle, brake, mu, dt)
+        # Plant.step rebinds (never mutates) the state arrays: a shallow copy keeps t_k's state.
+        s0 = copy.copy(state)
+        out = plant.step(state, sw, throttle, brake, mu, dt, tcu_due=k % tcu_every == 0)
         program.check(t, state)
         ideal["steering_wheel_angle"][:, k] = sw
         ideal["throttle"][:, k] = throttle
@@ -186,19 +182,59 @@ class Dataset:
         return s.reset_index(drop=True)
 
 
-def _group_key(s: Scenario) -> tuple:
-    return (s.manoeuvre, s.record_duration_s)
+def _n_out(duration_s: float) -> int:
+    return int(round(duration_s * OUTPUT_RATE_HZ)) + 1
+
+
+def _simulate_chunk(
+    scenarios: list[Scenario], vehicle: VehicleParams, spec: SensorSpec, dt: float
+) -> tuple[list[dict[str, np.ndarray]], np.ndarray]:
+    """Integrate a chunk and measure it; per-run column arrays (each run's own length)."""
+    res = simulate_batch(scenarios, vehicle, dt)
+    per_run: list[dict[str, np.ndarray]] = [{} for _ in scenarios]
+    # Sensors are measured per record length so a run's noise never depends on its batch.
+    by_len: dict[float, list[int]] = {}
+    for j, s in enumerate(scenarios):
+        by_len.setdefault(s.record_duration_s, []).append(j)
+    every = round(1.0 / (OUTPUT_RATE_HZ * dt))
+    for duration, js in by_len.items():
+        n_out = _n_out(duration)
+        n_ideal = (n_out - 1) * every + 1
+        ideal = {k: v[js, :n_ideal] for k, v in res.ideal.items()}
+        t_out, chans = measure(ideal, res.t_ideal[:n_ideal], spec, vehicle,
+                               [scenarios[j].seed for j in js])
+        if len(t_out) != n_out or not np.allclose(t_out, res.t[:n_out], atol=1e-9):
+            raise RuntimeError("sensor output grid does not match the truth grid")
+        for row, j in enumerate(js):
+            cols = {"t": res.t[:n_out]}
+            cols.update({k: np.asarray(chans[k][row], dtype=float) for k in SENSOR_NAMES})
+            cols.update({k: res.truth[k][j, :n_out] for k in TRUTH_NAMES})
+            per_run[j] = cols
+    return per_run, res.metadata["cone_hits"]
+
+
+def _chunks(idx: list[int], max_batch: int, workers: int) -> list[list[int]]:
+    """Split run indices into at most ``max_batch``-sized chunks, at least one per worker."""
+    n_chunks = max(-(-len(idx) // max_batch), min(workers, len(idx)))
+    size = -(-len(idx) // n_chunks)
+    return [idx[i:i + size] for i in range(0, len(idx), size)]
 
 
 def simulate(
     scenarios: Sequence[Scenario],
     vehicle: VehicleParams | str = "sedan_d",
-    sensors="default",
+    sensors: SensorSpec | str = "default",
     dt: float = DEFAULT_DT_S,
     max_batch: int = MAX_BATCH,
+    workers: int | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> Dataset:
     """Simulate scenarios and return the dataset (sensor streams and truth at 200 Hz).
+
+    Runs are grouped by manoeuvre kind and integrated in vectorized batches, split over
+    worker processes. The result does not depend on the grouping, chunking or number of
+    workers: every run is integrated independently of the others in its batch, and its
+    sensor noise depends only on its own seed.
 
     Parameters
     ----------
@@ -211,41 +247,58 @@ def simulate(
     dt : float
         Integration step, s (default 1 ms).
     max_batch : int
-        Most runs integrated together (memory bound).
+        Most runs integrated together (memory bound: about 0.5 MB per simulated second per
+        run at 1 kHz).
+    workers : int, optional
+        Worker processes; default the number of CPU cores (at most 8); 1 runs in-process.
     progress : callable, optional
         Called with the number of runs just finished.
     """
-    from vehicle.sensors import load_sensor_spec, measure
-
     scenarios = list(scenarios)
     if not scenarios:
         raise ValueError("scenarios: expected at least one scenario")
     vp = load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle
     spec = load_sensor_spec(sensors) if isinstance(sensors, str) else sensors
-    order = sorted(range(len(scenarios)), key=lambda i: _group_key(scenarios[i]))
-    frames: dict[int, pd.DataFrame] = {}
+    if workers is None:
+        workers = min(os.cpu_count() or 1, 8)
+    if workers < 1:
+        raise ValueError(f"workers: expected >= 1, got {workers}")
+    groups: dict[str, list[int]] = {}
+    for i, s in enumerate(scenarios):
+        groups.setdefault(s.manoeuvre, []).append(i)
+    # Longest records first so the slowest chunks start early.
+    for idx in groups.values():
+        idx.sort(key=lambda i: -scenarios[i].record_duration_s)
+    tasks = [c for idx in groups.values() for c in _chunks(idx, max_batch, workers)]
+    columns: dict[int, dict[str, np.ndarray]] = {}
     cone_hits = np.full(len(scenarios), -1)
-    for _, grp in groupby(order, key=lambda i: _group_key(scenarios[i])):
-        idx = list(grp)
-        for c0 in range(0, len(idx), max_batch):
-            chunk = idx[c0:c0 + max_batch]
-            res = simulate_batch([scenarios[i] for i in chunk], vp, dt)
-            t_out, chans = measure(res.ideal, res.t_ideal, spec, vp,
-                                   [scenarios[i].seed for i in chunk])
-            if len(t_out) != len(res.t) or not np.allclose(t_out, res.t, atol=1e-9):
-                raise RuntimeError("sensor output grid does not match the truth grid")
-            for j, run_id in enumerate(chunk):
-                cols = {"run_id": np.full(len(res.t), run_id, dtype=np.int64), "t": res.t}
-                cols.update({k: np.asarray(chans[k][j], dtype=float) for k in SENSOR_NAMES})
-                cols.update({k: res.truth[k][j] for k in TRUTH_NAMES})
-                frames[run_id] = pd.DataFrame(cols)
-                cone_hits[run_id] = res.metadata["cone_hits"][j]
-            if progress is not None:
-                progress(len(chunk))
+
+    def collect(chunk: list[int], result) -> None:
+        per_run, hits = result
+        for j, run_id in enumerate(chunk):
+            columns[run_id] = per_run[j]
+            cone_hits[run_id] = hits[j]
+        if progress is not None:
+            progress(len(chunk))
+
+    if workers == 1 or len(tasks) == 1:
+        for chunk in tasks:
+            collect(chunk, _simulate_chunk([scenarios[i] for i in chunk], vp, spec, dt))
+    else:
+        ctx = mp.get_context("spawn")  # no fork: safe beside threads (Dask, BLAS)
+        with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as ex:
+            futures = {ex.submit(_simulate_chunk, [scenarios[i] for i in chunk], vp, spec, dt):
+                       chunk for chunk in tasks}
+            for fut in as_completed(futures):
+                collect(futures[fut], fut.result())
     runs = pd.DataFrame([s.as_row() for s in scenarios])
     runs.insert(0, "run_id", np.arange(len(scenarios), dtype=np.int64))
     runs["cone_hits"] = cone_hits
-    samples = pd.concat([frames[i] for i in range(len(scenarios))], ignore_index=True)
+    n_rows = [len(columns[i]["t"]) for i in range(len(scenarios))]
+    data = {"run_id": np.repeat(np.arange(len(scenarios), dtype=np.int64), n_rows)}
+    for name in ("t", *SENSOR_NAMES, *TRUTH_NAMES):
+        data[name] = np.concatenate([columns[i][name] for i in range(len(scenarios))])
+    samples = pd.DataFrame(data)
     from vehicle import __version__
 
     attrs = {"vehicle": vp.name, "sensors": getattr(spec, "name", str(sensors)),

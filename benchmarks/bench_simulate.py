@@ -1,0 +1,36 @@
+"""Benchmark: generate the full reference training grid (440 J-turns, 12 s each).
+
+Prints wall time, simulated-to-wall ratio and peak memory (this process plus its workers).
+Run: ``python benchmarks/bench_simulate.py [--workers N] [--grid train]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+from vehicle.grids import grid
+from vehicle.simulate import simulate
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--grid", default="train")
+    ap.add_argument("--workers", type=int, default=None)
+    args = ap.parse_args()
+    scenarios = grid(args.grid)
+    simulated = sum(s.record_duration_s for s in scenarios)
+    t0 = time.perf_counter()
+    ds = simulate(scenarios, workers=args.workers)
+    wall = time.perf_counter() - t0
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    print(f"grid {args.grid}: {len(scenarios)} runs, {simulated:.0f} s simulated, "
+          f"{len(ds.samples)} samples")
+    print(f"wall time {wall:.1f} s, simulated/wall {simulated / wall:.0f}x")
+    print(f"peak RSS: main {own:.0f} MiB, largest worker {kids:.0f} MiB")
+
+
+if __name__ == "__main__":
+    main()
