@@ -57,9 +57,10 @@ at ``fz = FNOMIN``):
   tyre pushes ``Kya SHy + SVy`` (about +42 N) to the left, a left tyre as much to the right. The
   pure-slip force peaks at ``Dy - SVy`` for ``alpha > 0`` and ``Dy + SVy`` for ``alpha < 0`` (4.5 %
   above Dy at FNOMIN); :func:`peak_friction` returns ``D / Fz``, the mean of the two.
-- Combined slip: RBX2 and RBY2 only enter squared. ``Gxa`` is even in ``alpha* + RHX1`` and
-  ``Gyk`` in ``kappa + RHY1``; at ``alpha = 0`` (``kappa = 0``) the weight is exactly 1, and just
-  beside it (at ``alpha* = -RHX1``) it is ``1 / Gxa0``, at most 0.45 % above 1.
+- Combined slip (slips normalised by mu as above; figures for ``mu = 1``): RBX2 and RBY2 only
+  enter squared. ``Gxa`` is even in ``alpha* + RHX1`` and ``Gyk`` in ``kappa + RHY1``; at
+  ``alpha = 0`` (``kappa = 0``) the weight is exactly 1, and just beside it (at
+  ``alpha* = -RHX1``) it is ``1 / Gxa0``, at most 0.45 % above 1.
   ``DVyk = mu_y Fz (RVY1 + RVY2 dfz) cos(atan(RVY4 alpha*))`` uses the signed ``mu_y < 0``; with
   RVY6 < 0 the kappa-induced side force ``SVyk`` of a right tyre points left under traction and
   right under braking, up to 210 N at 4 kN near ``|kappa| = 0.1``, fading with ``|alpha|``
@@ -115,7 +116,7 @@ class _Coef:
         "pex1", "pex2", "pex3", "pex4", "pvx1", "pvx2", "phy1", "phy2", "pdy1", "pdy2",
         "cy", "two_pky1_over_pky2_cy", "inv_pky2_fz0", "pey1", "pey2", "pey3", "pvy1", "pvy2",
         "rbx1", "rbx2", "cxa", "exa", "rhx1", "rby1", "rby2", "rby3", "cyk", "eyk", "rhy1",
-        "rvy1", "rvy2", "rvy4", "rvy5", "rvy6", "abs_pky1_fz0",
+        "rvy1", "rvy2", "rvy4", "rvy5", "rvy6", "abs_pky1_fz0", "inv_gxa0", "inv_gyk0",
     )
 
     def __init__(self, p: TyreParams) -> None:
@@ -144,6 +145,8 @@ class _Coef:
         self.rvy1, self.rvy2, self.rvy4, self.rvy5, self.rvy6 = (
             p.rvy1, p.rvy2, p.rvy4, p.rvy5, p.rvy6)
         self._check()
+        self.inv_gxa0 = _inverse_weight_poly(self.rbx1 * self.rhx1, self.cxa, self.exa)
+        self.inv_gyk0 = _inverse_weight_poly(self.rby1 * self.rhy1, self.cyk, self.eyk)
 
     def _check(self) -> None:
         # The load laws are linear in dfz on [-1, _DFZ_MAX]: checking both ends suffices.
@@ -163,6 +166,42 @@ class _Coef:
             x = abs(b * sh)
             if math.cos(c * math.atan((1.0 - e) * x + e * math.atan(x))) < 0.5:
                 raise ValueError(f"p: combined-slip shift too large ({name})")
+
+
+def _weight_exact(x: np.ndarray, c: float, e: float) -> np.ndarray:
+    return np.cos(c * np.arctan((1.0 - e) * x + e * np.arctan(x)))
+
+
+def _inverse_weight_poly(a: float, c: float, e: float) -> tuple[float, ...] | None:
+    """Polynomial in ``w`` (highest power first) for ``1 / Gxa0`` (or ``1 / Gyk0``).
+
+    The normaliser is ``G(a sqrt(w))`` with ``G(x) = cos(C atan((1 - E) x + E atan x))`` and
+    ``w = cos^2(atan(RBX2 kappa))`` in (0, 1]; G is even in x, so ``1/G`` is analytic in w and,
+    for the small shifts of real tyres (``|a| = 0.09`` for the book's set), a degree-4 fit is
+    exact to rounding. That replaces an arctan and a cos per element (a tenth of the call).
+    Returns None (compute exactly) where no degree up to 10 reaches 1e-14.
+    """
+    if a == 0.0:
+        return None
+    w = np.linspace(0.0, 1.0, 2001)
+    exact = 1.0 / _weight_exact(a * np.sqrt(w), c, e)
+    for deg in range(2, 11):
+        fit = np.polynomial.Chebyshev.interpolate(
+            lambda v: 1.0 / _weight_exact(a * np.sqrt(v), c, e), deg, domain=(0.0, 1.0))
+        coef = fit.convert(kind=np.polynomial.Polynomial, domain=(0.0, 1.0),
+                           window=(0.0, 1.0)).coef[::-1]
+        if np.max(np.abs(np.polyval(coef, w) - exact)) < 1e-14:
+            return tuple(float(v) for v in coef)
+    return None
+
+
+def _horner(coef: tuple[float, ...], w: np.ndarray) -> np.ndarray:
+    out = coef[0] * w
+    for v in coef[1:-1]:
+        out += v
+        out *= w
+    out += coef[-1]
+    return out
 
 
 _COEF_CACHE: dict[int, tuple[TyreParams, _Coef]] = {}
@@ -192,15 +231,17 @@ def _finite(name: str, x: ArrayLike) -> np.ndarray:
 
 def _friction(mu: ArrayLike) -> np.ndarray:
     mu = np.asarray(mu, dtype=np.float64)
-    # NaN fails any comparison, so one combined test covers NaN, inf and the range.
-    if not ((mu >= _MU_MIN) & (mu <= _MU_MAX)).all():
+    # min and max propagate NaN, which fails both comparisons: NaN, inf and range in one test.
+    if not (mu.min() >= _MU_MIN and mu.max() <= _MU_MAX):
         bad = mu[~((mu >= _MU_MIN) & (mu <= _MU_MAX))].flat[0] if mu.ndim else mu
         raise ValueError(
             f"mu: expected road friction in [{_MU_MIN:g}, {_MU_MAX:g}] (> 0), got {float(bad)!r}")
     return mu
 
 
-def _side(side: ArrayLike) -> np.ndarray:
+def _side(side: ArrayLike) -> np.ndarray | float:
+    if isinstance(side, float | int) and (side == 1.0 or side == -1.0):  # the common case
+        return float(side)
     side = np.asarray(side, dtype=np.float64)
     if not (np.abs(side) == 1.0).all():
         raise ValueError("side: expected +1 (right tyre) or -1 (left tyre)")
@@ -255,7 +296,8 @@ def tyre_forces(
     Raises
     ------
     ValueError
-        A NaN or infinite input (the message names it), ``mu <= 0``, or ``side`` not +-1.
+        A NaN or infinite input (the message names it), ``mu`` outside [1e-6, 1e3] (so
+        ``mu <= 0``), or ``side`` not +-1.
     """
     kappa = _finite("kappa", kappa)
     alpha = _finite("alpha", alpha)
@@ -265,7 +307,7 @@ def tyre_forces(
     c = _coef(p)
     # The in-place steps below need kappa, alpha and fz at the full broadcast shape, and at
     # least 1-d (ufuncs turn 0-d results into scalars, which take no out=).
-    shape = np.broadcast_shapes(kappa.shape, alpha.shape, fz.shape, mu.shape, side.shape)
+    shape = np.broadcast(kappa, alpha, fz, mu, side).shape
     work = shape or (1,)
     if kappa.shape != work:
         kappa = np.broadcast_to(kappa, work)
@@ -274,8 +316,12 @@ def tyre_forces(
     if fz.shape != work:
         fz = np.broadcast_to(fz, work)
 
-    k = np.clip(kappa, -_KAPPA_MAX, _KAPPA_MAX)
-    t = np.clip(alpha * side, -_HALF_PI, _HALF_PI)  # left tyres: mirrored slip angle
+    # (np.clip costs twice as much as the two ufuncs.)
+    k = np.minimum(kappa, _KAPPA_MAX)
+    np.maximum(k, -_KAPPA_MAX, out=k)
+    t = alpha * side  # left tyres: mirrored slip angle
+    np.minimum(t, _HALF_PI, out=t)
+    np.maximum(t, -_HALF_PI, out=t)
     np.tan(t, out=t)  # the book's alpha*
     fz, dfz = _load(fz, c)
     mufz = mu * fz
@@ -329,11 +375,12 @@ def tyre_forces(
     b = c.rbx2 * k
     b *= b
     b += 1.0
+    g0 = _normaliser(b, c.inv_gxa0, c.rbx1 * c.rhx1, c.cxa, c.exa)
     np.sqrt(b, out=b)
     b = np.divide(c.rbx1, b, out=b)  # RBX1 cos(atan(RBX2 kappa))
     g = _weight(b * (t + c.rhx1), c.cxa, c.exa)
-    if c.rhx1:
-        g /= _weight(b * c.rhx1, c.cxa, c.exa)
+    if g0 is not None:
+        g *= g0
     fx *= g
 
     # Combined slip, lateral weight Gyk and kappa-induced side force SVyk (4.E58-4.E67).
@@ -341,11 +388,12 @@ def tyre_forces(
     b *= c.rby2
     b *= b
     b += 1.0
+    g0 = _normaliser(b, c.inv_gyk0, c.rby1 * c.rhy1, c.cyk, c.eyk)
     np.sqrt(b, out=b)
     b = np.divide(c.rby1, b, out=b)  # RBY1 cos(atan(RBY2 (alpha* - RBY3)))
     g = _weight(b * (k + c.rhy1), c.cyk, c.eyk)
-    if c.rhy1:
-        g /= _weight(b * c.rhy1, c.cyk, c.eyk)
+    if g0 is not None:
+        g *= g0
     fy *= g
     if c.rvy1 or c.rvy2:
         s = c.rvy4 * t
@@ -365,6 +413,20 @@ def tyre_forces(
     return fx, fy
 
 
+def _normaliser(s: np.ndarray, poly: tuple[float, ...] | None, a: float, c: float,
+                e: float) -> np.ndarray | None:
+    """``1 / G0`` from ``s = 1 + (RB2 slip)^2``: the cached polynomial in ``w = 1/s``, else
+    exactly; None where the shift is zero (G0 = 1)."""
+    if a == 0.0:
+        return None
+    w = np.divide(1.0, s)
+    if poly is not None:
+        return _horner(poly, w)
+    np.sqrt(w, out=w)
+    w *= a
+    return np.divide(1.0, _weight(w, c, e), out=w)
+
+
 def _weight(x: np.ndarray, c: float, e: float) -> np.ndarray:
     """``cos(C atan(x - E (x - atan x)))`` clipped at 0 (see the module notes)."""
     if e:
@@ -380,8 +442,9 @@ def cornering_stiffness(fz: ArrayLike, p: TyreParams) -> np.ndarray:
     """Cornering stiffness ``|dFy/dalpha|`` at zero slip (N/rad), positive.
 
     This is the Magic Formula's ``|Kya| = |PKY1| FNOMIN sin(2 atan(Fz / (PKY2 FNOMIN)))``, the
-    slope at the zero of the shifted slip ``alpha* + SHy = 0``; the slope at ``alpha = 0`` differs
-    by a relative ``O((By SHy)^2)`` (about 0.1 % at 4 kN and ``mu = 1``). Not scaled by ``mu``.
+    slope at the zero of the shifted slip ``alpha* + SHy = 0``; the slope at ``alpha = 0`` is
+    lower by a relative ``O((By SHy)^2)``: 0.05 % at 4 kN, 0.17 % at 1 kN, on every road (see
+    the similarity law in the module notes). Not scaled by ``mu``.
 
     Parameters
     ----------
@@ -404,8 +467,8 @@ def cornering_stiffness(fz: ArrayLike, p: TyreParams) -> np.ndarray:
 def longitudinal_slip_stiffness(fz: ArrayLike, p: TyreParams) -> np.ndarray:
     """Longitudinal slip stiffness ``dFx/dkappa`` at zero slip (N per unit slip), positive.
 
-    ``Kxk = Fz (PKX1 + PKX2 dfz) exp(PKX3 dfz)``, the slope at ``kappa + SHx = 0``. Not scaled by
-    ``mu``.
+    ``Kxk = Fz (PKX1 + PKX2 dfz) exp(PKX3 dfz)``, the slope at ``kappa + SHx = 0`` (at
+    ``kappa = 0`` the slope is 0.12 % lower at 4 kN, 0.24 % at 1 kN). Not scaled by ``mu``.
 
     Parameters
     ----------

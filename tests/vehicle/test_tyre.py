@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.optimize import minimize_scalar
 
+import vehicle.tyre as tyre_module
 from vehicle.params import load_vehicle
 from vehicle.tyre import (
     RESULTANT_MARGIN,
@@ -94,11 +95,22 @@ def _reference(kappa, alpha, fz, mu, p, side):
     return max(gxa, 0.0) * fx0, side * (max(gyk, 0.0) * fy0 + svyk)
 
 
-# Same tyre with every optional term switched on, so the module's skipped-if-zero branches run.
+# Variants that take the module's other branches: every optional term on; every shift off;
+# combined-slip shifts too large for the cached normaliser polynomial (computed exactly).
 P_FULL = dataclasses.replace(P, pex4=0.08, pvx1=0.01, pvx2=-0.004, rex1=0.3, rey1=-0.4)
+P_NO_SHIFTS = dataclasses.replace(P, phx1=0.0, phx2=0.0, phy1=0.0, phy2=0.0, pvy1=0.0,
+                                  pvy2=0.0, pey3=0.0, rhx1=0.0, rhy1=0.0, rvy1=0.0, rvy2=0.0)
+P_BIG_SHIFTS = dataclasses.replace(P, rhx1=0.1, rhy1=0.15, rex1=0.2)
 
 
-@pytest.mark.parametrize("p", [P, P_FULL], ids=["book", "all-terms"])
+def test_normaliser_polynomial_is_used_only_where_exact():
+    assert tyre_module._coef(P).inv_gxa0 is not None
+    assert tyre_module._coef(P).inv_gyk0 is not None
+    assert tyre_module._coef(P_BIG_SHIFTS).inv_gxa0 is None
+
+
+@pytest.mark.parametrize("p", [P, P_FULL, P_NO_SHIFTS, P_BIG_SHIFTS],
+                         ids=["book", "all-terms", "no-shifts", "big-shifts"])
 def test_matches_scalar_transcription_of_the_book(p):
     rng = np.random.default_rng(7)
     n = 400
