@@ -1,10 +1,9 @@
 """Manoeuvres: what the driver is asked to do in a run.
 
 A :class:`Scenario` describes one run (manoeuvre, speed, friction, parameters, seed). Runs of
-the same manoeuvre and duration are simulated together; each manoeuvre kind turns its
-scenarios into a *program* object that gives the steering-wheel angle and target speed at
-each step (open loop for the J-turn and sine steer, closed loop for the lane change) and
-collects per-run metadata such as cone hits.
+one program family (open loop: J-turn, sine, launch; closed loop: DLC) are simulated together;
+each family turns its scenarios into a *program* object that gives the steering-wheel angle
+and target speed at each step and collects per-run metadata such as cone hits.
 
 Every run starts with a run-in of :data:`RUN_IN_S` seconds of straight driving at the target
 speed, so the manoeuvre itself starts in steady state.
@@ -139,10 +138,16 @@ def _sign(direction: str) -> float:
 
 
 class OpenLoopProgram:
-    """J-turn, sine steer and launch: steering as a function of time, constant target speed."""
+    """J-turn, sine steer and launch: steering as a function of time, constant target speed.
+
+    Runs of these kinds may be mixed in one batch.
+    """
 
     def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
-        self.kind = scenarios[0].manoeuvre
+        kind = np.array([s.manoeuvre for s in scenarios])
+        self.jturn = kind == "jturn"
+        self.sine = kind == "sine"
+        self.launch = kind == "launch"
         self.sign = np.array([_sign(s.direction) for s in scenarios])
         self.amp = np.radians([s.steering_wheel_angle_deg for s in scenarios])
         self.rate = np.radians([s.steering_rate_deg_s for s in scenarios])
@@ -151,18 +156,19 @@ class OpenLoopProgram:
         self.n = len(scenarios)
 
     def initial_speed(self) -> np.ndarray:
-        return np.zeros(self.n) if self.kind == "launch" else self.target.copy()
+        return np.where(self.launch, 0.0, self.target)
+
+    def full_throttle(self) -> np.ndarray:
+        """Runs whose driver floors the throttle until the target speed (launch)."""
+        return self.launch
 
     def controls(self, t: float, state) -> tuple[np.ndarray, np.ndarray]:
         """(steering-wheel angle in rad, target speed in m/s) at time ``t``."""
-        tm = t - RUN_IN_S
-        if self.kind == "jturn":
-            sw = np.minimum(self.rate * max(tm, 0.0), self.amp)
-        elif self.kind == "sine":
-            phase = np.clip(tm * self.freq, 0.0, 1.0)
-            sw = self.amp * np.sin(2 * np.pi * phase)
-        else:
-            sw = np.zeros(self.n)
+        tm = max(t - RUN_IN_S, 0.0)
+        sw = np.where(self.jturn, np.minimum(self.rate * tm, self.amp), 0.0)
+        if self.sine.any():
+            phase = np.minimum(tm * self.freq, 1.0)
+            sw = np.where(self.sine, self.amp * np.sin(2 * np.pi * phase), sw)
         return self.sign * sw, self.target
 
     def check(self, t: float, state) -> None:  # nothing to check for open-loop runs
@@ -268,6 +274,9 @@ class LaneChangeProgram:
     def initial_speed(self) -> np.ndarray:
         return self.target.copy()
 
+    def full_throttle(self) -> np.ndarray:
+        return np.zeros(self.n, dtype=bool)
+
     def controls(self, t: float, state) -> tuple[np.ndarray, np.ndarray]:
         sw = self.driver(state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, self._dt)
         return sw, self.target
@@ -294,9 +303,14 @@ class LaneChangeProgram:
 
 def make_program(scenarios: list[Scenario], vehicle: VehicleParams):
     """Program object for a group of runs of one manoeuvre kind."""
-    kinds = {s.manoeuvre for s in scenarios}
-    if len(kinds) != 1:
-        raise ValueError(f"one manoeuvre kind per group, got {sorted(kinds)}")
-    if scenarios[0].manoeuvre == "dlc":
+    families = {program_family(s) for s in scenarios}
+    if len(families) != 1:
+        raise ValueError(f"one program family per batch, got {sorted(families)}")
+    if families.pop() == "closed_loop":
         return LaneChangeProgram(scenarios, vehicle)
     return OpenLoopProgram(scenarios, vehicle)
+
+
+def program_family(s: Scenario) -> str:
+    """Runs of one family can share a batch: ``closed_loop`` (DLC) or ``open_loop``."""
+    return "closed_loop" if s.manoeuvre == "dlc" else "open_loop"

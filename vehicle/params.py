@@ -101,8 +101,8 @@ class PowertrainParams:
     idle_controller_gain_s_rad: float = param("s/rad", ge=0, doc="idle governor throttle/(rad/s)")
     max_engine_speed_rad_s: float = param("rad/s", gt=0, doc="fuel cut-off speed")
     converter_speed_ratio_breakpoints: tuple[float, ...] = param("1", ge=0, le=1)
-    converter_capacity_factor: tuple[float, ...] = param(
-        "rad/s/sqrt(N m)", gt=0, doc="K = pump speed / sqrt(pump torque)"
+    converter_capacity_nm_s2_rad2: tuple[float, ...] = param(
+        "N m s^2/rad^2", ge=0, doc="pump torque / pump speed^2 (= 1/K^2), 0 at coupling"
     )
     converter_torque_ratio: tuple[float, ...] = param("1", ge=1)
     gear_ratios: tuple[float, ...] = param("1", gt=0)
@@ -131,7 +131,13 @@ class PowertrainParams:
             if len(bp) < 2 or any(b <= a for a, b in zip(bp, bp[1:], strict=False)):
                 raise ConfigError(f"{prefix}{name}: expected >= 2 strictly increasing values")
         n_sr = len(self.converter_speed_ratio_breakpoints)
-        for name in ("converter_capacity_factor", "converter_torque_ratio"):
+        if self.converter_capacity_nm_s2_rad2[-1] != 0.0 or self.converter_speed_ratio_breakpoints[
+                -1] != 1.0:
+            raise ConfigError(
+                f"{prefix}converter_capacity_nm_s2_rad2: the last speed ratio must be 1.0 with "
+                "capacity 0 (a fluid coupling transmits no torque at equal speeds)"
+            )
+        for name in ("converter_capacity_nm_s2_rad2", "converter_torque_ratio"):
             if len(getattr(self, name)) != n_sr:
                 raise ConfigError(f"{prefix}{name}: expected {n_sr} values (one per speed ratio)")
         n_up = len(self.gear_ratios) - 1

@@ -17,7 +17,7 @@ current state; velocities and wheel speeds are advanced first, and the slip stat
 advanced with the new velocities. This symplectic ordering keeps the stiff tyre-spring and
 wheel-spin oscillations stable at 1 ms. Brake and rolling-resistance torques act as Coulomb
 friction on the wheel (they can stop a wheel but never reverse it), so braking at a standstill
-cannot produce a negative wheel speed.
+cannot produce a negative wheel speed; a braked car that has come to rest is held still.
 """
 
 from __future__ import annotations
@@ -34,7 +34,11 @@ WHEELS = ("fl", "fr", "rl", "rr")
 LOAD_TRANSFER_TAU_S = 0.05
 #: below this speed (m/s) the slip-state decay uses this speed instead, so tyre forces relax
 #: to zero at a standstill instead of oscillating undamped.
-LOW_SPEED_M_S = 0.5
+LOW_SPEED_M_S = 1.0
+#: below this speed (m/s) a braked car whose wheels are stopped is held still (static
+#: friction): without it the relaxation states, which keep the last sliding force for a
+#: relaxation length, would push the stopped car backwards.
+HOLD_SPEED_M_S = 0.1
 #: cycle of the transmission controller (shift decisions), s.
 TCU_PERIOD_S = 0.01
 
@@ -140,25 +144,87 @@ class Plant:
 
     # ------------------------------------------------------------------ initial state
     def steady_state(self, speed_m_s: np.ndarray) -> PlantState:
-        """Straight running at ``speed_m_s`` (m/s) in the gear the schedule would hold.
+        """Straight running at ``speed_m_s`` (m/s) in equilibrium (see :meth:`cruise_point`)."""
+        return self.cruise_point(speed_m_s)[0]
 
-        Wheels roll freely, engine speed is the turbine speed plus a few per cent of converter
-        slip; the driver's speed controller trims the rest during the run-in.
+    def cruise_point(self, speed_m_s: np.ndarray) -> tuple[PlantState, np.ndarray]:
+        """Equilibrium of straight running at constant speed, and the throttle that holds it.
+
+        The gear is the one the schedule holds at the throttle found. Tyre forces balance the
+        aerodynamic drag; each wheel's slip is solved (Newton on the tyre law) for the force it
+        must carry (free wheels: rolling resistance; driven wheels: the rest); the driven
+        wheels' torque fixes the turbine torque; the converter's speed ratio and the engine
+        speed follow from its capacity law, and the throttle from inverting the engine map.
+        At zero speed the car stands in gear with the engine at idle.
+
+        Returns
+        -------
+        state : PlantState
+        throttle : ndarray (n,)
+            Driver throttle that holds the speed, 0..1.
         """
+        pt = self.pt
         v = np.asarray(speed_m_s, dtype=float)
         n = v.shape[0]
         z = np.zeros(n)
-        gear = self.pt.gear_for_speed(v)
-        omega = np.repeat((v / self.p.wheel_radius_m)[:, None], 4, axis=1)
-        turbine = self.pt.ratios[gear] * v / self.p.wheel_radius_m
-        engine = np.maximum(turbine / 0.95, self.p.powertrain.idle_speed_rad_s)
-        return PlantState(
+        gear = pt.gear_for_speed(v).astype(int)
+        for _ in range(3):  # the gear depends on the throttle it needs: iterate to agreement
+            omega, kappa, engine, throttle = self._cruise_in_gear(v, gear)
+            new_gear = pt.gear_for_speed(v, throttle).astype(int)
+            if (new_gear == gear).all():
+                break
+            gear = new_gear
+        state = PlantState(
             x_m=z.copy(), y_m=z.copy(), yaw_rad=z.copy(), vx_m_s=v.copy(), vy_m_s=z.copy(),
             yaw_rate_rad_s=z.copy(), roll_rad=z.copy(), roll_rate_rad_s=z.copy(),
-            wheel_speed_rad_s=omega, slip_long=np.zeros((n, 4)), slip_lat=np.zeros((n, 4)),
-            engine_speed_rad_s=engine, gear=gear.astype(int),
+            wheel_speed_rad_s=omega, slip_long=kappa, slip_lat=np.zeros((n, 4)),
+            engine_speed_rad_s=engine, gear=gear,
             time_since_shift_s=np.full(n, 10.0), ax_filt_m_s2=z.copy(), ay_filt_m_s2=z.copy(),
         )
+        return state, throttle
+
+    def _cruise_in_gear(self, v: np.ndarray, gear: np.ndarray):
+        """Wheel speeds, slips, engine speed and throttle of straight cruise in ``gear``."""
+        p, pt = self.p, self.pt
+        R = p.wheel_radius_m
+        n = v.shape[0]
+        fz = np.broadcast_to(self.fz_static, (n, 4))
+        drag = 0.5 * p.air_density_kg_m3 * p.drag_coefficient * p.frontal_area_m2 * v * v
+        t_roll = p.rolling_resistance_coefficient * fz * R
+        moving = v > 0
+        fx_free = np.where(moving[:, None], -t_roll / R, 0.0)[:, self.free_idx]
+        fx = np.zeros((n, 4))
+        fx[:, self.free_idx] = fx_free
+        fx[:, self.driven_idx] = ((drag - fx_free.sum(axis=1)) / len(self.driven_idx))[:, None]
+        fx = np.where(moving[:, None], fx, 0.0)
+        kappa = np.zeros((n, 4))
+        for _ in range(8):  # Newton on Fx(kappa) = fx; the tyre law is smooth near zero slip
+            f0 = tyre_forces(kappa, 0.0, fz, 1.0, p.tyre, self.side)[0]
+            f1 = tyre_forces(kappa + 1e-6, 0.0, fz, 1.0, p.tyre, self.side)[0]
+            kappa = kappa - (f0 - fx) / ((f1 - f0) / 1e-6)
+        kappa = np.where(moving[:, None], kappa, 0.0)
+        omega = v[:, None] * (1.0 + kappa) / R
+        ratio = pt.ratios[gear]
+        wd = omega[:, self.driven_idx].mean(axis=1)
+        t_axle = ((fx + np.where(moving[:, None], t_roll / R, 0.0)) * R)[:, self.driven_idx].sum(
+            axis=1)
+        t_turbine = t_axle / (ratio * p.powertrain.driveline_efficiency)
+        turbine = ratio * wd
+        # Converter: scan engine speeds for the one whose turbine torque matches.
+        idle = p.powertrain.idle_speed_rad_s
+        top = p.powertrain.max_engine_speed_rad_s
+        cand = np.linspace(0.0, 1.0, 2001)[None, :] * (top - idle) + idle  # (1, m)
+        cand = np.maximum(cand, turbine[:, None] * 1.0001)
+        _, tt = pt.converter(cand, np.broadcast_to(turbine[:, None], cand.shape))
+        j = np.argmin(np.abs(tt - t_turbine[:, None]), axis=1)
+        engine = cand[np.arange(n), j]
+        engine = np.where(moving, engine, idle)
+        t_pump = pt.converter(engine, turbine)[0]
+        thr = np.linspace(0.0, 1.0, 1001)[None, :]
+        te = pt.engine_torque(pt.effective_throttle(thr, engine[:, None]), engine[:, None])
+        throttle = thr[0, np.argmin(np.abs(te - t_pump[:, None]), axis=1)]
+        throttle = np.where(moving, throttle, 0.0)
+        return omega, kappa, engine, throttle
 
     # ------------------------------------------------------------------ kinematics
     def road_wheel_angles(self, steering_wheel_angle: np.ndarray) -> np.ndarray:
@@ -316,6 +382,14 @@ class Plant:
             shifted = new_gear != s.gear
             s.time_since_shift_s = np.where(shifted, 0.0, s.time_since_shift_s + TCU_PERIOD_S)
             s.gear = new_gear
+
+        held = ((brake > 0.05) & (np.abs(s.vx_m_s) < HOLD_SPEED_M_S)
+                & (s.wheel_speed_rad_s == 0.0).all(axis=1))
+        if held.any():
+            for name in ("vx_m_s", "vy_m_s", "yaw_rate_rad_s"):
+                setattr(s, name, np.where(held, 0.0, getattr(s, name)))
+            s.slip_long = np.where(held[:, None], 0.0, s.slip_long)
+            s.slip_lat = np.where(held[:, None], 0.0, s.slip_lat)
 
         imu_ay = ay * np.cos(s.roll_rad) + GRAVITY_M_S2 * np.sin(s.roll_rad)
         return PlantOutputs(ax_m_s2=ax, ay_m_s2=ay, imu_ax_m_s2=ax, imu_ay_m_s2=imu_ay,

@@ -92,23 +92,24 @@ class Powertrain:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Torque converter: (pump torque, turbine torque) in N m.
 
-        Pump torque is ``(omega_pump / K(SR))**2`` with the capacity factor ``K`` tabulated
-        over the speed ratio ``SR = omega_turbine / omega_pump``; turbine torque is the torque
-        ratio times pump torque. When the turbine overruns the pump (coasting) the flow
+        Pump torque is ``c(SR) omega_pump**2`` with the capacity ``c = 1/K**2`` tabulated over
+        the speed ratio ``SR = omega_turbine / omega_pump`` and falling to zero at the coupling
+        point SR = 1 (equal speeds transmit nothing); turbine torque is the torque ratio times
+        pump torque. When the turbine overruns the pump (coasting) the flow
         reverses: the same law is applied with the roles of pump and turbine swapped and a
         torque ratio of 1, so the converter transmits engine braking.
         """
         sr_bp = np.asarray(self.p.converter_speed_ratio_breakpoints)
-        k_tab = np.asarray(self.p.converter_capacity_factor)
+        cap_tab = np.asarray(self.p.converter_capacity_nm_s2_rad2)
         tr_tab = np.asarray(self.p.converter_torque_ratio)
         wp = np.maximum(pump_speed, 1e-3)
         wt = np.maximum(turbine_speed, 0.0)
         drive = wt <= wp
         sr = np.where(drive, wt / wp, wp / np.maximum(wt, 1e-3))
-        k = np.interp(sr, sr_bp, k_tab)
+        cap = np.interp(sr, sr_bp, cap_tab)
         tr = np.where(drive, np.interp(sr, sr_bp, tr_tab), 1.0)
         fast = np.where(drive, wp, wt)
-        t_pump = (fast / k) ** 2
+        t_pump = cap * fast * fast
         t_pump = np.where(drive, t_pump, -t_pump)
         return t_pump, tr * t_pump
 
@@ -141,10 +142,11 @@ class Powertrain:
         down = (g > 1) & (v_kmh < v_dn) & ready
         return g + up.astype(int) - down.astype(int)
 
-    def gear_for_speed(self, speed_m_s: np.ndarray, throttle: float = 0.2) -> np.ndarray:
-        """Steady-state gear at a speed (the gear the schedule settles in), for initial states."""
+    def gear_for_speed(self, speed_m_s: np.ndarray, throttle: np.ndarray | float = 0.2
+                       ) -> np.ndarray:
+        """Steady-state gear at a speed and throttle (the gear the schedule settles in)."""
         up0 = np.asarray(self.p.upshift_speed_zero_throttle_kmh)
         up1 = np.asarray(self.p.upshift_speed_full_throttle_kmh)
-        v_up = up0 + throttle * (up1 - up0)
+        v_up = up0 + np.asarray(throttle, dtype=float)[..., None] * (up1 - up0)
         v_kmh = np.asarray(speed_m_s) * KMH_PER_M_S
         return 1 + np.sum(v_kmh[..., None] > v_up, axis=-1)

@@ -1,7 +1,7 @@
 """Batch simulation: many runs integrated together, recorded, turned into sensor streams.
 
-Runs of one manoeuvre kind and record length are integrated as one vectorized batch with a
-fixed step (:data:`DEFAULT_DT_S` = 1 ms, semi-implicit Euler, see :mod:`vehicle.plant`). The
+Runs of one program family (open-loop or closed-loop manoeuvres) are integrated as one batch
+with a fixed step (:data:`DEFAULT_DT_S` = 1 ms, semi-implicit Euler, see :mod:`vehicle.plant`). The
 plant's ideal sensor signals are recorded at every step (1 kHz) and handed to
 :func:`vehicle.sensors.measure`, which produces the 200 Hz sensor channels; truth channels
 are recorded at the 200 Hz output instants directly.
@@ -21,7 +21,7 @@ import pandas as pd
 
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES, WHEEL_SPEED_NAMES
 from vehicle.driver import SpeedController
-from vehicle.manoeuvres import Scenario, make_program
+from vehicle.manoeuvres import Scenario, make_program, program_family
 from vehicle.params import VehicleParams, load_vehicle
 from vehicle.plant import TCU_PERIOD_S, Plant
 from vehicle.sensors import SensorSpec, load_sensor_spec, measure
@@ -58,7 +58,7 @@ def simulate_batch(
     vehicle: VehicleParams,
     dt: float = DEFAULT_DT_S,
 ) -> BatchResult:
-    """Integrate one batch of runs sharing a manoeuvre kind.
+    """Integrate one batch of runs of one program family (see :func:`program_family`).
 
     Runs of different record lengths are integrated together up to the longest one; each
     run's record is valid up to its own ``record_duration_s`` (the plant is causal and every
@@ -67,7 +67,7 @@ def simulate_batch(
     Parameters
     ----------
     scenarios : sequence of Scenario
-        Runs to integrate together (same manoeuvre).
+        Runs to integrate together (same program family).
     vehicle : VehicleParams
         The plant's parameters.
     dt : float
@@ -90,10 +90,9 @@ def simulate_batch(
     if hasattr(program, "set_dt"):
         program.set_dt(dt)
     mu = np.array([s.mu for s in scenarios])
-    state = plant.steady_state(program.initial_speed())
-    speed_ctl = SpeedController(n, initial_throttle=np.where(program.initial_speed() > 0,
-                                                             0.15, 0.0))
-    launch = scenarios[0].manoeuvre == "launch"
+    state, throttle0 = plant.cruise_point(program.initial_speed())
+    speed_ctl = SpeedController(n, initial_throttle=throttle0)
+    launch = program.full_throttle()
 
     n_out = n_steps // every + 1
     tcu_every = max(1, round(TCU_PERIOD_S / dt))
@@ -106,8 +105,8 @@ def simulate_batch(
         t = k * dt
         sw, target = program.controls(t, state)
         throttle, brake = speed_ctl(target, state.vx_m_s, dt)
-        if launch:
-            throttle = np.where(state.vx_m_s < target, 1.0, throttle)
+        if launch.any():
+            throttle = np.where(launch & (state.vx_m_s < target), 1.0, throttle)
         # Plant.step rebinds (never mutates) the state arrays: a shallow copy keeps t_k's state.
         s0 = copy.copy(state)
         out = plant.step(state, sw, throttle, brake, mu, dt, tcu_due=k % tcu_every == 0)
@@ -231,7 +230,7 @@ def simulate(
 ) -> Dataset:
     """Simulate scenarios and return the dataset (sensor streams and truth at 200 Hz).
 
-    Runs are grouped by manoeuvre kind and integrated in vectorized batches, split over
+    Runs are grouped by program family and integrated in vectorized batches, split over
     worker processes. The result does not depend on the grouping, chunking or number of
     workers: every run is integrated independently of the others in its batch, and its
     sensor noise depends only on its own seed.
@@ -265,7 +264,7 @@ def simulate(
         raise ValueError(f"workers: expected >= 1, got {workers}")
     groups: dict[str, list[int]] = {}
     for i, s in enumerate(scenarios):
-        groups.setdefault(s.manoeuvre, []).append(i)
+        groups.setdefault(program_family(s), []).append(i)
     # Longest records first so the slowest chunks start early.
     for idx in groups.values():
         idx.sort(key=lambda i: -scenarios[i].record_duration_s)
