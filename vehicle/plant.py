@@ -119,6 +119,7 @@ class Plant:
         m, ms = p.mass_kg, p.sprung_mass_kg
         L = p.wheelbase_m
         self.h_roll_arm = p.cog_height_m - p.roll_axis_height_at_cog_m
+        self.cog_roll_lever_m = ms / m * self.h_roll_arm
         # Lateral/roll coupling: [m, -ms h; -ms h, I_roll_axis] [dvy, droll_rate] = rhs.
         mass_matrix = np.array([[m, -ms * self.h_roll_arm], [-ms * self.h_roll_arm,
                                                               p.roll_inertia_kgm2]])
@@ -225,6 +226,15 @@ class Plant:
         throttle = thr[0, np.argmin(np.abs(te - t_pump[:, None]), axis=1)]
         throttle = np.where(moving, throttle, 0.0)
         return omega, kappa, engine, throttle
+
+    def cog_lateral_velocity(self, s: PlantState) -> np.ndarray:
+        """Lateral velocity (m/s) of the whole car's CoG, body frame.
+
+        ``vy_m_s`` is the velocity of the non-rolling frame on the roll axis; the sprung mass
+        swings about that axis (roll positive right side down moves its CoG to -y), so the CoG
+        of the whole car moves at ``vy - (m_s / m) h phi_dot``.
+        """
+        return s.vy_m_s - self.cog_roll_lever_m * s.roll_rate_rad_s
 
     # ------------------------------------------------------------------ kinematics
     def road_wheel_angles(self, steering_wheel_angle: np.ndarray) -> np.ndarray:
@@ -391,6 +401,9 @@ class Plant:
             s.slip_long = np.where(held[:, None], 0.0, s.slip_long)
             s.slip_lat = np.where(held[:, None], 0.0, s.slip_lat)
 
-        imu_ay = ay * np.cos(s.roll_rad) + GRAVITY_M_S2 * np.sin(s.roll_rad)
+        # The IMU rides on the sprung mass at its CoG: it feels the roll acceleration about the
+        # roll axis and, tilted by the roll angle, a component of gravity.
+        imu_ay = ((ay - self.h_roll_arm * droll_rate) * np.cos(s.roll_rad)
+                  + GRAVITY_M_S2 * np.sin(s.roll_rad))
         return PlantOutputs(ax_m_s2=ax, ay_m_s2=ay, imu_ax_m_s2=ax, imu_ay_m_s2=imu_ay,
                             fz_n=fz, fx_n=fx_w, fy_n=fy_w, road_wheel_angle_rad=delta)

@@ -123,9 +123,10 @@ def simulate_batch(
         if k % every == 0:
             i = k // every
             truth["true_vx"][:, i] = s0.vx_m_s
-            truth["true_vy"][:, i] = s0.vy_m_s
+            vy_cog = plant.cog_lateral_velocity(s0)
+            truth["true_vy"][:, i] = vy_cog
             truth["true_yaw_rate"][:, i] = s0.yaw_rate_rad_s
-            truth["true_sideslip"][:, i] = np.arctan2(s0.vy_m_s, s0.vx_m_s)
+            truth["true_sideslip"][:, i] = np.arctan2(vy_cog, s0.vx_m_s)
             truth["true_roll"][:, i] = s0.roll_rad
             truth["mu"][:, i] = mu
             for name, val in (

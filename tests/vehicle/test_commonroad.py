@@ -15,13 +15,11 @@ yaw rate and lateral velocity have the same sign and size in both, roll the oppo
 
 Where the lateral velocity is taken. CommonRoad's ``x[10]`` is the lateral velocity of the
 *sprung* mass's CoG; its unsprung masses have their own (``x[15]``, ``x[20]``). Our plant's
-``vy`` state (``true_vy``) is the velocity of the non-rolling body frame on the roll axis under
-the CoG (the plant's lateral equation is ``m (vy' + r vx) - m_s h phi'' = sum Fy``), so the whole
-car's CoG moves at ``vy - (m_s / m) h phi'``, ``h`` the CoG's height over the roll axis. In
-steady state ``phi' = 0`` and all these points move alike; while the body rolls they differ by
-up to 0.07 m/s here, so the transient is compared at the whole car's CoG (:func:`plant_cog_vy`,
-:func:`commonroad_cog_vy`), at the sprung CoG's x-station, which is our plant's CoG (see the
-preset on a and b).
+``true_vy`` is the whole car's CoG (:meth:`vehicle.plant.Plant.cog_lateral_velocity`: the roll
+axis frame's ``vy`` minus ``(m_s / m) h phi'``). In steady state ``phi' = 0`` and all these
+points move alike; while the body rolls they differ by up to 0.07 m/s here, so the transient is
+compared at the whole car's CoG (:func:`commonroad_cog_vy` for CommonRoad), at the sprung CoG's
+x-station, which is our plant's CoG (see the preset on a and b).
 
 Two model differences, both measured below:
 
@@ -222,13 +220,6 @@ def commonroad_cog_vy(x: np.ndarray, p) -> np.ndarray:
             + p.m_ur * (x[:, X_VY_REAR] + p.b * r)) / p.m
 
 
-def plant_cog_vy(vy: np.ndarray, roll_rate: np.ndarray, vp) -> np.ndarray:
-    """Lateral velocity of our plant's CoG (m/s) from its roll-axis ``vy`` and roll rate (ISO
-    roll, right side down, moves the sprung CoG to -y)."""
-    h = vp.cog_height_m - vp.roll_axis_height_at_cog_m
-    return vy - vp.sprung_mass_kg / vp.mass_kg * h * roll_rate
-
-
 @pytest.fixture(scope="module")
 def vp():
     return load_vehicle("bmw_320i")
@@ -248,14 +239,13 @@ def plant_runs(vp) -> list[dict[str, np.ndarray]]:
     k0 = int(round(RUN_IN_S * OUTPUT_RATE_HZ))
     runs = []
     for i in range(len(CASES)):
-        vy = res.truth["true_vy"][i]
         runs.append({
             "t_full": res.t - RUN_IN_S,
             "vx_full": res.truth["true_vx"][i],
             "t": res.t[k0:] - RUN_IN_S,
             "yaw_rate": res.truth["true_yaw_rate"][i, k0:],
-            "vy": vy[k0:],
-            "vy_cog": plant_cog_vy(vy, res.diagnostics["roll_rate_rad_s"][i], vp)[k0:],
+            "vy": res.truth["true_vy"][i, k0:],
+            "vy_cog": res.truth["true_vy"][i, k0:],
             "roll": res.truth["true_roll"][i, k0:],
         })
     return runs
