@@ -263,6 +263,8 @@ def simulate(
         workers = min(os.cpu_count() or 1, 8)
     if workers < 1:
         raise ValueError(f"workers: expected >= 1, got {workers}")
+    if mp.current_process().daemon:  # e.g. inside a Dask or pool worker: no grandchildren
+        workers = 1
     groups: dict[str, list[int]] = {}
     for i, s in enumerate(scenarios):
         groups.setdefault(program_family(s), []).append(i)
@@ -285,7 +287,10 @@ def simulate(
         for chunk in tasks:
             collect(chunk, _simulate_chunk([scenarios[i] for i in chunk], vp, spec, dt))
     else:
-        ctx = mp.get_context("spawn")  # no fork: safe beside threads (Dask, BLAS)
+        # fork where the platform has it: a user's script then needs no ``__main__`` guard, and
+        # the workers run numpy only; elsewhere spawn.
+        methods = mp.get_all_start_methods()
+        ctx = mp.get_context("fork" if "fork" in methods else "spawn")
         with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as ex:
             futures = {ex.submit(_simulate_chunk, [scenarios[i] for i in chunk], vp, spec, dt):
                        chunk for chunk in tasks}

@@ -1,31 +1,62 @@
-"""Each estimator on a simulated ISO 3888-1 DLC at 50 km/h, mu = 1.0 (slow: one simulation)."""
+"""Each estimator on the simulated reference ISO 3888-1 DLC records on mu = 1.0.
+
+The records come from the session fixture ``reference_dlc`` (tests/conftest.py): left then
+right DLC at 30, 50 and 70 km/h, seed 0, default sensors (offsets and noise included).
+
+Measured on this commit (RMSE of vy in m/s; RMS of the true vy in brackets):
+
+=============  ==============  ==============  ==============
+estimator      30 km/h (0.065) 50 km/h (0.011) 70 km/h (0.125)
+=============  ==============  ==============  ==============
+ekf            0.0060          0.0189          0.0342
+ukf            0.0060          0.0189          0.0343
+luenberger     0.0049          0.0150          0.0243
+sliding_mode   0.0051          0.0154          0.0241
+kinematic      0.048           0.108           0.140
+=============  ==============  ==============  ==============
+
+At 50 km/h this car is close to its tangent speed (steady-state vy crosses zero at about
+51 km/h, see tests/vehicle/test_plant.py), so the true vy is tiny and the error is dominated by
+the sensors' per-run offsets; the bound there is about 1.3 x the measured RMSE and at least
+4 x better than the drifting kinematic integrator. At 30 and 70 km/h, where there is lateral
+velocity to estimate, each model-based estimator must recover it: normalized RMSE (RMSE / RMS
+of the truth) below 0.35 (measured 0.07-0.09 at 30 km/h, 0.19-0.27 at 70 km/h).
+"""
 
 import numpy as np
 import pytest
 
 import estimators
 
-pytestmark = pytest.mark.slow
-
-# Bounds from a run on this commit (seed 0): ekf 0.013, ukf 0.013, luenberger 0.009,
-# sliding_mode 0.010, kinematic 0.107 m/s RMSE. Each bound is about 1.5 x that figure, so a
-# regression shows; the kinematic bound only asserts it stays a drifting baseline.
-RMSE_BOUND_M_S = {"ekf": 0.02, "ukf": 0.02, "luenberger": 0.015, "sliding_mode": 0.015,
-                  "kinematic": 0.2}
+MODEL_BASED = ("ekf", "ukf", "luenberger", "sliding_mode")
+RMSE_BOUND_50_M_S = {"ekf": 0.025, "ukf": 0.025, "luenberger": 0.02, "sliding_mode": 0.02}
+NRMSE_BOUND = 0.35
 
 
-@pytest.fixture(scope="module")
-def dlc():
-    pytest.importorskip("vehicle.simulate")
-    from vehicle.grids import dlc_scenario
-    from vehicle.simulate import simulate
-
-    return simulate([dlc_scenario(speed_kmh=50, mu=1.0, seed=0)]).samples
-
-
-@pytest.mark.parametrize("name", sorted(RMSE_BOUND_M_S))
-def test_converges_on_dlc_50kmh(dlc, name):
-    out = estimators.make(name).run(dlc)
-    err = out["vy"].to_numpy() - dlc["true_vy"].to_numpy()
+def _rmse(reference_dlc, run_id, name):
+    st = reference_dlc.stream(run_id)
+    out = estimators.make(name).run(st)
+    err = out["vy"].to_numpy() - st["true_vy"].to_numpy()
     assert np.all(np.isfinite(err))
-    assert np.sqrt(np.mean(err**2)) < RMSE_BOUND_M_S[name]
+    return float(np.sqrt(np.mean(err**2))), float(np.sqrt(np.mean(st["true_vy"] ** 2)))
+
+
+@pytest.mark.parametrize("name", MODEL_BASED)
+def test_converges_on_dlc_50kmh(reference_dlc, name):
+    rmse, _ = _rmse(reference_dlc, 1, name)
+    kin, _ = _rmse(reference_dlc, 1, "kinematic")
+    assert rmse < RMSE_BOUND_50_M_S[name]
+    assert rmse < kin / 4
+
+
+@pytest.mark.parametrize("run_id", [0, 2], ids=["30kmh", "70kmh"])
+@pytest.mark.parametrize("name", MODEL_BASED)
+def test_recovers_lateral_velocity_at_30_and_70(reference_dlc, name, run_id):
+    rmse, rms_true = _rmse(reference_dlc, run_id, name)
+    assert rmse / rms_true < NRMSE_BOUND
+
+
+def test_kinematic_baseline_drifts(reference_dlc):
+    """The open-loop integrator is the motivation for the others: it drifts with the offsets."""
+    rmse, rms_true = _rmse(reference_dlc, 1, "kinematic")
+    assert rmse > rms_true
