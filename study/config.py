@@ -1,0 +1,329 @@
+"""Study files: what to simulate, which estimators to run with which parameters, how to score.
+
+A study is a TOML file (the reference study ships as ``study/studies/reference.toml``)::
+
+    name = "reference"
+    vehicle = "sedan_d"          # preset name or TOML path (relative to the study file)
+    sensors = "default"          # sensor spec name or TOML path
+    estimators = ["ekf", "ukf"]  # optional; default: every registered one that can run
+
+    [grid]                       # every (mu, speed) pair is one cell
+    manoeuvre = "dlc"
+    direction = "left_right"
+    speeds_kmh = [30, 50, 70]
+    mu = [0.3, 0.5, 0.85, 1.0]
+    base_seed = 2000             # cell i gets seed base_seed + i (mu-major order)
+
+    [warmup]
+    exclude_s = 2.0              # initial time left out of every metric, every estimator
+
+    [estimator_params.ekf]       # keyword arguments of the estimator's constructor
+    mu_nominal = 1.0
+
+Instead of ``[grid]`` a study may list ``[[scenario]]`` tables (the fields of
+:class:`vehicle.manoeuvres.Scenario` plus an optional ``name``). Unknown keys, an unknown
+estimator or parameter, and out-of-range values raise :class:`vehicle.config.ConfigError` with
+the dotted key in the message.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from vehicle.config import ConfigError, from_mapping, load_toml, param
+from vehicle.manoeuvres import DIRECTIONS, KINDS, Scenario
+
+STUDIES_PACKAGE = "study.studies"
+DEFAULT_STUDY = "reference"
+
+
+@dataclass(frozen=True, kw_only=True)
+class GridSpec:
+    """A full-factorial grid of cells: every friction value x every speed.
+
+    Cells are ordered mu-major (as :func:`vehicle.grids.dlc_grid`), cell ``i`` gets seed
+    ``base_seed + i``; with the defaults the grid equals the reference test grid.
+    """
+
+    manoeuvre: str = field(default="dlc", metadata={"choices": KINDS, "unit": ""})
+    direction: str = field(default="left_right", metadata={"choices": DIRECTIONS, "unit": ""})
+    speeds_kmh: tuple[float, ...] = param("km/h", gt=0, le=200, doc="target speeds")
+    mu: tuple[float, ...] = param("1", gt=0, le=1.5, doc="road friction values")
+    steering_wheel_angle_deg: float = param("deg", ge=0, le=720, default=0.0)
+    steering_rate_deg_s: float = param("deg/s", gt=0, default=400.0)
+    frequency_hz: float = param("Hz", gt=0, le=5, default=0.5)
+    duration_s: float | None = param("s", gt=2.0, le=600, default=None)
+    base_seed: int = param("1", ge=0, default=2000)
+
+    def validate(self, prefix: str = "") -> None:
+        for name in ("speeds_kmh", "mu"):
+            values = getattr(self, name)
+            if not values:
+                raise ConfigError(f"{prefix}{name}: expected at least one value")
+            if len(set(values)) != len(values):
+                raise ConfigError(f"{prefix}{name}: values must be distinct, got {list(values)}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScenarioSpec:
+    """One explicitly listed cell (a ``[[scenario]]`` table)."""
+
+    name: str = param("", default="")
+    manoeuvre: str = field(default="dlc", metadata={"choices": KINDS, "unit": ""})
+    direction: str = field(default="left_right", metadata={"choices": DIRECTIONS, "unit": ""})
+    speed_kmh: float = param("km/h", gt=0, le=200)
+    mu: float = param("1", gt=0, le=1.5)
+    steering_wheel_angle_deg: float = param("deg", ge=0, le=720, default=0.0)
+    steering_rate_deg_s: float = param("deg/s", gt=0, default=400.0)
+    frequency_hz: float = param("Hz", gt=0, le=5, default=0.5)
+    duration_s: float | None = param("s", gt=2.0, le=600, default=None)
+    seed: int = param("1", ge=0, default=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class WarmupPolicy:
+    """What initial part of every record the metrics leave out (the same for every estimator).
+
+    Parameters
+    ----------
+    exclude_s : float
+        Time from the start of each record excluded from every metric [s]. The simulator's
+        records begin with a 2 s straight run-in (``vehicle.manoeuvres.RUN_IN_S``), where
+        the estimators settle from their initial state.
+    """
+
+    exclude_s: float = param("s", ge=0, le=60, default=0.0)
+
+    def describe(self) -> str:
+        if self.exclude_s == 0:
+            return "no warm-up exclusion: every sample of every record is scored"
+        return (f"the first {self.exclude_s:g} s of every record are excluded from every metric, "
+                "for every estimator alike (estimators still run from t = 0)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class StudyFile:
+    """The top-level keys of a study file, as parsed (see :class:`Study`)."""
+
+    name: str = param("")
+    description: str = param("", default="")
+    vehicle: str = param("", default="sedan_d")
+    sensors: str = param("", default="default")
+    estimators: tuple[str, ...] | None = param("", default=None)
+    grid: GridSpec | None = param("", default=None)
+    scenario: tuple[ScenarioSpec, ...] = param("", default=())
+    warmup: WarmupPolicy = param("", default=WarmupPolicy())
+    estimator_params: dict | None = param("", default=None)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Cell:
+    """One cell of a study: a name and the scenario simulated for it."""
+
+    name: str
+    scenario: Scenario
+
+
+@dataclass(frozen=True, kw_only=True)
+class Study:
+    """A validated study.
+
+    Attributes
+    ----------
+    name : str
+        Study name (the default output folder is ``reports/<name>/``).
+    description : str
+        One line for the report.
+    vehicle, sensors : str
+        Vehicle preset / sensor spec name, or an absolute TOML path.
+    estimators : tuple of str or None
+        Estimators to run; None means every registered one that can run on the streams.
+    cells : tuple of Cell
+        The cells, in report order.
+    warmup : WarmupPolicy
+        Initial time excluded from the metrics.
+    estimator_params : dict
+        Estimator name -> constructor keyword arguments (TOML lists become tuples).
+    source : str
+        Where the study came from (``study reference`` or a file path).
+    source_sha256 : str
+        SHA-256 of the study file's bytes.
+    """
+
+    name: str
+    description: str
+    vehicle: str
+    sensors: str
+    estimators: tuple[str, ...] | None
+    cells: tuple[Cell, ...]
+    warmup: WarmupPolicy
+    estimator_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    source: str = ""
+    source_sha256: str = ""
+
+    @property
+    def scenarios(self) -> list[Scenario]:
+        return [c.scenario for c in self.cells]
+
+    @property
+    def seeds(self) -> list[int]:
+        return [c.scenario.seed for c in self.cells]
+
+
+def cell_name(speed_kmh: float, mu: float) -> str:
+    """Default cell name, e.g. ``v30_mu0.85``."""
+    return f"v{speed_kmh:g}_mu{mu:g}"
+
+
+def _grid_cells(g: GridSpec) -> list[Cell]:
+    cells = []
+    for m in g.mu:
+        for v in g.speeds_kmh:
+            try:
+                sc = Scenario(manoeuvre=g.manoeuvre, speed_kmh=v, mu=m, direction=g.direction,
+                              steering_wheel_angle_deg=g.steering_wheel_angle_deg,
+                              steering_rate_deg_s=g.steering_rate_deg_s,
+                              frequency_hz=g.frequency_hz, duration_s=g.duration_s,
+                              seed=g.base_seed + len(cells))
+            except ConfigError as exc:
+                raise ConfigError(f"grid.{exc}") from None
+            cells.append(Cell(name=cell_name(v, m), scenario=sc))
+    return cells
+
+
+def _listed_cells(specs: tuple[ScenarioSpec, ...]) -> list[Cell]:
+    cells = []
+    for i, s in enumerate(specs):
+        kw = dataclasses.asdict(s)
+        name = kw.pop("name") or cell_name(s.speed_kmh, s.mu)
+        try:
+            sc = Scenario(**kw)
+        except ConfigError as exc:
+            raise ConfigError(f"scenario[{i}].{exc}") from None
+        cells.append(Cell(name=name, scenario=sc))
+    names = [c.name for c in cells]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ConfigError(f"scenario: cell names must be unique; repeated: {', '.join(dup)} "
+                          "(give each [[scenario]] a distinct name)")
+    return cells
+
+
+def _tuples(value: Any) -> Any:
+    """TOML arrays as tuples: estimator parameters are tuples (immutable, hashable)."""
+    if isinstance(value, list | tuple):
+        return tuple(_tuples(v) for v in value)
+    return value
+
+
+def check_estimator_name(name: str, key: str) -> type:
+    """The registered class for ``name``; :class:`ConfigError` naming ``key`` if unknown."""
+    from estimators.registry import UnknownEstimatorError, get_class
+
+    try:
+        return get_class(name)
+    except UnknownEstimatorError as exc:
+        raise ConfigError(f"{key}: {exc}") from None
+
+
+def _estimator_params(raw: dict | None) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for name, params in (raw or {}).items():
+        key = f"estimator_params.{name}"
+        cls = check_estimator_name(name, key)
+        if not isinstance(params, dict):
+            raise ConfigError(f"{key}: expected a table of constructor arguments, got {params!r}")
+        known = cls._param_names() if hasattr(cls, "_param_names") else []
+        for p in params:
+            if p not in known:
+                raise ConfigError(f"{key}.{p}: unknown parameter of estimator {name!r}; known "
+                                  f"parameters: {', '.join(known) or '(none)'}")
+        out[name] = {p: _tuples(v) for p, v in params.items()}
+    return out
+
+
+def _resolve_path(value: str, base: Path | None) -> str:
+    """A ``.toml`` path relative to the study file becomes absolute; names stay names."""
+    if base is not None and value.endswith(".toml") and not Path(value).is_absolute():
+        return str((base / value).resolve())
+    return value
+
+
+def study_from_mapping(data: dict[str, Any], *, source: str = "", base_dir: Path | None = None,
+                       sha256: str = "") -> Study:
+    """Validate a parsed study file and build the :class:`Study`.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed TOML.
+    source : str
+        Label for messages and provenance.
+    base_dir : Path, optional
+        Folder that relative ``.toml`` paths (vehicle, sensors) are relative to.
+
+    Raises
+    ------
+    ConfigError
+        On any invalid key or value; the message starts with the source and the dotted key.
+    """
+    prefix = f"{source}: " if source else ""
+    try:
+        raw = from_mapping(StudyFile, data)
+        if raw.grid is not None and raw.scenario:
+            raise ConfigError("grid: give either [grid] or [[scenario]] tables, not both")
+        if raw.grid is None and not raw.scenario:
+            raise ConfigError("grid: missing; give a [grid] table or [[scenario]] tables")
+        cells = _grid_cells(raw.grid) if raw.grid is not None else _listed_cells(raw.scenario)
+        if raw.estimators is not None:
+            if not raw.estimators:
+                raise ConfigError("estimators: expected at least one name (or leave it out)")
+            for i, name in enumerate(raw.estimators):
+                check_estimator_name(name, f"estimators[{i}]")
+        params = _estimator_params(raw.estimator_params)
+        return Study(name=raw.name, description=raw.description,
+                     vehicle=_resolve_path(raw.vehicle, base_dir),
+                     sensors=_resolve_path(raw.sensors, base_dir),
+                     estimators=raw.estimators, cells=tuple(cells), warmup=raw.warmup,
+                     estimator_params=params, source=source, source_sha256=sha256)
+    except ConfigError as exc:
+        raise ConfigError(f"{prefix}{exc}") from None
+
+
+def available_studies() -> list[str]:
+    """Names of the studies shipped with the package."""
+    root = resources.files(STUDIES_PACKAGE)
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def study_path(name: str) -> Path:
+    """Path of a shipped study file; :class:`ConfigError` listing the known ones if unknown."""
+    names = available_studies()
+    if name not in names:
+        raise ConfigError(f"study {name!r} unknown; known studies: {', '.join(names)} "
+                          "(or give a file with --config)")
+    return Path(str(resources.files(STUDIES_PACKAGE) / f"{name}.toml"))
+
+
+def load_study(name_or_path: str | Path = DEFAULT_STUDY) -> Study:
+    """Load a shipped study by name, or a study TOML file by path.
+
+    Raises
+    ------
+    ConfigError
+        Unknown study name, unreadable file, or an invalid key or value (named in the message).
+    """
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        path, source = p, str(p)
+    else:
+        path = study_path(str(name_or_path))
+        source = f"study {name_or_path}"
+    data = load_toml(path)
+    sha = hashlib.sha256(path.read_bytes()).hexdigest()
+    return study_from_mapping(data, source=source, base_dir=path.parent.resolve(), sha256=sha)

@@ -1,0 +1,234 @@
+"""Scores of one estimate against the truth: accuracy, consistency, compute cost.
+
+Accuracy (reference eqs. 9 and 10, with ``m`` samples)::
+
+    RMSE = sqrt(1/m sum (vy - vy_hat)^2)        MAE = 1/m sum |vy - vy_hat|
+
+plus the maximum absolute error, the RMSE of the sideslip angle in degrees and the normalised
+RMSE (RMSE / RMS of the true vy), which compares cells of very different excitation.
+
+Consistency (estimators that give ``vy_var``): the normalised estimation error squared of vy,
+``NEES_k = e_k^2 / var_k`` (1 degree of freedom), and, where the estimator exposes it, the
+normalised innovation squared ``NIS_k`` with ``dof_k`` measured channels. A consistent filter has
+``E[NEES] = 1`` and ``E[NIS_k] = dof_k``. The bounds given are the two-sided chi-square
+interval of the time-averaged value assuming independent samples (Bar-Shalom et al.,
+*Estimation with Applications to Tracking and Navigation*, 5.4); successive samples of one
+record are correlated, so they are optimistic (narrow): read them together with the fraction of
+samples above the per-sample 95 % chi-square point, which should be near 5 %.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+#: Confidence of the consistency bounds.
+CONFIDENCE = 0.95
+
+
+@dataclass(frozen=True)
+class MetricInfo:
+    """How a metric is named, shown and ranked.
+
+    Parameters
+    ----------
+    name : str
+        Column value in ``metrics.csv``.
+    unit : str
+        Display unit.
+    label : str
+        Heading in the report.
+    lower_is_better : bool
+        The best estimator of a cell has the lowest value (False: not ranked).
+    fmt : str
+        Format of a value in the report's tables.
+    """
+
+    name: str
+    unit: str
+    label: str
+    lower_is_better: bool = True
+    fmt: str = "{:.4f}"
+
+    def format(self, value: float) -> str:
+        return "n/a" if not np.isfinite(value) else self.fmt.format(value)
+
+
+#: Every metric of the tidy table, in report order.
+METRICS: tuple[MetricInfo, ...] = (
+    MetricInfo("rmse_vy", "m/s", "RMSE of vy (eq. 9)"),
+    MetricInfo("mae_vy", "m/s", "MAE of vy (eq. 10)"),
+    MetricInfo("max_abs_error_vy", "m/s", "maximum absolute error of vy"),
+    MetricInfo("rmse_sideslip_deg", "deg", "RMSE of the sideslip angle"),
+    MetricInfo("nrmse_vy", "1", "normalised RMSE of vy (RMSE / RMS of true vy)"),
+    MetricInfo("us_per_step", "µs", "compute cost per step", fmt="{:.1f}"),
+    MetricInfo("nees_mean", "1", "mean NEES of vy (consistent: 1)", False, "{:.3g}"),
+    MetricInfo("nees_bound_lo", "1", "lower 95 % bound of mean NEES", False, "{:.3g}"),
+    MetricInfo("nees_bound_hi", "1", "upper 95 % bound of mean NEES", False, "{:.3g}"),
+    MetricInfo("nees_frac_above", "1", "fraction of samples with NEES above chi2(1) 95 %",
+               False, "{:.3f}"),
+    MetricInfo("nis_mean", "1", "mean NIS (consistent: mean dof)", False, "{:.3g}"),
+    MetricInfo("nis_dof_mean", "1", "mean NIS degrees of freedom", False, "{:.3g}"),
+    MetricInfo("nis_bound_lo", "1", "lower 95 % bound of mean NIS", False, "{:.3g}"),
+    MetricInfo("nis_bound_hi", "1", "upper 95 % bound of mean NIS", False, "{:.3g}"),
+    MetricInfo("nis_frac_above", "1", "fraction of samples with NIS above chi2(dof) 95 %",
+               False, "{:.3f}"),
+    MetricInfo("n_samples", "1", "samples scored", False, "{:.0f}"),
+)
+METRIC_INFO: dict[str, MetricInfo] = {m.name: m for m in METRICS}
+
+
+def _pair(truth: np.ndarray, estimate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    t = np.asarray(truth, dtype=float)
+    e = np.asarray(estimate, dtype=float)
+    if t.shape != e.shape or t.ndim != 1 or t.size == 0:
+        raise ValueError(f"expected two non-empty 1-D arrays of one length, got {t.shape} and "
+                         f"{e.shape}")
+    return t, e
+
+
+def rmse(truth: np.ndarray, estimate: np.ndarray) -> float:
+    """Root-mean-square error (reference eq. 9), in the unit of the inputs."""
+    t, e = _pair(truth, estimate)
+    return float(np.sqrt(np.mean((t - e) ** 2)))
+
+
+def mae(truth: np.ndarray, estimate: np.ndarray) -> float:
+    """Mean absolute error (reference eq. 10), in the unit of the inputs."""
+    t, e = _pair(truth, estimate)
+    return float(np.mean(np.abs(t - e)))
+
+
+def max_abs_error(truth: np.ndarray, estimate: np.ndarray) -> float:
+    """Largest absolute error, in the unit of the inputs."""
+    t, e = _pair(truth, estimate)
+    return float(np.max(np.abs(t - e)))
+
+
+def nrmse(truth: np.ndarray, estimate: np.ndarray) -> float:
+    """RMSE divided by the RMS of the truth [1]; inf for an all-zero truth with an error."""
+    t, e = _pair(truth, estimate)
+    rms = float(np.sqrt(np.mean(t**2)))
+    err = rmse(t, e)
+    if rms == 0.0:
+        return 0.0 if err == 0.0 else float("inf")
+    return err / rms
+
+
+def sideslip_rmse_deg(true_sideslip_rad: np.ndarray, vy: np.ndarray, vx: np.ndarray) -> float:
+    """RMSE [deg] of the sideslip ``atan2(vy_hat, vx_hat)`` against the true sideslip [rad].
+
+    Parameters
+    ----------
+    true_sideslip_rad : ndarray
+        True body sideslip angle [rad].
+    vy, vx : ndarray
+        Estimated lateral velocity and the longitudinal speed used with it [m/s].
+    """
+    t, e = _pair(true_sideslip_rad, np.arctan2(np.asarray(vy, float), np.asarray(vx, float)))
+    return float(np.degrees(rmse(t, e)))
+
+
+def chi2_mean_bounds(n: int, total_dof: float, confidence: float = CONFIDENCE
+                     ) -> tuple[float, float]:
+    """Two-sided interval of the mean of ``n`` independent chi-square terms.
+
+    The sum of ``n`` independent chi-square terms with ``total_dof`` degrees of freedom in all
+    is chi-square(``total_dof``); the mean's interval is that one's divided by ``n``.
+    """
+    if n <= 0 or total_dof <= 0:
+        return (float("nan"), float("nan"))
+    a = 1.0 - confidence
+    return (float(chi2.ppf(a / 2, total_dof) / n), float(chi2.ppf(1 - a / 2, total_dof) / n))
+
+
+def nees_summary(truth: np.ndarray, estimate: np.ndarray, variance: np.ndarray,
+                 confidence: float = CONFIDENCE) -> dict[str, float]:
+    """Mean NEES of a scalar estimate, its bounds and the fraction above the 95 % point.
+
+    Parameters
+    ----------
+    truth, estimate : ndarray
+        True and estimated values [m/s].
+    variance : ndarray
+        The estimator's variance of the estimate [m^2/s^2], > 0.
+    """
+    t, e = _pair(truth, estimate)
+    var = np.asarray(variance, dtype=float)
+    if var.shape != t.shape:
+        raise ValueError(f"variance: expected shape {t.shape}, got {var.shape}")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        nees = (t - e) ** 2 / var
+    lo, hi = chi2_mean_bounds(t.size, float(t.size), confidence)
+    return {"nees_mean": float(np.mean(nees)), "nees_bound_lo": lo, "nees_bound_hi": hi,
+            "nees_frac_above": float(np.mean(nees > chi2.ppf(confidence, 1)))}
+
+
+def nis_summary(nis: np.ndarray, dof: np.ndarray, confidence: float = CONFIDENCE
+                ) -> dict[str, float]:
+    """Mean NIS, its bounds and the fraction above the per-sample 95 % point.
+
+    Samples with no measured channel (``dof == 0``, NIS 0 by definition) are left out.
+
+    Parameters
+    ----------
+    nis : ndarray
+        Normalised innovation squared per sample [1].
+    dof : ndarray
+        Number of measured channels per sample [1].
+    """
+    v = np.asarray(nis, dtype=float)
+    d = np.asarray(dof, dtype=float)
+    keep = d > 0
+    v, d = v[keep], d[keep]
+    if v.size == 0:
+        nan = float("nan")
+        return {"nis_mean": nan, "nis_dof_mean": nan, "nis_bound_lo": nan, "nis_bound_hi": nan,
+                "nis_frac_above": nan}
+    lo, hi = chi2_mean_bounds(v.size, float(d.sum()), confidence)
+    return {"nis_mean": float(np.mean(v)), "nis_dof_mean": float(np.mean(d)),
+            "nis_bound_lo": lo, "nis_bound_hi": hi,
+            "nis_frac_above": float(np.mean(v > chi2.ppf(confidence, d)))}
+
+
+def score(t: np.ndarray, true_vy: np.ndarray, true_sideslip: np.ndarray, vy: np.ndarray,
+          vx: np.ndarray, *, vy_var: np.ndarray | None = None, nis: np.ndarray | None = None,
+          nis_dof: np.ndarray | None = None, exclude_s: float = 0.0) -> dict[str, float]:
+    """Every accuracy and consistency metric of one estimate over one record.
+
+    Parameters
+    ----------
+    t : ndarray
+        Time stamps [s] (the record starts at ``t[0]``).
+    true_vy, true_sideslip : ndarray
+        Truth: lateral velocity [m/s] and sideslip [rad].
+    vy, vx : ndarray
+        The estimate of vy and the longitudinal speed to pair it with [m/s].
+    vy_var, nis, nis_dof : ndarray, optional
+        The estimator's variance of vy [m^2/s^2], NIS and NIS degrees of freedom.
+    exclude_s : float
+        Warm-up: samples with ``t - t[0] < exclude_s`` are left out [s].
+
+    Returns
+    -------
+    dict
+        Metric name (see :data:`METRICS`) -> value.
+    """
+    t = np.asarray(t, dtype=float)
+    keep = (t - t[0]) >= exclude_s - 1e-9
+    if not keep.any():
+        raise ValueError(f"warm-up of {exclude_s} s leaves no sample of a {t[-1] - t[0]:.2f} s "
+                         "record")
+    tv, ev = np.asarray(true_vy, float)[keep], np.asarray(vy, float)[keep]
+    out = {"rmse_vy": rmse(tv, ev), "mae_vy": mae(tv, ev), "max_abs_error_vy":
+           max_abs_error(tv, ev), "nrmse_vy": nrmse(tv, ev),
+           "rmse_sideslip_deg": sideslip_rmse_deg(np.asarray(true_sideslip, float)[keep], ev,
+                                                  np.asarray(vx, float)[keep]),
+           "n_samples": float(keep.sum())}
+    if vy_var is not None:
+        out.update(nees_summary(tv, ev, np.asarray(vy_var, float)[keep]))
+    if nis is not None and nis_dof is not None:
+        out.update(nis_summary(np.asarray(nis, float)[keep], np.asarray(nis_dof, float)[keep]))
+    return out

@@ -1,0 +1,97 @@
+"""Metric functions against values computed by hand."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from study import metrics as m
+
+TRUTH = np.array([0.0, 1.0, 2.0, -1.0])
+EST = np.array([0.5, 1.0, 1.0, -2.0])  # errors 0.5, 0, -1, -1
+
+
+def test_rmse_mae_max_by_hand():
+    # squares 0.25, 0, 1, 1 -> mean 0.5625
+    assert m.rmse(TRUTH, EST) == pytest.approx(math.sqrt(2.25 / 4))
+    assert m.mae(TRUTH, EST) == pytest.approx(2.5 / 4)
+    assert m.max_abs_error(TRUTH, EST) == pytest.approx(1.0)
+
+
+def test_nrmse_by_hand():
+    # RMS of truth = sqrt((0 + 1 + 4 + 1) / 4) = sqrt(1.5)
+    assert m.nrmse(TRUTH, EST) == pytest.approx(math.sqrt(0.5625) / math.sqrt(1.5))
+    assert m.nrmse(np.zeros(3), np.zeros(3)) == 0.0
+    assert m.nrmse(np.zeros(3), np.ones(3)) == math.inf
+
+
+def test_sideslip_rmse_in_degrees():
+    vx = np.array([10.0, 10.0])
+    true_beta = np.array([0.0, math.atan2(1.0, 10.0)])
+    vy = np.array([1.0, 1.0])  # first sample wrong by atan(0.1), second right
+    expected = math.degrees(math.sqrt(math.atan2(1.0, 10.0) ** 2 / 2))
+    assert m.sideslip_rmse_deg(true_beta, vy, vx) == pytest.approx(expected)
+
+
+def test_shape_mismatch_is_an_error():
+    with pytest.raises(ValueError, match="1-D arrays"):
+        m.rmse(np.zeros(3), np.zeros(4))
+
+
+def test_nees_by_hand():
+    var = np.array([0.25, 1.0, 1.0, 0.25])
+    out = m.nees_summary(TRUTH, EST, var)
+    # e^2/var: 1, 0, 1, 4 -> mean 1.5; above chi2(1) 95 % point 3.841: one of four
+    assert out["nees_mean"] == pytest.approx(1.5)
+    assert out["nees_frac_above"] == pytest.approx(0.25)
+    assert out["nees_bound_lo"] == pytest.approx(chi2.ppf(0.025, 4) / 4)
+    assert out["nees_bound_hi"] == pytest.approx(chi2.ppf(0.975, 4) / 4)
+    assert out["nees_bound_lo"] < 1.0 < out["nees_bound_hi"]
+
+
+def test_nis_skips_unmeasured_samples_and_uses_their_dof():
+    nis = np.array([2.0, 0.0, 9.0, 1.0])
+    dof = np.array([3, 0, 3, 2])
+    out = m.nis_summary(nis, dof)
+    assert out["nis_mean"] == pytest.approx(4.0)  # (2 + 9 + 1) / 3
+    assert out["nis_dof_mean"] == pytest.approx(8 / 3)
+    assert out["nis_frac_above"] == pytest.approx(1 / 3)  # 9 > chi2.ppf(.95, 3) = 7.81
+    assert out["nis_bound_hi"] == pytest.approx(chi2.ppf(0.975, 8) / 3)
+
+
+def test_chi2_bounds_of_a_large_consistent_sample_contain_its_mean():
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal(20000)
+    out = m.nees_summary(x, np.zeros_like(x), np.ones_like(x))
+    assert out["nees_bound_lo"] < out["nees_mean"] < out["nees_bound_hi"]
+    assert out["nees_frac_above"] == pytest.approx(0.05, abs=0.01)
+    # an overconfident filter (variance 4x too small) falls outside
+    bad = m.nees_summary(x, np.zeros_like(x), np.full_like(x, 0.25))
+    assert bad["nees_mean"] > bad["nees_bound_hi"]
+
+
+def test_score_applies_the_warmup():
+    t = np.arange(6) * 0.5  # 0 .. 2.5 s
+    true_vy = np.zeros(6)
+    vy = np.array([10.0, 10.0, 0.1, -0.1, 0.1, -0.1])  # large start-up error in the first 1 s
+    vx = np.full(6, 10.0)
+    full = m.score(t, true_vy, np.zeros(6), vy, vx)
+    cut = m.score(t, true_vy, np.zeros(6), vy, vx, exclude_s=1.0)
+    assert cut["n_samples"] == 4
+    assert cut["rmse_vy"] == pytest.approx(0.1)
+    assert cut["max_abs_error_vy"] == pytest.approx(0.1)
+    assert full["rmse_vy"] > 5.0
+    assert "nees_mean" not in cut
+    with pytest.raises(ValueError, match="warm-up"):
+        m.score(t, true_vy, np.zeros(6), vy, vx, exclude_s=10.0)
+
+
+def test_every_metric_of_score_is_declared():
+    t = np.arange(4) * 0.1
+    out = m.score(t, TRUTH, np.zeros(4), EST, np.full(4, 10.0), vy_var=np.ones(4),
+                  nis=np.ones(4), nis_dof=np.full(4, 3))
+    assert set(out) <= set(m.METRIC_INFO)
+    assert {"nees_mean", "nis_mean", "rmse_sideslip_deg"} <= set(out)
