@@ -56,11 +56,18 @@ GRIDS = {
     "train-small": lambda: jturn_grid(angles_deg=(60.0, 120.0), speeds_kmh=(40.0, 80.0),
                                       mus=(0.3, 1.0)),
     "test-small": lambda: dlc_grid(speeds_kmh=(50.0,), mus=(0.5, 1.0)),
+    # Two 4-second J-turns: for smoke tests of the tool chain, not for results.
+    "smoke": lambda: [
+        Scenario(manoeuvre="jturn", speed_kmh=60.0, mu=m, steering_wheel_angle_deg=60.0,
+                 steering_rate_deg_s=JTURN_RATE_DEG_S, duration_s=4.0, seed=3000 + i)
+        for i, m in enumerate((0.5, 1.0))
+    ],
 }
 
 
 def grid(name: str) -> list[Scenario]:
-    """A named grid: ``train`` (440 J-turns), ``test`` (12 DLC cells), or a small one."""
+    """A named grid: ``train`` (440 J-turns), ``test`` (12 DLC cells), or a small one
+    (``train-small``, ``test-small``, ``smoke``)."""
     try:
         return GRIDS[name]()
     except KeyError:
