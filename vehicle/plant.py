@@ -312,8 +312,8 @@ class Plant:
         fz = self.wheel_loads(s)
 
         # Tyre forces from the transient slip states.
-        alpha = np.arctan(s.slip_lat)
-        fx_w, fy_w = tyre_forces(s.slip_long, alpha, fz, mu[:, None], p.tyre, self.side)
+        fx_w, fy_w = tyre_forces(s.slip_long, s.slip_lat, fz, mu[:, None], p.tyre, self.side,
+                                 alpha_is_tangent=True)
         fx_b = fx_w * cos_d - fy_w * sin_d
         fy_b = fx_w * sin_d + fy_w * cos_d
 

@@ -105,6 +105,7 @@ _KAPPA_MAX = 1.0e6
 _MU_MIN, _MU_MAX = 1.0e-6, 1.0e3
 _FZ_MAX = 1.0e12
 _HALF_PI = 0.5 * math.pi
+_TAN_MAX = math.tan(_HALF_PI)
 
 
 class _Coef:
@@ -269,6 +270,8 @@ def tyre_forces(
     mu: ArrayLike,
     p: TyreParams,
     side: ArrayLike = 1.0,
+    *,
+    alpha_is_tangent: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Combined-slip longitudinal and lateral force (N) in the wheel frame.
 
@@ -286,6 +289,9 @@ def tyre_forces(
         Magic Formula coefficients.
     side : array_like, default 1.0
         +1 for a right-side tyre, -1 for a left-side (mirrored) tyre.
+    alpha_is_tangent : bool, default False
+        ``alpha`` holds ``tan(alpha) = v_y / |v_x|`` (1) instead of the angle: the plant's
+        transient slip state is that tangent, and this spares an arctan and a tan per call.
 
     Returns
     -------
@@ -320,9 +326,14 @@ def tyre_forces(
     k = np.minimum(kappa, _KAPPA_MAX)
     np.maximum(k, -_KAPPA_MAX, out=k)
     t = alpha * side  # left tyres: mirrored slip angle
-    np.minimum(t, _HALF_PI, out=t)
-    np.maximum(t, -_HALF_PI, out=t)
-    np.tan(t, out=t)  # the book's alpha*
+    if alpha_is_tangent:
+        # tan(pi/2 - eps) in the angle branch is ~1.6e16; the same bound keeps it finite here.
+        np.minimum(t, _TAN_MAX, out=t)
+        np.maximum(t, -_TAN_MAX, out=t)
+    else:
+        np.minimum(t, _HALF_PI, out=t)
+        np.maximum(t, -_HALF_PI, out=t)
+        np.tan(t, out=t)  # the book's alpha*
     fz, dfz = _load(fz, c)
     mufz = mu * fz
 

@@ -450,3 +450,15 @@ def test_params_cache_follows_the_params_object():
     _, fy = tyre_forces(0.0, 0.01, 4000.0, 1.0, stiffer)
     _, fy1 = tyre_forces(0.0, 0.01, 4000.0, 1.0, P)
     assert abs(fy) > 1.5 * abs(fy1)
+
+
+def test_tangent_slip_input_equals_angle_input():
+    """``alpha_is_tangent`` (the plant's slip state) gives the angle form's forces."""
+    p = load_vehicle().tyre
+    alpha = np.linspace(-1.5, 1.5, 61)
+    kappa = np.linspace(-0.5, 0.5, 61)
+    fz = np.full(61, 4200.0)
+    for side in (-1.0, 1.0):
+        a = tyre_forces(kappa, alpha, fz, 0.7, p, side)
+        b = tyre_forces(kappa, np.tan(alpha), fz, 0.7, p, side, alpha_is_tangent=True)
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
