@@ -1,0 +1,259 @@
+"""Channel maps: how a log's columns become the data contract's channels (TOML, validated).
+
+A map file has these tables (every key is checked; unknown keys, channels and units are
+:class:`~vehicle.config.ConfigError` naming the map, the dotted key and the problem)::
+
+    [reader]                      # optional: force a reader and set CSV options
+    format = "csv"                # csv | parquet | mat | mdf (default: told from the file)
+    delimiter = ","               # CSV; default sniffed from the header line
+    decimal = "."                 # CSV
+    skip_rows = 0                 # CSV rows under the header to skip (unit rows)
+
+    [time]                        # optional for MDF (each signal has its own time stamps)
+    column = "Time"
+    unit = "s"                    # s or ms
+    max_gap_s = 0.05              # optional; default 2.5 x the median time step
+
+    [channels.yaw_rate]           # any of vehicle.channels.SENSOR_NAMES
+    column = "YawRate"            # or a list of columns, averaged
+    unit = "deg/s"                # see study.logs.units.UNITS
+    flip = false                  # optional: the log's axis points the other way
+    offset = 0.0                  # optional, in `unit`, added to the raw value before the flip
+
+    [channels.road_wheel_angle]   # instead of steering_wheel_angle: x the vehicle's ratio
+    column = ["SteerFL", "SteerFR"]
+    unit = "rad"
+
+    [truth.true_vy]               # any of vehicle.channels.TRUTH_NAMES; true_vy directly, or
+    column = "vy"                 # true_sideslip together with true_vx
+    unit = "m/s"
+
+    [run]                         # optional: the runs table's fields
+    manoeuvre = "lane_change"
+    mu = 0.9                      # road friction if known (else the column truth.mu, or NaN)
+
+    [[segments]]                  # optional: each is its own cell; default the whole log
+    name = "lane change"
+    start_s = 0.0
+    end_s = 12.0
+
+Wheel speeds may be given as a linear speed (m/s, km/h): they are divided by the vehicle's
+wheel radius, as the road-wheel angle is multiplied by its steering ratio.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from study.logs.readers import FORMATS, ReaderOptions
+from study.logs.units import UnitError, check_convertible
+from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES, WHEEL_SPEED_NAMES, unit_of
+from vehicle.config import ConfigError, from_mapping, load_toml, param
+
+#: The map key for a road-wheel angle given instead of ``steering_wheel_angle``.
+ROAD_WHEEL_ANGLE = "road_wheel_angle"
+_CHANNEL_KEYS = (*SENSOR_NAMES, ROAD_WHEEL_ANGLE)
+
+
+@dataclass(frozen=True)
+class ColumnSpec:
+    """Where one contract channel comes from.
+
+    Parameters
+    ----------
+    column : tuple of str
+        Source column(s); several are averaged (e.g. the two front road-wheel angles).
+    unit : str
+        Unit of the source values (a key of :data:`study.logs.units.UNITS`).
+    flip : bool
+        Negate (the log's axis points the other way from the contract's).
+    offset : float
+        Added to the raw value before the flip, in ``unit`` (a known sensor bias, negated).
+    """
+
+    column: tuple[str, ...]
+    unit: str
+    flip: bool = False
+    offset: float = param("source unit", default=0.0)
+
+    @property
+    def label(self) -> str:
+        """The column(s) as one string for messages."""
+        return " + ".join(self.column)
+
+
+@dataclass(frozen=True)
+class TimeSpec:
+    """The time column: name, unit (s or ms) and the step above which a gap is reported."""
+
+    column: str | None = None
+    unit: str = "s"
+    max_gap_s: float | None = param("s", gt=0, default=None)
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """Fields of the runs table the log cannot tell."""
+
+    manoeuvre: str = "log"
+    mu: float | None = param("1", gt=0, le=1.5, default=None)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A time range of a log that is its own cell [s, in the log's time]."""
+
+    name: str
+    start_s: float = param("s")
+    end_s: float = param("s")
+
+
+@dataclass(frozen=True)
+class ChannelMap:
+    """A validated channel map (see the module notes for the file layout)."""
+
+    source: str
+    reader: ReaderOptions
+    time: TimeSpec
+    channels: Mapping[str, ColumnSpec]
+    truth: Mapping[str, ColumnSpec]
+    run: RunInfo
+    segments: tuple[Segment, ...]
+
+    @property
+    def sensor_channels(self) -> tuple[str, ...]:
+        """Contract sensor channels the map provides (road-wheel angle as steering)."""
+        names = {"steering_wheel_angle" if k == ROAD_WHEEL_ANGLE else k for k in self.channels}
+        return tuple(n for n in SENSOR_NAMES if n in names)
+
+    @property
+    def has_truth_vy(self) -> bool:
+        """Whether the map gives lateral-velocity truth (directly or via sideslip and vx)."""
+        return "true_vy" in self.truth or {"true_sideslip", "true_vx"} <= set(self.truth)
+
+
+def _si_unit(key: str) -> tuple[str, ...]:
+    if key == ROAD_WHEEL_ANGLE:
+        return ("rad",)
+    if key in WHEEL_SPEED_NAMES:
+        return ("rad/s", "m/s")
+    return (unit_of(key),)
+
+
+def _column_spec(path: str, key: str, data: Any) -> ColumnSpec:
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path}: expected a table with column and unit, got {data!r}")
+    data = dict(data)
+    col = data.get("column")
+    if isinstance(col, str):
+        data["column"] = [col]
+    elif isinstance(col, list) and not col:
+        raise ConfigError(f"{path}.column: expected a column name or a non-empty list")
+    spec = from_mapping(ColumnSpec, data, _path=path)
+    if any(not c for c in spec.column):
+        raise ConfigError(f"{path}.column: empty column name")
+    errors = []
+    for si in _si_unit(key):
+        try:
+            check_convertible(spec.unit, si)
+            return spec
+        except UnitError as exc:
+            errors.append(str(exc))
+    raise ConfigError(f"{path}.unit: {'; '.join(errors)}")
+
+
+def _channel_table(path: str, data: Any, known: tuple[str, ...]) -> dict[str, ColumnSpec]:
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path}: expected a table of channels, got {data!r}")
+    out = {}
+    for key, spec in data.items():
+        if key not in known:
+            raise ConfigError(f"{path}.{key}: unknown channel; known channels: "
+                              f"{', '.join(known)}")
+        out[key] = _column_spec(f"{path}.{key}", key, spec)
+    return out
+
+
+def _parse(data: Mapping[str, Any]) -> ChannelMap:
+    known = ("reader", "time", "channels", "truth", "run", "segments")
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(f"{unknown[0]}: unknown table; known tables: {', '.join(known)}")
+    reader = from_mapping(ReaderOptions, data.get("reader", {}), _path="reader")
+    if reader.format is not None and reader.format not in FORMATS:
+        raise ConfigError(f"reader.format: expected one of {', '.join(FORMATS)}, got "
+                          f"{reader.format!r}")
+    if reader.skip_rows < 0:
+        raise ConfigError(f"reader.skip_rows: expected >= 0, got {reader.skip_rows}")
+    time = from_mapping(TimeSpec, data.get("time", {}), _path="time")
+    try:
+        check_convertible(time.unit, "s")
+    except UnitError as exc:
+        raise ConfigError(f"time.unit: {exc}") from None
+    channels = _channel_table("channels", data.get("channels", {}), _CHANNEL_KEYS)
+    if not channels:
+        raise ConfigError("channels: the map gives no channel (expected [channels.<name>] "
+                          f"tables for any of {', '.join(_CHANNEL_KEYS)})")
+    if ROAD_WHEEL_ANGLE in channels and "steering_wheel_angle" in channels:
+        raise ConfigError(f"channels.{ROAD_WHEEL_ANGLE}: give either steering_wheel_angle or "
+                          f"{ROAD_WHEEL_ANGLE}, not both")
+    truth = _channel_table("truth", data.get("truth", {}), TRUTH_NAMES)
+    if "true_sideslip" in truth and "true_vy" not in truth and "true_vx" not in truth:
+        raise ConfigError("truth.true_sideslip: lateral velocity from sideslip needs "
+                          "truth.true_vx as well (vy = vx tan(sideslip))")
+    run = from_mapping(RunInfo, data.get("run", {}), _path="run")
+    if run.mu is not None and "mu" in truth:
+        raise ConfigError("run.mu: give road friction either as run.mu or as truth.mu")
+    raw_segments = data.get("segments", [])
+    if not isinstance(raw_segments, list):
+        raise ConfigError("segments: expected [[segments]] tables")
+    segments = tuple(from_mapping(Segment, s, _path=f"segments[{i}]") if isinstance(s, Mapping)
+                     else _bad_segment(i, s) for i, s in enumerate(raw_segments))
+    seen = set()
+    for i, s in enumerate(segments):
+        if not s.name:
+            raise ConfigError(f"segments[{i}].name: empty name")
+        if s.name in seen:
+            raise ConfigError(f"segments[{i}].name: {s.name!r} used twice")
+        seen.add(s.name)
+        if not s.end_s > s.start_s:
+            raise ConfigError(f"segments[{i}]: end_s = {s.end_s} s must be after start_s = "
+                              f"{s.start_s} s")
+    return ChannelMap(source="", reader=reader, time=time, channels=channels, truth=truth,
+                      run=run, segments=segments)
+
+
+def _bad_segment(i: int, value: Any) -> Segment:
+    raise ConfigError(f"segments[{i}]: expected a table with name, start_s, end_s, got "
+                      f"{value!r}")
+
+
+def map_from_mapping(data: Mapping[str, Any], source: str = "<map>") -> ChannelMap:
+    """Validate a parsed map.
+
+    Raises
+    ------
+    ConfigError
+        The message starts with ``source`` and names the dotted key.
+    """
+    try:
+        cmap = _parse(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    return dataclasses.replace(cmap, source=source)
+
+
+def load_map(path: str | Path) -> ChannelMap:
+    """Read and validate a channel-map TOML file.
+
+    Raises
+    ------
+    ConfigError
+        Unreadable file, invalid TOML, or any invalid entry (named with its dotted key).
+    """
+    path = Path(path)
+    return map_from_mapping(load_toml(path), source=str(path))
