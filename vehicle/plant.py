@@ -313,7 +313,7 @@ class Plant:
 
         # Tyre forces from the transient slip states.
         fx_w, fy_w = tyre_forces(s.slip_long, s.slip_lat, fz, mu[:, None], p.tyre, self.side,
-                                 alpha_is_tangent=True)
+                                 alpha_is_tangent=True, check_inputs=False)
         fx_b = fx_w * cos_d - fy_w * sin_d
         fy_b = fx_w * sin_d + fy_w * cos_d
 

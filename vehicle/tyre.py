@@ -272,6 +272,7 @@ def tyre_forces(
     side: ArrayLike = 1.0,
     *,
     alpha_is_tangent: bool = False,
+    check_inputs: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Combined-slip longitudinal and lateral force (N) in the wheel frame.
 
@@ -292,6 +293,10 @@ def tyre_forces(
     alpha_is_tangent : bool, default False
         ``alpha`` holds ``tan(alpha) = v_y / |v_x|`` (1) instead of the angle: the plant's
         transient slip state is that tangent, and this spares an arctan and a tan per call.
+    check_inputs : bool, default True
+        Validate the inputs (finite, ``mu`` in range, ``side`` +-1). The plant, whose inputs
+        are its own state and which checks that state for finiteness itself, turns this off
+        on its per-step path; callers with outside data should leave it on.
 
     Returns
     -------
@@ -305,11 +310,12 @@ def tyre_forces(
         A NaN or infinite input (the message names it), ``mu`` outside [1e-6, 1e3] (so
         ``mu <= 0``), or ``side`` not +-1.
     """
-    kappa = _finite("kappa", kappa)
-    alpha = _finite("alpha", alpha)
-    fz = _finite("fz", fz)
-    mu = _friction(mu)
-    side = _side(side)
+    if check_inputs:
+        kappa = _finite("kappa", kappa)
+        alpha = _finite("alpha", alpha)
+        fz = _finite("fz", fz)
+        mu = _friction(mu)
+        side = _side(side)
     c = _coef(p)
     # The in-place steps below need kappa, alpha and fz at the full broadcast shape, and at
     # least 1-d (ufuncs turn 0-d results into scalars, which take no out=).

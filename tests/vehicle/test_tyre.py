@@ -462,3 +462,14 @@ def test_tangent_slip_input_equals_angle_input():
         a = tyre_forces(kappa, alpha, fz, 0.7, p, side)
         b = tyre_forces(kappa, np.tan(alpha), fz, 0.7, p, side, alpha_is_tangent=True)
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
+
+
+def test_unchecked_path_equals_checked_path():
+    p = load_vehicle().tyre
+    rng = np.random.default_rng(0)
+    kappa, alpha = rng.uniform(-1, 1, (50, 4)), rng.uniform(-0.5, 0.5, (50, 4))
+    fz, mu = rng.uniform(0, 9000, (50, 4)), rng.uniform(0.2, 1.1, (50, 1))
+    side = np.array([-1.0, 1.0, -1.0, 1.0])
+    a = tyre_forces(kappa, alpha, fz, mu, p, side)
+    b = tyre_forces(kappa, alpha, fz, mu, p, side, check_inputs=False)
+    np.testing.assert_array_equal(a, b)
