@@ -52,3 +52,56 @@ def simulate(
 @app.callback()
 def main() -> None:
     """Lateral-velocity estimator comparison toolkit."""
+
+
+@app.command("run-log")
+def run_log(
+    log: list[Path] = typer.Option(..., "--log", help="Log file (CSV, Parquet, MAT, MDF4); "
+                                   "repeat for several (one report)."),
+    map_file: Path = typer.Option(..., "--map", help="Channel map TOML (see examples/)."),
+    vehicle: str = typer.Option(None, help="The logged vehicle: preset name or TOML file "
+                                "[default: sedan_d, with a warning in the report]."),
+    estimators: str = typer.Option(None, help="Comma-separated names [default: every one that "
+                                   "can run on the log's channels]."),
+    out: Path = typer.Option(Path("out/logs"), help="Output folder (metrics, report)."),
+    workers: int = typer.Option(None, help="Worker processes [default: CPU cores]."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No summary table."),
+) -> None:
+    """Run the estimators on vehicle logs mapped onto the data contract, and report."""
+    names = None if estimators is None else [n.strip() for n in estimators.split(",")
+                                             if n.strip()]
+    run_logs_cli(log, map_file, vehicle, names, out, workers, quiet)
+
+
+def run_logs_cli(log: list[Path], map_file: Path | None, vehicle: str | None,
+                 names: list[str] | None, out: Path, workers: int | None, quiet: bool) -> None:
+    """The log path of the CLI (``study run-log``, ``study run --log``): run, print, report."""
+    from rich.table import Table
+
+    from estimators.registry import UnknownEstimatorError
+    from study.logs import LogError
+    from study.logs.run import run_logs
+    from vehicle.config import ConfigError
+
+    if map_file is None:
+        console.print("[red]error:[/red] --log needs --map (the channel map TOML)")
+        raise typer.Exit(2)
+    try:
+        res = run_logs(log, map_file, out, vehicle=vehicle, estimators=names, workers=workers)
+    except (ConfigError, LogError, UnknownEstimatorError) as exc:
+        console.print(f"[red]error:[/red] {exc}", highlight=False)
+        raise typer.Exit(2) from None
+    for w in res.warnings:
+        console.print(f"[yellow]warning:[/yellow] {w}", highlight=False)
+    for name, why in res.skipped.items():
+        console.print(f"skipped {name}: {why}", highlight=False)
+    if not quiet:
+        rmse = res.table("rmse_vy")
+        table = Table(title="RMSE of vy \\[m/s]")
+        table.add_column("estimator")
+        for cell in rmse.columns:
+            table.add_column(str(cell), justify="right")
+        for est, row in rmse.iterrows():
+            table.add_row(str(est), *("n/a" if v != v else f"{v:.4f}" for v in row))
+        Console().print(table)
+    console.print(f"report: {res.report}", highlight=False)

@@ -1,11 +1,13 @@
 """From log files and a channel map to a :class:`vehicle.simulate.Dataset` (the data contract).
 
 One run (cell) per log, or per segment where the map defines segments; the runs of several
-logs form one dataset with consecutive ``run_id``. The samples table always has every contract
-column: channels the logs lack are NaN ("no measurement"), so the dataset has the layout of a
-simulated one and round-trips through :func:`vehicle.dataset.save_dataset`. Which channels the
-logs really give is :attr:`LogImport.channels` (and ``attrs["log_channels"]``); estimators are
-chosen from that list (:mod:`study.logs.select`), never from NaN-sniffing.
+logs form one dataset with consecutive ``run_id`` and a ``cell`` column (``<log>`` or
+``<log>/<segment>``). Sensor channels the logs lack are *absent columns*, not NaN columns: an
+estimator's required channels are then visibly missing (``Estimator.run`` and the study runner
+skip it by name) instead of silently unmeasured. Truth columns are always there, NaN where the
+logs lack them, because the truth is only ever scored: a NaN truth scores as "n/a". Such a
+dataset is written with :func:`vehicle.dataset.save_dataset` like any other, but
+:func:`vehicle.dataset.load_dataset` (which wants every sensor column) does not read it back.
 
 Everything happens in memory: a bad file raises before anything is written anywhere.
 """
@@ -54,7 +56,7 @@ class LogImport:
     warnings : tuple of LogWarning
         Plausibility findings, for the report.
     channels : tuple of str
-        Sensor channels the logs give (the others are NaN in the samples).
+        Sensor channels the logs give (the others are absent from the samples).
     has_truth : bool
         Whether the logs give lateral-velocity truth (error metrics possible).
     """
@@ -185,9 +187,9 @@ def _read_one(path: Path, cmap: ChannelMap, vp: VehicleParams
                        f"channels share ({start:.6g} to {end:.6g} s)")
     cols = {"t": grid}
     for name in SENSOR_NAMES:
-        s = series.get(name)
-        cols[name] = (np.full(len(grid), np.nan) if s is None
-                      else resample(s.t, s.values, grid, hold=name in HELD_CHANNELS))
+        if name in series:
+            s = series[name]
+            cols[name] = resample(s.t, s.values, grid, hold=name in HELD_CHANNELS)
     for name in TRUTH_NAMES:
         s = truth.get(name)
         cols[name] = np.full(len(grid), np.nan) if s is None else resample(s.t, s.values, grid)
@@ -211,11 +213,9 @@ def _read_one(path: Path, cmap: ChannelMap, vp: VehicleParams
             use = _used(cmap, s.t)
             warnings += check_speed_jumps(file, key, spec.label, s.t[use], s.values[use])
     if "yaw_rate" in cmap.channels:
-        have = set(series)
         warnings += check_yaw_rate(file, cmap.channels["yaw_rate"].label,
                                    cmap.channels["yaw_rate"].unit, cols["yaw_rate"],
-                                   cols["ay"] if "ay" in have else None,
-                                   cols["vx"] if "vx" in have else None)
+                                   cols.get("ay"), cols.get("vx"))
     return _cells(path, cmap, cols, warnings), warnings
 
 
@@ -251,11 +251,14 @@ def _cells(path: Path, cmap: ChannelMap, cols: dict[str, np.ndarray],
 
 def _run_row(run_id: int, path: Path, segment: str, cmap: ChannelMap,
              cols: dict[str, np.ndarray]) -> dict:
-    vx = cols["true_vx"] if np.isfinite(cols["true_vx"]).any() else cols["vx"]
+    vx = cols["true_vx"]
+    if not np.isfinite(vx).any() and "vx" in cols:
+        vx = cols["vx"]
     speed = float(np.nanmean(vx)) * 3.6 if np.isfinite(vx).any() else np.nan
     mu = float(np.nanmean(cols["mu"])) if np.isfinite(cols["mu"]).any() else np.nan
     t = cols["t"]
-    return {"run_id": run_id, "manoeuvre": cmap.run.manoeuvre, "direction": "",
+    cell = f"{path.stem}/{segment}" if segment else path.stem
+    return {"run_id": run_id, "cell": cell, "manoeuvre": cmap.run.manoeuvre, "direction": "",
             "speed_kmh": speed, "mu": mu, "seed": -1, "duration_s": float(t[-1] - t[0]),
             "cone_hits": -1, "log_file": str(path), "segment": segment,
             "t_start_s": float(t[0]), "t_end_s": float(t[-1])}
@@ -301,6 +304,10 @@ def import_logs(paths: Sequence[str | Path], channel_map: ChannelMap | str | Pat
             frame = pd.DataFrame(cols)
             frame.insert(0, "run_id", np.int64(run_id))
             frames.append(frame)
+    names = [r["cell"] for r in rows]
+    for r in rows:  # two logs of one name in different folders: keep their cells apart
+        if names.count(r["cell"]) > 1:
+            r["cell"] = f"{r['cell']}#{r['run_id']}"
     samples = pd.concat(frames, ignore_index=True)
     samples["run_id"] = samples["run_id"].astype(np.int64)
     if not cmap.has_truth_vy:

@@ -12,8 +12,8 @@ import scipy.io
 from study.logs import LogError, import_logs, map_from_mapping, read_log, split_runnable
 from study.logs.readers import ReaderOptions
 from study.logs.resample import monotonic_order, resample, uniform_grid
-from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES
-from vehicle.dataset import load_dataset, save_dataset
+from vehicle.channels import TRUTH_NAMES
+from vehicle.dataset import save_dataset
 from vehicle.params import load_vehicle
 
 RATE = 100.0
@@ -92,7 +92,8 @@ def test_every_reader_gives_the_same_contract_dataset(tmp_path, fmt):
     # MDF signals carry their own time stamps: its map needs no time column.
     res = import_logs([path], _map(with_time=fmt != "mdf"))
     s = res.dataset.samples
-    assert list(s.columns) == ["run_id", "t", *SENSOR_NAMES, *TRUTH_NAMES]
+    given = ("steering_wheel_angle", "gear", "ay", "yaw_rate", "vx")
+    assert list(s.columns) == ["run_id", "t", *given, *TRUTH_NAMES]  # sensor channels: given
     t = s["t"].to_numpy()
     assert t[0] == 0.0 and t[-1] == pytest.approx(4.0) and len(t) == 801
     np.testing.assert_allclose(np.diff(t), 0.005, atol=1e-12)
@@ -105,19 +106,23 @@ def test_every_reader_gives_the_same_contract_dataset(tmp_path, fmt):
     np.testing.assert_allclose(s["true_sideslip"], np.arctan2(vy, VX), atol=1e-5)
     assert s["gear"].iloc[399] == 3.0 and s["gear"].iloc[400] == 4.0  # 1.995 s, 2.0 s: held
     assert set(s["gear"].unique()) == {3.0, 4.0}
-    for absent in ("throttle", "engine_speed", "ax", "wheel_speed_fl", "true_roll", "mu"):
-        assert s[absent].isna().all()
+    for absent in ("throttle", "engine_speed", "ax", "wheel_speed_fl"):
+        assert absent not in s.columns
+    for no_truth in ("true_roll", "true_yaw_rate", "mu"):
+        assert s[no_truth].isna().all()
     assert res.channels == ("steering_wheel_angle", "gear", "ay", "yaw_rate", "vx")
     assert res.has_truth and res.warnings == ()
     assert res.dataset.attrs["log_channels"] == list(res.channels)
 
 
-def test_dataset_round_trips_through_the_contract_folder(tmp_path):
+def test_dataset_is_saved_in_the_contract_layout(tmp_path):
     path = _write("csv", tmp_path / "log.csv", _columns())
     ds = import_logs([path], _map()).dataset
-    back = load_dataset(save_dataset(ds, tmp_path / "ds"))
-    pd.testing.assert_frame_equal(back.samples, ds.samples)
-    assert back.runs["speed_kmh"].iloc[0] == pytest.approx(72.0)
+    folder = save_dataset(ds, tmp_path / "ds")
+    pd.testing.assert_frame_equal(pd.read_parquet(folder / "samples.parquet"), ds.samples)
+    runs = pd.read_parquet(folder / "runs.parquet")
+    assert runs["speed_kmh"].iloc[0] == pytest.approx(72.0)
+    assert runs["cell"].iloc[0] == "log" and runs["mu"].isna().all()
 
 
 # --- bad files ------------------------------------------------------------------------------
@@ -264,6 +269,7 @@ def test_segments_and_several_logs_make_cells(tmp_path):
     assert list(runs["run_id"]) == [0, 1, 2, 3]
     assert list(runs["segment"]) == ["first", "second"] * 2
     assert list(runs["log_file"]) == [str(a), str(a), str(b), str(b)]
+    assert list(runs["cell"]) == ["a/first", "a/second", "b/first", "b/second"]
     assert ds.stream(1)["t"].iloc[0] == 2.0 and ds.stream(1)["t"].iloc[-1] == 3.5
     assert len(ds.stream(0)) == 201
     far = _map(segments=[{"name": "later", "start_s": 10.0, "end_s": 12.0}])
@@ -387,5 +393,5 @@ def test_monotonic_order_keeps_the_first_of_equal_stamps():
 def test_split_runnable_names_the_missing_channels():
     run, skipped = split_runnable(["kinematic", "ekf", "luenberger"], ["ay", "yaw_rate", "vx"])
     assert run == ["kinematic"]
-    assert skipped == {"ekf": ("steering_wheel_angle", "ax"),
-                       "luenberger": ("steering_wheel_angle",)}
+    assert skipped == {"ekf": "needs steering_wheel_angle, ax, which the logs lack",
+                       "luenberger": "needs steering_wheel_angle, which the logs lack"}

@@ -1,0 +1,150 @@
+"""The whole log path on the third-party CarMaker log: import, every estimator, errors, report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from estimators.base import Estimator
+from study.logs import LogError, import_logs, load_map
+from study.logs.run import run_logs
+
+ROOT = Path(__file__).resolve().parents[2]
+LOG = ROOT / "tests/data/carmaker/lc_turning.csv"
+MAP = ROOT / "examples/carmaker/map.toml"
+VEHICLE = ROOT / "examples/carmaker/vehicle.toml"
+MODEL_BASED = ("ekf", "ukf", "luenberger", "sliding_mode")
+ALL = ("kinematic", *MODEL_BASED)
+
+
+class WheelSpeedEstimator(Estimator):
+    """A stand-in for any estimator that needs wheel speeds (the log has none)."""
+
+    required_channels = ("wheel_speed_fl", "wheel_speed_rr", "vx")
+
+    def _step(self, t, dt, z):
+        return (0.0,)
+
+
+def test_shipped_files_are_there_with_their_licence():
+    folder = LOG.parent
+    assert (folder / "LICENSE").read_text().startswith("MIT License")
+    assert "nastarankhds/Extended-Kalman-Filter" in (folder / "README.md").read_text()
+    assert len(pd.read_csv(LOG)) == 3051
+
+
+def test_vehicle_file_matches_the_logs_parameters():
+    from estimators.model import model_params
+    from vehicle.params import load_vehicle
+
+    vp = load_vehicle(VEHICLE)
+    assert (vp.mass_kg, vp.yaw_inertia_kgm2, vp.cog_to_front_axle_m, vp.cog_to_rear_axle_m,
+            vp.track_front_m, vp.track_rear_m, vp.cog_height_m) == (
+        1574.0, 2243.043, 1.024, 1.602, 1.55, 1.521, 0.561)
+    mp = model_params(VEHICLE)
+    assert mp.front.cornering_stiffness_n_rad == pytest.approx(1.8897e5, rel=1e-5)
+    assert mp.rear.cornering_stiffness_n_rad == pytest.approx(1.4990e5, rel=1e-5)
+
+
+def test_import_of_the_carmaker_log():
+    res = import_logs([LOG], MAP, VEHICLE)
+    raw = pd.read_csv(LOG)
+    assert res.channels == ("steering_wheel_angle", "ax", "ay", "yaw_rate", "vx")
+    assert res.has_truth and res.warnings == ()
+    runs = res.dataset.runs
+    assert list(runs["cell"]) == ["lc_turning/lane change", "lc_turning/turn"]
+    s = res.dataset.stream(1)
+    assert s["t"].iloc[-1] == pytest.approx(30.49)  # the padding row at 30.5 s is left out
+    # 0.01 s samples on a 5 ms grid: every other grid point is a log row (1.011 s, 1.021 s...
+    # are not; the grid's 12.5 s lies between 12.491 and 12.501 s).
+    row = raw[np.isclose(raw["Time"], 20.001)].iloc[0]
+    k = int(np.argmin(np.abs(s["t"] - 20.0)))
+    front = 0.5 * (row["Car.SteerAngleFL"] + row["Car.SteerAngleFR"])
+    assert s["steering_wheel_angle"].iloc[k] == pytest.approx(16.0 * front, abs=2e-3)
+    assert np.isfinite(s[["true_vy", "ay", "yaw_rate", "vx"]].to_numpy()).all()
+    assert np.abs(s["true_vy"]).max() == pytest.approx(0.624, abs=1e-3)
+
+
+def _check_run(res, out):
+    assert set(res.estimators) == set(ALL)
+    assert res.skipped["wheels"] == "needs wheel_speed_fl, wheel_speed_rr, which the logs lack"
+    rmse = res.table("rmse_vy")
+    assert set(rmse.index) == set(ALL)
+    assert np.isfinite(rmse.to_numpy()).all() and (rmse.to_numpy() > 0).all()
+    # Every estimator follows the truth (peak |vy| 0.62 m/s) within a few cm/s.
+    assert (rmse.to_numpy() < 0.05).all()
+    assert np.isfinite(res.table("mae_vy").to_numpy()).all()
+    metrics = pd.read_csv(out / "metrics.csv")
+    assert np.isfinite(metrics[metrics["metric"] == "rmse_vy"]["value"]).all()
+    est = pd.read_parquet(out / "estimates.parquet")
+    assert set(est["estimator"]) == set(ALL) and np.isfinite(est["vy"]).all()
+    text = (out / "report.md").read_text()
+    assert "## Logs" in text and "lc_turning/turn" in text
+    assert "**wheels**: needs wheel_speed_fl, wheel_speed_rr, which the logs lack" in text
+    assert "Truth: lateral velocity from the logs" in text
+    return rmse
+
+
+def test_whole_path_minimal_scorer(tmp_path):
+    res = run_logs([LOG], MAP, tmp_path, vehicle=VEHICLE, estimators=[*ALL, "wheels"],
+                   classes={"wheels": WheelSpeedEstimator}, use_runner=False)
+    assert not res.runner
+    _check_run(res, tmp_path)
+
+
+def test_whole_path_with_the_study_runner(tmp_path):
+    pytest.importorskip("study.runner")
+    pytest.importorskip("study.report")
+    res = run_logs([LOG], MAP, tmp_path, vehicle=VEHICLE, estimators=[*ALL, "wheels"],
+                   classes={"wheels": WheelSpeedEstimator}, use_runner=True, workers=1)
+    assert res.runner
+    _check_run(res, tmp_path)
+
+
+def test_no_truth_gives_estimates_without_errors(tmp_path):
+    cmap = load_map(MAP)
+    bare = tmp_path / "map.toml"
+    text = MAP.read_text()
+    bare.write_text(text[:text.index("[truth.true_vy]")] + text[text.index("[run]"):])
+    assert not load_map(bare).truth and cmap.truth
+    res = run_logs([LOG], bare, tmp_path / "out", vehicle=VEHICLE, estimators=["kinematic"],
+                   use_runner=False)
+    assert np.isnan(res.table("rmse_vy").to_numpy()).all()
+    assert any("no error metrics" in w.problem for w in res.warnings)
+    report = (tmp_path / "out/report.md").read_text()
+    assert "**Truth: none.**" in report
+    assert np.isfinite(pd.read_parquet(tmp_path / "out/estimates.parquet")["vy"]).all()
+
+
+def test_nothing_is_written_on_bad_input(tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(LogError, match="no estimator can run"):
+        run_logs([LOG], MAP, out, vehicle=VEHICLE, estimators=["wheels"],
+                 classes={"wheels": WheelSpeedEstimator}, use_runner=False)
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")
+    with pytest.raises(LogError, match="empty.csv: empty file"):
+        run_logs([LOG, empty], MAP, out, vehicle=VEHICLE, use_runner=False)
+    assert not out.exists()
+
+
+def test_cli_run_log(tmp_path):
+    from typer.testing import CliRunner
+
+    from study.cli import app
+
+    runner = CliRunner()
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["run-log", "--log", str(LOG), "--map", str(MAP), "--out", str(out),
+                              "--estimators", "kinematic,luenberger", "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    assert (out / "report.md").is_file() and (out / "metrics.csv").is_file()
+    # No --vehicle: sedan_d, and the report says so.
+    assert "no vehicle given" in (out / "report.md").read_text()
+    bad = runner.invoke(app, ["run-log", "--log", str(tmp_path / "nope.csv"), "--map", str(MAP),
+                              "--out", str(tmp_path / "o2")])
+    assert bad.exit_code == 2 and "nope.csv: file not found" in bad.output
+    assert not (tmp_path / "o2").exists()
