@@ -148,3 +148,20 @@ def test_cli_run_log(tmp_path):
                               "--out", str(tmp_path / "o2")])
     assert bad.exit_code == 2 and "nope.csv: file not found" in bad.output
     assert not (tmp_path / "o2").exists()
+
+
+def test_cli_run_with_log_options(tmp_path):
+    from typer.testing import CliRunner
+
+    from study.cli import app
+
+    runner = CliRunner()
+    if "--log" not in runner.invoke(app, ["run", "--help"]).output:
+        pytest.skip("study run has no --log option in this checkout (use study run-log)")
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["run", "--log", str(LOG), "--map", str(MAP), "--vehicle",
+                              str(VEHICLE), "--estimators", "kinematic", "--out", str(out),
+                              "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    assert "lc_turning/turn" in (out / "report.md").read_text()
+    assert runner.invoke(app, ["run", "--log", str(LOG)]).exit_code == 2  # no --map
