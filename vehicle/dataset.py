@@ -72,7 +72,8 @@ def load_dataset(folder: str | Path) -> Dataset:
     FileNotFoundError
         If the folder or one of its parquet files is missing.
     ValueError
-        If a required column is missing (named in the message).
+        If ``run_id`` or ``t`` is missing, no sensor column is present, or a column is not in
+        the data contract (named in the message).
     """
     folder = Path(folder)
     for name in (RUNS_FILE, SAMPLES_FILE):
@@ -83,9 +84,19 @@ def load_dataset(folder: str | Path) -> Dataset:
     for col in ("run_id", "manoeuvre", "speed_kmh", "mu", "seed"):
         if col not in runs.columns:
             raise ValueError(f"{folder / RUNS_FILE}: missing column {col!r}")
-    for col in ("run_id", "t", *SENSOR_NAMES, *TRUTH_NAMES):
+    for col in ("run_id", "t"):
         if col not in samples.columns:
             raise ValueError(f"{folder / SAMPLES_FILE}: missing column {col!r}")
+    # A simulated dataset has every channel; one imported from a log may lack some sensors
+    # (estimators needing them are skipped) but must have at least one.
+    if not any(c in samples.columns for c in SENSOR_NAMES):
+        raise ValueError(f"{folder / SAMPLES_FILE}: no sensor column; expected some of "
+                         f"{', '.join(SENSOR_NAMES)}")
+    known = {"run_id", "t", *SENSOR_NAMES, *TRUTH_NAMES}
+    unknown = sorted(set(samples.columns) - known)
+    if unknown:
+        raise ValueError(f"{folder / SAMPLES_FILE}: unknown column {unknown[0]!r} (not in the "
+                         "data contract, vehicle/channels.py)")
     meta_path = folder / META_FILE
     attrs = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     return Dataset(runs=runs, samples=samples, attrs=attrs)

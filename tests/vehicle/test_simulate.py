@@ -88,6 +88,18 @@ def test_load_dataset_errors(tmp_path):
     pd.DataFrame({"run_id": [0], "t": [0.0]}).to_parquet(tmp_path / "samples.parquet")
     with pytest.raises(ValueError, match="manoeuvre"):
         load_dataset(tmp_path)
+    runs = {"run_id": [0], "manoeuvre": ["log"], "speed_kmh": [50.0], "mu": [1.0], "seed": [0]}
+    pd.DataFrame(runs).to_parquet(tmp_path / "runs.parquet")
+    with pytest.raises(ValueError, match="no sensor column"):
+        load_dataset(tmp_path)
+    pd.DataFrame({"run_id": [0], "t": [0.0], "ay": [0.1], "speed": [3.0]}).to_parquet(
+        tmp_path / "samples.parquet")
+    with pytest.raises(ValueError, match="unknown column 'speed'"):
+        load_dataset(tmp_path)
+    # A log with a subset of the sensors loads.
+    pd.DataFrame({"run_id": [0], "t": [0.0], "ay": [0.1]}).to_parquet(
+        tmp_path / "samples.parquet")
+    assert list(load_dataset(tmp_path).samples.columns) == ["run_id", "t", "ay"]
 
 
 def test_reference_grids():
