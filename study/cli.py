@@ -49,6 +49,110 @@ def simulate(
                       f"{time.perf_counter() - t0:.1f} s -> {folder}")
 
 
+@app.command("run")
+def run_cmd(
+    estimators: str = typer.Option(None, help="Comma list, e.g. ekf,ukf,lstm (default: the "
+                                   "study's list, else every registered one that can run)."),
+    study: str = typer.Option(None, help="Shipped study name (see `study list`; default: "
+                              "reference)."),
+    config: Path = typer.Option(None, help="Study TOML file (instead of --study)."),
+    out: Path = typer.Option(None, help="Output folder (default: reports/<study name>)."),
+    scheduler: str = typer.Option(None, help="Dask scheduler address: run the estimation on "
+                                  "that cluster instead of local processes."),
+    workers: int = typer.Option(None, help="Local worker processes (default: CPU cores)."),
+    cache: Path = typer.Option(None, help="Cache folder (default: OUT/.cache)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars or summary."),
+    log: list[Path] = typer.Option(None, "--log", help="Run on this vehicle log instead of a "
+                                   "study (CSV, Parquet, MAT, MDF4; repeat for several)."),
+    map_file: Path = typer.Option(None, "--map", help="Channel map TOML of the --log files."),
+    vehicle: str = typer.Option(None, help="With --log: the logged vehicle, preset or TOML "
+                                "(default sedan_d, with a warning)."),
+) -> None:
+    """Run a study: simulate (cached), run the estimators, write metrics and report.md.
+
+    With ``--log``: import the logs through ``--map`` instead (see ``study run-log``).
+    """
+    if log:
+        if study is not None or config is not None:
+            console.print("[red]error:[/red] give --log or a study (--study/--config), not both")
+            raise typer.Exit(2)
+        names = None if estimators is None else [n.strip() for n in estimators.split(",")
+                                                 if n.strip()]
+        run_logs_cli(log, map_file, vehicle, names, out or Path("reports") / "logs", workers,
+                     quiet)
+        return
+    from study.config import DEFAULT_STUDY, load_study
+    from study.progress import RichProgress
+    from study.report import write_report
+    from study.runner import run_study
+    from vehicle.config import ConfigError
+
+    if study is not None and config is not None:
+        console.print("[red]error:[/red] give --study or --config, not both")
+        raise typer.Exit(2)
+    names = None
+    if estimators is not None:
+        names = [n.strip() for n in estimators.split(",") if n.strip()]
+    t0 = time.perf_counter()
+    try:
+        spec = load_study(config if config is not None else (study or DEFAULT_STUDY))
+        folder = out if out is not None else Path("reports") / spec.name
+        with _progress(quiet) as bar:
+            hook = RichProgress(bar)
+            result = run_study(spec, folder, estimators=names, cache_dir=cache,
+                               workers=workers, scheduler=scheduler, progress=hook)
+            report = write_report(result, folder, progress=hook)
+    except ConfigError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    if not quiet:
+        st = result.stats
+        console.print(f"{len(result.cells)} cells x {len(result.estimators)} estimators "
+                      f"({st['estimated']} run, {st['cached']} cached, simulation "
+                      f"{'run' if st['simulated'] else 'cached'}) in "
+                      f"{time.perf_counter() - t0:.1f} s -> {report}", highlight=False)
+        for _, f in result.failures.iterrows():
+            console.print(f"[yellow]failed:[/yellow] {f['estimator']} in {f['cell']}: "
+                          f"{f['error']}", highlight=False)
+
+
+@app.command("list")
+def list_cmd() -> None:
+    """List the registered estimators and the shipped studies."""
+    from rich.table import Table
+
+    from estimators.registry import available, get_class
+    from study.config import available_studies, load_study
+    from study.tasks import parameter_count
+
+    out = Console()
+    t = Table(title="estimators")
+    for col in ("name", "description", "required channels", "parameters"):
+        t.add_column(col)
+    for name in available():
+        try:
+            cls = get_class(name)
+        except Exception as exc:  # e.g. an optional dependency is missing
+            t.add_row(name, f"(cannot be loaded: {type(exc).__name__}: {exc})", "", "")
+            continue
+        doc = (cls.__doc__ or "").strip().replace("``", "").splitlines()
+        try:  # from an instance: channels may depend on the parameters (a checkpoint's inputs)
+            est = cls()
+            channels = ", ".join(est.required_channels)
+            n_par = parameter_count(est)
+        except Exception as exc:  # e.g. a learned estimator without its weights
+            channels = f"(unknown: {type(exc).__name__}: {exc})"
+            n_par = parameter_count(cls)
+        t.add_row(name, doc[0] if doc else "", channels, "" if n_par is None else f"{n_par:,}")
+    out.print(t)
+    s = Table(title="studies")
+    for col in ("name", "cells", "description"):
+        s.add_column(col)
+    for name in available_studies():
+        st = load_study(name)
+        s.add_row(name, str(len(st.cells)), st.description)
+    out.print(s)
+
 @app.callback()
 def main() -> None:
     """Lateral-velocity estimator comparison toolkit."""

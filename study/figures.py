@@ -1,0 +1,156 @@
+"""Figures of the report (PNG, matplotlib's Agg backend; no display needed).
+
+* ``vy_<speed>kmh.png``: true and estimated vy over time, one axis per friction value, all
+  estimators on each axis (the reference's Figs. 6-8, one figure per speed);
+* ``rmse_by_cell.png``, ``mae_by_cell.png``: grouped bars per cell and estimator (Figs. 9-10);
+* ``nrmse_heatmap.png``: normalised RMSE per cell (mu x speed), one panel per estimator.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from study.cache import write_bytes_atomic
+
+DPI = 110
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plan(result) -> list[tuple[str, object, str, str]]:
+    """``(kind, argument, file name, title)`` of every figure of a result."""
+    out = []
+    for s in sorted(result.cells["speed_kmh"].unique()):
+        out.append(("vy", float(s), f"vy_{s:g}kmh.png",
+                    f"True and estimated vy at {s:g} km/h"))
+    if len(result.metrics):
+        out += [("rmse", "rmse_vy", "rmse_by_cell.png", "RMSE by cell"),
+                ("mae", "mae_vy", "mae_by_cell.png", "MAE by cell"),
+                ("nrmse", "nrmse_vy", "nrmse_heatmap.png", "normalised RMSE")]
+    return out
+
+
+def _save(fig, path: Path) -> Path:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI)
+    _plt().close(fig)
+    return write_bytes_atomic(buf.getvalue(), path)
+
+
+def _colours(names: list[str]) -> dict[str, object]:
+    cmap = _plt().get_cmap("tab10")
+    return {n: cmap(i % 10) for i, n in enumerate(names)}
+
+
+def vy_over_time(result, speed: float, path: Path) -> Path:
+    plt = _plt()
+    cells = result.cells[result.cells["speed_kmh"] == speed].sort_values("mu")
+    names = [e.name for e in result.estimators]
+    colours = _colours(names)
+    fig, axes = plt.subplots(len(cells), 1, figsize=(9, 2.3 * len(cells) + 0.6), sharex=True,
+                             squeeze=False)
+    est = result.estimates
+    for ax, (_, c) in zip(axes[:, 0], cells.iterrows(), strict=True):
+        truth = result.truth[result.truth["cell"] == c["cell"]]
+        ax.plot(truth["t"], truth["true_vy"], color="black", lw=1.6, label="truth")
+        for n in names:
+            e = est[(est["estimator"] == n) & (est["cell"] == c["cell"])]
+            if len(e):
+                ax.plot(e["t"], e["vy"], color=colours[n], lw=0.9, label=n)
+        lim = 3.0 * max(float(np.abs(truth["true_vy"]).max()), 0.05)
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(max(lo, -lim), min(hi, lim))  # a diverging estimate must not hide the rest
+        if result.warmup.exclude_s > 0:
+            ax.axvspan(truth["t"].iloc[0], truth["t"].iloc[0] + result.warmup.exclude_s,
+                       color="0.9", zorder=0)
+        ax.set_ylabel("vy [m/s]")
+        ax.set_title(f"{c['cell']}: {speed:g} km/h, μ = {c['mu']:g}", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="upper right", fontsize=7, ncol=min(len(names) + 1, 4))
+    axes[-1, 0].set_xlabel("t [s]  (grey: warm-up, not scored)")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def bars(result, metric: str, path: Path) -> Path:
+    plt = _plt()
+    names = [e.name for e in result.estimators]
+    colours = _colours(names)
+    cells = result.cells.sort_values(["speed_kmh", "mu"])
+    m = result.metrics[result.metrics["metric"] == metric].set_index(["estimator", "cell"])[
+        "value"]
+    fig, ax = plt.subplots(figsize=(max(7, 0.7 * len(cells) * max(len(names), 2) / 2), 4))
+    width = 0.8 / max(len(names), 1)
+    x = np.arange(len(cells))
+    vals_all = []
+    for i, n in enumerate(names):
+        vals = np.array([m.get((n, c), np.nan) for c in cells["cell"]], dtype=float)
+        vals_all.append(vals)
+        ax.bar(x + (i - (len(names) - 1) / 2) * width, vals, width, color=colours[n], label=n)
+    finite = np.concatenate(vals_all)
+    finite = finite[np.isfinite(finite) & (finite > 0)]
+    if finite.size and finite.max() / finite.min() > 30:
+        ax.set_yscale("log")  # the open-loop baseline is orders of magnitude off
+    ax.set_xticks(x, [f"{s:g} km/h\nμ {u:g}" for s, u in zip(cells["speed_kmh"], cells["mu"],
+                                                              strict=True)], fontsize=7)
+    unit = "m/s"
+    ax.set_ylabel(f"{metric.split('_')[0].upper()} of vy [{unit}]")
+    ax.legend(fontsize=7, ncol=min(len(names), 5))
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def heatmap(result, metric: str, path: Path) -> Path:
+    plt = _plt()
+    names = [e.name for e in result.estimators]
+    speeds = sorted(result.cells["speed_kmh"].unique())
+    mus = sorted(result.cells["mu"].unique())
+    m = result.metrics[result.metrics["metric"] == metric]
+    grids = []
+    for n in names:
+        g = np.full((len(mus), len(speeds)), np.nan)
+        for _, r in m[m["estimator"] == n].iterrows():
+            g[mus.index(r["mu"]), speeds.index(r["speed_kmh"])] = r["value"]
+        grids.append(g)
+    stack = np.array(grids)
+    finite = stack[np.isfinite(stack)]
+    vmax = float(np.percentile(finite, 90)) if finite.size else 1.0
+    fig, axes = plt.subplots(1, len(names), figsize=(2.6 * len(names) + 1, 3.2), squeeze=False)
+    im = None
+    for ax, n, g in zip(axes[0], names, grids, strict=True):
+        im = ax.imshow(g, origin="lower", cmap="viridis", vmin=0, vmax=vmax, aspect="auto")
+        for i in range(len(mus)):
+            for j in range(len(speeds)):
+                v = g[i, j]
+                ax.text(j, i, "—" if not np.isfinite(v) else f"{v:.2f}", ha="center",
+                        va="center", fontsize=7, color="white" if v < 0.6 * vmax else "black")
+        ax.set_xticks(range(len(speeds)), [f"{s:g}" for s in speeds])
+        ax.set_yticks(range(len(mus)), [f"{u:g}" for u in mus])
+        ax.set_xlabel("speed [km/h]")
+        ax.set_title(n, fontsize=9)
+    axes[0, 0].set_ylabel("μ")
+    if im is not None:
+        fig.colorbar(im, ax=axes[0].tolist(), shrink=0.85, label="RMSE / RMS(true vy)")
+    return _save(fig, path)
+
+
+def draw(kind: str, arg, result, path: Path) -> Path:
+    """Draw one figure of :func:`plan` into ``path``."""
+    if kind == "vy":
+        return vy_over_time(result, float(arg), path)
+    if kind in ("rmse", "mae"):
+        return bars(result, str(arg), path)
+    if kind == "nrmse":
+        return heatmap(result, str(arg), path)
+    raise ValueError(f"unknown figure kind {kind!r}")

@@ -1,0 +1,313 @@
+"""The markdown report of a study: tables, figures, findings in numbers, provenance.
+
+:func:`write_report` writes ``report.md`` and ``figures/*.png`` into the output folder, beside
+the data outputs of :func:`study.runner.write_outputs`. Every number in the tables is the value
+of ``metrics.csv`` in the table's format; the best estimator of a cell (lowest value) is bold.
+Display units (deg, km/h, µs) appear only here.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from study import figures
+from study.cache import write_text_atomic
+from study.metrics import METRIC_INFO
+from study.runner import NullProgress, ProgressHook, StudyResult
+
+#: Metrics with one summary table each (rows mu, columns speed), in report order.
+TABLE_METRICS = ("rmse_vy", "mae_vy", "max_abs_error_vy", "rmse_sideslip_deg", "nrmse_vy",
+                 "us_per_step")
+FAILED = "FAILED"
+
+
+def _speeds_mus(cells: pd.DataFrame) -> tuple[list[float], list[float]]:
+    return sorted(cells["speed_kmh"].unique()), sorted(cells["mu"].unique())
+
+
+def is_grid(cells: pd.DataFrame) -> bool:
+    """Whether every cell has its own (speed, mu) pair, so tables can be mu x speed."""
+    return not cells.duplicated(["speed_kmh", "mu"]).any()
+
+
+def _values(result: StudyResult, metric: str) -> dict[tuple[str, str], float]:
+    m = result.metrics[result.metrics["metric"] == metric]
+    return {(e, c): v for e, c, v in zip(m["estimator"], m["cell"], m["value"], strict=True)}
+
+
+def _best(values: dict[tuple[str, str], float], names: list[str], cell: str) -> str | None:
+    finite = [(values[(n, cell)], n) for n in names
+              if (n, cell) in values and np.isfinite(values[(n, cell)])]
+    return min(finite)[1] if len(finite) > 1 else None
+
+
+def metric_table(result: StudyResult, metric: str) -> str:
+    """One metric as a markdown table: rows mu (and estimator), columns speed; best in bold."""
+    info = METRIC_INFO[metric]
+    names = [e.name for e in result.estimators]
+    values = _values(result, metric)
+    failed = {(f, c) for f, c in zip(result.failures["estimator"], result.failures["cell"],
+                                     strict=True)}
+    cells = result.cells
+
+    def entry(name: str, cell: str, best: str | None) -> str:
+        if (name, cell) in failed:
+            return FAILED
+        v = values.get((name, cell), np.nan)
+        text = info.format(v)
+        return f"**{text}**" if name == best and info.lower_is_better else text
+
+    lines = [f"<!-- metric: {metric} -->"]
+    if is_grid(cells):
+        speeds, mus = _speeds_mus(cells)
+        where = {(s, m): c for c, s, m in zip(cells["cell"], cells["speed_kmh"], cells["mu"],
+                                              strict=True)}
+        lines.append("| μ | estimator | " + " | ".join(f"{s:g} km/h" for s in speeds) + " |")
+        lines.append("|---|---|" + "---:|" * len(speeds))
+        for mu in mus:
+            bests = {s: _best(values, names, where[(s, mu)]) if (s, mu) in where else None
+                     for s in speeds}
+            for n in names:
+                row = [entry(n, where[(s, mu)], bests[s]) if (s, mu) in where else ""
+                       for s in speeds]
+                lines.append(f"| {mu:g} | {n} | " + " | ".join(row) + " |")
+    else:
+        lines.append("| cell | " + " | ".join(names) + " |")
+        lines.append("|---|" + "---:|" * len(names))
+        for c in cells["cell"]:
+            best = _best(values, names, c)
+            lines.append(f"| {c} | " + " | ".join(entry(n, c, best) for n in names) + " |")
+    return "\n".join(lines)
+
+
+def consistency_table(result: StudyResult) -> str | None:
+    """NEES (and NIS where exposed) per cell for the estimators that give a covariance."""
+    has = result.metrics[result.metrics["metric"] == "nees_mean"]["estimator"].unique()
+    if len(has) == 0:
+        return None
+    cols = [("nees_mean", "mean NEES"), ("nees_bound_lo", "95 % lo"), ("nees_bound_hi",
+            "95 % hi"), ("nees_frac_above", "NEES > χ²₁(0.95)"), ("nis_mean", "mean NIS"),
+            ("nis_dof_mean", "mean dof"), ("nis_bound_lo", "95 % lo"),
+            ("nis_bound_hi", "95 % hi"), ("nis_frac_above", "NIS > χ²(0.95)")]
+    vals = {m: _values(result, m) for m, _ in cols}
+    lines = ["| cell | estimator | " + " | ".join(h for _, h in cols) + " |",
+             "|---|---|" + "---:|" * len(cols)]
+    for c in result.cells["cell"]:
+        for n in has:
+            row = [METRIC_INFO[m].format(vals[m].get((n, c), np.nan)) for m, _ in cols]
+            lines.append(f"| {c} | {n} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+# --- findings in numbers --------------------------------------------------------------------
+def findings(result: StudyResult) -> list[str]:
+    """Sentences stating the main results in numbers."""
+    rmse = result.metrics[(result.metrics["metric"] == "rmse_vy")
+                          & np.isfinite(result.metrics["value"])]
+    out: list[str] = []
+    if rmse.empty:
+        return ["No estimator produced a valid estimate in any cell."]
+    mean = rmse.groupby("estimator")["value"].mean().sort_values()
+    ranking = ", ".join(f"{n} {v:.3f} m/s" for n, v in mean.items())
+    out.append(f"Mean RMSE of vy over the cells, best first: {ranking}.")
+    best_cells = {}
+    for c, g in rmse.groupby("cell"):
+        best_cells[c] = g.loc[g["value"].idxmin(), "estimator"]
+    counts = pd.Series(best_cells).value_counts()
+    out.append("Best RMSE per cell: " + ", ".join(f"{n} in {k} of {len(best_cells)} cells"
+                                                  for n, k in counts.items()) + ".")
+    for n in mean.index:
+        g = rmse[rmse["estimator"] == n]
+        lo, hi = g.loc[g["value"].idxmin()], g.loc[g["value"].idxmax()]
+        text = (f"**{n}**: best cell {lo['cell']} (RMSE {lo['value']:.3f} m/s), worst cell "
+                f"{hi['cell']} ({hi['value']:.3f} m/s)")
+        spreads = []
+        for s, gs in g.groupby("speed_kmh"):
+            if gs["mu"].nunique() > 1:
+                spreads.append(f"{gs['value'].max() - gs['value'].min():.3f} m/s at {s:g} km/h")
+        if spreads:
+            text += "; friction sensitivity (RMSE spread across μ): " + ", ".join(spreads)
+        by_speed = g.groupby("speed_kmh")["value"].mean()
+        if len(by_speed) > 1:
+            text += "; mean RMSE by speed: " + ", ".join(
+                f"{v:.3f} m/s at {s:g} km/h" for s, v in by_speed.items())
+        out.append(text + ".")
+    cost = result.metrics[result.metrics["metric"] == "us_per_step"].groupby("estimator")[
+        "value"].median().dropna().sort_values()
+    if len(cost):
+        out.append("Median compute cost per 200 Hz step: " + ", ".join(
+            f"{n} {v:.1f} µs" for n, v in cost.items()) + ".")
+    nees = result.metrics[result.metrics["metric"] == "nees_mean"]
+    for n, g in nees.groupby("estimator"):
+        inside = ((g["value"] >= 0) & (g["value"] <= 1.0)).sum()
+        out.append(f"{n}: mean NEES of vy {g['value'].median():.3g} (median over cells; "
+                   f"consistent: 1), at or below 1 (conservative) in {inside} of {len(g)} "
+                   "cells.")
+    if len(result.failures):
+        fails = result.failures.groupby("estimator")["cell"].count()
+        out.append("Failed: " + ", ".join(f"{n} in {k} cell(s)" for n, k in fails.items())
+                   + " (see Failures).")
+    return out
+
+
+# --- provenance ---------------------------------------------------------------------------
+def _vehicle_text(vehicle: str | None) -> str:
+    if not vehicle:
+        return "not recorded"
+    try:
+        from vehicle.params import load_vehicle
+
+        v = load_vehicle(vehicle)
+    except Exception as exc:  # a log dataset may name a vehicle this toolkit lacks
+        return f"{vehicle} ({type(exc).__name__}: {exc})"
+    return (f"{v.name} ({vehicle}): mass {v.mass_kg:g} kg, yaw inertia {v.yaw_inertia_kgm2:g} "
+            f"kg m², CoG {v.cog_to_front_axle_m:g} m behind the front axle and "
+            f"{v.cog_to_rear_axle_m:g} m ahead of the rear, track {v.track_front_m:g} m, "
+            f"CoG height {v.cog_height_m:g} m, steering ratio {v.steering_ratio:g}")
+
+
+def _sensor_table(sensors: str | None) -> str:
+    if not sensors:
+        return "not recorded"
+    try:
+        from vehicle.sensors import CHANNEL_SPEC_FIELDS, load_sensor_spec
+
+        spec = load_sensor_spec(sensors)
+    except Exception as exc:
+        return f"{sensors} ({type(exc).__name__}: {exc})"
+    lines = [f"Sensor spec `{spec.name}` ({sensors}), output {spec.output_rate_hz:g} Hz:", "",
+             "| channel | rate [Hz] | noise σ | resolution | offset σ | delay [s] |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for name in CHANNEL_SPEC_FIELDS:
+        ch = getattr(spec, name)
+        lines.append(f"| {name} | {ch.rate_hz:g} | {ch.noise_std:g} | {ch.resolution:g} | "
+                     f"{ch.offset_std:g} | {ch.delay_s:g} |")
+    lines.append("")
+    lines.append("(SI units of each channel: rad, 1, rad/s, m/s², m/s; see vehicle/channels.py.)")
+    return "\n".join(lines)
+
+
+def provenance_section(result: StudyResult, report_s: float) -> str:
+    p = result.provenance
+    st = result.stats
+    m = p.get("machine", {})
+    rows = [
+        ("package version", p.get("package_version")),
+        ("git commit", p.get("git_commit")),
+        ("study file", f"{p.get('study', 'n/a')} (sha256 {p.get('study_sha256', 'n/a')})"),
+        ("seeds", ", ".join(str(s) for s in p.get("seeds", [])) or "n/a"),
+        ("dataset hash (sha256 of runs and samples)", p.get("dataset_hash")),
+        ("dataset cache key", p.get("dataset_key", "n/a")),
+        ("started", p.get("started")),
+        ("wall time", f"{st.get('wall_s', np.nan) + report_s:.1f} s in all: simulation "
+                      f"{st.get('simulate_s', 0.0):.1f} s "
+                      f"({'simulated now' if st.get('simulated') else 'from cache'}), estimation "
+                      f"{st.get('estimate_s', 0.0):.1f} s ({st.get('estimated', 0)} tasks run, "
+                      f"{st.get('cached', 0)} from cache), report {report_s:.1f} s"),
+        ("execution", p.get("execution")),
+        ("machine", f"{m.get('host')}, {m.get('os')}, {m.get('cpu')}, {m.get('cpu_count')} "
+                    f"CPUs, Python {m.get('python')}"),
+    ]
+    lines = ["| item | value |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in rows]
+    attrs = p.get("dataset_attrs", {})
+    vehicle = p.get("vehicle") or attrs.get("vehicle")
+    sensors = p.get("sensors") or attrs.get("sensors")
+    lines += ["", f"Vehicle: {_vehicle_text(vehicle)}.", "", _sensor_table(sensors),
+              "", "Estimators (class, constructor parameters, and what the estimator reports "
+              "about itself, e.g. a checkpoint hash):", "", "```json",
+              json.dumps(p.get("estimators", {}), indent=2, sort_keys=True, default=str),
+              "```"]
+    return "\n".join(lines)
+
+
+# --- the document -------------------------------------------------------------------------
+def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 0.0) -> str:
+    """The markdown text of the report."""
+    cells = result.cells
+    names = [e.name for e in result.estimators]
+    desc = result.provenance.get("study_description") or ""
+    speeds, mus = _speeds_mus(cells)
+    out = [f"# Lateral-velocity estimator study: {result.name}", ""]
+    if desc:
+        out += [desc, ""]
+    out += [f"{len(cells)} cells ({', '.join(f'{s:g}' for s in speeds)} km/h × μ "
+            f"{', '.join(f'{m:g}' for m in mus)}), {len(names)} estimators "
+            f"({', '.join(names)}), every estimator on the same sensor streams at 200 Hz.", "",
+            f"**Warm-up policy:** {result.warmup.describe()}.", ""]
+    if result.skipped:
+        out += ["Not run: " + "; ".join(f"{n}: {why}" for n, why in result.skipped.items())
+                + ".", ""]
+    out += ["## Findings", ""] + [f"- {f}" for f in findings(result)] + [""]
+    out += ["## Summary tables", "",
+            "One table per metric, as in `metrics.csv`; the best estimator of each cell (lowest "
+            "value) is in bold. RMSE and MAE follow the reference's eqs. 9 and 10; the "
+            "normalised RMSE divides by the RMS of the true vy; compute cost is the wall time "
+            "of `run` per sample, measured in the process that ran the estimate (µs).", ""]
+    for metric in TABLE_METRICS:
+        info = METRIC_INFO[metric]
+        out += [f"### {info.label} [{info.unit}]", "", metric_table(result, metric), ""]
+    cons = consistency_table(result)
+    if cons:
+        out += ["### Consistency (estimators with a covariance)", "",
+                "NEES of vy (1 degree of freedom; consistent: 1) and NIS (degrees of freedom = "
+                "channels measured; consistent: their number). The bounds are the 95 % "
+                "chi-square interval of the time average assuming independent samples; "
+                "successive samples are correlated, so they are narrow: read them with the "
+                "fraction of samples above the per-sample 95 % point (consistent: about 0.05).",
+                "", cons, ""]
+    out += ["## Figures", ""]
+    for title, path in figure_files.get("vy", []):
+        out += [f"![{title}]({path})", ""]
+    for key, title in (("rmse", "RMSE by cell and estimator"), ("mae", "MAE by cell and "
+                       "estimator"), ("nrmse", "Normalised RMSE")):
+        if key in figure_files:
+            out += [f"![{title}]({figure_files[key]})", ""]
+    if len(result.failures):
+        out += ["## Failures", "", "| estimator | cell | error |", "|---|---|---|"]
+        for e, c, err in zip(result.failures["estimator"], result.failures["cell"],
+                             result.failures["error"], strict=True):
+            out.append(f"| {e} | {c} | {str(err).replace('|', '/')} |")
+        out.append("")
+    out += ["## Outputs", "",
+            "- `metrics.csv`, `metrics.parquet`: the tidy table (estimator, cell, speed_kmh, mu, "
+            "metric, unit, value, error).",
+            "- `estimates.parquet`: every estimate (estimator, cell, t and the outputs).", ""]
+    out += ["## Provenance", "", provenance_section(result, report_s), ""]
+    return "\n".join(out)
+
+
+def write_report(result: StudyResult, out_dir: str | Path,
+                 progress: ProgressHook | None = None) -> Path:
+    """Write ``report.md`` and its figures into ``out_dir``.
+
+    Returns
+    -------
+    Path
+        The report file.
+    """
+    t0 = time.perf_counter()
+    progress = progress or NullProgress()
+    out = Path(out_dir)
+    fig_dir = out / "figures"
+    plan = figures.plan(result)
+    progress.start("report", len(plan) + 1)
+    files: dict[str, Any] = {"vy": []}
+    for kind, arg, name, title in plan:
+        path = figures.draw(kind, arg, result, fig_dir / name)
+        rel = path.relative_to(out).as_posix()
+        if kind == "vy":
+            files["vy"].append((title, rel))
+        else:
+            files[kind] = rel
+        progress.advance("report")
+    text = render(result, files, report_s=time.perf_counter() - t0)
+    path = write_text_atomic(text, out / "report.md")
+    progress.advance("report")
+    return path

@@ -1,0 +1,470 @@
+"""The study runner: simulate (cached), run every estimator on the same streams, score.
+
+Two entry points:
+
+* :func:`run_study` takes a :class:`study.config.Study`: it simulates the study's cells (or
+  loads them from the cache), then calls :func:`run_on_dataset`.
+* :func:`run_on_dataset` takes any :class:`vehicle.simulate.Dataset` in the data-contract
+  layout (simulated, or imported from vehicle logs): each run is one cell.
+
+Every estimator gets the same streams (``t`` and the sensor channels; the truth stays here).
+Work runs in parallel over cells x estimators (:mod:`study.execute`: local processes by default,
+or a Dask cluster). Each finished estimate is saved to the cache at once and atomically, so an
+interrupted run resumes with only the missing work. An estimator that raises or returns a
+non-finite vy is reported in its cells with the error; the rest of the study completes.
+The data outputs (``metrics.csv``, ``metrics.parquet``, ``estimates.parquet``) are written
+by :func:`write_outputs`; the report by :func:`study.report.write_report`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import pandas as pd
+
+from study import cache as cache_mod
+from study.config import Study, WarmupPolicy, cell_name
+from study.metrics import METRIC_INFO, METRICS, score
+from study.tasks import EstimatorEntry, estimate_task, select_estimators
+from vehicle.channels import SENSOR_NAMES
+
+#: Metric rows of a failed (estimator, cell): every accuracy metric, NaN.
+FAILED_METRICS = ("rmse_vy", "mae_vy", "max_abs_error_vy", "rmse_sideslip_deg", "nrmse_vy",
+                  "us_per_step")
+METRICS_COLUMNS = ["estimator", "cell", "speed_kmh", "mu", "metric", "unit", "value", "error"]
+
+
+class ProgressHook(Protocol):
+    """What the runner reports progress to (the CLI's rich bars implement it)."""
+
+    def start(self, stage: str, total: int) -> None: ...
+
+    def advance(self, stage: str, n: int = 1) -> None: ...
+
+
+class NullProgress:
+    """A progress hook that shows nothing."""
+
+    def start(self, stage: str, total: int) -> None:
+        pass
+
+    def advance(self, stage: str, n: int = 1) -> None:
+        pass
+
+
+@dataclass
+class StudyResult:
+    """Everything a report needs.
+
+    Attributes
+    ----------
+    name : str
+        Study name.
+    cells : DataFrame
+        One row per cell: ``cell``, ``run_id``, ``speed_kmh``, ``mu`` and the other run fields.
+    estimators : list of EstimatorEntry
+        The estimators run, in report order.
+    skipped : dict
+        Estimators not selected by default, and why.
+    metrics : DataFrame
+        The tidy table (:data:`METRICS_COLUMNS`): one row per estimator, cell and metric.
+    estimates : DataFrame
+        ``estimator``, ``cell``, ``t`` and the estimate columns of every successful task.
+    truth : DataFrame
+        ``cell``, ``t``, ``true_vy``, ``true_sideslip`` (for figures).
+    failures : DataFrame
+        ``estimator``, ``cell``, ``error`` of every failed task.
+    warmup : WarmupPolicy
+        The warm-up policy the metrics used.
+    provenance : dict
+        See :func:`run_on_dataset`.
+    stats : dict
+        ``simulated`` (bool), ``estimated`` (tasks run now), ``cached`` (tasks from cache),
+        ``wall_s`` and per-stage times [s].
+    """
+
+    name: str
+    cells: pd.DataFrame
+    estimators: list[EstimatorEntry]
+    skipped: dict[str, str]
+    metrics: pd.DataFrame
+    estimates: pd.DataFrame
+    truth: pd.DataFrame
+    failures: pd.DataFrame
+    warmup: WarmupPolicy
+    provenance: dict[str, Any] = field(default_factory=dict)
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    def table(self, metric: str) -> pd.DataFrame:
+        """One metric as a wide table: index (estimator, cell), the value."""
+        m = self.metrics[self.metrics["metric"] == metric]
+        return m.set_index(["estimator", "cell"])["value"]
+
+
+def default_cache_dir(out_dir: str | Path) -> Path:
+    """The cache folder of an output folder: ``<out>/.cache``."""
+    return Path(out_dir) / ".cache"
+
+
+# --- simulation --------------------------------------------------------------------------
+def simulate_cached(study: Study, cache: cache_mod.StudyCache, *, workers: int | None = None,
+                    progress: ProgressHook | None = None):
+    """The study's dataset: from the cache if present, else simulated and saved.
+
+    Returns
+    -------
+    dataset : vehicle.simulate.Dataset
+    key : str
+        The dataset's cache key.
+    simulated : bool
+        Whether it was simulated now.
+    """
+    from vehicle.dataset import load_dataset, save_dataset
+    from vehicle.params import load_vehicle
+    from vehicle.sensors import load_sensor_spec
+    from vehicle.simulate import DEFAULT_DT_S, simulate
+
+    progress = progress or NullProgress()
+    vp = load_vehicle(study.vehicle)
+    spec = load_sensor_spec(study.sensors)
+    key = cache_mod.dataset_key(study.scenarios, vp, spec, DEFAULT_DT_S)
+    progress.start("simulate", len(study.cells))
+    if cache.has_dataset(key):
+        progress.advance("simulate", len(study.cells))
+        return load_dataset(cache.dataset_dir(key)), key, False
+    ds = simulate(study.scenarios, vehicle=vp, sensors=spec, workers=workers,
+                  progress=lambda k: progress.advance("simulate", k))
+    ds.attrs.update(vehicle_source=study.vehicle, sensors_source=study.sensors)
+    save_dataset(ds, cache.dataset_dir(key))
+    return ds, key, True
+
+
+def run_study(
+    study: Study,
+    out_dir: str | Path,
+    *,
+    estimators: Sequence[str] | None = None,
+    cache_dir: str | Path | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: ProgressHook | None = None,
+    classes: Mapping[str, type] | None = None,
+) -> StudyResult:
+    """Run a study: simulate (cached), estimate (cached per estimator and cell), score.
+
+    Parameters
+    ----------
+    study : Study
+        The study (see :func:`study.config.load_study`).
+    out_dir : path
+        Output folder (data outputs and report; the cache by default under ``.cache``).
+    estimators : sequence of str, optional
+        Overrides the study's list; None and no list in the study: every registered
+        estimator that can run on the streams.
+    cache_dir : path, optional
+        Cache folder (default ``<out_dir>/.cache``).
+    workers : int, optional
+        Local worker processes (default: CPU cores); 1 runs in this process.
+    scheduler : str, optional
+        Dask scheduler address; estimation then runs on that cluster.
+    progress : ProgressHook, optional
+        Progress reporting (stages ``simulate``, ``estimate``).
+    classes : mapping, optional
+        Estimator classes by name, used before the registry (see
+        :func:`study.tasks.select_estimators`).
+
+    Returns
+    -------
+    StudyResult
+        Also written to ``out_dir`` by :func:`write_outputs`.
+    """
+    t0 = time.perf_counter()
+    cache = cache_mod.StudyCache(cache_dir or default_cache_dir(out_dir))
+    ds, key, simulated = simulate_cached(study, cache, workers=workers, progress=progress)
+    t_sim = time.perf_counter() - t0
+    names = list(estimators) if estimators is not None else (
+        list(study.estimators) if study.estimators is not None else None)
+    cells = [c.name for c in study.cells]
+    result = run_on_dataset(
+        ds, names, out_dir, cell_names=cells, params=study.estimator_params,
+        warmup=study.warmup, cache_dir=cache.root, workers=workers, scheduler=scheduler,
+        progress=progress, classes=classes, study_name=study.name,
+        study_defaults={"vehicle": study.vehicle, "sensor_spec": study.sensors},
+        provenance={"study": study.source, "study_sha256": study.source_sha256,
+                    "study_description": study.description, "seeds": study.seeds,
+                    "dataset_key": key, "vehicle": study.vehicle, "sensors": study.sensors},
+    )
+    result.stats.update(simulated=simulated, simulate_s=t_sim,
+                        wall_s=time.perf_counter() - t0)
+    return result
+
+
+def _cells_table(runs: pd.DataFrame, cell_names: Sequence[str] | None) -> pd.DataFrame:
+    cells = runs.copy()
+    if cell_names is not None:
+        if len(cell_names) != len(runs):
+            raise ValueError(f"cell_names: expected {len(runs)} names (one per run), got "
+                             f"{len(cell_names)}")
+        names = list(cell_names)
+    elif "cell" in runs.columns:
+        names = runs["cell"].astype(str).tolist()
+    else:
+        names = [cell_name(float(v), float(m)) for v, m in zip(runs["speed_kmh"], runs["mu"],
+                                                                 strict=True)]
+    seen: dict[str, int] = {}
+    for n in names:
+        seen[n] = seen.get(n, 0) + 1
+    # Repeated (speed, mu) pairs in imported logs: keep them apart by run id.
+    names = [f"{n}_r{int(r)}" if seen[n] > 1 else n
+             for n, r in zip(names, runs["run_id"], strict=True)]
+    cells["cell"] = names
+    front = ["cell", "run_id", "speed_kmh", "mu"]
+    return cells[front + [c for c in cells.columns if c not in front]].reset_index(drop=True)
+
+
+def run_on_dataset(
+    dataset,
+    estimators: Sequence[str | EstimatorEntry] | None,
+    out_dir: str | Path,
+    *,
+    cell_names: Sequence[str] | None = None,
+    params: Mapping[str, Mapping[str, Any]] | None = None,
+    warmup: WarmupPolicy | None = None,
+    cache_dir: str | Path | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: ProgressHook | None = None,
+    classes: Mapping[str, type] | None = None,
+    study_name: str = "dataset",
+    study_defaults: Mapping[str, Any] | None = None,
+    provenance: Mapping[str, Any] | None = None,
+) -> StudyResult:
+    """Run estimators on an already-built dataset (simulated or imported logs) and score them.
+
+    This is the entry point for data that does not come from a study file: each run of
+    ``dataset`` is one cell; every estimator gets the same stream of each run (``t`` and the
+    sensor channels the dataset has); the truth columns (``true_vy``, ``true_sideslip``, or
+    ``true_vx`` to derive the sideslip) are used for scoring only.
+
+    Parameters
+    ----------
+    dataset : vehicle.simulate.Dataset
+        ``runs`` (``run_id``, ``speed_kmh``, ``mu``, ...) and ``samples`` (``run_id``, ``t``,
+        sensor and truth channels), as :func:`vehicle.dataset.load_dataset` returns.
+    estimators : sequence of str or EstimatorEntry, or None
+        Registered names, ready entries, or None for every registered estimator that can run
+        on the dataset's channels.
+    out_dir : path
+        Output folder; the data outputs are written there (:func:`write_outputs`).
+    cell_names : sequence of str, optional
+        One name per run (default: the runs' ``cell`` column, else ``v<speed>_mu<mu>``).
+    params : mapping, optional
+        Estimator name -> constructor keyword arguments (for names given as str).
+    warmup : WarmupPolicy, optional
+        Initial time left out of every metric (default: none).
+    cache_dir : path, optional
+        Cache folder (default ``<out_dir>/.cache``).
+    workers, scheduler, progress, classes
+        See :func:`run_study`.
+    study_name : str
+        Name for the report.
+    study_defaults : mapping, optional
+        ``vehicle`` / ``sensor_spec`` given to estimators that take them and are not told
+        otherwise (default: the dataset's ``attrs``).
+    provenance : mapping, optional
+        Extra provenance entries for the report.
+
+    Returns
+    -------
+    StudyResult
+    """
+    from vehicle.dataset import dataset_hash
+
+    t0 = time.perf_counter()
+    warmup = warmup or WarmupPolicy()
+    progress = progress or NullProgress()
+    cache = cache_mod.StudyCache(cache_dir or default_cache_dir(out_dir))
+    cells = _cells_table(dataset.runs, cell_names)
+    channels = [c for c in SENSOR_NAMES if c in dataset.samples.columns]
+    defaults = dict(study_defaults or {})
+    defaults.setdefault("vehicle", dataset.attrs.get("vehicle"))
+    defaults.setdefault("sensor_spec", dataset.attrs.get("sensors"))
+    defaults = {k: v for k, v in defaults.items() if v is not None}
+    skipped: dict[str, str] = {}
+    if estimators is None:
+        entries, skipped = select_estimators(None, params, channels=channels,
+                                             study_defaults=defaults, classes=classes)
+    else:
+        named = [e for e in estimators if isinstance(e, str)]
+        resolved, _ = select_estimators(named, params, channels=channels,
+                                        study_defaults=defaults, classes=classes)
+        by_name = {e.name: e for e in resolved}
+        entries = [by_name[e] if isinstance(e, str) else e for e in estimators]
+    if len({e.name for e in entries}) != len(entries):
+        raise ValueError(f"estimators: names must be unique, got {[e.name for e in entries]}")
+    ds_hash = dataset.attrs.get("hash") or dataset_hash(dataset)
+
+    groups = dict(tuple(dataset.samples.groupby("run_id", sort=False)))
+    streams, truths = {}, {}
+    for cell, run_id in zip(cells["cell"], cells["run_id"], strict=True):
+        s = groups[run_id].reset_index(drop=True)
+        streams[cell] = s[["t", *channels]]
+        truths[cell] = _truth(s)
+
+    # Keys and cache look-up; the rest becomes tasks.
+    built = {e.name: e.build() for e in entries}  # __init__ only stores: cheap
+    keys: dict[tuple[str, str], str] = {}
+    for e in entries:
+        ident = _estimator_identity(e, built[e.name])
+        for cell, run_id in zip(cells["cell"], cells["run_id"], strict=True):
+            keys[(e.name, cell)] = cache_mod.digest(
+                {"estimator": ident, "dataset": ds_hash, "run_id": int(run_id)})
+    done: dict[tuple[str, str], dict[str, Any]] = {}
+    todo: list[tuple[str, str]] = []
+    for pair, key in keys.items():
+        if cache.has_estimate(key):
+            frame, meta = cache.load_estimate(key)
+            done[pair] = {"frame": frame, "us_per_step": meta.get("us_per_step", np.nan),
+                          "error": None, "provenance": meta.get("provenance", {})}
+        else:
+            todo.append(pair)
+    n_cached = len(done)
+    entry_of = {e.name: e for e in entries}
+    progress.start("estimate", len(keys))
+    progress.advance("estimate", n_cached)
+
+    def on_done(i: int, res: dict[str, Any]) -> None:
+        pair = todo[i]
+        if res["error"] is None:  # failures are not cached: they are redone next time
+            cache.save_estimate(keys[pair], res["frame"],
+                                {"estimator": pair[0], "cell": pair[1],
+                                 "us_per_step": res["us_per_step"],
+                                 "provenance": res["provenance"]})
+        done[pair] = res
+        progress.advance("estimate", 1)
+
+    t_est = time.perf_counter()
+    from study.execute import run_tasks
+
+    run_tasks(estimate_task, [(entry_of[e], streams[c]) for e, c in todo], on_done,
+              workers=workers, scheduler=scheduler)
+    t_est = time.perf_counter() - t_est
+
+    metrics, estimates, failures = _score_all(entries, cells, done, truths, warmup)
+    prov = _provenance(entries, built, done, ds_hash, dataset, provenance, workers, scheduler)
+    result = StudyResult(name=study_name, cells=cells, estimators=entries, skipped=skipped,
+                         metrics=metrics, estimates=estimates,
+                         truth=pd.concat([t.assign(cell=c) for c, t in truths.items()],
+                                         ignore_index=True),
+                         failures=failures, warmup=warmup, provenance=prov,
+                         stats={"simulated": False, "estimated": len(todo), "cached": n_cached,
+                                "estimate_s": t_est, "wall_s": time.perf_counter() - t0})
+    write_outputs(result, out_dir)
+    return result
+
+
+def _truth(samples: pd.DataFrame) -> pd.DataFrame:
+    if "true_vy" not in samples.columns:
+        raise ValueError("dataset: samples lack true_vy; the estimators cannot be scored")
+    out = samples[["t", "true_vy"]].copy()
+    if "true_sideslip" in samples.columns:
+        out["true_sideslip"] = samples["true_sideslip"].to_numpy()
+    elif "true_vx" in samples.columns:
+        out["true_sideslip"] = np.arctan2(samples["true_vy"], samples["true_vx"])
+    else:
+        out["true_sideslip"] = np.nan
+    out["vx"] = samples["vx"].to_numpy() if "vx" in samples.columns else np.nan
+    return out
+
+
+def _estimator_identity(entry: EstimatorEntry, est: Any) -> dict[str, Any]:
+    from study.tasks import estimator_provenance
+
+    cls = entry.cls
+    get_params = getattr(est, "get_params", None)
+    return {"name": entry.name, "class": f"{cls.__module__}.{cls.__qualname__}",
+            "params": get_params() if callable(get_params) else entry.params,
+            "source": cache_mod.source_hash(cls.__module__),
+            "provenance": estimator_provenance(est)}
+
+
+def _score_all(entries, cells, done, truths, warmup):
+    rows, frames, failures = [], [], []
+    for e in entries:
+        for cell, speed, mu in zip(cells["cell"], cells["speed_kmh"], cells["mu"],
+                                   strict=True):
+            res = done[(e.name, cell)]
+            base = {"estimator": e.name, "cell": cell, "speed_kmh": float(speed),
+                    "mu": float(mu)}
+            values: dict[str, float] = {}
+            error = res["error"]
+            if error is None:
+                frame, truth = res["frame"], truths[cell]
+                vx = frame["vx"] if "vx" in frame.columns else truth["vx"]
+                try:
+                    values = score(
+                        truth["t"].to_numpy(), truth["true_vy"].to_numpy(),
+                        truth["true_sideslip"].to_numpy(), frame["vy"].to_numpy(),
+                        np.asarray(vx, float),
+                        vy_var=frame["vy_var"].to_numpy() if "vy_var" in frame else None,
+                        nis=frame["nis"].to_numpy() if "nis" in frame else None,
+                        nis_dof=frame["nis_dof"].to_numpy() if "nis_dof" in frame else None,
+                        exclude_s=warmup.exclude_s)
+                    values["us_per_step"] = float(res["us_per_step"])
+                    frames.append(frame.assign(estimator=e.name, cell=cell))
+                except ValueError as exc:
+                    error = f"{type(exc).__name__}: {exc}"
+            if error is not None:
+                failures.append({**base, "error": error})
+                values = dict.fromkeys(FAILED_METRICS, np.nan)
+            for m in METRICS:  # fixed metric order in the tidy table
+                if m.name in values:
+                    rows.append({**base, "metric": m.name, "unit": METRIC_INFO[m.name].unit,
+                                 "value": float(values[m.name]), "error": error or ""})
+    metrics = pd.DataFrame(rows, columns=METRICS_COLUMNS)
+    estimates = (pd.concat(frames, ignore_index=True) if frames else
+                 pd.DataFrame(columns=["estimator", "cell", "t", "vy"]))
+    front = ["estimator", "cell", "t"]
+    estimates = estimates[front + [c for c in estimates.columns if c not in front]]
+    return metrics, estimates, pd.DataFrame(
+        failures, columns=["estimator", "cell", "speed_kmh", "mu", "error"])
+
+
+def _provenance(entries, built, done, ds_hash, dataset, extra, workers, scheduler):
+    from study.execute import default_workers
+    from study.provenance import git_commit, machine, now_utc, package_version
+    from study.tasks import parameter_count
+
+    est_info = {}
+    for e in entries:
+        est = built[e.name]
+        info = {"class": f"{e.cls.__module__}.{e.cls.__qualname__}",
+                "params": est.get_params() if hasattr(est, "get_params") else e.params}
+        runtime = next((r["provenance"] for (n, _), r in done.items()
+                        if n == e.name and r.get("provenance")), {})
+        if runtime:
+            info["provenance"] = runtime
+        n_par = parameter_count(est)
+        if n_par is not None:
+            info["parameter_count"] = n_par
+        est_info[e.name] = info
+    prov = {"package_version": package_version(), "git_commit": git_commit(),
+            "dataset_hash": ds_hash, "dataset_attrs": dict(dataset.attrs),
+            "estimators": est_info, "machine": machine(), "started": now_utc(),
+            "execution": (f"Dask cluster at {scheduler}" if scheduler else
+                          f"{workers or default_workers()} local process(es)")}
+    prov.update(extra or {})
+    return prov
+
+
+def write_outputs(result: StudyResult, out_dir: str | Path) -> list[Path]:
+    """Write ``metrics.csv``, ``metrics.parquet`` and ``estimates.parquet``, each atomically."""
+    out = Path(out_dir)
+    return [cache_mod.write_csv_atomic(result.metrics, out / "metrics.csv"),
+            cache_mod.write_parquet_atomic(result.metrics, out / "metrics.parquet"),
+            cache_mod.write_parquet_atomic(result.estimates, out / "estimates.parquet")]
