@@ -216,15 +216,18 @@ class Iso3888Course:
 
 
 def _smoothstep(u: np.ndarray) -> np.ndarray:
+    """Half-cosine blend 0 -> 1 over u in [0, 1]: the lowest peak curvature of the usual
+    smooth blends (pi^2/2 vs 5.77 for the quintic), so the lowest peak lateral acceleration."""
     u = np.clip(u, 0.0, 1.0)
-    return u * u * u * (10 - 15 * u + 6 * u * u)
+    return 0.5 - 0.5 * np.cos(np.pi * u)
 
 
 class LaneChangeProgram:
     """ISO 3888-1 double lane change(s) with the pure-pursuit driver at constant target speed.
 
     The reference path runs through the centres of the gated sections and blends between them
-    over the free sections with a quintic smoothstep.
+    over the free sections with a half-cosine. Pure pursuit cuts corners, so at 70 km/h the car
+    clips a few cones (6 of 50 per DLC on dry road); at 30 and 50 km/h it passes clean.
     """
 
     def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
