@@ -227,7 +227,7 @@ class LaneChangeProgram:
 
     The reference path runs through the centres of the gated sections and blends between them
     over the free sections with a half-cosine. Pure pursuit cuts corners, so at 70 km/h the car
-    clips a few cones (6 of 50 per DLC on dry road); at 30 and 50 km/h it passes clean.
+    clips a few cones (6 of the 28 of one DLC on dry road); at 30 and 50 km/h it passes clean.
     """
 
     def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
