@@ -30,6 +30,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 META_KEY = b"study"
+#: Modules of ``vehicle`` a simulated dataset does not depend on (file I/O, named grids: the
+#: scenarios themselves are in the key).
+NOT_SIMULATOR = ("dataset.py", "grids.py")
 
 
 def _canonical(value: Any) -> Any:
@@ -50,10 +53,11 @@ def digest(payload: Any) -> str:
 
 
 @lru_cache(maxsize=64)
-def source_hash(module_name: str) -> str:
+def source_hash(module_name: str, exclude: tuple[str, ...] = ()) -> str:
     """SHA-256 of the Python sources of ``module_name``'s top-level package (or the module).
 
     Any edit of the package's code changes it, so cached results of changed code are redone.
+    ``exclude``: files (relative to the package folder) that cannot change the results.
     """
     import importlib
 
@@ -61,7 +65,8 @@ def source_hash(module_name: str) -> str:
     mod = importlib.import_module(top)
     files: list[Path]
     if getattr(mod, "__path__", None):
-        files = sorted(p for d in mod.__path__ for p in Path(d).rglob("*.py"))
+        files = sorted(p for d in mod.__path__ for p in Path(d).rglob("*.py")
+                       if p.relative_to(d).as_posix() not in exclude)
     else:
         target = importlib.import_module(module_name)
         files = [Path(inspect.getfile(target))]
@@ -78,7 +83,7 @@ def dataset_key(scenarios: Sequence[Any], vehicle: Any, sensors: Any, dt: float)
 
     return digest({"scenarios": [s.as_row() for s in scenarios], "vehicle": to_mapping(vehicle),
                    "sensors": to_mapping(sensors), "dt": dt,
-                   "simulator": source_hash("vehicle")})
+                   "simulator": source_hash("vehicle", NOT_SIMULATOR)})
 
 
 class StudyCache:

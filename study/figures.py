@@ -16,6 +16,8 @@ import numpy as np
 from study.cache import write_bytes_atomic
 
 DPI = 110
+#: Most points drawn per line of a time plot (a 50 s record at 200 Hz has 10,001).
+MAX_POINTS = 2500
 
 
 def _plt():
@@ -62,11 +64,14 @@ def vy_over_time(result, speed: float, path: Path) -> Path:
     est = result.estimates
     for ax, (_, c) in zip(axes[:, 0], cells.iterrows(), strict=True):
         truth = result.truth[result.truth["cell"] == c["cell"]]
-        ax.plot(truth["t"], truth["true_vy"], color="black", lw=1.6, label="truth")
+        # Every k-th sample: a figure line needs no more than MAX_POINTS (faster to draw).
+        k = max(1, -(-len(truth) // MAX_POINTS))
+        ax.plot(truth["t"].iloc[::k], truth["true_vy"].iloc[::k], color="black", lw=1.6,
+                label="truth")
         for n in names:
             e = est[(est["estimator"] == n) & (est["cell"] == c["cell"])]
             if len(e):
-                ax.plot(e["t"], e["vy"], color=colours[n], lw=0.9, label=n)
+                ax.plot(e["t"].iloc[::k], e["vy"].iloc[::k], color=colours[n], lw=0.9, label=n)
         lim = 3.0 * max(float(np.abs(truth["true_vy"]).max()), 0.05)
         lo, hi = ax.get_ylim()
         ax.set_ylim(max(lo, -lim), min(hi, lim))  # a diverging estimate must not hide the rest

@@ -284,29 +284,46 @@ def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 
 
 
 def write_report(result: StudyResult, out_dir: str | Path,
-                 progress: ProgressHook | None = None) -> Path:
+                 progress: ProgressHook | None = None, workers: int | None = None) -> Path:
     """Write ``report.md`` and its figures into ``out_dir``.
+
+    Parameters
+    ----------
+    result : StudyResult
+        What :func:`study.runner.run_study` or :func:`study.runner.run_on_dataset` returned.
+    out_dir : path
+        Output folder (``report.md``, ``figures/``).
+    progress : ProgressHook, optional
+        Progress reporting (stage ``report``).
+    workers : int, optional
+        Local processes drawing the figures (default: CPU cores; 1: in this process).
 
     Returns
     -------
     Path
         The report file.
     """
+    from study.execute import run_tasks
+
     t0 = time.perf_counter()
     progress = progress or NullProgress()
     out = Path(out_dir)
     fig_dir = out / "figures"
     plan = figures.plan(result)
     progress.start("report", len(plan) + 1)
-    files: dict[str, Any] = {"vy": []}
-    for kind, arg, name, title in plan:
-        path = figures.draw(kind, arg, result, fig_dir / name)
-        rel = path.relative_to(out).as_posix()
+    files: dict[str, Any] = {"vy": [None] * sum(1 for p in plan if p[0] == "vy")}
+
+    def on_done(i: int, path: Path) -> None:
+        kind, _, _, title = plan[i]
+        rel = Path(path).relative_to(out).as_posix()
         if kind == "vy":
-            files["vy"].append((title, rel))
+            files["vy"][i] = (title, rel)  # the vy figures come first in the plan
         else:
             files[kind] = rel
         progress.advance("report")
+
+    run_tasks(figures.draw, [(kind, arg, result, fig_dir / name) for kind, arg, name, _ in plan],
+              on_done, workers=workers)
     text = render(result, files, report_s=time.perf_counter() - t0)
     path = write_text_atomic(text, out / "report.md")
     progress.advance("report")

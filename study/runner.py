@@ -112,9 +112,76 @@ def default_cache_dir(out_dir: str | Path) -> Path:
 
 
 # --- simulation --------------------------------------------------------------------------
+def _simulate_part(scenarios: list, vehicle, sensors) -> Any:
+    from vehicle.simulate import simulate
+
+    return simulate(scenarios, vehicle=vehicle, sensors=sensors, workers=1)
+
+
+def simulate_distributed(scenarios: Sequence[Any], vehicle, sensors, scheduler: str, *,
+                         parts: int | None = None, progress=None):
+    """Simulate on a Dask cluster: the scenarios in ``parts`` parts, merged in order.
+
+    The simulator's result does not depend on how runs are batched (each run is integrated
+    independently and its sensor noise depends only on its seed), so the merged dataset is
+    the one :func:`vehicle.simulate.simulate` gives for all scenarios at once.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        The runs; ``run_id`` is the position in this sequence.
+    vehicle : VehicleParams
+    sensors : SensorSpec
+    scheduler : str
+        Dask scheduler address.
+    parts : int, optional
+        Number of parts (default: one per worker thread of the cluster, at most one a run).
+    progress : callable, optional
+        Called with the number of runs just finished.
+    """
+    from study.execute import run_tasks
+    from vehicle.simulate import Dataset
+
+    scenarios = list(scenarios)
+    if parts is None:
+        from distributed import Client
+
+        with Client(scheduler, set_as_default=False) as client:
+            parts = max(1, sum(client.nthreads().values()))
+    parts = max(1, min(parts, len(scenarios)))
+    # Interleaved parts: long and short records spread over the workers.
+    index = [list(range(i, len(scenarios), parts)) for i in range(parts)]
+    results: dict[int, Any] = {}
+
+    def on_done(i: int, ds) -> None:
+        results[i] = ds
+        if progress is not None:
+            progress(len(index[i]))
+
+    run_tasks(_simulate_part, [([scenarios[j] for j in idx], vehicle, sensors)
+                               for idx in index], on_done, scheduler=scheduler)
+    runs, samples = [], []
+    for i, idx in enumerate(index):
+        ds = results[i]
+        ids = np.asarray(idx, dtype=np.int64)
+        r = ds.runs.copy()
+        r["run_id"] = ids[r["run_id"].to_numpy()]
+        s_ = ds.samples.copy()
+        s_["run_id"] = ids[s_["run_id"].to_numpy()]
+        runs.append(r)
+        samples.append(s_)
+    run_tab = pd.concat(runs).sort_values("run_id", kind="stable").reset_index(drop=True)
+    sample_tab = (pd.concat(samples).sort_values("run_id", kind="stable")
+                  .reset_index(drop=True))
+    return Dataset(runs=run_tab, samples=sample_tab, attrs=dict(results[0].attrs))
+
+
 def simulate_cached(study: Study, cache: cache_mod.StudyCache, *, workers: int | None = None,
-                    progress: ProgressHook | None = None):
+                    scheduler: str | None = None, progress: ProgressHook | None = None):
     """The study's dataset: from the cache if present, else simulated and saved.
+
+    Simulation runs on local processes, or on the Dask cluster at ``scheduler``
+    (:func:`simulate_distributed`).
 
     Returns
     -------
@@ -137,8 +204,12 @@ def simulate_cached(study: Study, cache: cache_mod.StudyCache, *, workers: int |
     if cache.has_dataset(key):
         progress.advance("simulate", len(study.cells))
         return load_dataset(cache.dataset_dir(key)), key, False
-    ds = simulate(study.scenarios, vehicle=vp, sensors=spec, workers=workers,
-                  progress=lambda k: progress.advance("simulate", k))
+    if scheduler is None:
+        ds = simulate(study.scenarios, vehicle=vp, sensors=spec, workers=workers,
+                      progress=lambda k: progress.advance("simulate", k))
+    else:
+        ds = simulate_distributed(study.scenarios, vp, spec, scheduler,
+                                  progress=lambda k: progress.advance("simulate", k))
     ds.attrs.update(vehicle_source=study.vehicle, sensors_source=study.sensors)
     save_dataset(ds, cache.dataset_dir(key))
     return ds, key, True
@@ -171,7 +242,7 @@ def run_study(
     workers : int, optional
         Local worker processes (default: CPU cores); 1 runs in this process.
     scheduler : str, optional
-        Dask scheduler address; estimation then runs on that cluster.
+        Dask scheduler address; simulation and estimation then run on that cluster.
     progress : ProgressHook, optional
         Progress reporting (stages ``simulate``, ``estimate``).
     classes : mapping, optional
@@ -185,7 +256,8 @@ def run_study(
     """
     t0 = time.perf_counter()
     cache = cache_mod.StudyCache(cache_dir or default_cache_dir(out_dir))
-    ds, key, simulated = simulate_cached(study, cache, workers=workers, progress=progress)
+    ds, key, simulated = simulate_cached(study, cache, workers=workers, scheduler=scheduler,
+                                         progress=progress)
     t_sim = time.perf_counter() - t0
     names = list(estimators) if estimators is not None else (
         list(study.estimators) if study.estimators is not None else None)
@@ -335,6 +407,11 @@ def run_on_dataset(
             todo.append(pair)
     n_cached = len(done)
     entry_of = {e.name: e for e in entries}
+    # Longest streams first, filters with a covariance (the costliest) first among equals:
+    # the slowest tasks start early and the workers finish together.
+    todo.sort(key=lambda p: (-len(streams[p[1]]),
+                             not getattr(entry_of[p[0]].cls, "tags", None)
+                             or not entry_of[p[0]].cls.tags.gives_covariance))
     progress.start("estimate", len(keys))
     progress.advance("estimate", n_cached)
 

@@ -25,6 +25,8 @@ from vehicle.config import ConfigError
 STUDY_DEFAULTS = ("vehicle", "sensor_spec")
 #: Samples of the untimed warm-up run before the timed one.
 WARM_SAMPLES = 50
+#: Samples of the timed run of an estimator whose estimate comes from the step loop (20 s).
+TIMED_SAMPLES = 4000
 
 
 @dataclass(frozen=True)
@@ -192,28 +194,25 @@ def select_estimators(
 
 
 # --- the unit of work ---------------------------------------------------------------------
-def _nis_pass(est: Any, stream: pd.DataFrame, vy_run: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Per-sample NIS and its degrees of freedom, from a ``step`` loop (filterpy's ``nis_``).
+def _has_nis(est: Any) -> bool:
+    """Whether an estimator exposes the NIS of its last step (filterpy's ``nis_``)."""
+    return hasattr(est, "nis_") and hasattr(est, "nis_dof_")
 
-    Only estimators exposing ``nis_`` and ``nis_dof_`` after a step are asked; the loop must
-    reproduce ``run``'s vy, else the NIS is not trusted and None is returned.
-    """
-    if not (hasattr(est, "nis_") and hasattr(est, "nis_dof_")):
-        return None
+
+def _step_loop(est: Any, stream: pd.DataFrame) -> pd.DataFrame:
+    """The estimate from the public ``step`` loop, with the NIS and its dof of every step."""
     cols = ["t", *est.required_channels]
     rows = stream[cols].to_numpy(dtype=float).tolist()
-    nis = np.empty(len(rows))
-    dof = np.empty(len(rows))
-    vy = np.empty(len(rows))
+    out = np.empty((len(rows), len(est.outputs) + 2))
     est.reset()
     for k, row in enumerate(rows):
-        vy[k] = est.step(dict(zip(cols, row, strict=True)))["vy"]
-        nis[k] = float(est.nis_)
-        dof[k] = float(est.nis_dof_)
-    if not np.allclose(vy, vy_run, rtol=1e-9, atol=1e-12, equal_nan=True):
-        return None
-    return nis, dof
+        res = est.step(dict(zip(cols, row, strict=True)))
+        out[k, :-2] = [res[o] for o in est.outputs]
+        out[k, -2] = est.nis_
+        out[k, -1] = est.nis_dof_
+    frame = pd.DataFrame(out, columns=[*est.outputs, "nis", "nis_dof"])
+    frame.insert(0, "t", stream["t"].to_numpy(dtype=float))
+    return frame
 
 
 def estimate_task(entry: EstimatorEntry, stream: pd.DataFrame) -> dict[str, Any]:
@@ -230,7 +229,8 @@ def estimate_task(entry: EstimatorEntry, stream: pd.DataFrame) -> dict[str, Any]
     -------
     dict
         ``frame`` (DataFrame: ``t``, the outputs, ``nis``/``nis_dof`` where available) or None,
-        ``us_per_step`` (wall time of ``run`` per sample [µs]), ``error`` (None or the
+        ``us_per_step`` (wall time of ``run`` per sample [µs], on the first
+        :data:`TIMED_SAMPLES` samples for estimators with a NIS), ``error`` (None or the
         message), ``provenance`` (see :func:`estimator_provenance`).
     """
     result: dict[str, Any] = {"frame": None, "us_per_step": math.nan, "error": None,
@@ -241,10 +241,17 @@ def estimate_task(entry: EstimatorEntry, stream: pd.DataFrame) -> dict[str, Any]
         # One-time set-up (building and loading a compiled model, first pandas calls) is not
         # per-step cost: run a short head of the stream once before the timed run.
         est.run(stream.iloc[:WARM_SAMPLES])
+        nis = _has_nis(est)
+        # With a NIS to record, the estimate comes from the step loop (equal to run() by the
+        # interface's contract) and run() is timed on a head of the stream only, which halves
+        # the cost of the Kalman filters' cells.
+        timed = stream.iloc[:TIMED_SAMPLES] if nis else stream
         start = time.perf_counter()
-        frame = est.run(stream)
+        frame = est.run(timed)
         elapsed = time.perf_counter() - start
-        result["us_per_step"] = elapsed / max(len(stream), 1) * 1e6
+        result["us_per_step"] = elapsed / max(len(timed), 1) * 1e6
+        if nis:
+            frame = _step_loop(est, stream)
         if "vy" not in frame.columns or len(frame) != len(stream):
             raise RuntimeError(f"run() returned columns {list(frame.columns)} and {len(frame)} "
                                f"rows for a stream of {len(stream)} samples")
@@ -255,9 +262,6 @@ def estimate_task(entry: EstimatorEntry, stream: pd.DataFrame) -> dict[str, Any]
             raise FloatingPointError(
                 f"non-finite vy ({vy[k]!r}) from t = {frame['t'].iloc[k]:.3f} s, in "
                 f"{int(bad.sum())} of {len(vy)} samples")
-        nis = _nis_pass(est, stream, vy)
-        if nis is not None:
-            frame = frame.assign(nis=nis[0], nis_dof=nis[1])
         result["frame"] = frame.reset_index(drop=True)
     except Exception as exc:  # reported in the estimator's cells; the study goes on
         result["error"] = f"{type(exc).__name__}: {exc}"

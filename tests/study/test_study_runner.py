@@ -217,3 +217,24 @@ def test_cli_run_and_list(tiny_run, tiny_study_file, primed_cache, tmp_path):
     listing = runner.invoke(app, ["list"])
     assert listing.exit_code == 0
     assert re.search(r"ekf", listing.output) and "reference" in listing.output
+
+
+def test_dask_simulation_equals_the_local_one(tiny_run, tiny_study):
+    """Simulating in parts on a Dask cluster gives the very dataset of the local run."""
+    from distributed import LocalCluster
+
+    from study.runner import simulate_distributed
+    from vehicle.dataset import dataset_hash, load_dataset
+    from vehicle.params import load_vehicle
+    from vehicle.sensors import load_sensor_spec
+
+    _, _, cache = tiny_run
+    local = load_dataset(next((cache / "datasets").iterdir()))
+    done = []
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster:
+        ds = simulate_distributed(tiny_study.scenarios, load_vehicle(tiny_study.vehicle),
+                                  load_sensor_spec(tiny_study.sensors),
+                                  cluster.scheduler_address, progress=done.append)
+    assert sum(done) == 2 and len(done) == 2  # two parts, one run each
+    assert dataset_hash(ds) == dataset_hash(local)
