@@ -1,0 +1,244 @@
+"""LSTM checkpoints: safetensors weights + a JSON metadata file; loading never executes code.
+
+A checkpoint ``NAME`` is two files side by side:
+
+- ``NAME.safetensors``: the canonical float32 weights (:data:`WEIGHT_NAMES`); safetensors is a
+  flat header + raw tensor bytes, so reading it cannot run code (unlike a pickle / ``torch.save``);
+- ``NAME.json``: format marker, architecture, channels, normalization, training configuration,
+  dataset hash, package version, split, epochs, losses, and the SHA-256 of the weights file.
+
+:func:`load_checkpoint` checks, in this order and before parsing any tensor: the metadata is
+JSON of this format and version; the weights file's SHA-256 equals the recorded one (a
+corrupted, truncated, swapped or foreign file stops here); then every weight has the recorded
+shape and is finite. Any failure raises :class:`CheckpointError` with the reason. Files that are
+pickles (``.pt``, ``.pth``, ``.pkl``, ``.ckpt``) are refused by name and never opened.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from estimators.lstm.config import resolve_channels
+from estimators.lstm.data import Normalization
+from estimators.lstm.network_names import WEIGHT_NAMES, count, weight_shapes
+
+FORMAT = "lateral-velocity-toolkit/lstm-checkpoint"
+FORMAT_VERSION = 1
+WEIGHTS_SUFFIX = ".safetensors"
+META_SUFFIX = ".json"
+#: Names of the checkpoints shipped as package data (``estimators/lstm/data``).
+SHIPPED = ("lstm", "lstm5")
+_PICKLE_SUFFIXES = (".pt", ".pth", ".pkl", ".pickle", ".ckpt", ".bin")
+_MAX_META_BYTES = 16 * 1024 * 1024
+
+
+class CheckpointError(ValueError):
+    """A file is not a valid LSTM checkpoint of this toolkit (the message says why)."""
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A loaded checkpoint.
+
+    Attributes
+    ----------
+    weights : dict of str -> ndarray
+        Canonical float32 weights.
+    metadata : dict
+        The JSON metadata, as written.
+    path : Path
+        The weights file.
+    """
+
+    weights: dict[str, np.ndarray]
+    metadata: dict[str, Any]
+    path: Path
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        """Input channels, in network input order."""
+        return tuple(self.metadata["channels"])
+
+    @property
+    def seq_len(self) -> int:
+        """Window length [samples]."""
+        return int(self.metadata["seq_len"])
+
+    @property
+    def hidden_size(self) -> int:
+        """LSTM units."""
+        return int(self.metadata["hidden_size"])
+
+    @property
+    def normalization(self) -> Normalization:
+        """Input normalization fitted on the training split."""
+        return Normalization.from_json(self.metadata["normalization"], self.channels)
+
+
+def data_dir() -> Path:
+    """Folder of the shipped checkpoints (package data)."""
+    return Path(str(resources.files("estimators.lstm") / "data"))
+
+
+def checkpoint_paths(ref: str | os.PathLike) -> tuple[Path, Path]:
+    """(weights, metadata) paths of a checkpoint given by shipped name, stem or either file.
+
+    Raises
+    ------
+    CheckpointError
+        For a pickle-style file name (refused without opening it).
+    """
+    if isinstance(ref, str) and ref in SHIPPED:
+        stem = data_dir() / ref
+    else:
+        p = Path(ref)
+        if p.suffix.lower() in _PICKLE_SUFFIXES:
+            raise CheckpointError(
+                f"{p}: pickle-based checkpoints ({p.suffix}) are refused because loading them "
+                f"can execute code; expected NAME{WEIGHTS_SUFFIX} + NAME{META_SUFFIX}"
+            )
+        stem = p.with_suffix("") if p.suffix in (WEIGHTS_SUFFIX, META_SUFFIX) else p
+    return stem.with_name(stem.name + WEIGHTS_SUFFIX), stem.with_name(stem.name + META_SUFFIX)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_metadata(ref: str | os.PathLike) -> dict[str, Any]:
+    """The validated JSON metadata of a checkpoint (weights not read).
+
+    Raises
+    ------
+    CheckpointError
+        Missing file, not JSON, not this format or version, or inconsistent fields.
+    """
+    _, meta_path = checkpoint_paths(ref)
+    if not meta_path.is_file():
+        raise CheckpointError(f"{meta_path}: checkpoint metadata file not found")
+    if meta_path.stat().st_size > _MAX_META_BYTES:
+        raise CheckpointError(f"{meta_path}: too large for checkpoint metadata")
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{meta_path}: not JSON ({exc}); corrupted or foreign file") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CheckpointError(f"{meta_path}: not an LSTM checkpoint of this toolkit "
+                              f"(format marker {FORMAT!r} missing)")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{meta_path}: checkpoint format version "
+                              f"{meta.get('format_version')!r}, this toolkit reads "
+                              f"{FORMAT_VERSION}")
+    try:
+        channels = resolve_channels(tuple(meta["channels"]))
+        sizes = (len(channels), int(meta["hidden_size"]), int(meta["dense_size"]))
+        if int(meta["seq_len"]) < 1:
+            raise ValueError("seq_len < 1")
+        Normalization.from_json(meta["normalization"], channels)
+        str(meta["weights_sha256"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{meta_path}: invalid metadata ({exc})") from None
+    meta["_shapes"] = weight_shapes(*sizes)
+    return meta
+
+
+def load_checkpoint(ref: str | os.PathLike) -> Checkpoint:
+    """Load and verify a checkpoint (shipped name, stem, or either of its files).
+
+    Raises
+    ------
+    CheckpointError
+        See the module notes; the message names the file and the reason.
+    """
+    weights_path, meta_path = checkpoint_paths(ref)
+    meta = read_metadata(ref)
+    shapes = meta.pop("_shapes")
+    if not weights_path.is_file():
+        raise CheckpointError(f"{weights_path}: checkpoint weights file not found")
+    digest = _sha256(weights_path)
+    if digest != meta["weights_sha256"]:
+        raise CheckpointError(
+            f"{weights_path}: SHA-256 {digest[:12]}... differs from the "
+            f"{meta['weights_sha256'][:12]}... recorded in {meta_path.name}: the weights are "
+            "corrupted, altered or not the ones this metadata describes"
+        )
+    from safetensors import SafetensorError
+    from safetensors.numpy import load_file
+
+    try:
+        weights = load_file(str(weights_path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"{weights_path}: not a readable safetensors file ({exc})") from None
+    if set(weights) != set(WEIGHT_NAMES):
+        raise CheckpointError(f"{weights_path}: tensors {sorted(weights)}, expected "
+                              f"{sorted(WEIGHT_NAMES)}")
+    for name, shape in shapes.items():
+        w = weights[name]
+        if tuple(w.shape) != tuple(shape) or w.dtype != np.float32:
+            raise CheckpointError(f"{weights_path}: {name} is {w.dtype}{tuple(w.shape)}, "
+                                  f"expected float32{tuple(shape)}")
+        if not np.all(np.isfinite(w)):
+            raise CheckpointError(f"{weights_path}: {name} holds non-finite values")
+    return Checkpoint(weights={k: weights[k] for k in WEIGHT_NAMES}, metadata=meta,
+                      path=weights_path)
+
+
+def save_checkpoint(path: str | os.PathLike, weights: dict[str, np.ndarray],
+                    metadata: dict[str, Any]) -> Path:
+    """Write ``NAME.safetensors`` and ``NAME.json`` atomically (each via a rename).
+
+    Parameters
+    ----------
+    path : path-like
+        Stem or either file name.
+    weights : dict
+        Canonical weights (cast to float32).
+    metadata : dict
+        JSON-ready metadata; must hold ``channels``, ``seq_len``, ``hidden_size``,
+        ``dense_size`` and ``normalization``. Format marker, version, parameter count and the
+        weights' SHA-256 are added here.
+
+    Returns
+    -------
+    Path
+        The weights file.
+    """
+    from safetensors.numpy import save_file
+
+    weights_path, meta_path = checkpoint_paths(path)
+    weights_path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {k: np.ascontiguousarray(weights[k], dtype=np.float32) for k in WEIGHT_NAMES}
+    shapes = weight_shapes(len(metadata["channels"]), int(metadata["hidden_size"]),
+                           int(metadata["dense_size"]))
+    for k, shape in shapes.items():
+        if arrays[k].shape != shape:
+            raise ValueError(f"{k}: shape {arrays[k].shape}, expected {shape}")
+    fd, tmp = tempfile.mkstemp(dir=weights_path.parent, prefix=f".{weights_path.name}.")
+    os.close(fd)
+    try:
+        save_file(arrays, tmp, metadata={"format": FORMAT})
+        digest = _sha256(Path(tmp))
+        meta = {"format": FORMAT, "format_version": FORMAT_VERSION, **metadata,
+                "parameter_count": count(shapes), "weights_file": weights_path.name,
+                "weights_sha256": digest}
+        tmp_meta = meta_path.with_name(f".{meta_path.name}.tmp")
+        tmp_meta.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+        os.replace(tmp, weights_path)
+        os.replace(tmp_meta, meta_path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return weights_path
