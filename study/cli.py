@@ -209,3 +209,105 @@ def run_logs_cli(log: list[Path], map_file: Path | None, vehicle: str | None,
             table.add_row(str(est), *("n/a" if v != v else f"{v:.4f}" for v in row))
         Console().print(table)
     console.print(f"report: {res.report}", highlight=False)
+
+
+@app.command()
+def train(
+    data: Path = typer.Option(..., help="Training dataset folder (from `study simulate`)."),
+    out: Path = typer.Option(..., help="Checkpoint to write: OUT.safetensors + OUT.json."),
+    channels: str = typer.Option("reference", help="reference (12), basic (5) or a comma list."),
+    seq_len: int = typer.Option(5, help="Window length [samples at 200 Hz]."),
+    hidden_size: int = typer.Option(128, help="LSTM units."),
+    dense_size: int = typer.Option(64, help="Units of the ReLU dense layer."),
+    batch_size: int = typer.Option(32, help="Windows per gradient step."),
+    patience: int = typer.Option(5, help="Early-stopping patience [epochs]."),
+    max_epochs: int = typer.Option(100, help="Cap on the early-stopping phase [epochs]."),
+    split: str = typer.Option("random", help="random (reference) or run (whole runs held out)."),
+    retrain: bool = typer.Option(True, help="Retrain on training + validation afterwards."),
+    seed: int = typer.Option(0, help="Seed of initialisation, split and shuffles."),
+    device: str = typer.Option("auto", help="auto (CUDA when present), cpu, cuda, ..."),
+    threads: int = typer.Option(0, help="torch CPU threads (0: torch's default)."),
+    work_dir: Path = typer.Option(None, help="Per-epoch state for resuming [default OUT.work]."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Train an LSTM estimator by the reference protocol; resumes from WORK_DIR if present."""
+    import shlex
+
+    from rich.progress import TimeRemainingColumn
+
+    from estimators.lstm.checkpoint import save_checkpoint
+    from estimators.lstm.config import TrainConfig
+    from estimators.lstm.train import Hooks, TrainingError
+    from estimators.lstm.train import train as run_training
+    from vehicle.dataset import dataset_hash, load_dataset
+
+    try:
+        import torch
+    except ImportError:
+        console.print("[red]error:[/red] training needs the torch extra "
+                      "(pip install 'lateral-velocity-toolkit[torch]')")
+        raise typer.Exit(2) from None
+    if threads > 0:
+        torch.set_num_threads(threads)
+    try:
+        config = TrainConfig(channels=channels, seq_len=seq_len, hidden_size=hidden_size,
+                             dense_size=dense_size, batch_size=batch_size, patience=patience,
+                             max_epochs=max_epochs, split=split, retrain=retrain, seed=seed)
+        ds = load_dataset(data)
+    except (ValueError, FileNotFoundError) as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    # The command that reproduces this run, from the values actually used.
+    command = " ".join(["study train", *(
+        f"--{k.replace('_', '-')} {shlex.quote(str(v))}" for k, v in (
+            ("data", data), ("out", out), ("channels", channels), ("seq_len", seq_len),
+            ("hidden_size", hidden_size), ("dense_size", dense_size),
+            ("batch_size", batch_size), ("patience", patience), ("max_epochs", max_epochs),
+            ("split", split), ("seed", seed), ("device", device), ("threads", threads))),
+        "--retrain" if retrain else "--no-retrain"])
+    digest = ds.attrs.get("hash") or dataset_hash(ds)
+    work = work_dir if work_dir is not None else out.with_name(out.name + ".work")
+    t0 = time.perf_counter()
+    bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                   TextColumn("{task.fields[losses]}"), TimeElapsedColumn(),
+                   TimeRemainingColumn(), console=console, disable=quiet)
+    tasks: dict[str, int] = {}
+    last = {"losses": ""}
+
+    def epoch_start(phase: str, epoch: int, n_max: int, n_batches: int) -> None:
+        tasks["cur"] = bar.add_task(f"{phase} epoch {epoch}/{n_max}", total=n_batches,
+                                    losses=last["losses"])
+
+    def batches(n: int) -> None:
+        bar.advance(tasks["cur"], n)
+
+    def epoch_end(rec: dict) -> None:
+        last["losses"] = f"train {rec['train_loss']:.4g} val {rec['val_loss']:.4g} (m/s)^2"
+        bar.update(tasks["cur"], losses=last["losses"], visible=True)
+        bar.stop_task(tasks["cur"])
+        if quiet:
+            console.print(f"{rec['phase']} epoch {rec['epoch']}: {last['losses']}, "
+                          f"{rec['seconds']:.0f} s", highlight=False)
+
+    try:
+        with bar:
+            result = run_training(ds.samples, config, dataset_hash=digest, work_dir=work,
+                                  device=device, hooks=Hooks(epoch_start, batches, epoch_end))
+    except (TrainingError, ValueError) as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        pkg_version = version("lateral-velocity-toolkit")
+    except PackageNotFoundError:
+        pkg_version = "unknown"
+    meta = dict(result.metadata, package_version=pkg_version,
+                dataset=dict(result.metadata["dataset"], path=str(data), attrs=ds.attrs),
+                command=command,
+                wall_seconds_this_invocation=time.perf_counter() - t0)
+    path = save_checkpoint(out, result.weights, meta)
+    losses = meta["losses"]
+    console.print(f"{path}: train {losses['train']:.4g}, validation {losses['validation']:.4g}, "
+                  f"test {losses['test']:.4g} (m/s)^2; test RMSE {meta['test_rmse_m_s']:.4f} m/s; "
+                  f"epochs {meta['epochs']}", highlight=False)
