@@ -6,21 +6,21 @@ right DLC at 30, 50 and 70 km/h, seed 0, default sensors (offsets and noise incl
 Measured on this commit (RMSE of vy in m/s; RMS of the true vy in brackets):
 
 =============  ==============  ==============  ==============
-estimator      30 km/h (0.065) 50 km/h (0.011) 70 km/h (0.125)
+estimator      30 km/h (0.056) 50 km/h (0.010) 70 km/h (0.119)
 =============  ==============  ==============  ==============
-ekf            0.0060          0.0189          0.0342
-ukf            0.0060          0.0189          0.0343
-luenberger     0.0049          0.0150          0.0243
-sliding_mode   0.0051          0.0154          0.0241
-kinematic      0.048           0.108           0.140
+ekf            0.0052          0.0164          0.0318
+ukf            0.0052          0.0165          0.0319
+luenberger     0.0042          0.0131          0.0224
+sliding_mode   0.0045          0.0135          0.0223
+kinematic      0.046           0.106           0.139
 =============  ==============  ==============  ==============
 
 At 50 km/h this car is close to its tangent speed (steady-state vy crosses zero at about
 51 km/h, see tests/vehicle/test_plant.py), so the true vy is tiny and the error is dominated by
-the sensors' per-run offsets; the bound there is about 1.3 x the measured RMSE and at least
+the sensors' per-run offsets; the bound there is about 1.5 x the measured RMSE and at least
 4 x better than the drifting kinematic integrator. At 30 and 70 km/h, where there is lateral
 velocity to estimate, each model-based estimator must recover it: normalized RMSE (RMSE / RMS
-of the truth) below 0.35 (measured 0.07-0.09 at 30 km/h, 0.19-0.27 at 70 km/h).
+of the truth) below 0.35 (measured 0.08-0.09 at 30 km/h, 0.19-0.27 at 70 km/h).
 """
 
 import numpy as np
