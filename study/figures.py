@@ -18,6 +18,8 @@ from study.cache import write_bytes_atomic
 DPI = 110
 #: Most points drawn per line of a time plot (a 50 s record at 200 Hz has 10,001).
 MAX_POINTS = 2500
+#: Top of the normalised-RMSE colour scale (1: as large as the signal itself).
+NRMSE_SCALE_MAX = 1.0
 
 
 def _plt():
@@ -94,7 +96,8 @@ def bars(result, metric: str, path: Path) -> Path:
     cells = result.cells.sort_values(["speed_kmh", "mu"])
     m = result.metrics[result.metrics["metric"] == metric].set_index(["estimator", "cell"])[
         "value"]
-    fig, ax = plt.subplots(figsize=(max(7, 0.7 * len(cells) * max(len(names), 2) / 2), 4))
+    fig, ax = plt.subplots(figsize=(min(14, max(7, 0.35 * len(cells) * max(len(names), 2))),
+                                    4))
     width = 0.8 / max(len(names), 1)
     x = np.arange(len(cells))
     vals_all = []
@@ -128,10 +131,11 @@ def heatmap(result, metric: str, path: Path) -> Path:
         for _, r in m[m["estimator"] == n].iterrows():
             g[mus.index(r["mu"]), speeds.index(r["speed_kmh"])] = r["value"]
         grids.append(g)
-    stack = np.array(grids)
-    finite = stack[np.isfinite(stack)]
-    vmax = float(np.percentile(finite, 90)) if finite.size else 1.0
-    fig, axes = plt.subplots(1, len(names), figsize=(2.6 * len(names) + 1, 3.2), squeeze=False)
+    # A fixed scale with a meaning: 1 is the error of estimating vy = 0 throughout; worse
+    # cells saturate (their numbers are printed).
+    vmax = NRMSE_SCALE_MAX
+    fig, axes = plt.subplots(1, len(names), figsize=(2.8 * len(names) + 1.2, 3.4),
+                             squeeze=False, layout="constrained")
     im = None
     for ax, n, g in zip(axes[0], names, grids, strict=True):
         im = ax.imshow(g, origin="lower", cmap="viridis", vmin=0, vmax=vmax, aspect="auto")
@@ -146,7 +150,8 @@ def heatmap(result, metric: str, path: Path) -> Path:
         ax.set_title(n, fontsize=9)
     axes[0, 0].set_ylabel("μ")
     if im is not None:
-        fig.colorbar(im, ax=axes[0].tolist(), shrink=0.85, label="RMSE / RMS(true vy)")
+        fig.colorbar(im, ax=axes[0].tolist(), shrink=0.85, extend="max",
+                     label="RMSE / RMS(true vy)")
     return _save(fig, path)
 
 

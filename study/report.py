@@ -138,6 +138,7 @@ def findings(result: StudyResult) -> list[str]:
             text += "; mean RMSE by speed: " + ", ".join(
                 f"{v:.3f} m/s at {s:g} km/h" for s, v in by_speed.items())
         out.append(text + ".")
+    out += _excitation_findings(result)
     cost = result.metrics[result.metrics["metric"] == "us_per_step"].groupby("estimator")[
         "value"].median().dropna().sort_values()
     if len(cost):
@@ -153,6 +154,26 @@ def findings(result: StudyResult) -> list[str]:
         fails = result.failures.groupby("estimator")["cell"].count()
         out.append("Failed: " + ", ".join(f"{n} in {k} cell(s)" for n, k in fails.items())
                    + " (see Failures).")
+    return out
+
+
+def _excitation_findings(result: StudyResult) -> list[str]:
+    """How large the true vy is per speed, and where estimators are no better than vy = 0."""
+    out = []
+    truth = result.truth.merge(result.cells[["cell", "speed_kmh"]], on="cell")
+    t0 = truth.groupby("cell")["t"].transform("min")
+    scored = truth[truth["t"] - t0 >= result.warmup.exclude_s - 1e-9]
+    rms = scored.groupby("speed_kmh")["true_vy"].apply(lambda v: float(np.sqrt(np.mean(v**2))))
+    if len(rms):
+        out.append("RMS of the true vy over the scored samples, by speed: " + ", ".join(
+            f"{v:.3f} m/s at {s:g} km/h" for s, v in rms.items()) + " (the normalised RMSE "
+            "divides by this per cell).")
+    nr = result.metrics[(result.metrics["metric"] == "nrmse_vy")
+                        & (result.metrics["value"] >= 1.0)]
+    if len(nr):
+        parts = [f"{n} in {len(g)} ({', '.join(g['cell'])})" for n, g in nr.groupby("estimator")]
+        out.append("Normalised RMSE ≥ 1, i.e. no better than estimating vy = 0: "
+                   + "; ".join(parts) + ".")
     return out
 
 
