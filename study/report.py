@@ -20,6 +20,7 @@ from study import figures
 from study.cache import write_text_atomic
 from study.metrics import METRIC_INFO
 from study.runner import NullProgress, ProgressHook, StudyResult
+from study.tasks import TIMED_SAMPLES
 
 #: Metrics with one summary table each (rows mu, columns speed), in report order.
 TABLE_METRICS = ("rmse_vy", "mae_vy", "max_abs_error_vy", "rmse_sideslip_deg", "nrmse_vy",
@@ -269,8 +270,13 @@ def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 
     out += ["## Summary tables", "",
             "One table per metric, as in `metrics.csv`; the best estimator of each cell (lowest "
             "value) is in bold. RMSE and MAE follow the reference's eqs. 9 and 10; the "
-            "normalised RMSE divides by the RMS of the true vy; compute cost is the wall time "
-            "of `run` per sample, measured in the process that ran the estimate (µs).", ""]
+            "normalised RMSE divides by the RMS of the true vy; the estimated sideslip is "
+            "atan2(vy, vx) with the estimator's own vx where it gives one, else the ESP's vx. "
+            "Compute cost is the wall time of `run` per sample (µs), after an untimed warm-up "
+            "call, in the process that ran the estimate, with the other workers busy beside it "
+            "(for estimators that expose a NIS, `run` is timed on the first "
+            f"{TIMED_SAMPLES} samples and the estimate comes from the `step` loop); an "
+            "estimate taken from the cache keeps the time of the run that made it.", ""]
     for metric in TABLE_METRICS:
         info = METRIC_INFO[metric]
         out += [f"### {info.label} [{info.unit}]", "", metric_table(result, metric), ""]
