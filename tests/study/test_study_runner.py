@@ -238,3 +238,25 @@ def test_dask_simulation_equals_the_local_one(tiny_run, tiny_study):
                                   cluster.scheduler_address, progress=done.append)
     assert sum(done) == 2 and len(done) == 2  # two parts, one run each
     assert dataset_hash(ds) == dataset_hash(local)
+
+
+def test_cache_keys_follow_parameters_and_warmup_needs_no_rerun(tiny_study, primed_cache,
+                                                                tmp_path):
+    import dataclasses
+
+    from study.config import WarmupPolicy
+
+    out = tmp_path / "out"
+    first = run_study(tiny_study, out, cache_dir=primed_cache, workers=1)
+    assert (first.stats["estimated"], first.stats["cached"]) == (4, 0)
+    # another EKF parameter: only the EKF's two cells are redone
+    other = dataclasses.replace(tiny_study, estimator_params={"ekf": {"mu_nominal": 0.6}})
+    second = run_study(other, out, cache_dir=primed_cache, workers=1)
+    assert (second.stats["estimated"], second.stats["cached"]) == (2, 2)
+    assert not second.metrics.equals(first.metrics)
+    # another warm-up: scoring only, from the cached estimates
+    shorter = dataclasses.replace(tiny_study, warmup=WarmupPolicy(exclude_s=0.0))
+    third = run_study(shorter, out, cache_dir=primed_cache, workers=1)
+    assert (third.stats["estimated"], third.stats["cached"]) == (0, 4)
+    n = third.metrics.query("metric == 'n_samples'")["value"]
+    assert (n == 801).all()  # 4 s at 200 Hz, every sample scored
