@@ -3,7 +3,7 @@
 Layout (small role-based modules):
 
 - :mod:`estimators.lstm.config` -- channel sets and the frozen :class:`TrainConfig`;
-- :mod:`estimators.lstm.data` -- windows cut per run, normalization, splits (NumPy only);
+- :mod:`estimators.lstm.windows` -- windows cut per run, normalization, splits (NumPy only);
 - :mod:`estimators.lstm.network` -- the PyTorch network (one bias vector per gate);
 - :mod:`estimators.lstm.inference` -- the same network in float64 NumPy (streaming and batched);
 - :mod:`estimators.lstm.checkpoint` -- safetensors weights + JSON metadata, no code execution;

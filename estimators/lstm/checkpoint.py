@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 
 from estimators.lstm.config import resolve_channels
-from estimators.lstm.data import Normalization
 from estimators.lstm.network_names import WEIGHT_NAMES, count, weight_shapes
+from estimators.lstm.windows import Normalization
 
 FORMAT = "lateral-velocity-toolkit/lstm-checkpoint"
 FORMAT_VERSION = 1
@@ -228,6 +228,9 @@ def save_checkpoint(path: str | os.PathLike, weights: dict[str, np.ndarray],
             raise ValueError(f"{k}: shape {arrays[k].shape}, expected {shape}")
     fd, tmp = tempfile.mkstemp(dir=weights_path.parent, prefix=f".{weights_path.name}.")
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make a shared checkpoint private
     try:
         save_file(arrays, tmp, metadata={"format": FORMAT})
         digest = _sha256(Path(tmp))

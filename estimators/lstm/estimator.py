@@ -186,10 +186,14 @@ class LSTMEstimator(Estimator):
         return model
 
     def info(self) -> dict[str, Any]:
-        """Provenance of the loaded network: parameter count, dataset hash, split, losses."""
+        """Provenance of the loaded network: parameter count, weights hash, the hash of the
+        dataset it was trained on, split, epochs, losses (read by the study runner)."""
         m = self._model().metadata
         return {"parameter_count": m.get("parameter_count"),
-                "dataset_hash": m.get("dataset", {}).get("hash"),
+                "checkpoint": str(self.checkpoint),
+                "weights_sha256": m.get("weights_sha256"),
+                "package_version": m.get("package_version"),
+                "training_dataset_hash": m.get("dataset", {}).get("hash"),
                 "split": m.get("split", {}).get("kind"), "epochs": m.get("epochs"),
                 "losses": m.get("losses"), "test_rmse_m_s": m.get("test_rmse_m_s"),
                 "channels": list(m.get("channels", [])), "seq_len": m.get("seq_len")}

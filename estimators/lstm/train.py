@@ -2,7 +2,7 @@
 
 Protocol:
 
-1. **search** -- split the windows (:func:`estimators.lstm.data.split_windows`), fit the
+1. **search** -- split the windows (:func:`estimators.lstm.windows.split_windows`), fit the
    normalization on the training windows, train with Adam (lr 1e-3, betas (0.9, 0.99), eps 1e-8),
    batch 32, MSE on vy [(m/s)^2]; after each epoch evaluate the validation loss; stop after
    ``patience`` epochs without a new best (or at ``max_epochs``) and restore the best weights.
@@ -34,14 +34,14 @@ import pandas as pd
 import torch
 
 from estimators.lstm.config import TrainConfig
-from estimators.lstm.data import (
+from estimators.lstm.network import LateralVelocityLSTM, parameter_count
+from estimators.lstm.windows import (
     Normalization,
     WindowData,
     cut_windows,
     fit_normalization,
     split_windows,
 )
-from estimators.lstm.network import LateralVelocityLSTM, parameter_count
 
 PHASES = ("search", "retrain")
 _PHASE_ID = {"search": 1, "retrain": 2}

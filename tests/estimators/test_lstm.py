@@ -16,10 +16,10 @@ from estimators.lstm.checkpoint import (  # noqa: E402
     load_checkpoint,
     save_checkpoint,
 )
-from estimators.lstm.data import Normalization  # noqa: E402
 from estimators.lstm.estimator import LSTMEstimator  # noqa: E402
 from estimators.lstm.inference import NumpyLSTM  # noqa: E402
 from estimators.lstm.network import LateralVelocityLSTM, parameter_count  # noqa: E402
+from estimators.lstm.windows import Normalization  # noqa: E402
 from estimators.testing import check_estimator, synthetic_stream  # noqa: E402
 from vehicle.channels import SENSOR_NAMES  # noqa: E402
 

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from estimators.lstm.config import TrainConfig, resolve_channels
-from estimators.lstm.data import (
+from estimators.lstm.windows import (
     Normalization,
     cut_windows,
     fit_normalization,
