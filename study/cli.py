@@ -311,3 +311,27 @@ def train(
     console.print(f"{path}: train {losses['train']:.4g}, validation {losses['validation']:.4g}, "
                   f"test {losses['test']:.4g} (m/s)^2; test RMSE {meta['test_rmse_m_s']:.4f} m/s; "
                   f"epochs {meta['epochs']}", highlight=False)
+
+
+@app.command()
+def export(
+    name: str = typer.Argument(..., help="lstm, lstm5, or the path of a checkpoint."),
+    format: str = typer.Option("onnx", "--format", help="Export format (onnx)."),
+    out: Path = typer.Option(..., help="File to write."),
+) -> None:
+    """Export a learned estimator's network (raw SI window in, vy [m/s] out)."""
+    if format != "onnx":
+        console.print(f"[red]error:[/red] format {format!r} unknown; known formats: onnx")
+        raise typer.Exit(2)
+    try:
+        from estimators.lstm.checkpoint import CheckpointError
+        from estimators.lstm.export import export_onnx
+    except ImportError as exc:
+        console.print(f"[red]error:[/red] export needs the torch extra ({exc})")
+        raise typer.Exit(2) from None
+    try:
+        path = export_onnx(name, out)
+    except CheckpointError as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(2) from None
+    console.print(f"{name} -> {path} ({path.stat().st_size / 1024:.0f} KiB)", highlight=False)
