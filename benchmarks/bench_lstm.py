@@ -1,0 +1,216 @@
+"""Benchmark of the LSTM estimator (issue 4): training speed, streaming latency, throughput.
+
+Usage::
+
+    python benchmarks/bench_lstm.py --data /tmp/lstm/train            # full reference grid
+    python benchmarks/bench_lstm.py --data /tmp/lstm/train --batches 300 --threads 1
+
+What is measured (all on the machine it runs on; say which when quoting):
+
+- **training** [s/epoch]: Adam steps at batch 32 on the full grid's training split, timed over
+  ``--batches`` steps after a warm-up and *extrapolated* to a whole epoch (number of training
+  windows / 32 steps), plus the validation pass, timed in full. The wall time to early stop of
+  the shipped checkpoints is read from their metadata (measured while training them).
+- **streaming** [us/sample]: ``LSTMEstimator.step`` per sample (the NumPy pipelined-window path,
+  interface overhead included), the bare NumPy push, eager PyTorch at batch 1 and onnxruntime
+  at batch 1 on a whole window per sample, each the median of ``--repeats`` passes over a
+  stream.
+- **batched** [windows/s]: ``LSTMEstimator.run`` over a 60 s stream, PyTorch and onnxruntime
+  on batches of 4096 windows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _median_us(fn, n_items: int, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) / n_items * 1e6)
+    return statistics.median(times)
+
+
+def bench_training(data_dir: Path, batches: int, device: str) -> dict:
+    import torch
+
+    from estimators.lstm.config import TrainConfig
+    from estimators.lstm.network import LateralVelocityLSTM
+    from estimators.lstm.train import _Tensors, evaluate, resolve_device
+    from estimators.lstm.windows import cut_windows, fit_normalization, split_windows
+    from vehicle.dataset import load_dataset
+
+    cfg = TrainConfig()
+    dev = resolve_device(device)
+    ds = load_dataset(data_dir)
+    data = cut_windows(ds.samples, cfg.channels, cfg.seq_len)
+    split = split_windows(data, cfg.split, cfg.test_fraction, cfg.val_fraction, cfg.seed)
+    tensors = _Tensors(data, fit_normalization(data, split.train), dev)
+    torch.manual_seed(0)
+    net = LateralVelocityLSTM().to(dev)
+    opt = torch.optim.Adam(net.trainable_parameters(), lr=cfg.lr, betas=cfg.betas, eps=cfg.eps)
+    order = split.train[np.random.default_rng(0).permutation(len(split.train))]
+    warm = 30
+
+    def steps(k0: int, n: int) -> None:
+        for b in range(k0, k0 + n):
+            x, y = tensors.batch(order[b * 32:(b + 1) * 32])
+            opt.zero_grad(set_to_none=True)
+            torch.nn.functional.mse_loss(net(x), y).backward()
+            opt.step()
+        if dev.type == "cuda":
+            torch.cuda.synchronize()
+
+    net.train()
+    steps(0, warm)
+    t0 = time.perf_counter()
+    steps(warm, batches)
+    per_batch = (time.perf_counter() - t0) / batches
+    n_batches = int(np.ceil(len(split.train) / 32))
+    t0 = time.perf_counter()
+    evaluate(net, tensors, split.val)
+    val_s = time.perf_counter() - t0
+    return {"device": str(dev), "threads": torch.get_num_threads(),
+            "train_windows": len(split.train), "batches_per_epoch": n_batches,
+            "ms_per_batch": per_batch * 1e3, "s_per_epoch": per_batch * n_batches + val_s,
+            "validation_pass_s": val_s, "measured_batches": batches}
+
+
+def shipped_training_times() -> dict:
+    from estimators.lstm.checkpoint import read_metadata
+
+    out = {}
+    for name in ("lstm", "lstm5"):
+        try:
+            m = read_metadata(name)
+        except Exception as exc:  # noqa: BLE001 - report instead
+            out[name] = f"unavailable ({exc})"
+            continue
+        hist = m.get("history", [])
+        out[name] = {"epochs": m.get("epochs"), "training_s": m.get("training_seconds"),
+                     "s_per_epoch_mean": (sum(r["seconds"] for r in hist) / len(hist)
+                                          if hist else None)}
+    return out
+
+
+def bench_inference(repeats: int) -> dict:
+    import torch
+
+    from estimators.lstm.checkpoint import load_checkpoint
+    from estimators.lstm.estimator import LSTMEstimator
+    from estimators.lstm.export import compare, export_onnx, onnx_session, torch_module
+    from estimators.lstm.inference import StreamState
+    from estimators.testing import synthetic_stream
+
+    est = LSTMEstimator()
+    stream = synthetic_stream(duration_s=5.0, seed=1)
+    records = stream.to_dict("records")
+    est.reset()
+    model = est.model_
+    res: dict = {}
+
+    def step_loop() -> None:
+        est.reset()
+        for r in records:
+            est.step(r)
+
+    res["step_us"] = _median_us(step_loop, len(records), repeats)
+    zn = (stream[list(model.channels)].to_numpy() - model.mean) / model.std
+    xp = model.net.project(zn)
+
+    def push_loop() -> None:
+        state = StreamState(model.net, model.seq_len)
+        for row in xp:
+            state.push(row)
+
+    res["numpy_push_us"] = _median_us(push_loop, len(xp), repeats)
+
+    raw = stream[list(model.channels)].to_numpy()
+    windows = np.lib.stride_tricks.sliding_window_view(raw, model.seq_len, axis=0)
+    windows = np.ascontiguousarray(windows.transpose(0, 2, 1), dtype=np.float32)
+    module = torch_module(load_checkpoint("lstm"))
+    tw = torch.from_numpy(windows)
+    n_small = min(1000, len(windows))  # an empty batch aborts onnxruntime's LSTM kernel
+
+    def torch_loop() -> None:
+        with torch.no_grad():
+            for k in range(n_small):
+                module(tw[k:k + 1])
+
+    res["torch_batch1_us"] = _median_us(torch_loop, n_small, repeats)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = export_onnx("lstm", Path(tmp) / "lstm.onnx")
+        sess = onnx_session(path)
+
+        def ort_loop() -> None:
+            for k in range(n_small):
+                sess.run(["vy"], {"window": windows[k:k + 1]})
+
+        res["onnxruntime_batch1_us"] = _median_us(ort_loop, n_small, repeats)
+        res["onnx_vs_torch_max_abs_m_s"] = compare("lstm", path, windows)
+        big = np.ascontiguousarray(np.tile(windows, (5, 1, 1))[:4096])
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            sess.run(["vy"], {"window": big})
+        res["onnxruntime_batched_windows_s"] = repeats * len(big) / (time.perf_counter() - t0)
+        with torch.no_grad():
+            t0 = time.perf_counter()
+            for _ in range(repeats):
+                module(torch.from_numpy(big))
+            res["torch_batched_windows_s"] = repeats * len(big) / (time.perf_counter() - t0)
+    long = synthetic_stream(duration_s=60.0, seed=2)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        est.run(long)
+    res["run_windows_s"] = repeats * len(long) / (time.perf_counter() - t0)
+    ran = est.run(stream)["vy"].to_numpy()
+    est.reset()
+    looped = np.array([est.step(r)["vy"] for r in records])
+    res["run_vs_step_max_abs_m_s"] = float(np.max(np.abs(ran - looped)))
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, help="full training grid dataset folder "
+                    "(study simulate --grid train); training is skipped without it")
+    ap.add_argument("--batches", type=int, default=300, help="timed training steps")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    ap.add_argument("--device", default="auto")
+    args = ap.parse_args()
+    import torch
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}")
+    if args.data is not None:
+        tr = bench_training(args.data, args.batches, args.device)
+        print(f"training ({tr['device']}, {tr['threads']} threads, batch 32): "
+              f"{tr['ms_per_batch']:.2f} ms/batch over {tr['measured_batches']} batches -> "
+              f"{tr['s_per_epoch']:.0f} s/epoch extrapolated to {tr['batches_per_epoch']} "
+              f"batches ({tr['train_windows']} training windows) + validation pass "
+              f"{tr['validation_pass_s']:.1f} s (included)")
+    for name, info in shipped_training_times().items():
+        print(f"shipped {name}: {info}")
+    inf = bench_inference(args.repeats)
+    print(f"streaming: LSTMEstimator.step {inf['step_us']:.1f} us/sample; NumPy push "
+          f"{inf['numpy_push_us']:.1f} us; eager torch batch 1 {inf['torch_batch1_us']:.1f} us; "
+          f"onnxruntime batch 1 {inf['onnxruntime_batch1_us']:.1f} us")
+    print(f"batched: LSTMEstimator.run {inf['run_windows_s']:,.0f} windows/s; torch "
+          f"{inf['torch_batched_windows_s']:,.0f}; onnxruntime "
+          f"{inf['onnxruntime_batched_windows_s']:,.0f} (batch 4096)")
+    print(f"equality: run vs step {inf['run_vs_step_max_abs_m_s']:.2e} m/s; onnxruntime vs "
+          f"torch {inf['onnx_vs_torch_max_abs_m_s']:.2e} m/s")
+
+
+if __name__ == "__main__":
+    main()
