@@ -129,3 +129,11 @@ def test_cli_train_writes_a_loadable_checkpoint(tiny_samples, tmp_path):
     assert meta["command"].startswith("study train --data ")
     assert "--channels basic" in meta["command"] and "--split run" in meta["command"]
     assert LSTMEstimator(checkpoint=out).run(_stream(0.2))["vy"].notna().all()
+
+
+def test_device_auto_picks_cuda_only_when_present():
+    from estimators.lstm.train import resolve_device
+
+    expected = "cuda" if torch.cuda.is_available() else "cpu"
+    assert resolve_device("auto").type == expected
+    assert resolve_device("cpu").type == "cpu"
