@@ -241,6 +241,15 @@ def provenance_section(result: StudyResult, report_s: float) -> str:
     attrs = p.get("dataset_attrs", {})
     vehicle = p.get("vehicle") or attrs.get("vehicle")
     sensors = p.get("sensors") or attrs.get("sensors")
+    training = p.get("training_data")
+    if training:
+        lines += ["", f"Learned estimators' training data, against the reference training grid "
+                  f"`{training['grid']}` simulated now with this study's vehicle and sensors "
+                  f"(hash `{training['grid_hash'][:16]}…`):", ""]
+        for name, t in sorted(training["estimators"].items()):
+            verdict = ("matches" if t["matches"] else "**DIFFERS: the checkpoint was trained on "
+                       "other data (another simulator version, vehicle or sensor set)**")
+            lines.append(f"- {name}: trained on `{t['trained_on'][:16]}…`, {verdict}")
     lines += ["", f"Vehicle: {_vehicle_text(vehicle)}.", "", _sensor_table(sensors),
               "", "Estimators (class, constructor parameters, and what the estimator reports "
               "about itself, e.g. a checkpoint hash):", "", "```json",

@@ -271,9 +271,62 @@ def run_study(
                     "study_description": study.description, "seeds": study.seeds,
                     "dataset_key": key, "vehicle": study.vehicle, "sensors": study.sensors},
     )
+    training = check_training_data(study, cache, result.provenance.get("estimators", {}),
+                                   workers=workers)
+    if training:
+        result.provenance["training_data"] = training
     result.stats.update(simulated=simulated, simulate_s=t_sim,
                         wall_s=time.perf_counter() - t0)
     return result
+
+
+def check_training_data(study: Study, cache: cache_mod.StudyCache,
+                        estimator_info: Mapping[str, Any], *, grid_name: str = "train",
+                        workers: int | None = None) -> dict[str, Any]:
+    """Compare each learned estimator's training-data hash with what this study would train on.
+
+    A learned estimator reports the hash of its training dataset (``training_dataset_hash`` in
+    its ``info()``). The reference training grid (``grid_name``) simulated with this study's
+    vehicle, sensors and the current simulator has a hash too; if they differ, the checkpoint
+    was trained on other data (another simulator version, vehicle or sensor set) and the report
+    flags it. The grid's hash is cached (only the hash, not the data): the first check
+    simulates the grid once.
+
+    Returns
+    -------
+    dict
+        Empty when no estimator reports a training hash; else ``grid``, ``grid_hash`` and,
+        per estimator, ``{"trained_on": hash, "matches": bool}``.
+    """
+    import json
+
+    from vehicle.dataset import dataset_hash
+    from vehicle.grids import grid
+    from vehicle.params import load_vehicle
+    from vehicle.sensors import load_sensor_spec
+    from vehicle.simulate import DEFAULT_DT_S, simulate
+
+    learned = {}
+    for name, info in estimator_info.items():
+        prov = info.get("provenance") if isinstance(info, Mapping) else None
+        if isinstance(prov, Mapping) and prov.get("training_dataset_hash"):
+            learned[name] = str(prov["training_dataset_hash"])
+    if not learned:
+        return {}
+    vp, spec = load_vehicle(study.vehicle), load_sensor_spec(study.sensors)
+    scenarios = grid(grid_name)
+    key = cache_mod.dataset_key(scenarios, vp, spec, DEFAULT_DT_S)
+    path = cache.root / "training-hashes" / f"{key}.json"
+    if path.is_file():
+        grid_hash = json.loads(path.read_text())["hash"]
+    else:
+        grid_hash = dataset_hash(simulate(scenarios, vehicle=vp, sensors=spec, workers=workers))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cache_mod.write_text_atomic(json.dumps({"grid": grid_name, "hash": grid_hash}), path)
+    out: dict[str, Any] = {"grid": grid_name, "grid_hash": grid_hash, "estimators": {}}
+    for name, h in learned.items():
+        out["estimators"][name] = {"trained_on": h, "matches": h == grid_hash}
+    return out
 
 
 def _cells_table(runs: pd.DataFrame, cell_names: Sequence[str] | None) -> pd.DataFrame:
