@@ -162,8 +162,9 @@ class OpenLoopProgram:
         """Runs whose driver floors the throttle until the target speed (launch)."""
         return self.launch
 
-    def controls(self, t: float, state) -> tuple[np.ndarray, np.ndarray]:
-        """(steering-wheel angle in rad, target speed in m/s) at time ``t``."""
+    def controls(self, t: float, state, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(steering-wheel angle in rad, target speed in m/s) at time ``t`` (s); ``dt`` (s)
+        is the step the command will be held for."""
         tm = max(t - RUN_IN_S, 0.0)
         sw = np.where(self.jturn, np.minimum(self.rate * tm, self.amp), 0.0)
         if self.sine.any():
@@ -280,12 +281,9 @@ class LaneChangeProgram:
     def full_throttle(self) -> np.ndarray:
         return np.zeros(self.n, dtype=bool)
 
-    def controls(self, t: float, state) -> tuple[np.ndarray, np.ndarray]:
-        sw = self.driver(state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, self._dt)
+    def controls(self, t: float, state, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        sw = self.driver(state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, dt)
         return sw, self.target
-
-    def set_dt(self, dt: float) -> None:
-        self._dt = dt
 
     def check(self, t: float, state) -> None:
         """Mark cones inside the car's rectangle (every 10 ms)."""

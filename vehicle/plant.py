@@ -67,9 +67,6 @@ class PlantState:
     def copy(self) -> PlantState:
         return PlantState(**{f.name: getattr(self, f.name).copy() for f in fields(self)})
 
-    def select(self, idx: np.ndarray) -> PlantState:
-        return PlantState(**{f.name: getattr(self, f.name)[idx].copy() for f in fields(self)})
-
     def is_finite(self) -> np.ndarray:
         """Per-run flag: every state finite."""
         ok = np.ones(self.vx_m_s.shape, dtype=bool)

@@ -87,8 +87,6 @@ def simulate_batch(
     n = len(scenarios)
     plant = Plant(vehicle)
     program = make_program(scenarios, vehicle)
-    if hasattr(program, "set_dt"):
-        program.set_dt(dt)
     mu = np.array([s.mu for s in scenarios])
     state, throttle0 = plant.cruise_point(program.initial_speed())
     speed_ctl = SpeedController(n, initial_throttle=throttle0)
@@ -103,7 +101,7 @@ def simulate_batch(
 
     for k in range(n_steps + 1):
         t = k * dt
-        sw, target = program.controls(t, state)
+        sw, target = program.controls(t, state, dt)
         throttle, brake = speed_ctl(target, state.vx_m_s, dt)
         if launch.any():
             throttle = np.where(launch & (state.vx_m_s < target), 1.0, throttle)

@@ -170,8 +170,8 @@ def test_jturn_saturates_tyres_on_low_friction(limit_runs):
 
 def test_spin_out_stays_finite(limit_runs):
     """Sine steer at 100 km/h on mu = 0.3 slides the car far past linear sideslip (measured
-    17 deg) and the 120 km/h J-turn on mu = 0.3 ploughs (understeer); every state stays finite and
-    no wheel reverses or loses its load below zero."""
+    17 deg); in every saturating run of the batch (including 120 km/h, 120 deg on mu = 0.3)
+    every state stays finite, no wheel reverses and no load goes below zero."""
     res = limit_runs
     i = 8
     assert np.abs(np.degrees(res.truth["true_sideslip"][i])).max() > 10.0
