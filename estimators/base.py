@@ -19,6 +19,7 @@ from typing import Any, ClassVar, Self
 import numpy as np
 import pandas as pd
 
+from estimators.validation import Constraint, validate_parameters
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES
 
 #: Output names an estimator may return, with their SI units.
@@ -65,6 +66,9 @@ class Estimator:
     #: Output names (keys of :data:`OUTPUT_UNITS`), ``"vy"`` first.
     outputs: ClassVar[tuple[str, ...]] = ("vy",)
     tags: ClassVar[Tags] = Tags()
+    #: One constraint (:mod:`estimators.validation`) per constructor parameter, checked by
+    #: :meth:`validate_params`; ``check_estimator`` fails on a parameter without one.
+    _parameter_constraints: ClassVar[dict[str, Constraint]] = {}
 
     # --- parameters -----------------------------------------------------------------------
     @classmethod
@@ -79,6 +83,20 @@ class Estimator:
     def get_params(self) -> dict[str, Any]:
         """The constructor's keyword arguments, as stored by ``__init__``."""
         return {name: getattr(self, name) for name in self._param_names()}
+
+    def validate_params(self) -> None:
+        """Check every parameter against :attr:`_parameter_constraints`.
+
+        Called first by :meth:`reset`, :meth:`run` and :meth:`fit` (a subclass that overrides
+        ``fit`` calls it first too), so a bad value fails before any work.
+
+        Raises
+        ------
+        estimators.validation.InvalidParameterError
+            One line naming the estimator, the parameter, the expected range or type and the
+            value given.
+        """
+        validate_parameters(type(self), self._parameter_constraints, self.get_params())
 
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
@@ -97,10 +115,15 @@ class Estimator:
         truths : iterable of DataFrame, optional
             Matching truth tables (``t`` plus :data:`vehicle.channels.TRUTH_NAMES`).
         """
+        self.validate_params()
         return self
 
     def reset(self) -> Self:
-        """Forget any previous stream; the next :meth:`step` starts a new one."""
+        """Forget any previous stream; the next :meth:`step` starts a new one.
+
+        Validates the parameters first (:meth:`validate_params`).
+        """
+        self.validate_params()
         self.t_prev_: float | None = None
         self._reset()
         return self
@@ -143,6 +166,7 @@ class Estimator:
             Not a DataFrame, several runs, an unknown column, a missing required channel,
             or time stamps that are not finite and strictly increasing.
         """
+        self.validate_params()  # before required_channels, which may read a parameter
         t, z = validate_stream(stream, self.required_channels)
         self.reset()
         out = np.empty((len(t), len(self.outputs)))

@@ -27,6 +27,7 @@ import numpy as np
 from estimators.base import Estimator, Tags
 from estimators.codegen import compiled
 from estimators.model import N_X, N_Y, Input, State, single_track
+from estimators.validation import InstanceOf, Interval, Nullable, PathLike, Tuple
 
 _STEP_CACHE: dict[tuple, tuple[ca.Function, dict]] = {}
 #: Longest interval [s] integrated in one Runge-Kutta step; longer gaps are split.
@@ -98,6 +99,18 @@ class GaussianFilter(Estimator):
     outputs = ("vy", "vx", "yaw_rate", "vy_var")
     tags = Tags(gives_covariance=True)
     _kind: ClassVar[str] = ""
+    _parameter_constraints = {
+        "vehicle": PathLike(),
+        "mu_nominal": Interval(0, 1.5, closed="right"),
+        # Spectral densities may be 0 (a channel without process noise), never negative.
+        "process_noise": Nullable(Tuple(3, Interval(0, None, closed="left"))),
+        # 0 would make the innovation covariance singular when a channel is missing.
+        "measurement_std": Nullable(Tuple(3, Interval(0, None, closed="neither"))),
+        "sensor_spec": InstanceOf(str),
+        "initial_std": Tuple(3, Interval(0, None, closed="neither")),
+        "low_speed_m_s": Interval(0, None, closed="neither"),
+        "max_abs_vy_m_s": Interval(0, None, closed="neither"),
+    }
 
     def __init__(
         self,

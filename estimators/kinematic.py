@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 from estimators.base import Estimator, Tags
+from estimators.validation import Interval
 
 
 class KinematicIntegrator(Estimator):
@@ -29,6 +30,9 @@ class KinematicIntegrator(Estimator):
     required_channels = ("ay", "yaw_rate", "vx")
     outputs = ("vy",)
     tags = Tags()
+    _parameter_constraints = {
+        "vy_initial": Interval(None, None, closed="neither"),  # any finite speed [m/s]
+    }
 
     def __init__(self, vy_initial: float = 0.0) -> None:
         self.vy_initial = vy_initial

@@ -17,6 +17,7 @@ import numpy as np
 
 from estimators.base import Estimator, Tags
 from estimators.model import single_track
+from estimators.validation import Interval, PathLike
 
 #: Speed grid of the schedule [m/s].
 SPEED_GRID_M_S = np.arange(0.0, 70.0 + 1e-9, 0.5)
@@ -63,6 +64,12 @@ class ScheduledObserver(Estimator):
     required_channels = ("steering_wheel_angle", "yaw_rate", "ay", "vx")
     outputs = ("vy", "yaw_rate")
     tags = Tags()
+    _parameter_constraints = {
+        "vehicle": PathLike(),
+        "mu_nominal": Interval(0, 1.5, closed="right"),
+        "pole_factor": Interval(0, None, closed="neither"),
+        "low_speed_m_s": Interval(0, None, closed="neither"),
+    }
 
     def __init__(self, vehicle: str = "sedan_d", mu_nominal: float = 1.0,
                  pole_factor: float = 2.0, low_speed_m_s: float = 1.0) -> None:

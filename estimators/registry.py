@@ -8,8 +8,11 @@ names reads package metadata only; an estimator's module (and CasADi or torch) i
 
 from __future__ import annotations
 
+import inspect
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
+
+from estimators.validation import UnknownParameterError
 
 GROUP = "estimators"
 
@@ -46,5 +49,28 @@ def make(name: str, **params: Any):
     ------
     UnknownEstimatorError
         If no estimator has that name; the message lists the known ones.
+    UnknownParameterError
+        If a keyword is not a parameter of that estimator; the message lists the known ones.
     """
-    return get_class(name)(**params)
+    cls = get_class(name)
+    known = _constructor_params(cls)
+    if known is not None:
+        unknown = sorted(set(params) - set(known))
+        if unknown:
+            raise UnknownParameterError(
+                f"{name}: unknown parameter(s) {', '.join(unknown)}; known parameters: "
+                f"{', '.join(known) or '(none)'}"
+            )
+    return cls(**params)
+
+
+def _constructor_params(cls: type) -> list[str] | None:
+    """The constructor's keyword names, or ``None`` if it takes ``**kwargs`` (anything goes)."""
+    sig = inspect.signature(cls.__init__)
+    names = []
+    for n, p in sig.parameters.items():
+        if p.kind is p.VAR_KEYWORD:
+            return None
+        if n != "self" and p.kind is not p.VAR_POSITIONAL:
+            names.append(n)
+    return names

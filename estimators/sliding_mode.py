@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from estimators.observers import ScheduledObserver
+from estimators.validation import Interval, Tuple
 
 
 class SlidingModeObserver(ScheduledObserver):
@@ -26,6 +27,13 @@ class SlidingModeObserver(ScheduledObserver):
     vehicle, mu_nominal, pole_factor, low_speed_m_s
         See :class:`estimators.observers.ScheduledObserver`.
     """
+
+    _parameter_constraints = {
+        **ScheduledObserver._parameter_constraints,
+        "switching_gain": Tuple(2, Interval(0, None, closed="left")),
+        # phi divides the error: 0 is a division by zero.
+        "boundary_layer": Tuple(2, Interval(0, None, closed="neither")),
+    }
 
     def __init__(self, vehicle: str = "sedan_d", mu_nominal: float = 1.0,
                  pole_factor: float = 1.5, low_speed_m_s: float = 1.0,

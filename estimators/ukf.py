@@ -6,6 +6,7 @@ import casadi as ca
 
 from estimators.gaussian import GaussianFilter
 from estimators.model import N_X
+from estimators.validation import Interval
 
 
 def cholesky_lower(p) -> ca.SX:
@@ -43,6 +44,13 @@ class UKF(GaussianFilter):
     """
 
     _kind = "ukf"
+    _parameter_constraints = {
+        **GaussianFilter._parameter_constraints,
+        "alpha": Interval(0, 1, closed="right"),
+        "beta": Interval(0, None, closed="left"),
+        # The sigma-point spread alpha^2 (n + kappa) must be > 0 (n = 3 states).
+        "kappa": Interval(-N_X, None, closed="neither"),
+    }
 
     def __init__(
         self,

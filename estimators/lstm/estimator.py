@@ -23,6 +23,15 @@ from estimators.base import Estimator, NotResetError, Tags, validate_stream
 from estimators.lstm.checkpoint import Checkpoint, checkpoint_paths, load_checkpoint, read_metadata
 from estimators.lstm.config import resolve_channels
 from estimators.lstm.inference import NumpyLSTM, StreamState
+from estimators.validation import (
+    AnyOf,
+    Boolean,
+    InstanceOf,
+    Interval,
+    Nullable,
+    PathLike,
+    SequenceOf,
+)
 from vehicle.channels import BASIC_NAMES, SENSOR_NAMES
 
 #: ``run`` processes a stream in chunks of this many samples (bounds memory on long logs).
@@ -120,6 +129,17 @@ class LSTMEstimator(Estimator):
 
     outputs = ("vy",)
     tags = Tags(needs_fit=False)
+    _parameter_constraints = {
+        "checkpoint": Nullable(PathLike()),
+        # A set name or comma list (str) or channel names; resolve_channels checks the names.
+        "channels": Nullable(AnyOf(InstanceOf(str), SequenceOf(InstanceOf(str)))),
+        "seq_len": Nullable(Interval(1, None, type=int)),
+        "hidden_size": Nullable(Interval(1, None, type=int)),
+        "stateful": Boolean(),
+        "max_sideslip_deg": Nullable(Interval(0, 90, closed="neither")),
+        "max_epochs": Interval(1, None, type=int),
+        "seed": Interval(0, None, type=int),  # NumPy and torch seeds are >= 0
+    }
 
     def __init__(
         self,
@@ -212,6 +232,7 @@ class LSTMEstimator(Estimator):
         from estimators.lstm.config import TrainConfig
         from estimators.lstm.train import train
 
+        self.validate_params()
         if truths is None:
             raise ValueError("fit needs truths (true_vy is the target)")
         frames = []
@@ -267,6 +288,7 @@ class LSTMEstimator(Estimator):
         See :meth:`estimators.base.Estimator.run` for the contract; the state afterwards is the
         one the ``step`` loop would leave (so ``step`` may continue the stream).
         """
+        self.validate_params()  # before required_channels, which reads the checkpoint
         t, z = validate_stream(stream, self.required_channels)
         self.reset()
         model = self.model_
