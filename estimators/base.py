@@ -47,18 +47,43 @@ class Tags:
         ``fit`` must be called on training streams before ``reset``/``step``.
     gives_covariance : bool
         The outputs include ``vy_var``.
+    gives_nis : bool
+        After each ``step`` :meth:`Estimator.diagnostics` reports ``nis`` (normalised
+        innovation squared) and ``nis_dof`` (channels measured at that step).
+    run_matches_step_atol, run_matches_step_rtol : float
+        How closely ``run`` must equal the ``step`` loop (``|run - step| <= atol + rtol |step|``,
+        in the outputs' units) in ``check_estimator``. The defaults mean "to rounding"; an
+        estimator whose ``step`` takes a faster, lower-precision path than its batched ``run``
+        (e.g. float32 inference in a learned estimator) states its tolerance here, and it is
+        documented with the estimator.
     """
 
     needs_fit: bool = False
     gives_covariance: bool = False
+    gives_nis: bool = False
+    run_matches_step_atol: float = 1e-12
+    run_matches_step_rtol: float = 1e-9
+
+    def __post_init__(self) -> None:
+        for name in ("run_matches_step_atol", "run_matches_step_rtol"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and 0 <= value < math.inf):
+                raise ValueError(f"Tags: {name} must be a float in [0, inf), got {value!r}")
 
 
 class Estimator:
     """Base class: a causal estimator of lateral velocity from the sensor channels.
 
-    Subclasses set :attr:`required_channels`, :attr:`outputs` and :attr:`tags`, and implement
-    :meth:`_reset` and :meth:`_step`; :meth:`step` and :meth:`run` are shared, so ``run`` equals
-    the ``step`` loop by construction.
+    Subclasses set :attr:`required_channels`, :attr:`outputs`, :attr:`tags` and
+    :attr:`_parameter_constraints`, and implement :meth:`_reset` and :meth:`_step`; :meth:`step`
+    and :meth:`run` are shared, so ``run`` equals the ``step`` loop by construction.
+
+    Optional hooks, with defaults here, that the study runner reads (override as needed):
+
+    - :meth:`info` -- provenance (checkpoint hash, training data, ...), a JSON-able dict;
+    - :meth:`parameter_count` -- number of learned parameters, or ``None``;
+    - :meth:`diagnostics` -- per-step diagnostics after the last ``step``; with
+      ``tags.gives_nis`` it holds ``nis`` and ``nis_dof``.
     """
 
     #: Sensor channels (names from :data:`vehicle.channels.SENSOR_NAMES`) the estimator reads.
@@ -97,6 +122,35 @@ class Estimator:
             value given.
         """
         validate_parameters(type(self), self._parameter_constraints, self.get_params())
+
+    # --- optional hooks (defaults) ---------------------------------------------------------
+    def info(self) -> dict[str, Any]:
+        """Provenance of the estimator beyond its parameters (e.g. a checkpoint's hash).
+
+        Returns
+        -------
+        dict
+            JSON-able; recorded with every estimate and part of its cache identity. Empty by
+            default.
+        """
+        return {}
+
+    def parameter_count(self) -> int | None:
+        """Number of learned (trained or tuned) parameters, ``None`` if it does not apply."""
+        return None
+
+    def diagnostics(self) -> dict[str, float]:
+        """Diagnostics of the last :meth:`step` (after :meth:`reset`).
+
+        Returns
+        -------
+        dict
+            With ``tags.gives_nis``: ``nis`` [1] and ``nis_dof`` [1] from the attributes
+            ``nis_`` and ``nis_dof_`` the estimator keeps (filterpy's names); empty otherwise.
+        """
+        if not self.tags.gives_nis:
+            return {}
+        return {"nis": float(self.nis_), "nis_dof": float(self.nis_dof_)}  # type: ignore[attr-defined]
 
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
@@ -141,9 +195,29 @@ class Estimator:
         -------
         dict
             Output name -> value (see :attr:`outputs` and :data:`OUTPUT_UNITS`).
+
+        Raises
+        ------
+        TypeError
+            ``sample`` is not a mapping.
+        ValueError
+            ``sample`` has no ``t``, or ``t`` is not a finite number later than the last one.
         """
-        z = tuple(_finite_or_nan(sample.get(name, math.nan)) for name in self.required_channels)
-        return dict(zip(self.outputs, self._advance(float(sample["t"]), z), strict=True))
+        try:
+            get = sample.get
+            t_raw = sample["t"]
+        except AttributeError:
+            raise TypeError(f"{type(self).__name__}.step: sample must be a mapping of channel "
+                            f"name -> value, got {type(sample).__name__}") from None
+        except KeyError:
+            raise ValueError(f"{type(self).__name__}.step: sample lacks the time stamp 't' "
+                             "[s]") from None
+        t = _finite_or_nan(t_raw)
+        if t != t:
+            raise ValueError(f"{type(self).__name__}.step: sample's 't' must be a finite number "
+                             f"[s], got {t_raw!r}")
+        z = tuple(_finite_or_nan(get(name, math.nan)) for name in self.required_channels)
+        return dict(zip(self.outputs, self._advance(t, z), strict=True))
 
     def run(self, stream: pd.DataFrame) -> pd.DataFrame:
         """Reset, then estimate over a whole stream; equal to the :meth:`step` loop.

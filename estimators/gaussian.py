@@ -97,7 +97,7 @@ class GaussianFilter(Estimator):
 
     required_channels = ("steering_wheel_angle", "ax", "yaw_rate", "ay", "vx")
     outputs = ("vy", "vx", "yaw_rate", "vy_var")
-    tags = Tags(gives_covariance=True)
+    tags = Tags(gives_covariance=True, gives_nis=True)
     _kind: ClassVar[str] = ""
     _parameter_constraints = {
         "vehicle": PathLike(),

@@ -1,9 +1,12 @@
-"""Estimator registry: names resolve through the entry-point group ``estimators``.
+"""Estimator registry: names resolve through entry points.
 
-Ours are registered in ``pyproject.toml`` exactly as a third-party package registers its own,
-so an installed plug-in appears in :func:`available` without touching this repository. Listing
-names reads package metadata only; an estimator's module (and CasADi or torch) is imported when
-:func:`make` builds one.
+The group is ``lateral_velocity.estimators`` (:data:`GROUP`); the older, un-namespaced group
+``estimators`` (:data:`LEGACY_GROUP`) is still read, so plug-ins registered there keep working.
+A name in both resolves to the namespaced one. Ours are registered in ``pyproject.toml``
+exactly as a third-party package registers its own, so an installed plug-in appears in
+:func:`available` without touching this repository (reinstall a package after editing its entry
+points: ``pip install -e .``). Listing names reads package metadata only; an estimator's module
+(and CasADi or torch) is imported when :func:`make` builds one.
 """
 
 from __future__ import annotations
@@ -14,7 +17,10 @@ from typing import Any
 
 from estimators.validation import UnknownParameterError
 
-GROUP = "estimators"
+GROUP = "lateral_velocity.estimators"
+LEGACY_GROUP = "estimators"
+#: The distribution that ships this package (its estimators are "ours").
+DISTRIBUTION = "lateral-velocity-toolkit"
 
 
 class UnknownEstimatorError(KeyError):
@@ -25,12 +31,31 @@ class UnknownEstimatorError(KeyError):
 
 
 def _entry_points() -> dict[str, EntryPoint]:
-    return {ep.name: ep for ep in entry_points(group=GROUP)}
+    eps = {ep.name: ep for ep in entry_points(group=LEGACY_GROUP)}
+    eps.update({ep.name: ep for ep in entry_points(group=GROUP)})
+    return eps
 
 
 def available() -> list[str]:
-    """Names of every registered estimator, sorted."""
+    """Names of every registered estimator (ours and installed plug-ins), sorted."""
     return sorted(_entry_points())
+
+
+def _is_ours(ep: EntryPoint) -> bool:
+    dist = getattr(ep, "dist", None)
+    if dist is not None:
+        return dist.metadata["Name"] == DISTRIBUTION
+    return ep.value.split(":")[0].split(".")[0] == "estimators"  # no metadata: by module
+
+
+def ours() -> list[str]:
+    """Names registered by this distribution (not by installed plug-ins), sorted."""
+    return sorted(name for name, ep in _entry_points().items() if _is_ours(ep))
+
+
+def plugins() -> list[str]:
+    """Names registered by other installed distributions (third-party plug-ins), sorted."""
+    return sorted(name for name, ep in _entry_points().items() if not _is_ours(ep))
 
 
 def get_class(name: str) -> type:

@@ -3,8 +3,17 @@
 >>> from estimators.testing import check_estimator
 >>> check_estimator(MyEstimator())        # doctest: +SKIP
 
+In a plug-in's test suite, one pytest case per (estimator, check)::
+
+    from estimators.testing import parametrize_with_checks
+
+    @parametrize_with_checks([MyEstimator()])
+    def test_conforms(estimator, check):
+        check(estimator)
+
 :func:`check_estimator` runs each check in :data:`CHECKS` and raises :class:`ConformanceError`
-(an ``AssertionError``) naming the first that fails. The streams it uses are synthetic and
+(an ``AssertionError``) naming the first that fails (``"<check>: <why>"``; an unexpected
+exception inside a check is reported the same way). The streams it uses are synthetic and
 small (a few seconds at 200 Hz), generated here from a linear single-track model in plain
 NumPy, so the check never needs the simulator.
 """
@@ -12,13 +21,17 @@ NumPy, so the check never needs the simulator.
 from __future__ import annotations
 
 import copy
+import json
+import math
 import pickle
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from estimators.base import OUTPUT_UNITS, Estimator, clone
+from estimators.validation import InvalidParameterError
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES, WHEEL_SPEED_NAMES
 
 SAMPLE_RATE_HZ = 200.0
@@ -146,6 +159,13 @@ def _values(frame: pd.DataFrame, est: Estimator) -> np.ndarray:
     return frame[list(est.outputs)].to_numpy(dtype=float)
 
 
+def _close_to_step(est: Estimator, ran: np.ndarray, looped: np.ndarray) -> bool:
+    """``run`` against the ``step`` loop within the estimator's stated tolerance (its tags)."""
+    return ran.shape == looped.shape and np.allclose(
+        ran, looped, rtol=est.tags.run_matches_step_rtol, atol=est.tags.run_matches_step_atol,
+        equal_nan=True)
+
+
 # --- the checks --------------------------------------------------------------------------------
 def check_declarations(est: Estimator) -> None:
     """Channels are sensor channels, outputs are known with ``vy`` first, tags match outputs."""
@@ -200,9 +220,11 @@ def check_run_equals_step_loop(est: Estimator) -> None:
     ready = _prepared(est)
     ran = _values(ready.run(stream), ready)
     looped = _step_loop(ready, stream)
-    if ran.shape != looped.shape or not np.allclose(ran, looped, rtol=1e-9, atol=1e-12,
-                                                     equal_nan=True):
-        _fail(name, f"run and step loop differ by {np.nanmax(np.abs(ran - looped)):.3g}")
+    if not _close_to_step(ready, ran, looped):
+        diff = np.nanmax(np.abs(ran - looped)) if ran.shape == looped.shape else math.nan
+        _fail(name, f"run and step loop differ by {diff:.3g} (tolerance: atol "
+                    f"{ready.tags.run_matches_step_atol:g}, rtol "
+                    f"{ready.tags.run_matches_step_rtol:g} from tags)")
     again = _values(ready.run(stream), ready)
     if not np.array_equal(ran, again, equal_nan=True):
         _fail(name, "a second run on the same object differs (reset does not reset)")
@@ -306,7 +328,7 @@ def check_missing_measurements(est: Estimator) -> None:
         if not np.array_equal(a, b):
             _fail(name, f"Inf in {channel!r} is not treated as no measurement")
         c = _step_loop(ready, stream, drop=(rows, channel))
-        if not np.allclose(a, c, rtol=1e-9, atol=1e-12):
+        if not _close_to_step(ready, a, c):
             _fail(name, f"a dropped {channel!r} key differs from NaN")
     all_nan = stream.copy()
     all_nan.iloc[rows.start : rows.stop, 1:] = np.nan
@@ -358,11 +380,135 @@ def check_pickle(est: Estimator) -> None:
         _fail(name, "an estimator unpickled mid-stream continues differently")
 
 
+def check_parameter_constraints(est: Estimator) -> None:
+    """Every parameter has a constraint; defaults pass; each constraint's invalid values fail
+    in ``reset`` (not in ``__init__``) with an ``InvalidParameterError`` naming the parameter."""
+    name = "parameter_constraints"
+    params = est.get_params()
+    constraints = type(est)._parameter_constraints
+    undeclared = sorted(set(params) - set(constraints))
+    if undeclared:
+        _fail(name, f"parameter(s) {undeclared} have no constraint in _parameter_constraints")
+    extra = sorted(set(constraints) - set(params))
+    if extra:
+        _fail(name, f"_parameter_constraints names {extra}, which are not parameters")
+    try:
+        est.validate_params()
+    except InvalidParameterError as exc:
+        _fail(name, f"the given parameters are rejected: {exc}")
+    for param, constraint in constraints.items():
+        for bad in constraint.invalid_values():
+            label = f"{param}={bad!r}"
+            try:
+                new = type(est)(**{**params, param: bad})
+            except Exception as exc:  # noqa: BLE001 - report what it raised instead
+                _fail(name, f"{label}: __init__ raised {type(exc).__name__} (it must only "
+                            "store; validate in reset)")
+            try:
+                new.reset()
+            except InvalidParameterError as exc:
+                msg = str(exc)
+                if f"'{param}'" not in msg or "\n" in msg:
+                    _fail(name, f"{label}: the error must name '{param}' on one line, got "
+                                f"{msg!r}")
+                continue
+            except Exception as exc:  # noqa: BLE001
+                _fail(name, f"{label}: reset raised {type(exc).__name__}: {exc} instead of "
+                            "InvalidParameterError")
+            _fail(name, f"{label}: accepted by reset()")
+
+
+def check_hooks(est: Estimator) -> None:
+    """``info()`` is a JSON-able mapping, ``parameter_count()`` an int >= 0 or None, and with
+    ``tags.gives_nis`` the ``diagnostics()`` after each step hold a finite NIS >= 0 and its dof."""
+    name = "hooks"
+    ready = _prepared(est)
+    ready.reset()
+    info = ready.info()
+    if not isinstance(info, Mapping):
+        _fail(name, f"info() must return a mapping, got {type(info).__name__}")
+    try:
+        json.dumps(dict(info), default=None)
+    except (TypeError, ValueError) as exc:
+        _fail(name, f"info() is not JSON-able: {exc}")
+    count = ready.parameter_count()
+    if count is not None and not (isinstance(count, int) and not isinstance(count, bool)
+                                  and count >= 0):
+        _fail(name, f"parameter_count() must be an int >= 0 or None, got {count!r}")
+    if not est.tags.gives_nis:
+        return
+    stream = _sensors(synthetic_stream(duration_s=0.5))
+    stream.iloc[20:30, 1:] = np.nan
+    for rec in stream.to_dict("records"):
+        ready.step(rec)
+        diag = ready.diagnostics()
+        nis, dof = diag.get("nis", math.nan), diag.get("nis_dof", math.nan)
+        if not (math.isfinite(nis) and nis >= 0):
+            _fail(name, f"tags.gives_nis but diagnostics()['nis'] = {nis!r} at t={rec['t']:g}")
+        if not (dof == int(dof) and 0 <= dof <= len(est.required_channels)):
+            _fail(name, f"diagnostics()['nis_dof'] = {dof!r} at t={rec['t']:g}")
+
+
+def check_non_finite_input(est: Estimator) -> None:
+    """No NaN or Inf out for NaN, +-Inf or missing input: whole streams without any valid
+    reading, and random drop-outs in every channel."""
+    name = "non_finite_input"
+    stream = _sensors(synthetic_stream(duration_s=1.0, seed=9))
+    ready = _prepared(est)
+    rng = np.random.default_rng(9)
+    dropout = stream.copy()
+    cols = list(stream.columns[1:])
+    mask = rng.random((len(stream), len(cols))) < 0.3
+    dropout[cols] = dropout[cols].mask(mask)
+    cases = {"every channel NaN": stream.assign(**dict.fromkeys(cols, np.nan)),
+             "every channel +Inf": stream.assign(**dict.fromkeys(cols, np.inf)),
+             "every channel -Inf": stream.assign(**dict.fromkeys(cols, -np.inf)),
+             "30 % random drop-outs": dropout}
+    for label, case in cases.items():
+        vals = _values(ready.run(case), ready)
+        if not np.all(np.isfinite(vals)):
+            _fail(name, f"{label}: non-finite estimate from run()")
+    ready.reset()
+    for tk in stream["t"].to_numpy()[:50].tolist():
+        out = ready.step({"t": tk})
+        if not all(math.isfinite(v) for v in out.values()):
+            _fail(name, "a sample with only 't' gave a non-finite estimate from step()")
+
+
+def check_bad_sample(est: Estimator) -> None:
+    """``step`` on a sample that is not a mapping, lacks ``t`` or has a bad ``t``: a one-line
+    ``TypeError``/``ValueError`` that says what is wrong (not a KeyError from deep inside)."""
+    name = "bad_sample"
+    ready = _prepared(est)
+    cases: list[tuple[str, Any, str]] = [
+        ("a list", [0.0, 1.0], "mapping"),
+        ("None", None, "mapping"),
+        ("a sample without 't'", {c: 0.0 for c in est.required_channels}, "'t'"),
+        ("t=None", {"t": None}, "'t'"),
+        ("t='abc'", {"t": "abc"}, "'t'"),
+        ("t=NaN", {"t": math.nan}, "t"),
+    ]
+    for label, sample, word in cases:
+        ready.reset()
+        try:
+            ready.step(sample)
+        except (TypeError, ValueError) as exc:
+            msg = str(exc)
+            if isinstance(exc, KeyError) or word not in msg or "\n" in msg:
+                _fail(name, f"{label}: unclear error {type(exc).__name__}: {msg!r}")
+            continue
+        except Exception as exc:  # noqa: BLE001 - report what it raised instead
+            _fail(name, f"{label}: {type(exc).__name__}: {exc} instead of a clear error")
+        _fail(name, f"{label}: accepted without an error")
+
+
 #: Every check, in the order :func:`check_estimator` runs them.
 CHECKS: tuple[Callable[[Estimator], None], ...] = (
     check_declarations,
     check_init_stores_params,
     check_clone,
+    check_parameter_constraints,
+    check_hooks,
     check_run_equals_step_loop,
     check_deterministic,
     check_output_frame,
@@ -371,8 +517,14 @@ CHECKS: tuple[Callable[[Estimator], None], ...] = (
     check_standstill,
     check_missing_measurements,
     check_bad_input,
+    check_bad_sample,
+    check_non_finite_input,
     check_pickle,
 )
+
+
+def _check_name(check: Callable[[Estimator], None]) -> str:
+    return check.__name__.removeprefix("check_")
 
 
 def check_estimator(est: Estimator) -> None:
@@ -391,8 +543,38 @@ def check_estimator(est: Estimator) -> None:
     if not isinstance(est, Estimator):
         raise ConformanceError(f"not an estimators.Estimator: {type(est).__name__}")
     for check in CHECKS:
-        check(est)
+        try:
+            check(est)
+        except ConformanceError:
+            raise
+        except Exception as exc:
+            raise ConformanceError(f"{_check_name(check)}: raised {type(exc).__name__}: "
+                                   f"{exc}") from exc
 
 
-__all__ = ["CHECKS", "ConformanceError", "check_estimator", "synthetic_stream",
-           *[c.__name__ for c in CHECKS]]
+def parametrize_with_checks(estimators: Iterable[Estimator]):
+    """A pytest decorator with one case per (estimator, check), ids ``Class-check``.
+
+    Parameters
+    ----------
+    estimators : iterable of Estimator
+        Unfitted instances (cloned by each check, never changed).
+
+    Returns
+    -------
+    pytest.MarkDecorator
+        Parametrizes the arguments ``estimator`` and ``check``; the test calls
+        ``check(estimator)``.
+    """
+    import pytest
+
+    cases = []
+    for est in estimators:
+        for check in CHECKS:
+            cases.append(pytest.param(est, check,
+                                      id=f"{type(est).__name__}-{_check_name(check)}"))
+    return pytest.mark.parametrize(("estimator", "check"), cases)
+
+
+__all__ = ["CHECKS", "ConformanceError", "check_estimator", "parametrize_with_checks",
+           "synthetic_stream", *[c.__name__ for c in CHECKS]]

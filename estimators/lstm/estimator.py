@@ -218,6 +218,11 @@ class LSTMEstimator(Estimator):
                 "losses": m.get("losses"), "test_rmse_m_s": m.get("test_rmse_m_s"),
                 "channels": list(m.get("channels", [])), "seq_len": m.get("seq_len")}
 
+    def parameter_count(self) -> int | None:
+        """Learned parameters of the loaded network (one bias vector per gate, as MATLAB)."""
+        count = self._model().metadata.get("parameter_count")
+        return int(count) if isinstance(count, int) else None
+
     def fit(self, streams: Iterable[pd.DataFrame],
             truths: Iterable[pd.DataFrame] | None = None) -> LSTMEstimator:
         """Train a new network on the streams (the reference protocol; needs torch).

@@ -61,3 +61,45 @@ def test_kinematic_tracks_truth_without_offsets(nominal):
     # Sensor noise (0.05 m/s^2 on ay) integrates as a random walk: ~0.05*sqrt(dt*T) = 0.006 m/s
     # after 3 s, plus the one-sample lag of the zero-order hold; 0.05 m/s is 8 sigma of that.
     assert np.sqrt(np.mean(err**2)) < 0.05
+
+
+@pytest.mark.parametrize(
+    ("sample", "exc", "text"),
+    [
+        ([0.0, 1.0], TypeError, "KinematicIntegrator.step: sample must be a mapping"),
+        ({"ay": 0.0}, ValueError, "KinematicIntegrator.step: sample lacks the time stamp 't'"),
+        ({"t": None}, ValueError, "'t' must be a finite number [s], got None"),
+        ({"t": "x"}, ValueError, "'t' must be a finite number [s], got 'x'"),
+    ],
+)
+def test_step_on_a_bad_sample_is_a_one_line_error(sample, exc, text):
+    est = KinematicIntegrator().reset()
+    with pytest.raises(exc) as info:
+        est.step(sample)
+    assert text in str(info.value) and "\n" not in str(info.value)
+    assert not isinstance(info.value, KeyError)
+
+
+def test_optional_hooks_have_defaults():
+    est = KinematicIntegrator().reset()
+    assert est.info() == {}
+    assert est.parameter_count() is None
+    assert est.diagnostics() == {}
+
+
+def test_diagnostics_report_nis_where_tagged(nominal):
+    from estimators.ekf import EKF
+
+    est = EKF().reset()
+    rec = nominal.iloc[0].to_dict()
+    est.step(rec)
+    est.step({**rec, "t": rec["t"] + 0.005})
+    diag = est.diagnostics()
+    assert diag == {"nis": est.nis_, "nis_dof": 3.0} and diag["nis"] >= 0
+
+
+def test_tags_refuse_a_negative_tolerance():
+    from estimators import Tags
+
+    with pytest.raises(ValueError, match="run_matches_step_atol"):
+        Tags(run_matches_step_atol=-1.0)

@@ -4,16 +4,18 @@ import sys
 import pytest
 
 import estimators
-from estimators import UnknownEstimatorError
+from estimators import UnknownEstimatorError, UnknownParameterError
+from estimators.registry import GROUP, LEGACY_GROUP
 
-OURS = {"kinematic", "luenberger", "sliding_mode", "ekf", "ukf"}
+#: Every estimator this distribution registers (pyproject.toml).
+OURS = {"kinematic", "luenberger", "sliding_mode", "ekf", "ukf", "lstm", "lstm5"}
 
 
-def test_ours_are_registered():
-    missing = OURS - set(estimators.available())
-    # The later steps of issue 3 add the model-based ones; the kinematic baseline is first.
-    assert "kinematic" in estimators.available()
-    assert missing <= OURS
+def test_ours_are_registered_and_recognised_as_ours():
+    assert set(estimators.available()) >= OURS
+    assert set(estimators.ours()) == OURS
+    assert not set(estimators.plugins()) & OURS
+    assert set(estimators.ours()) | set(estimators.plugins()) == set(estimators.available())
 
 
 def test_make_builds_with_params():
@@ -28,6 +30,29 @@ def test_unknown_name_lists_known_ones():
     assert "no_such_estimator" in msg
     for name in estimators.available():
         assert name in msg
+
+
+def test_unknown_keyword_lists_the_known_parameters():
+    with pytest.raises(UnknownParameterError) as info:
+        estimators.make("kinematic", vy_init=0.5)
+    assert str(info.value) == ("kinematic: unknown parameter(s) vy_init; known parameters: "
+                               "vy_initial")
+    assert isinstance(info.value, TypeError)
+
+
+def test_both_groups_are_read_and_the_namespaced_one_wins(monkeypatch):
+    from importlib.metadata import EntryPoint
+
+    import estimators.registry as registry
+
+    legacy = [EntryPoint("old_only", "estimators.kinematic:KinematicIntegrator", LEGACY_GROUP),
+              EntryPoint("both", "estimators.ekf:EKF", LEGACY_GROUP)]
+    current = [EntryPoint("both", "estimators.kinematic:KinematicIntegrator", GROUP)]
+    monkeypatch.setattr(registry, "entry_points",
+                        lambda group: {LEGACY_GROUP: legacy, GROUP: current}[group])
+    assert registry.available() == ["both", "old_only"]
+    assert registry.get_class("both").__name__ == "KinematicIntegrator"
+    assert registry.get_class("old_only").__name__ == "KinematicIntegrator"
 
 
 def test_listing_imports_nothing_heavy():
