@@ -1,0 +1,161 @@
+"""Checkpoints of the learned estimators: ``NAME.safetensors`` + ``NAME.json``; no pickle.
+
+The JSON holds the format marker, the architecture (:class:`networks.ArchSpec`), the features
+(:class:`features.FeatureSpec`), the input normalization, the target scale, the provenance of
+training (dataset hash, command, split, epochs, losses, seed) and the SHA-256 of the weights file.
+:func:`load` checks the format, the hash (before parsing any tensor), then every tensor's name,
+shape, dtype and finiteness; a failure raises :class:`LearnedCheckpointError` naming the file and
+the reason.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from estimators.learned.features import FeatureSpec
+from estimators.learned.networks import ArchSpec, parameter_count, weight_shapes
+from estimators.lstm.windows import Normalization
+
+FORMAT = "lateral-velocity-toolkit/learned-checkpoint"
+FORMAT_VERSION = 1
+#: Checkpoints shipped as package data (``estimators/learned/data``).
+SHIPPED = ("hybrid", "ffn", "tdnn", "gru", "tcn")
+
+
+class LearnedCheckpointError(ValueError):
+    """A file is not a valid learned-estimator checkpoint (the message says why)."""
+
+
+@dataclass(frozen=True)
+class LearnedCheckpoint:
+    """A loaded checkpoint.
+
+    Attributes
+    ----------
+    arch : ArchSpec
+    features : FeatureSpec
+    normalization : Normalization
+        Of the features (``features.names`` order).
+    target_scale_m_s : float
+        The network's normalized target times this is the vy correction [m/s].
+    weights : dict of str -> ndarray (float32)
+    metadata : dict
+        The JSON, as written.
+    """
+
+    arch: ArchSpec
+    features: FeatureSpec
+    normalization: Normalization
+    target_scale_m_s: float
+    weights: dict[str, np.ndarray]
+    metadata: dict[str, Any]
+
+
+def data_dir() -> Path:
+    """Folder of the shipped checkpoints."""
+    return Path(str(resources.files("estimators.learned") / "data"))
+
+
+def paths(ref: str | os.PathLike) -> tuple[Path, Path]:
+    """(weights, metadata) files of a shipped name, a stem or either file."""
+    if isinstance(ref, str) and ref in SHIPPED:
+        stem = data_dir() / ref
+    else:
+        p = Path(ref)
+        stem = p.with_suffix("") if p.suffix in (".safetensors", ".json") else p
+    return stem.with_name(stem.name + ".safetensors"), stem.with_name(stem.name + ".json")
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def save(ref: str | os.PathLike, arch: ArchSpec, features: FeatureSpec, norm: Normalization,
+         target_scale_m_s: float, weights: dict[str, np.ndarray],
+         provenance: dict[str, Any]) -> Path:
+    """Write a checkpoint atomically (each file via a rename); returns the weights file."""
+    from safetensors.numpy import save_file
+
+    w_path, m_path = paths(ref)
+    w_path.parent.mkdir(parents=True, exist_ok=True)
+    shapes = weight_shapes(arch)
+    arrays = {k: np.ascontiguousarray(weights[k], dtype=np.float32) for k in shapes}
+    fd, tmp = tempfile.mkstemp(dir=w_path.parent, prefix=f".{w_path.name}.")
+    os.close(fd)
+    try:
+        save_file(arrays, tmp, metadata={"format": FORMAT})
+        meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "arch": arch.to_json(),
+                "features": features.to_json(), "feature_names": list(features.names),
+                "normalization": norm.to_json(), "target_scale_m_s": float(target_scale_m_s),
+                "parameter_count": parameter_count(arch), **provenance,
+                "weights_file": w_path.name, "weights_sha256": _sha256(Path(tmp))}
+        tmp_meta = m_path.with_name(f".{m_path.name}.tmp")
+        tmp_meta.write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, w_path)
+        os.replace(tmp_meta, m_path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return w_path
+
+
+def load(ref: str | os.PathLike) -> LearnedCheckpoint:
+    """Load and verify a checkpoint (shipped name, stem or either file).
+
+    Raises
+    ------
+    LearnedCheckpointError
+        Missing file, foreign format, hash mismatch, bad tensor (the message says which).
+    """
+    w_path, m_path = paths(ref)
+    for p in (m_path, w_path):
+        if not p.is_file():
+            raise LearnedCheckpointError(f"{p}: checkpoint file not found")
+    try:
+        meta = json.loads(m_path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LearnedCheckpointError(f"{m_path}: not JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise LearnedCheckpointError(f"{m_path}: not a learned-estimator checkpoint (format "
+                                     f"marker {FORMAT!r} missing)")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise LearnedCheckpointError(f"{m_path}: format version {meta.get('format_version')!r},"
+                                     f" this toolkit reads {FORMAT_VERSION}")
+    digest = _sha256(w_path)
+    if digest != meta.get("weights_sha256"):
+        raise LearnedCheckpointError(f"{w_path}: SHA-256 {digest[:12]}... differs from the one "
+                                     f"recorded in {m_path.name}: corrupted or swapped weights")
+    try:
+        arch = ArchSpec.from_json(meta["arch"])
+        features = FeatureSpec.from_json(meta["features"])
+        norm = Normalization.from_json(meta["normalization"], features.names)
+        scale = float(meta["target_scale_m_s"])
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValueError(f"target_scale_m_s must be > 0, got {scale!r}")
+        if arch.n_features != len(features.names) or arch.n_taps != len(features.taps):
+            raise ValueError("arch and features disagree on the window shape")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise LearnedCheckpointError(f"{m_path}: invalid metadata ({exc})") from None
+    from safetensors.numpy import load_file
+
+    weights = load_file(str(w_path))
+    shapes = weight_shapes(arch)
+    if set(weights) != set(shapes):
+        raise LearnedCheckpointError(f"{w_path}: tensors {sorted(weights)}, expected "
+                                     f"{sorted(shapes)}")
+    for name, shape in shapes.items():
+        w = weights[name]
+        if tuple(w.shape) != shape or w.dtype != np.float32 or not np.all(np.isfinite(w)):
+            raise LearnedCheckpointError(f"{w_path}: {name} is {w.dtype}{tuple(w.shape)}, "
+                                         f"expected finite float32{shape}")
+    return LearnedCheckpoint(arch, features, norm, scale, weights, meta)

@@ -1,0 +1,228 @@
+"""Learned window estimators behind the :class:`~estimators.base.Estimator` interface.
+
+Registered names and their shipped checkpoints (``estimators/learned/data``): ``hybrid`` (a
+feed-forward network that corrects the Luenberger observer's vy), ``ffn`` (feed-forward on
+delayed inputs), ``gru``, ``tcn``, ``tdnn`` where shipped; see ``data/README.md`` for how each
+was trained. Running a checkpoint needs NumPy and safetensors only.
+
+Every estimator here outputs ``vy`` [m/s] and ``vy_var`` [m^2/s^2], the variance the network's
+log-variance head predicts for its estimate (trained by Gaussian likelihood on held-out runs'
+residuals' scale), so NEES applies to it as to the filters.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from estimators.base import Estimator, Tags, validate_stream
+from estimators.learned.checkpoint import LearnedCheckpoint, load, paths
+from estimators.learned.features import FeatureSpec, feature_rows
+from estimators.learned.networks import NumpyNet
+from estimators.validation import PathLike
+
+#: ``run`` evaluates this many windows at a time (bounds memory on long logs).
+_CHUNK = 16384
+#: Bound on the normalized log-variance before exponentiation (exp(30) ~ 1e13: never reached
+#: by a trained head; keeps a wild input from giving inf).
+_LOG_VAR_LIMIT = 30.0
+
+
+@dataclass(frozen=True)
+class _Model:
+    net: NumpyNet
+    features: FeatureSpec
+    mean: np.ndarray
+    std: np.ndarray
+    parity: np.ndarray
+    scale: float
+    tap_rows: np.ndarray  # row of each tap in a (history + 1)-row buffer, oldest first
+    metadata: dict
+
+
+def _model_from(ckpt: LearnedCheckpoint) -> _Model:
+    f = ckpt.features
+    return _Model(NumpyNet(ckpt.arch, ckpt.weights), f, ckpt.normalization.mean,
+                  ckpt.normalization.std, f.parity, ckpt.target_scale_m_s,
+                  f.history - np.asarray(f.taps), ckpt.metadata)
+
+
+@functools.lru_cache(maxsize=16)
+def _load_cached(ref: str, key: tuple[int, int]) -> _Model:
+    return _model_from(load(ref))
+
+
+def load_model(ref: str | os.PathLike) -> _Model:
+    """The loaded, verified checkpoint (cached while its files are unchanged)."""
+    w_path, m_path = paths(ref)
+    try:
+        key = (w_path.stat().st_mtime_ns ^ m_path.stat().st_mtime_ns, w_path.stat().st_size)
+    except FileNotFoundError:
+        key = (0, 0)  # load() raises the clear error
+    return _load_cached(str(ref) if not isinstance(ref, str) else ref, key)
+
+
+def symmetric_head(model: _Model, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normalized mean and log-variance of windows (B, T, F), mirror symmetry built in.
+
+    ``mean(x) = (g0(x) - g0(P x)) / 2`` is odd and ``logvar(x) = (g1(x) + g1(P x)) / 2`` is even
+    under mirroring ``P`` (the parity of each feature), exactly, whatever the weights.
+    """
+    b = len(windows)
+    g = model.net(np.concatenate([windows, windows * model.parity]))
+    return 0.5 * (g[:b, 0] - g[b:, 0]), 0.5 * (g[:b, 1] + g[b:, 1])
+
+
+class WindowNetEstimator(Estimator):
+    """A window network (feed-forward, TDNN, GRU or TCN) on portable channels, optionally
+    correcting a physics estimator's vy (a hybrid).
+
+    Parameters
+    ----------
+    checkpoint : str or path-like
+        A shipped name (``hybrid``, ``ffn``, ...) or a checkpoint written by
+        :mod:`estimators.learned.train` (``NAME``, ``NAME.safetensors`` or ``NAME.json``).
+
+    Notes
+    -----
+    *Window*: the features at the checkpoint's taps (delays in samples at 200 Hz; e.g.
+    0, 2, 5, ... 80 = 400 ms of history). Before a stream has that much history the window is
+    padded with the stream's first feature row (as if the car had held that state).
+
+    *No measurement*: a missing, NaN or infinite channel holds its last valid value (before the
+    first valid one: its training mean), and the derived features are computed from the held
+    readings. The physics estimator handles its own missing channels.
+
+    *Output*: ``vy = vy_physics + s m(x)`` and ``vy_var = s^2 exp(l(x))`` with ``m``, ``l`` the
+    network's symmetrized mean and log-variance and ``s`` the training residual's scale [m/s]
+    (``vy_physics = 0`` without a physics estimator). ``vy_var`` is the network's own predicted
+    error variance; it does not include the physics estimator's covariance.
+
+    ``run`` is batched and equals the ``step`` loop to rounding (float64 throughout).
+    """
+
+    outputs = ("vy", "vy_var")
+    tags = Tags(gives_covariance=True, run_matches_step_atol=1e-10, run_matches_step_rtol=1e-8)
+    _parameter_constraints = {"checkpoint": PathLike()}
+
+    def __init__(self, checkpoint: str | os.PathLike = "hybrid") -> None:
+        self.checkpoint = checkpoint
+
+    @property
+    def required_channels(self) -> tuple[str, ...]:  # type: ignore[override]
+        """The checkpoint's input channels."""
+        return self._model().features.channels
+
+    def _model(self) -> _Model:
+        model = self.__dict__.get("model_")
+        if model is None:
+            model = load_model(self.checkpoint)
+            self.model_ = model
+        return model
+
+    def info(self) -> dict[str, Any]:
+        """Provenance of the checkpoint (read by the study runner)."""
+        m = self._model().metadata
+        return {"checkpoint": str(self.checkpoint), "weights_sha256": m.get("weights_sha256"),
+                "arch": m.get("arch"), "features": m.get("features"),
+                "training_dataset_hash": m.get("dataset", {}).get("hash"),
+                "split": m.get("split", {}).get("kind"), "epochs": m.get("epochs"),
+                "losses": m.get("losses"), "parameter_count": m.get("parameter_count")}
+
+    def parameter_count(self) -> int | None:
+        """Learned parameters of the network (the physics estimator's are not counted)."""
+        return int(self._model().metadata["parameter_count"])
+
+    def _physics(self, model: _Model) -> Estimator | None:
+        if model.features.physics is None:
+            return None
+        from estimators.registry import make
+
+        phys = make(model.features.physics, **model.features.physics_params)
+        missing = [c for c in phys.required_channels if c not in model.features.channels]
+        if missing:
+            raise ValueError(f"{type(self).__name__}: physics estimator "
+                             f"{model.features.physics!r} needs channels {missing} that the "
+                             "checkpoint's features lack")
+        return phys
+
+    def _reset(self) -> None:
+        model = self._model()
+        self.physics_ = self._physics(model)
+        if self.physics_ is not None:
+            self.physics_.reset()
+        # Last valid reading per channel [SI]; before the first, the training mean.
+        self.held_ = model.mean[:len(model.features.channels)].copy()
+        self.buffer_: np.ndarray | None = None  # (history + 1, F) normalized, oldest first
+
+    def _outputs(self, model: _Model, windows: np.ndarray, base: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        m, log_var = symmetric_head(model, windows)
+        vy = base + model.scale * m
+        var = model.scale ** 2 * np.exp(np.clip(log_var, -_LOG_VAR_LIMIT, _LOG_VAR_LIMIT))
+        return vy, var
+
+    def _step(self, t: float, dt: float, z: tuple[float, ...]) -> tuple[float, ...]:
+        model = self.model_
+        base = 0.0
+        if self.physics_ is not None:
+            sample = dict(zip(model.features.channels, z, strict=True))
+            sample["t"] = t
+            base = self.physics_.step(sample)["vy"]
+        zr = np.asarray(z, dtype=np.float64)
+        zr = np.where(np.isnan(zr), self.held_, zr)
+        self.held_ = zr
+        row = feature_rows(model.features, zr[None], np.array([base]))[0]
+        held = (row - model.mean) / model.std
+        if self.buffer_ is None:
+            self.buffer_ = np.tile(held, (model.features.history + 1, 1))
+        else:
+            self.buffer_[:-1] = self.buffer_[1:]
+            self.buffer_[-1] = held
+        vy, var = self._outputs(model, self.buffer_[model.tap_rows][None], np.array([base]))
+        return float(vy[0]), float(var[0])
+
+    def run(self, stream: pd.DataFrame) -> pd.DataFrame:
+        """Reset, then estimate over a whole stream, batched; equal to the ``step`` loop.
+
+        See :meth:`estimators.base.Estimator.run`; the state afterwards is the one the ``step``
+        loop leaves, so ``step`` may continue the stream.
+        """
+        self.validate_params()
+        t, z = validate_stream(stream, self.required_channels)
+        self.reset()
+        model = self.model_
+        base = np.zeros(len(t))
+        if self.physics_ is not None:
+            base = self.physics_.run(stream)["vy"].to_numpy()
+        n_ch = len(model.features.channels)
+        z = pd.DataFrame(z).ffill().fillna(pd.Series(model.mean[:n_ch])).to_numpy()
+        xn = (feature_rows(model.features, z, base) - model.mean) / model.std
+        hist = model.features.history
+        padded = np.concatenate([np.repeat(xn[:1], hist, axis=0), xn])
+        vy, var = np.empty(len(t)), np.empty(len(t))
+        for a in range(0, len(t), _CHUNK):
+            b = min(a + _CHUNK, len(t))
+            idx = np.arange(a, b)[:, None] + model.tap_rows
+            vy[a:b], var[a:b] = self._outputs(model, padded[idx], base[a:b])
+        self.held_ = z[-1].copy()
+        self.buffer_ = padded[len(padded) - hist - 1:].copy()
+        self.t_prev_ = float(t[-1])
+        frame = pd.DataFrame({"vy": vy, "vy_var": var})
+        frame.insert(0, "t", t)
+        return frame
+
+
+class HybridEstimator(WindowNetEstimator):
+    """Feed-forward network correcting the Luenberger observer (shipped ``hybrid``)."""
+
+    def __init__(self, checkpoint: str | os.PathLike = "hybrid") -> None:
+        super().__init__(checkpoint)
+
+
+__all__ = ["HybridEstimator", "WindowNetEstimator", "load_model", "symmetric_head"]
