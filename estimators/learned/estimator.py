@@ -22,8 +22,9 @@ import pandas as pd
 
 from estimators.base import Estimator, Tags, validate_stream
 from estimators.learned.checkpoint import LearnedCheckpoint, load, paths
-from estimators.learned.features import FeatureSpec, feature_rows
+from estimators.learned.features import PHYSICS_OUTPUTS, FeatureSpec, feature_rows
 from estimators.learned.networks import NumpyNet
+from estimators.lstm.windows import Normalization
 from estimators.validation import PathLike
 
 #: ``run`` evaluates this many windows at a time (bounds memory on long logs).
@@ -43,13 +44,22 @@ class _Model:
     scale: float
     tap_rows: np.ndarray  # row of each tap in a (history + 1)-row buffer, oldest first
     metadata: dict
+    fill: np.ndarray  # per channel [SI]: the reading assumed before the first valid one
 
 
 def _model_from(ckpt: LearnedCheckpoint) -> _Model:
-    f = ckpt.features
-    return _Model(NumpyNet(ckpt.arch, ckpt.weights), f, ckpt.normalization.mean,
-                  ckpt.normalization.std, f.parity, ckpt.target_scale_m_s,
-                  f.history - np.asarray(f.taps), ckpt.metadata)
+    return make_model(NumpyNet(ckpt.arch, ckpt.weights), ckpt.features, ckpt.normalization,
+                      ckpt.target_scale_m_s, ckpt.metadata)
+
+
+def make_model(net: NumpyNet, features: FeatureSpec, norm: Normalization, scale: float,
+               metadata: dict) -> _Model:
+    """The inference bundle of a network, its features, normalization and target scale."""
+    mean = dict(zip(norm.channels, norm.mean, strict=True))
+    # A channel the network does not see directly gets 0 before its first valid reading.
+    fill = np.array([mean.get(c, 0.0) for c in features.channels])
+    return _Model(net, features, norm.mean, norm.std, features.parity, scale,
+                  features.history - np.asarray(features.taps), metadata, fill)
 
 
 @functools.lru_cache(maxsize=16)
@@ -157,7 +167,7 @@ class WindowNetEstimator(Estimator):
         if self.physics_ is not None:
             self.physics_.reset()
         # Last valid reading per channel [SI]; before the first, the training mean.
-        self.held_ = model.mean[:len(model.features.channels)].copy()
+        self.held_ = model.fill.copy()
         self.buffer_: np.ndarray | None = None  # (history + 1, F) normalized, oldest first
 
     def _outputs(self, model: _Model, windows: np.ndarray, base: np.ndarray
@@ -169,15 +179,17 @@ class WindowNetEstimator(Estimator):
 
     def _step(self, t: float, dt: float, z: tuple[float, ...]) -> tuple[float, ...]:
         model = self.model_
-        base = 0.0
+        phys = None
         if self.physics_ is not None:
             sample = dict(zip(model.features.channels, z, strict=True))
             sample["t"] = t
-            base = self.physics_.step(sample)["vy"]
+            out = self.physics_.step(sample)
+            phys = np.array([[out.get(k, np.nan) for k in PHYSICS_OUTPUTS]])
         zr = np.asarray(z, dtype=np.float64)
         zr = np.where(np.isnan(zr), self.held_, zr)
         self.held_ = zr
-        row = feature_rows(model.features, zr[None], np.array([base]))[0]
+        base = 0.0 if phys is None else float(phys[0, 0])
+        row = feature_rows(model.features, zr[None], phys)[0]
         held = (row - model.mean) / model.std
         if self.buffer_ is None:
             self.buffer_ = np.tile(held, (model.features.history + 1, 1))
@@ -197,12 +209,14 @@ class WindowNetEstimator(Estimator):
         t, z = validate_stream(stream, self.required_channels)
         self.reset()
         model = self.model_
-        base = np.zeros(len(t))
+        base, phys = np.zeros(len(t)), None
         if self.physics_ is not None:
-            base = self.physics_.run(stream)["vy"].to_numpy()
-        n_ch = len(model.features.channels)
-        z = pd.DataFrame(z).ffill().fillna(pd.Series(model.mean[:n_ch])).to_numpy()
-        xn = (feature_rows(model.features, z, base) - model.mean) / model.std
+            out = self.physics_.run(stream)
+            phys = np.stack([out[k].to_numpy() if k in out else np.full(len(t), np.nan)
+                             for k in PHYSICS_OUTPUTS], axis=1)
+            base = phys[:, 0]
+        z = pd.DataFrame(z).ffill().fillna(pd.Series(model.fill)).to_numpy()
+        xn = (feature_rows(model.features, z, phys) - model.mean) / model.std
         hist = model.features.history
         padded = np.concatenate([np.repeat(xn[:1], hist, axis=0), xn])
         vy, var = np.empty(len(t)), np.empty(len(t))

@@ -8,7 +8,13 @@ estimator's vy at that sample) by :func:`feature_rows`, the one function both th
 - ``vy_rate_kinematic`` = ay - yaw_rate vx [m/s^2], the body-frame kinematic derivative of vy
   (what the open-loop integrator integrates), when the channels hold ay, yaw_rate and vx;
 - ``vy_physics`` [m/s], a physics estimator's vy (``FeatureSpec.physics``, e.g. the Luenberger
-  observer), the signal a hybrid corrects.
+  observer), the signal a hybrid corrects;
+- ``yaw_rate_innovation`` = yaw_rate - the physics estimator's yaw rate [rad/s] (with
+  ``FeatureSpec.innovation``): the observer's output error, which says where its linear model
+  stops holding.
+
+``FeatureSpec.exclude`` names features that are computed (e.g. channels the physics estimator
+needs) but not given to the network.
 
 **Mirror symmetry.** Driving the mirrored manoeuvre (left <-> right) flips the sign of every
 lateral quantity (steering, ay, yaw rate, vy) and keeps the longitudinal ones (ax, vx, throttle,
@@ -31,11 +37,15 @@ from vehicle.channels import BASIC_NAMES
 
 VY_RATE = "vy_rate_kinematic"
 VY_PHYSICS = "vy_physics"
+R_INNOVATION = "yaw_rate_innovation"
+#: Columns of the physics array: the physics estimator's vy [m/s] and yaw rate [rad/s].
+PHYSICS_OUTPUTS = ("vy", "yaw_rate")
+_DERIVED = ("vy_rate_kinematic", "vy_physics", "yaw_rate_innovation")
 #: Sign of each feature under left/right mirroring (+1 even, -1 odd).
 PARITY: dict[str, int] = {
     "steering_wheel_angle": -1, "ay": -1, "yaw_rate": -1,
     "ax": 1, "vx": 1, "throttle": 1, "engine_speed": 1, "gear": 1,
-    VY_RATE: -1, VY_PHYSICS: -1,
+    VY_RATE: -1, VY_PHYSICS: -1, R_INNOVATION: -1,
 }
 _KINEMATIC_NEEDS = ("ay", "yaw_rate", "vx")
 
@@ -59,6 +69,11 @@ class FeatureSpec:
     taps : tuple of int
         Delays of the window's time steps [samples at 200 Hz], strictly decreasing (oldest
         first), the last one 0 (the current sample).
+    innovation : bool
+        Add ``yaw_rate_innovation`` (needs ``physics`` with a yaw-rate output and yaw_rate in
+        ``channels``).
+    exclude : tuple of str
+        Features read or computed but not given to the network.
     """
 
     channels: tuple[str, ...] = BASIC_NAMES
@@ -66,15 +81,25 @@ class FeatureSpec:
     physics: str | None = None
     physics_params: Mapping[str, Any] = field(default_factory=dict)
     taps: tuple[int, ...] = (80, 40, 20, 10, 5, 2, 0)
+    innovation: bool = False
+    exclude: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "exclude", tuple(self.exclude))
         object.__setattr__(self, "channels", tuple(self.channels))
         object.__setattr__(self, "taps", tuple(int(t) for t in self.taps))
         object.__setattr__(self, "physics_params", dict(self.physics_params))
-        bad = [c for c in self.channels if c not in PARITY or c in (VY_RATE, VY_PHYSICS)]
+        bad = [c for c in self.channels if c not in PARITY or c in _DERIVED]
         if bad or not self.channels:
             raise ValueError(f"FeatureSpec.channels: {bad or '(none)'} not usable; choose from "
-                             f"{[c for c in PARITY if c not in (VY_RATE, VY_PHYSICS)]}")
+                             f"{[c for c in PARITY if c not in _DERIVED]}")
+        if self.innovation and (self.physics is None or "yaw_rate" not in self.channels):
+            raise ValueError("FeatureSpec.innovation needs a physics estimator and yaw_rate in "
+                             "channels")
+        unknown = [c for c in self.exclude if c not in self.all_names]
+        if unknown or len(self.names) == 0:
+            raise ValueError(f"FeatureSpec.exclude: {unknown or 'every feature'} not "
+                             f"excludable; features are {self.all_names}")
         if len(set(self.channels)) != len(self.channels):
             raise ValueError(f"FeatureSpec.channels repeat: {self.channels!r}")
         if self.kinematic and any(c not in self.channels for c in _KINEMATIC_NEEDS):
@@ -86,10 +111,16 @@ class FeatureSpec:
                              f"ending in 0, got {self.taps!r}")
 
     @property
-    def names(self) -> tuple[str, ...]:
-        """Feature names, in column order."""
+    def all_names(self) -> tuple[str, ...]:
+        """Every feature computed, in column order (before :attr:`exclude`)."""
         return (*self.channels, *((VY_RATE,) if self.kinematic else ()),
-                *((VY_PHYSICS,) if self.physics is not None else ()))
+                *((VY_PHYSICS,) if self.physics is not None else ()),
+                *((R_INNOVATION,) if self.innovation else ()))
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The network's input features, in column order."""
+        return tuple(n for n in self.all_names if n not in self.exclude)
 
     @property
     def parity(self) -> np.ndarray:
@@ -105,41 +136,46 @@ class FeatureSpec:
         """JSON-ready dict."""
         return {"channels": list(self.channels), "kinematic": self.kinematic,
                 "physics": self.physics, "physics_params": dict(self.physics_params),
-                "taps": list(self.taps)}
+                "taps": list(self.taps), "innovation": self.innovation,
+                "exclude": list(self.exclude)}
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> FeatureSpec:
         """Inverse of :meth:`to_json`."""
         return cls(channels=tuple(d["channels"]), kinematic=bool(d["kinematic"]),
                    physics=d.get("physics"), physics_params=dict(d.get("physics_params", {})),
-                   taps=tuple(d["taps"]))
+                   taps=tuple(d["taps"]), innovation=bool(d.get("innovation", False)),
+                   exclude=tuple(d.get("exclude", ())))
 
 
-def feature_rows(spec: FeatureSpec, z: np.ndarray, vy_physics: np.ndarray | None) -> np.ndarray:
-    """Feature rows from channel readings.
+def feature_rows(spec: FeatureSpec, z: np.ndarray, physics: np.ndarray | None) -> np.ndarray:
+    """The network's feature rows from channel readings.
 
     Parameters
     ----------
     spec : FeatureSpec
     z : ndarray, shape (n, len(spec.channels))
-        Readings in ``spec.channels`` order [SI]; NaN = no measurement (stays NaN).
-    vy_physics : ndarray, shape (n,), or None
-        The physics estimator's vy [m/s] (required when ``spec.physics`` is set).
+        Readings in ``spec.channels`` order [SI].
+    physics : ndarray, shape (n, 2), or None
+        The physics estimator's vy [m/s] and yaw rate [rad/s] (:data:`PHYSICS_OUTPUTS`),
+        required when ``spec.physics`` is set.
 
     Returns
     -------
     ndarray, shape (n, len(spec.names))
     """
     z = np.asarray(z, dtype=np.float64)
-    cols = [z]
+    cols = {c: z[:, i] for i, c in enumerate(spec.channels)}
     if spec.kinematic:
-        i_ay, i_r, i_vx = (spec.channels.index(c) for c in _KINEMATIC_NEEDS)
-        cols.append((z[:, i_ay] - z[:, i_r] * z[:, i_vx])[:, None])
+        cols[VY_RATE] = cols["ay"] - cols["yaw_rate"] * cols["vx"]
     if spec.physics is not None:
-        if vy_physics is None:
+        if physics is None:
             raise ValueError(f"features need the physics estimate ({spec.physics!r} vy)")
-        cols.append(np.asarray(vy_physics, dtype=np.float64).reshape(-1, 1))
-    return np.concatenate(cols, axis=1)
+        physics = np.asarray(physics, dtype=np.float64).reshape(len(z), len(PHYSICS_OUTPUTS))
+        cols[VY_PHYSICS] = physics[:, 0]
+        if spec.innovation:
+            cols[R_INNOVATION] = cols["yaw_rate"] - physics[:, 1]
+    return np.stack([cols[n] for n in spec.names], axis=1)
 
 
 def fit_mirror_normalization(x: np.ndarray, names: Sequence[str]) -> Normalization:

@@ -10,9 +10,13 @@ Protocol (the honest one of issue 11, item 1):
    runs are held out as test and validation (never neighbouring windows of one record);
 3. **stride** -- every ``stride``-th training and validation window is used (neighbouring 200 Hz
    windows are near copies); test windows are all scored;
-4. **optimisation** -- Adam, MSE of the mean plus the Gaussian negative log-likelihood of the
-   log-variance head with the mean detached (so the variance head never trades accuracy of the
-   mean for likelihood); after each epoch the validation MSE; stop after ``patience`` epochs
+4. **optimisation** -- Adam; ``mean_loss = "mse"``: MSE of the mean plus the Gaussian negative
+   log-likelihood of the log-variance head with the mean detached (the variance head never
+   trades accuracy of the mean for likelihood); ``"nll"``: the Gaussian NLL of both, so errors
+   count with the predicted precision (a hybrid's small corrections in the observer's linear
+   range are then fitted precisely instead of being drowned by the large residuals of
+   saturated-tyre samples); after each epoch the validation loss (the MSE of vy with
+   ``"mse"``, the NLL with ``"nll"``); stop after ``patience`` epochs
    without a new best, at ``max_epochs``, or once the training time exceeds ``budget_s``; the
    best weights are restored (no retraining on training + validation: the validation runs stay
    the stopping criterion);
@@ -47,7 +51,12 @@ import numpy as np
 import pandas as pd
 
 from estimators.learned import checkpoint as ckpt_mod
-from estimators.learned.features import FeatureSpec, feature_rows, fit_mirror_normalization
+from estimators.learned.features import (
+    PHYSICS_OUTPUTS,
+    FeatureSpec,
+    feature_rows,
+    fit_mirror_normalization,
+)
 from estimators.learned.networks import KINDS, ArchSpec, parameter_count
 from estimators.lstm.config import TARGET
 from estimators.lstm.windows import cut_windows, split_windows
@@ -79,6 +88,8 @@ class LearnedTrainConfig:
                                  "estimator")
     taps: tuple[int, ...] = param("sample", ge=0, default=(80, 40, 20, 10, 5, 2, 0),
                                   doc="window delays at 200 Hz, decreasing, ending in 0")
+    innovation: bool = param("1", default=False, doc="add yaw_rate - physics yaw rate")
+    exclude: tuple[str, ...] = param("1", default=(), doc="features not given to the network")
     lr: float = param("1", gt=0, le=1, default=1e-3, doc="Adam learning rate")
     batch_size: int = param("1", ge=1, default=256, doc="windows per step")
     patience: int = param("epoch", ge=1, default=8, doc="early-stopping patience")
@@ -86,6 +97,9 @@ class LearnedTrainConfig:
     budget_s: float = param("s", gt=0, default=480.0, doc="cap on training time")
     stride: int = param("sample", ge=1, default=10, doc="use every stride-th window")
     var_weight: float = param("1", ge=0, default=1.0, doc="weight of the variance head's NLL")
+    mean_loss: str = param("1", default="mse", doc="mse: mean by MSE, variance by NLL with the "
+                           "mean detached; nll: both by the Gaussian NLL (errors weighted by "
+                           "the predicted precision)")
     test_fraction: float = param("1", gt=0, lt=1, default=0.1, doc="test share of runs")
     val_fraction: float = param("1", gt=0, lt=1, default=0.1, doc="validation share of rest")
     seed: int = param("1", ge=0, default=0, doc="seeds init, split and shuffles")
@@ -98,6 +112,9 @@ class LearnedTrainConfig:
         """Raise :class:`vehicle.config.ConfigError` on an invalid choice (named)."""
         if self.kind not in KINDS:
             raise ConfigError(f"{prefix}kind: expected one of {KINDS}, got {self.kind!r}")
+        if self.mean_loss not in ("mse", "nll"):
+            raise ConfigError(f"{prefix}mean_loss: expected 'mse' or 'nll', got "
+                              f"{self.mean_loss!r}")
         try:
             self.arch()
         except ValueError as exc:
@@ -107,7 +124,7 @@ class LearnedTrainConfig:
         """The feature specification."""
         return FeatureSpec(channels=self.channels, kinematic=self.kinematic,
                            physics=self.physics or None, physics_params=self.physics_params,
-                           taps=self.taps)
+                           taps=self.taps, innovation=self.innovation, exclude=self.exclude)
 
     def arch(self) -> ArchSpec:
         """The architecture."""
@@ -119,6 +136,7 @@ class LearnedTrainConfig:
         """JSON-ready dict."""
         d = dataclasses.asdict(self)
         d["channels"], d["taps"] = list(self.channels), list(self.taps)
+        d["exclude"] = list(self.exclude)
         return d
 
 
@@ -155,17 +173,48 @@ class Prepared:
 
 
 def physics_estimate(samples: pd.DataFrame, spec: FeatureSpec) -> np.ndarray:
-    """The physics estimator's vy [m/s] over each run, in (run_id, t) order (zeros without
-    physics)."""
+    """The physics estimator's vy [m/s] and yaw rate [rad/s] (NaN if it has no such output)
+    over each run, in (run_id, t) order: shape (n, 2); zeros without physics."""
     s = samples.sort_values(["run_id", "t"], kind="stable")
     if spec.physics is None:
-        return np.zeros(len(s))
+        return np.zeros((len(s), len(PHYSICS_OUTPUTS)))
     from estimators.registry import make
 
     est = make(spec.physics, **spec.physics_params)
     cols = ["t", *est.required_channels]
-    out = [est.run(g.loc[:, cols])["vy"].to_numpy() for _, g in s.groupby("run_id", sort=True)]
+    out = []
+    for _, g in s.groupby("run_id", sort=True):
+        o = est.run(g.loc[:, cols])
+        out.append(np.stack([o[k].to_numpy() if k in o else np.full(len(o), np.nan)
+                             for k in PHYSICS_OUTPUTS], axis=1))
     return np.concatenate(out)
+
+
+def windows(samples: pd.DataFrame, config: LearnedTrainConfig, base: np.ndarray | None = None
+            ) -> tuple[Any, np.ndarray, np.ndarray]:
+    """Features and residual targets cut into windows.
+
+    Returns
+    -------
+    data : estimators.lstm.windows.WindowData
+        Raw features (``x``), residual targets (``y``), runs and window ends.
+    base : ndarray (n,)
+        The physics estimate's vy [m/s] per sample (0 without physics).
+    truth : ndarray (n,)
+        True vy [m/s] per sample.
+    """
+    spec = config.features()
+    s = samples.sort_values(["run_id", "t"], kind="stable")
+    phys = physics_estimate(s, spec) if base is None else base
+    base = phys[:, 0]
+    z = s.loc[:, list(spec.channels)].to_numpy(dtype=np.float64)
+    x = feature_rows(spec, z, phys if spec.physics is not None else None)
+    truth = s[TARGET].to_numpy(dtype=np.float64)
+    frame = pd.DataFrame(x, columns=list(spec.names))
+    frame.insert(0, "run_id", s["run_id"].to_numpy())
+    frame.insert(1, "t", s["t"].to_numpy())
+    frame[TARGET] = truth - base  # the network's target: the residual of the physics estimate
+    return cut_windows(frame, spec.names, spec.history + 1), base, truth
 
 
 def prepare(samples: pd.DataFrame, config: LearnedTrainConfig,
@@ -177,24 +226,13 @@ def prepare(samples: pd.DataFrame, config: LearnedTrainConfig,
     samples : DataFrame
         A dataset's samples (``run_id``, ``t``, the channels, ``true_vy``), finite.
     config : LearnedTrainConfig
-    base : ndarray, optional
+    base : ndarray (n, 2), optional
         Precomputed :func:`physics_estimate` (it is the slow part of a hybrid's preparation).
     """
-    spec = config.features()
-    s = samples.sort_values(["run_id", "t"], kind="stable")
-    if base is None:
-        base = physics_estimate(s, spec)
-    z = s.loc[:, list(spec.channels)].to_numpy(dtype=np.float64)
-    x = feature_rows(spec, z, base)
-    truth = s[TARGET].to_numpy(dtype=np.float64)
-    frame = pd.DataFrame(x, columns=list(spec.names))
-    frame.insert(0, "run_id", s["run_id"].to_numpy())
-    frame.insert(1, "t", s["t"].to_numpy())
-    frame[TARGET] = truth - base  # the network's target: the residual of the physics estimate
-    data = cut_windows(frame, spec.names, spec.history + 1)
+    data, base, truth = windows(samples, config, base)
     split = split_windows(data, "run", config.test_fraction, config.val_fraction, config.seed)
     held_out = np.isin(data.run_of, np.r_[split.test_runs, split.val_runs])
-    norm = fit_mirror_normalization(data.x[~held_out], spec.names)
+    norm = fit_mirror_normalization(data.x[~held_out], config.features().names)
     residual = data.y[~held_out]
     scale = float(np.sqrt(np.mean(residual ** 2)))
     if not scale > 1e-9:
@@ -306,8 +344,11 @@ def train(samples: pd.DataFrame, config: LearnedTrainConfig, *, dataset_hash: st
             w, y = batch(order[k:k + config.batch_size])
             m, lv = head(net, w)
             mse = torch.mean((m - y) ** 2)
-            nll = torch.mean(0.5 * (lv + (y - m.detach()) ** 2 * torch.exp(-lv)))
-            loss = mse + config.var_weight * nll
+            if config.mean_loss == "nll":
+                loss = torch.mean(0.5 * (lv + (y - m) ** 2 * torch.exp(-lv)))
+            else:
+                nll = torch.mean(0.5 * (lv + (y - m.detach()) ** 2 * torch.exp(-lv)))
+                loss = mse + config.var_weight * nll
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -319,8 +360,9 @@ def train(samples: pd.DataFrame, config: LearnedTrainConfig, *, dataset_hash: st
         progress["history"].append(record)
         progress["seconds"] += record["seconds"]
         progress["epoch"] = epoch
-        if progress["best_val"] is None or record["val_mse"] < progress["best_val"]:
-            progress.update(best_val=record["val_mse"], best_epoch=epoch, bad_epochs=0)
+        crit = val_nll if config.mean_loss == "nll" else record["val_mse"]
+        if progress["best_val"] is None or crit < progress["best_val"]:
+            progress.update(best_val=crit, best_epoch=epoch, bad_epochs=0)
             best = {k: v.detach().clone() for k, v in net.state_dict().items()}
         else:
             progress["bad_epochs"] += 1
@@ -351,7 +393,11 @@ def train(samples: pd.DataFrame, config: LearnedTrainConfig, *, dataset_hash: st
         "losses": {"unit": "(m/s)^2 (MSE of vy)",
                    "train": progress["history"][-1]["train_mse"] if progress["history"]
                    else math.nan,
-                   "validation": progress["best_val"], "test": test["rmse_m_s"] ** 2},
+                   "validation": min(h["val_mse"] for h in progress["history"])
+                   if progress["history"] else math.nan,
+                   "early_stopping_criterion": "validation NLL" if config.mean_loss == "nll"
+                   else "validation MSE",
+                   "best_criterion": progress["best_val"], "test": test["rmse_m_s"] ** 2},
         "test": test,
         "history": progress["history"],
         "training_seconds": progress["seconds"],
@@ -366,11 +412,10 @@ def test_metrics(prep: Prepared, spec: FeatureSpec, arch: ArchSpec,
                  weights: Mapping[str, np.ndarray]) -> dict[str, float]:
     """Held-out-run metrics of the NumPy model (what the estimator runs): RMSE [m/s] of vy and
     of the physics estimate alone, NEES and the 2-sigma coverage."""
-    from estimators.learned.estimator import _Model, symmetric_head
+    from estimators.learned.estimator import make_model, symmetric_head
     from estimators.learned.networks import NumpyNet
 
-    model = _Model(NumpyNet(arch, weights), spec, prep.norm.mean, prep.norm.std, spec.parity,
-                   prep.target_scale_m_s, spec.history - np.asarray(spec.taps), {})
+    model = make_model(NumpyNet(arch, weights), spec, prep.norm, prep.target_scale_m_s, {})
     xn = prep.norm.apply(prep.x)
     ends = prep.test
     vy = np.empty(len(ends))
@@ -387,6 +432,36 @@ def test_metrics(prep: Prepared, spec: FeatureSpec, arch: ArchSpec,
             "nees": float(np.mean(err ** 2 / var)),
             "within_2sigma": float(np.mean(np.abs(err) <= 2 * np.sqrt(var))),
             "n_windows": int(len(ends))}
+
+
+def describe(name: str, meta: Mapping[str, Any]) -> str:
+    """A checkpoint's training table in markdown (for ``data/README.md``), from its JSON."""
+    ep, t, d, sp = meta["epochs"], meta["test"], meta["dataset"], meta["split"]
+    arch = meta["arch"]
+    lines = [
+        f"## `{name}` ({arch['kind']}, {meta['parameter_count']:,} parameters)", "",
+        "```", meta.get("command", ""), "```", "",
+        f"- features: {', '.join(meta['feature_names'])}; taps {meta['features']['taps']} "
+        f"samples; physics: {meta['features']['physics'] or 'none'}",
+        f"- dataset hash `{d['hash']}` ({d['n_runs']} runs, {d['n_windows']:,} windows; "
+        f"stride {d['stride']}: {d['n_train_used']:,} training / {d['n_val_used']:,} "
+        "validation windows used)",
+        f"- split by run (seed {meta['seed']}): {len(sp['test_runs'])} test runs, "
+        f"{len(sp['val_runs'])} validation runs; test windows all scored ({t['n_windows']:,})",
+        f"- epochs: {ep['run']} run, best {ep['best_epoch']}, stopped by {ep['stopped_by']} "
+        f"(patience {ep['patience']}, cap {ep['max_epochs']} epochs, budget "
+        f"{ep['budget_s']:.0f} s); training time {meta['training_seconds']:.0f} s, "
+        f"{meta['torch_threads']} torch thread(s), torch {meta['torch_version']}",
+        f"- held-out runs: vy RMSE {t['rmse_m_s']:.4f} m/s (physics estimate alone "
+        f"{t['physics_rmse_m_s']:.4f} m/s), NEES {t['nees']:.2f}, within 2 sigma "
+        f"{t['within_2sigma']:.3f}", "",
+        "| epoch | train MSE [(m/s)^2] | validation MSE [(m/s)^2] | validation NLL | s |",
+        "|---|---|---|---|---|",
+    ]
+    for h in meta["history"]:
+        lines.append(f"| {h['epoch']} | {h['train_mse']:.3e} | {h['val_mse']:.3e} | "
+                     f"{h['val_nll']:.3f} | {h['seconds']:.1f} |")
+    return "\n".join(lines) + "\n"
 
 
 # --- command line -------------------------------------------------------------------------------
@@ -428,7 +503,8 @@ def main(argv: list[str] | None = None) -> int:
     spec = config.features()
     base = None
     if spec.physics is not None:  # the physics pass is slow: cache it beside the state
-        tag = json.dumps([digest, spec.physics, spec.physics_params], sort_keys=True)
+        tag = json.dumps(["vy,yaw_rate", digest, spec.physics, spec.physics_params],
+                         sort_keys=True)
         cache = work / f"physics-{hashlib.sha256(tag.encode()).hexdigest()[:16]}.npy"
         cache_meta = cache.with_suffix(".json")
         if cache.is_file() and cache_meta.is_file() and cache_meta.read_text() == tag:

@@ -62,7 +62,7 @@ def _random_checkpoint(path, kind: str = "ffn", physics: str | None = None,
     from estimators.learned.features import feature_rows
 
     feats = feature_rows(spec, x[list(spec.channels)].to_numpy(),
-                         np.zeros(len(x)) if physics else None)
+                         np.zeros((len(x), 2)) if physics else None)
     norm = fit_mirror_normalization(feats, spec.names)
     return ckpt_mod.save(path, arch, spec, norm, 0.2, to_numpy(net),
                          {"dataset": {"hash": "test"}, "split": {"kind": "run"}})
@@ -270,3 +270,98 @@ def test_resume_refuses_other_dataset(tmp_path):
     train(data, _tiny_config(max_epochs=1), dataset_hash="a", work_dir=tmp_path)
     with pytest.raises(TrainingError, match="another training"):
         train(data, _tiny_config(max_epochs=1), dataset_hash="b", work_dir=tmp_path)
+
+
+# --- features -----------------------------------------------------------------------------------
+def test_innovation_and_exclude_features():
+    """yaw_rate_innovation = measured - physics yaw rate; excluded features are computed but
+    not given to the network; a feature that does not exist cannot be excluded."""
+    from estimators.learned.features import feature_rows
+
+    spec = FeatureSpec(physics="luenberger", innovation=True,
+                       exclude=("steering_wheel_angle", "ax"))
+    assert spec.names == ("ay", "yaw_rate", "vx", "vy_rate_kinematic", "vy_physics",
+                          "yaw_rate_innovation")
+    z = np.array([[0.1, 0.2, 3.0, 0.25, 10.0]])  # swa, ax, ay, r, vx
+    row = feature_rows(spec, z, np.array([[0.05, 0.2]]))[0]
+    np.testing.assert_allclose(row, [3.0, 0.25, 10.0, 3.0 - 2.5, 0.05, 0.05])
+    with pytest.raises(ValueError, match="exclude"):
+        FeatureSpec(exclude=("no_such_feature",))
+    with pytest.raises(ValueError, match="innovation needs a physics"):
+        FeatureSpec(innovation=True)
+
+
+def test_hybrid_without_correction_is_its_physics_estimator(tmp_path):
+    """A hybrid whose network outputs exactly 0 returns its physics estimator's vy."""
+    import estimators
+
+    path = _random_checkpoint(tmp_path / "m", "ffn", "kinematic")
+    from safetensors.numpy import load_file
+
+    w = load_file(str(path))
+    meta = json.loads((tmp_path / "m.json").read_text())
+    w["out.weight"][0] = 0.0
+    w["out.bias"][:] = 0.0
+    spec = FeatureSpec.from_json(meta["features"])
+    arch = ArchSpec.from_json(meta["arch"])
+    from estimators.lstm.windows import Normalization
+
+    norm = Normalization.from_json(meta["normalization"], spec.names)
+    ckpt_mod.save(tmp_path / "z", arch, spec, norm, 0.2, w, {})
+    s = _stream()
+    got = WindowNetEstimator(tmp_path / "z").run(s)["vy"]
+    want = estimators.make("kinematic").run(s)["vy"]
+    np.testing.assert_allclose(got, want, atol=1e-15)
+
+
+# --- leave one vehicle out ----------------------------------------------------------------------
+def test_leave_one_vehicle_out_scores_unseen_runs():
+    """Each vehicle's test runs are scored by a same-vehicle model that never saw them and by a
+    model trained on the other vehicles only."""
+    from estimators.learned.lovo import leave_one_vehicle_out, vehicle_test_runs
+
+    config = _tiny_config(max_epochs=5, test_fraction=0.2, val_fraction=0.2)
+    fleet = {"a": _dataset(10, seed=1, n=200), "b": _dataset(10, seed=2, n=200)}
+    table, details = leave_one_vehicle_out(fleet, config)
+    assert list(table["vehicle"]) == ["a", "b"]
+    assert list(table["trained_on"]) == ["b", "a"]
+    for name, row in table.set_index("vehicle").iterrows():
+        test_runs = set(details[name]["test_runs"])
+        assert test_runs == set(vehicle_test_runs(
+            fleet[name].assign(run_id=fleet[name]["run_id"] + (0 if name == "a" else 10 ** 6)),
+            config))
+        # the same-vehicle model saw the vehicle's other runs only, the cross one the other
+        # vehicle's runs only
+        assert details[name]["same"]["dataset"]["n_runs"] == 10 - len(test_runs)
+        assert details[name]["cross"]["dataset"]["n_runs"] == 10
+        assert not test_runs & set(details[name]["same"]["split"]["test_runs"])
+        assert np.isfinite(row["rmse_same_m_s"]) and row["rmse_same_m_s"] > 0
+        assert row["ratio"] == pytest.approx(row["rmse_cross_m_s"] / row["rmse_same_m_s"])
+    with pytest.raises(ValueError, match="at least 2 vehicles"):
+        leave_one_vehicle_out({"a": fleet["a"]}, config)
+
+
+# --- shipped checkpoints ------------------------------------------------------------------------
+@pytest.mark.parametrize("name", [n for n in ckpt_mod.SHIPPED if ckpt_mod.paths(n)[0].is_file()])
+def test_shipped_checkpoint_provenance(name):
+    """Shipped checkpoints load verified and carry the protocol's provenance: run split, early
+    stopping within the budget, the command, the dataset identity, held-out metrics."""
+    meta = ckpt_mod.load(name).metadata
+    assert meta["split"]["kind"] == "run" and meta["split"]["test_runs"]
+    assert meta["epochs"]["stopped_by"] in ("patience", "budget", "max_epochs")
+    assert meta["training_seconds"] <= meta["epochs"]["budget_s"] + max(
+        h["seconds"] for h in meta["history"])  # the budget is checked between epochs
+    assert meta["command"].startswith("python -m estimators.learned.train")
+    assert len(meta["dataset"]["hash"]) == 64
+    assert ckpt_mod.paths(name)[0].stat().st_size < 1_000_000
+    assert 0 < meta["test"]["rmse_m_s"] < meta["test"]["physics_rmse_m_s"] or \
+        meta["features"]["physics"] is None
+
+
+def test_registered_hybrid_runs_with_variance():
+    import estimators
+
+    est = estimators.make("hybrid")
+    assert est.tags.gives_covariance and est.outputs == ("vy", "vy_var")
+    out = est.run(_stream(n=200))
+    assert np.all(np.isfinite(out["vy"])) and np.all(out["vy_var"] > 0)
