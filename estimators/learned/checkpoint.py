@@ -47,7 +47,8 @@ class LearnedCheckpoint:
         Of the features (``features.names`` order).
     target_scale_m_s : float
         The network's normalized target times this is the vy correction [m/s].
-    weights : dict of str -> ndarray (float32)
+    weights : list of dict of str -> ndarray (float32)
+        One weight set per ensemble member (one for a single network).
     metadata : dict
         The JSON, as written.
     """
@@ -56,7 +57,7 @@ class LearnedCheckpoint:
     features: FeatureSpec
     normalization: Normalization
     target_scale_m_s: float
-    weights: dict[str, np.ndarray]
+    weights: list[dict[str, np.ndarray]]
     metadata: dict[str, Any]
 
 
@@ -80,15 +81,21 @@ def _sha256(path: Path) -> str:
 
 
 def save(ref: str | os.PathLike, arch: ArchSpec, features: FeatureSpec, norm: Normalization,
-         target_scale_m_s: float, weights: dict[str, np.ndarray],
+         target_scale_m_s: float,
+         weights: dict[str, np.ndarray] | list[dict[str, np.ndarray]],
          provenance: dict[str, Any]) -> Path:
-    """Write a checkpoint atomically (each file via a rename); returns the weights file."""
+    """Write a checkpoint atomically (each file via a rename); returns the weights file.
+
+    ``weights`` is one weight set, or a list of them (an ensemble: tensors ``m{k}.NAME``).
+    """
     from safetensors.numpy import save_file
 
     w_path, m_path = paths(ref)
     w_path.parent.mkdir(parents=True, exist_ok=True)
     shapes = weight_shapes(arch)
-    arrays = {k: np.ascontiguousarray(weights[k], dtype=np.float32) for k in shapes}
+    members = weights if isinstance(weights, list) else [weights]
+    arrays = {f"{_prefix(i, len(members))}{k}": np.ascontiguousarray(w[k], dtype=np.float32)
+              for i, w in enumerate(members) for k in shapes}
     fd, tmp = tempfile.mkstemp(dir=w_path.parent, prefix=f".{w_path.name}.")
     os.close(fd)
     try:
@@ -96,7 +103,8 @@ def save(ref: str | os.PathLike, arch: ArchSpec, features: FeatureSpec, norm: No
         meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "arch": arch.to_json(),
                 "features": features.to_json(), "feature_names": list(features.names),
                 "normalization": norm.to_json(), "target_scale_m_s": float(target_scale_m_s),
-                "parameter_count": parameter_count(arch), **provenance,
+                "members": len(members),
+                "parameter_count": parameter_count(arch) * len(members), **provenance,
                 "weights_file": w_path.name, "weights_sha256": _sha256(Path(tmp))}
         tmp_meta = m_path.with_name(f".{m_path.name}.tmp")
         tmp_meta.write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
@@ -149,7 +157,10 @@ def load(ref: str | os.PathLike) -> LearnedCheckpoint:
     from safetensors.numpy import load_file
 
     weights = load_file(str(w_path))
-    shapes = weight_shapes(arch)
+    n = meta.get("members", 1)
+    if not (isinstance(n, int) and n >= 1):
+        raise LearnedCheckpointError(f"{m_path}: members must be an int >= 1, got {n!r}")
+    shapes = {f"{_prefix(i, n)}{k}": v for i in range(n) for k, v in weight_shapes(arch).items()}
     if set(weights) != set(shapes):
         raise LearnedCheckpointError(f"{w_path}: tensors {sorted(weights)}, expected "
                                      f"{sorted(shapes)}")
@@ -158,4 +169,11 @@ def load(ref: str | os.PathLike) -> LearnedCheckpoint:
         if tuple(w.shape) != shape or w.dtype != np.float32 or not np.all(np.isfinite(w)):
             raise LearnedCheckpointError(f"{w_path}: {name} is {w.dtype}{tuple(w.shape)}, "
                                          f"expected finite float32{shape}")
-    return LearnedCheckpoint(arch, features, norm, scale, weights, meta)
+    members = [{k: weights[f"{_prefix(i, n)}{k}"] for k in weight_shapes(arch)}
+               for i in range(n)]
+    return LearnedCheckpoint(arch, features, norm, scale, members, meta)
+
+
+def _prefix(member: int, n_members: int) -> str:
+    # A single network keeps the plain names; ensemble members are m0., m1., ...
+    return "" if n_members == 1 else f"m{member}."

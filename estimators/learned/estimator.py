@@ -36,7 +36,7 @@ _LOG_VAR_LIMIT = 30.0
 
 @dataclass(frozen=True)
 class _Model:
-    net: NumpyNet
+    nets: tuple[NumpyNet, ...]  # ensemble members (one for a single network)
     features: FeatureSpec
     mean: np.ndarray
     std: np.ndarray
@@ -48,17 +48,18 @@ class _Model:
 
 
 def _model_from(ckpt: LearnedCheckpoint) -> _Model:
-    return make_model(NumpyNet(ckpt.arch, ckpt.weights), ckpt.features, ckpt.normalization,
-                      ckpt.target_scale_m_s, ckpt.metadata)
+    return make_model([NumpyNet(ckpt.arch, w) for w in ckpt.weights], ckpt.features,
+                      ckpt.normalization, ckpt.target_scale_m_s, ckpt.metadata)
 
 
-def make_model(net: NumpyNet, features: FeatureSpec, norm: Normalization, scale: float,
-               metadata: dict) -> _Model:
+def make_model(nets: NumpyNet | list[NumpyNet], features: FeatureSpec, norm: Normalization,
+               scale: float, metadata: dict) -> _Model:
     """The inference bundle of a network, its features, normalization and target scale."""
     mean = dict(zip(norm.channels, norm.mean, strict=True))
     # A channel the network does not see directly gets 0 before its first valid reading.
     fill = np.array([mean.get(c, 0.0) for c in features.channels])
-    return _Model(net, features, norm.mean, norm.std, features.parity, scale,
+    nets = tuple(nets) if isinstance(nets, list | tuple) else (nets,)
+    return _Model(nets, features, norm.mean, norm.std, features.parity, scale,
                   features.history - np.asarray(features.taps), metadata, fill)
 
 
@@ -78,14 +79,25 @@ def load_model(ref: str | os.PathLike) -> _Model:
 
 
 def symmetric_head(model: _Model, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Normalized mean and log-variance of windows (B, T, F), mirror symmetry built in.
+    """Normalized mean and variance of windows (B, T, F), mirror symmetry built in.
 
-    ``mean(x) = (g0(x) - g0(P x)) / 2`` is odd and ``logvar(x) = (g1(x) + g1(P x)) / 2`` is even
-    under mirroring ``P`` (the parity of each feature), exactly, whatever the weights.
+    Per member, ``mean(x) = (g0(x) - g0(P x)) / 2`` is odd and ``logvar(x) = (g1(x) +
+    g1(P x)) / 2`` is even under mirroring ``P`` (the parity of each feature), exactly, whatever
+    the weights. An ensemble's mean is the members' average and its variance that of their
+    equal-weight Gaussian mixture: the mean predicted variance plus the spread of the means.
     """
     b = len(windows)
-    g = model.net(np.concatenate([windows, windows * model.parity]))
-    return 0.5 * (g[:b, 0] - g[b:, 0]), 0.5 * (g[:b, 1] + g[b:, 1])
+    pair = np.concatenate([windows, windows * model.parity])
+    means, variances = [], []
+    for net in model.nets:
+        g = net(pair)
+        means.append(0.5 * (g[:b, 0] - g[b:, 0]))
+        log_var = np.clip(0.5 * (g[:b, 1] + g[b:, 1]), -_LOG_VAR_LIMIT, _LOG_VAR_LIMIT)
+        variances.append(np.exp(log_var))
+    if len(means) == 1:
+        return means[0], variances[0]
+    m = np.mean(means, axis=0)
+    return m, np.mean(variances, axis=0) + np.mean((np.asarray(means) - m) ** 2, axis=0)
 
 
 class WindowNetEstimator(Estimator):
@@ -172,10 +184,8 @@ class WindowNetEstimator(Estimator):
 
     def _outputs(self, model: _Model, windows: np.ndarray, base: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
-        m, log_var = symmetric_head(model, windows)
-        vy = base + model.scale * m
-        var = model.scale ** 2 * np.exp(np.clip(log_var, -_LOG_VAR_LIMIT, _LOG_VAR_LIMIT))
-        return vy, var
+        m, var = symmetric_head(model, windows)
+        return base + model.scale * m, model.scale ** 2 * var
 
     def _step(self, t: float, dt: float, z: tuple[float, ...]) -> tuple[float, ...]:
         model = self.model_

@@ -103,6 +103,8 @@ class LearnedTrainConfig:
     test_fraction: float = param("1", gt=0, lt=1, default=0.1, doc="test share of runs")
     val_fraction: float = param("1", gt=0, lt=1, default=0.1, doc="validation share of rest")
     seed: int = param("1", ge=0, default=0, doc="seeds init, split and shuffles")
+    members: int = param("1", ge=1, le=16, default=1, doc="ensemble members (same split, "
+                         "own initialisation and shuffles)")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "physics_params", dict(self.physics_params or {}))
@@ -248,8 +250,8 @@ def prepare(samples: pd.DataFrame, config: LearnedTrainConfig,
 # --- training -----------------------------------------------------------------------------------
 def train(samples: pd.DataFrame, config: LearnedTrainConfig, *, dataset_hash: str,
           work_dir: str | os.PathLike | None = None, base: np.ndarray | None = None,
-          command: str = "", log: Any = None) -> tuple[dict[str, np.ndarray], dict[str, Any],
-                                                        Prepared]:
+          command: str = "", log: Any = None, member: int = 0
+          ) -> tuple[dict[str, np.ndarray], dict[str, Any], Prepared]:
     """Train by the protocol of the module notes.
 
     Parameters
@@ -267,6 +269,9 @@ def train(samples: pd.DataFrame, config: LearnedTrainConfig, *, dataset_hash: st
         The command line, recorded in the checkpoint.
     log : callable, optional
         ``log(str)`` per epoch.
+    member : int
+        Ensemble member: member 0 is seeded by ``seed`` alone, member ``k`` by ``seed + 7919 k``
+        (initialisation) and ``[seed, epoch, k]`` (shuffles); the split is the same for all.
 
     Returns
     -------
@@ -311,11 +316,12 @@ def train(samples: pd.DataFrame, config: LearnedTrainConfig, *, dataset_hash: st
                                        dtype=torch.float64))
         return se / len(ends), nll / len(ends)
 
-    _seed_everything(config.seed, dev)
+    _seed_everything(config.seed + 7919 * member, dev)
     net = WindowNet(arch)
     opt = torch.optim.Adam(net.parameters(), lr=config.lr)
-    cfg = {k: v for k, v in config.to_json().items() if k not in ("budget_s", "max_epochs")}
-    key = {"config": cfg, "dataset_hash": dataset_hash}
+    cfg = {k: v for k, v in config.to_json().items()
+           if k not in ("budget_s", "max_epochs", "members")}
+    key = {"config": {**cfg, "member": member}, "dataset_hash": dataset_hash}
     work = Path(work_dir) if work_dir is not None else None
     progress: dict[str, Any] = {"epoch": 0, "history": [], "best_val": None, "best_epoch": 0,
                                 "bad_epochs": 0, "done": False, "stopped_by": None,
@@ -337,8 +343,8 @@ def train(samples: pd.DataFrame, config: LearnedTrainConfig, *, dataset_hash: st
         epoch = progress["epoch"] + 1
         t0 = time.perf_counter()
         net.train()
-        order = prep.train[np.random.default_rng([config.seed, epoch]).permutation(
-            len(prep.train))]
+        shuffle = [config.seed, epoch] + ([member] if member else [])
+        order = prep.train[np.random.default_rng(shuffle).permutation(len(prep.train))]
         total = 0.0
         for k in range(0, len(order), config.batch_size):
             w, y = batch(order[k:k + config.batch_size])
@@ -404,18 +410,21 @@ def train(samples: pd.DataFrame, config: LearnedTrainConfig, *, dataset_hash: st
         "torch_threads": torch.get_num_threads(),
         "torch_version": torch.__version__,
         "seed": config.seed,
+        "member": member,
     }
     return weights, provenance, prep
 
 
 def test_metrics(prep: Prepared, spec: FeatureSpec, arch: ArchSpec,
-                 weights: Mapping[str, np.ndarray]) -> dict[str, float]:
+                 weights: Mapping[str, np.ndarray] | list) -> dict[str, float]:
     """Held-out-run metrics of the NumPy model (what the estimator runs): RMSE [m/s] of vy and
     of the physics estimate alone, NEES and the 2-sigma coverage."""
     from estimators.learned.estimator import make_model, symmetric_head
     from estimators.learned.networks import NumpyNet
 
-    model = make_model(NumpyNet(arch, weights), spec, prep.norm, prep.target_scale_m_s, {})
+    members = weights if isinstance(weights, list) else [weights]
+    model = make_model([NumpyNet(arch, w) for w in members], spec, prep.norm,
+                       prep.target_scale_m_s, {})
     xn = prep.norm.apply(prep.x)
     ends = prep.test
     vy = np.empty(len(ends))
@@ -423,15 +432,33 @@ def test_metrics(prep: Prepared, spec: FeatureSpec, arch: ArchSpec,
     delays = np.asarray(spec.taps)
     for k in range(0, len(ends), _EVAL_BATCH):
         e = ends[k:k + _EVAL_BATCH]
-        m, lv = symmetric_head(model, xn[e[:, None] - delays])
+        m, v = symmetric_head(model, xn[e[:, None] - delays])
         vy[k:k + len(e)] = prep.base[e] + prep.target_scale_m_s * m
-        var[k:k + len(e)] = prep.target_scale_m_s ** 2 * np.exp(lv)
+        var[k:k + len(e)] = prep.target_scale_m_s ** 2 * v
     err = vy - prep.truth[ends]
     return {"rmse_m_s": float(np.sqrt(np.mean(err ** 2))),
             "physics_rmse_m_s": float(np.sqrt(np.mean((prep.base[ends] - prep.truth[ends]) ** 2))),
             "nees": float(np.mean(err ** 2 / var)),
             "within_2sigma": float(np.mean(np.abs(err) <= 2 * np.sqrt(var))),
             "n_windows": int(len(ends))}
+
+
+def ensemble_provenance(provs: list[dict[str, Any]], prep: Prepared,
+                        config: LearnedTrainConfig, members: list) -> dict[str, Any]:
+    """Provenance of an ensemble: member 0's (dataset, split, command), every member's epochs,
+    losses and history, and the held-out metrics of the ensemble itself."""
+    test = test_metrics(prep, config.features(), config.arch(), members)
+    first = provs[0]
+    return {**first, "test": test,
+            "losses": {**first["losses"], "test": test["rmse_m_s"] ** 2,
+                       "train": [p["losses"]["train"] for p in provs],
+                       "validation": [p["losses"]["validation"] for p in provs]},
+            "epochs": {**first["epochs"], "run": [p["epochs"]["run"] for p in provs],
+                       "best_epoch": [p["epochs"]["best_epoch"] for p in provs],
+                       "stopped_by": [p["epochs"]["stopped_by"] for p in provs]},
+            "history": [h | {"member": p["member"]} for p in provs for h in p["history"]],
+            "training_seconds": sum(p["training_seconds"] for p in provs),
+            "member_tests": [p["test"] for p in provs]}
 
 
 def describe(name: str, meta: Mapping[str, Any]) -> str:
@@ -452,15 +479,17 @@ def describe(name: str, meta: Mapping[str, Any]) -> str:
         f"(patience {ep['patience']}, cap {ep['max_epochs']} epochs, budget "
         f"{ep['budget_s']:.0f} s); training time {meta['training_seconds']:.0f} s, "
         f"{meta['torch_threads']} torch thread(s), torch {meta['torch_version']}",
+        f"- members: {meta.get('members', 1)} (budget per member)",
         f"- held-out runs: vy RMSE {t['rmse_m_s']:.4f} m/s (physics estimate alone "
         f"{t['physics_rmse_m_s']:.4f} m/s), NEES {t['nees']:.2f}, within 2 sigma "
         f"{t['within_2sigma']:.3f}", "",
-        "| epoch | train MSE [(m/s)^2] | validation MSE [(m/s)^2] | validation NLL | s |",
-        "|---|---|---|---|---|",
+        "| member | epoch | train MSE [(m/s)^2] | validation MSE [(m/s)^2] | validation NLL "
+        "| s |",
+        "|---|---|---|---|---|---|",
     ]
     for h in meta["history"]:
-        lines.append(f"| {h['epoch']} | {h['train_mse']:.3e} | {h['val_mse']:.3e} | "
-                     f"{h['val_nll']:.3f} | {h['seconds']:.1f} |")
+        lines.append(f"| {h.get('member', 0)} | {h['epoch']} | {h['train_mse']:.3e} | "
+                     f"{h['val_mse']:.3e} | {h['val_nll']:.3f} | {h['seconds']:.1f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -517,12 +546,22 @@ def main(argv: list[str] | None = None) -> int:
             print(f"physics estimate ({spec.physics}) in {time.perf_counter() - t0:.0f} s")
     command = "python -m estimators.learned.train " + " ".join(shlex.quote(a) for a in
                                                                (argv or sys.argv[1:]))
-    weights, prov, prep = train(samples, config, dataset_hash=digest, work_dir=work, base=base,
-                             command=command, log=print)
+    members, provs = [], []
+    for k in range(config.members):
+        if config.members > 1:
+            print(f"member {k + 1} of {config.members}")
+        w, prov, prep = train(samples, config, dataset_hash=digest,
+                              work_dir=work if k == 0 else work / f"m{k}", base=base,
+                              command=command, log=print, member=k)
+        members.append(w)
+        provs.append(prov)
+    if config.members > 1:
+        prov = ensemble_provenance(provs, prep, config, members)
     out = ckpt_mod.save(args.out, config.arch(), spec, prep.norm, prep.target_scale_m_s,
-                         weights, prov)
+                        members if config.members > 1 else members[0], prov)
     t = prov["test"]
-    print(f"{out}: {parameter_count(config.arch())} parameters, epochs {prov['epochs']}, test "
+    print(f"{out}: {parameter_count(config.arch()) * config.members} parameters, epochs "
+          f"{prov['epochs']}, test "
           f"RMSE {t['rmse_m_s']:.4f} m/s (physics alone {t['physics_rmse_m_s']:.4f}), NEES "
           f"{t['nees']:.2f}, within 2 sigma {t['within_2sigma']:.3f}")
     return 0

@@ -347,15 +347,39 @@ def test_shipped_checkpoint_provenance(name):
     """Shipped checkpoints load verified and carry the protocol's provenance: run split, early
     stopping within the budget, the command, the dataset identity, held-out metrics."""
     meta = ckpt_mod.load(name).metadata
+    n = meta.get("members", 1)
     assert meta["split"]["kind"] == "run" and meta["split"]["test_runs"]
-    assert meta["epochs"]["stopped_by"] in ("patience", "budget", "max_epochs")
-    assert meta["training_seconds"] <= meta["epochs"]["budget_s"] + max(
-        h["seconds"] for h in meta["history"])  # the budget is checked between epochs
+    stopped = meta["epochs"]["stopped_by"]
+    assert set(stopped if n > 1 else [stopped]) <= {"patience", "budget", "max_epochs"}
+    # the budget holds per member and is checked between epochs
+    assert meta["training_seconds"] <= n * (meta["epochs"]["budget_s"] + max(
+        h["seconds"] for h in meta["history"]))
     assert meta["command"].startswith("python -m estimators.learned.train")
     assert len(meta["dataset"]["hash"]) == 64
     assert ckpt_mod.paths(name)[0].stat().st_size < 1_000_000
     assert 0 < meta["test"]["rmse_m_s"] < meta["test"]["physics_rmse_m_s"] or \
         meta["features"]["physics"] is None
+
+
+def test_ensemble_is_the_mixture_of_its_members(tmp_path):
+    """An ensemble's vy is its members' mean; its vy_var is the mixture variance: the mean of
+    the members' variances plus the spread of their means (so never below the former)."""
+    for k in range(3):
+        _random_checkpoint(tmp_path / f"m{k}", "ffn", "kinematic", seed=k)
+    cks = [ckpt_mod.load(tmp_path / f"m{k}") for k in range(3)]
+    c0 = cks[0]
+    ckpt_mod.save(tmp_path / "ens", c0.arch, c0.features, c0.normalization,
+                  c0.target_scale_m_s, [c.weights[0] for c in cks], {})
+    assert ckpt_mod.load(tmp_path / "ens").metadata["members"] == 3
+    s = _stream()
+    outs = [WindowNetEstimator(tmp_path / f"m{k}").run(s) for k in range(3)]
+    ens = WindowNetEstimator(tmp_path / "ens").run(s)
+    vys = np.array([o["vy"] for o in outs])
+    np.testing.assert_allclose(ens["vy"], vys.mean(axis=0), atol=1e-13)
+    mean_var = np.mean([o["vy_var"] for o in outs], axis=0)
+    np.testing.assert_allclose(ens["vy_var"], mean_var + vys.var(axis=0), rtol=1e-10)
+    assert WindowNetEstimator(tmp_path / "ens").parameter_count() == 3 * \
+        WindowNetEstimator(tmp_path / "m0").parameter_count()
 
 
 def test_registered_hybrid_runs_with_variance():
