@@ -249,4 +249,34 @@ class HybridEstimator(WindowNetEstimator):
         super().__init__(checkpoint)
 
 
-__all__ = ["HybridEstimator", "WindowNetEstimator", "load_model", "symmetric_head"]
+
+class FFNEstimator(WindowNetEstimator):
+    """Feed-forward network on delayed portable inputs, no physics (shipped ``ffn``)."""
+
+    def __init__(self, checkpoint: str | os.PathLike = "ffn") -> None:
+        super().__init__(checkpoint)
+
+
+class GRUEstimator(WindowNetEstimator):
+    """GRU over a decimated 400 ms window of portable inputs (shipped ``gru``)."""
+
+    def __init__(self, checkpoint: str | os.PathLike = "gru") -> None:
+        super().__init__(checkpoint)
+
+
+class TCNEstimator(WindowNetEstimator):
+    """Temporal convolution network over a decimated window (shipped ``tcn``)."""
+
+    def __init__(self, checkpoint: str | os.PathLike = "tcn") -> None:
+        super().__init__(checkpoint)
+
+
+class TDNNEstimator(WindowNetEstimator):
+    """Time-delay network over a decimated window (shipped ``tdnn``)."""
+
+    def __init__(self, checkpoint: str | os.PathLike = "tdnn") -> None:
+        super().__init__(checkpoint)
+
+
+__all__ = ["FFNEstimator", "GRUEstimator", "HybridEstimator", "TCNEstimator", "TDNNEstimator",
+           "WindowNetEstimator", "load_model", "symmetric_head"]

@@ -321,7 +321,9 @@ def train(samples: pd.DataFrame, config: LearnedTrainConfig, *, dataset_hash: st
     opt = torch.optim.Adam(net.parameters(), lr=config.lr)
     cfg = {k: v for k, v in config.to_json().items()
            if k not in ("budget_s", "max_epochs", "members")}
-    key = {"config": {**cfg, "member": member}, "dataset_hash": dataset_hash}
+    if member:  # member 0 keeps the single network's key (its state may be resumed as one)
+        cfg["member"] = member
+    key = {"config": cfg, "dataset_hash": dataset_hash}
     work = Path(work_dir) if work_dir is not None else None
     progress: dict[str, Any] = {"epoch": 0, "history": [], "best_val": None, "best_epoch": 0,
                                 "bad_epochs": 0, "done": False, "stopped_by": None,
@@ -480,7 +482,8 @@ def describe(name: str, meta: Mapping[str, Any]) -> str:
         f"{ep['budget_s']:.0f} s); training time {meta['training_seconds']:.0f} s, "
         f"{meta['torch_threads']} torch thread(s), torch {meta['torch_version']}",
         f"- members: {meta.get('members', 1)} (budget per member)",
-        f"- held-out runs: vy RMSE {t['rmse_m_s']:.4f} m/s (physics estimate alone "
+        f"- held-out runs: vy RMSE {t['rmse_m_s']:.4f} m/s ("
+        f"{'physics estimate alone' if meta['features']['physics'] else 'vy = 0'} "
         f"{t['physics_rmse_m_s']:.4f} m/s), NEES {t['nees']:.2f}, within 2 sigma "
         f"{t['within_2sigma']:.3f}", "",
         "| member | epoch | train MSE [(m/s)^2] | validation MSE [(m/s)^2] | validation NLL "
