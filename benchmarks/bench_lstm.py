@@ -2,6 +2,7 @@
 
 Usage::
 
+    python benchmarks/bench_lstm.py --streaming-only                  # short: step, run, memory
     python benchmarks/bench_lstm.py --data /tmp/lstm/train            # full reference grid
     python benchmarks/bench_lstm.py --data /tmp/lstm/train --batches 300 --threads 1
 
@@ -17,6 +18,15 @@ What is measured (all on the machine it runs on; say which when quoting):
   stream.
 - **batched** [windows/s]: ``LSTMEstimator.run`` over a 60 s stream, PyTorch and onnxruntime
   on batches of 4096 windows.
+- **step against the previous path** (``--streaming-only`` runs only this part and the two
+  below): ``LSTMEstimator.step`` (float32 pipelined windows) against the float64 path it
+  replaced (:class:`LegacyStepLSTM`, the same base class), interleaved in one process, the
+  median of ``--repeats`` passes each, and their ratio; the largest difference of the two
+  outputs and of ``run`` against the ``step`` loop [m/s].
+- **memory** [bytes/sample]: traced peak (``tracemalloc``, NumPy's allocations included) of
+  ``run`` over a short and a ``--long-s`` stream; the growth per sample is what a longer log
+  costs (the stream's own arrays and the output: tens of bytes; a whole-stream projection
+  would be 4096 bytes a sample at H = 128).
 """
 
 from __future__ import annotations
@@ -37,6 +47,85 @@ def _median_us(fn, n_items: int, repeats: int) -> float:
         fn()
         times.append((time.perf_counter() - t0) / n_items * 1e6)
     return statistics.median(times)
+
+
+def legacy_step_class():
+    """The LSTM estimator with the float64 streaming step it had before the float32 path
+    (normalize, hold, project, push through :class:`StreamState`), for comparison."""
+    from estimators.lstm.estimator import LSTMEstimator
+    from estimators.lstm.inference import StreamState
+
+    class LegacyStepLSTM(LSTMEstimator):
+        def _reset(self) -> None:
+            super()._reset()
+            model = self.model_
+            self.held_n_ = np.zeros(len(model.channels))
+            self.legacy_ = StreamState(model.net, model.seq_len)
+
+        def _step(self, t, dt, z):
+            model = self.model_
+            zn = (np.asarray(z) - model.mean) / model.std
+            held = np.where(np.isnan(zn), self.held_n_, zn)
+            self.held_n_ = held
+            vy = self.legacy_.push(model.net.project(held[None])[0])
+            j = model.channels.index("vx")
+            lim = abs(held[j] * model.std[j] + model.mean[j]) * np.tan(
+                np.radians(self.max_sideslip_deg))
+            return (float(min(max(vy, -lim), lim)),)
+
+    return LegacyStepLSTM
+
+
+def bench_streaming(name: str, repeats: int, long_s: float) -> dict:
+    """Step (new vs legacy, interleaved), run throughput, run vs step, memory growth."""
+    import tracemalloc
+
+    from estimators.lstm.estimator import LSTMEstimator
+    from estimators.testing import synthetic_stream
+
+    new = LSTMEstimator(checkpoint=name)
+    old = legacy_step_class()(checkpoint=name)
+    stream = synthetic_stream(duration_s=2.0, seed=1)
+    records = stream.to_dict("records")
+
+    def loop(est):
+        est.reset()
+        return [est.step(r)["vy"] for r in records]
+
+    loop(new), loop(old)  # warm-up (loads the checkpoint)
+    times: dict[str, list[float]] = {"new": [], "old": []}
+    for _ in range(repeats):
+        for label, est in (("new", new), ("old", old)):
+            t0 = time.perf_counter()
+            loop(est)
+            times[label].append((time.perf_counter() - t0) / len(records) * 1e6)
+    res = {"step_us": statistics.median(times["new"]),
+           "legacy_step_us": statistics.median(times["old"])}
+    res["speed_ratio"] = res["legacy_step_us"] / res["step_us"]
+    a, b = np.array(loop(new)), np.array(loop(old))
+    res["step_vs_legacy_max_abs_m_s"] = float(np.max(np.abs(a - b)))
+    res["run_vs_step_max_abs_m_s"] = float(np.max(np.abs(new.run(stream)["vy"].to_numpy() - a)))
+    long = synthetic_stream(duration_s=60.0, seed=2)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        new.run(long)
+    res["run_windows_s"] = repeats * len(long) / (time.perf_counter() - t0)
+    from estimators.lstm.estimator import _CHUNK
+
+    peaks = {}
+    # Both lengths beyond two chunks: below one chunk the chunk itself still grows.
+    short_s = max(long_s / 4, 2 * _CHUNK / 200.0)
+    for seconds in (short_s, max(long_s, 4 * short_s)):
+        s = synthetic_stream(duration_s=seconds, seed=3, steer_amplitude_rad=0.1)
+        tracemalloc.start()
+        new.run(s)
+        peaks[len(s)] = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        del s
+    (n1, p1), (n2, p2) = sorted(peaks.items())
+    res["memory"] = {"samples": [n1, n2], "peak_mib": [p1 / 2**20, p2 / 2**20],
+                     "bytes_per_sample": (p2 - p1) / (n2 - n1)}
+    return res
 
 
 def bench_training(data_dir: Path, batches: int, device: str) -> dict:
@@ -186,7 +275,23 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
     ap.add_argument("--device", default="auto")
+    ap.add_argument("--streaming-only", action="store_true",
+                    help="only step (new vs previous path), run and memory (a short run)")
+    ap.add_argument("--long-s", type=float, default=600.0,
+                    help="length of the long stream of the memory measurement [s]")
     args = ap.parse_args()
+    for name in ("lstm", "lstm5"):
+        st = bench_streaming(name, args.repeats, args.long_s)
+        mem = st["memory"]
+        print(f"{name}: step {st['step_us']:.1f} us/sample (float32) vs {st['legacy_step_us']:.1f}"
+              f" us (previous float64 path): {st['speed_ratio']:.2f}x; max |step - previous| "
+              f"{st['step_vs_legacy_max_abs_m_s']:.2e} m/s, max |run - step| "
+              f"{st['run_vs_step_max_abs_m_s']:.2e} m/s; run {st['run_windows_s']:,.0f} "
+              f"windows/s; memory peak {mem['peak_mib'][0]:.1f} / {mem['peak_mib'][1]:.1f} MiB "
+              f"for {mem['samples'][0]:,} / {mem['samples'][1]:,} samples = "
+              f"{mem['bytes_per_sample']:.0f} bytes/sample")
+    if args.streaming_only:
+        return
     import torch
 
     if args.threads:

@@ -216,8 +216,14 @@ class Estimator:
         if t != t:
             raise ValueError(f"{type(self).__name__}.step: sample's 't' must be a finite number "
                              f"[s], got {t_raw!r}")
-        z = tuple(_finite_or_nan(get(name, math.nan)) for name in self.required_channels)
-        return dict(zip(self.outputs, self._advance(t, z), strict=True))
+        z = []
+        for name in self.required_channels:  # inlined _finite_or_nan: step is the hot path
+            try:
+                v = float(get(name, math.nan))
+            except (TypeError, ValueError):
+                v = math.nan
+            z.append(v if v - v == 0.0 else math.nan)  # NaN for NaN and +-inf
+        return dict(zip(self.outputs, self._advance(t, tuple(z)), strict=True))
 
     def run(self, stream: pd.DataFrame) -> pd.DataFrame:
         """Reset, then estimate over a whole stream; equal to the :meth:`step` loop.

@@ -5,13 +5,23 @@ A checkpoint ``NAME`` is two files side by side:
 - ``NAME.safetensors``: the canonical float32 weights (:data:`WEIGHT_NAMES`); safetensors is a
   flat header + raw tensor bytes, so reading it cannot run code (unlike a pickle / ``torch.save``);
 - ``NAME.json``: format marker, architecture, channels, normalization, training configuration,
-  dataset hash, package version, split, epochs, losses, and the SHA-256 of the weights file.
+  dataset hash, package version, split, epochs, losses, the SHA-256 of the weights file and
+  ``integrity_sha256``.
 
-:func:`load_checkpoint` checks, in this order and before parsing any tensor: the metadata is
-JSON of this format and version; the weights file's SHA-256 equals the recorded one (a
-corrupted, truncated, swapped or foreign file stops here); then every weight has the recorded
-shape and is finite. Any failure raises :class:`CheckpointError` with the reason. Files that are
-pickles (``.pt``, ``.pth``, ``.pkl``, ``.ckpt``) are refused by name and never opened.
+``integrity_sha256`` covers everything that affects the network's output: the metadata fields
+of :data:`COVERED_KEYS` (input channels and their order, normalization, window length, sizes,
+architecture) and, through ``weights_sha256``, the weights. Training provenance (history,
+losses, command, dataset, split, timings and any ``training_data_*`` identity key) is not
+covered, so it may be annotated after training; every field the inference reads must be in
+:data:`COVERED_KEYS`.
+
+:func:`read_metadata` checks that the metadata is JSON of this format and version and that
+``integrity_sha256`` matches its covered fields (an edited normalization or channel list stops
+here). :func:`load_checkpoint` then checks, before parsing any tensor, that the weights file's
+SHA-256 equals the recorded one (a corrupted, truncated, swapped or foreign file stops here), and
+that every weight has the recorded shape and is finite. Any failure raises
+:class:`CheckpointError` with the reason, naming the file. Files that are pickles (``.pt``,
+``.pth``, ``.pkl``, ``.ckpt``) are refused by name and never opened.
 """
 
 from __future__ import annotations
@@ -32,7 +42,14 @@ from estimators.lstm.network_names import WEIGHT_NAMES, count, weight_shapes
 from estimators.lstm.windows import Normalization
 
 FORMAT = "lateral-velocity-toolkit/lstm-checkpoint"
-FORMAT_VERSION = 1
+#: Version 2 added ``integrity_sha256``; version 1 files are refused (see
+#: :func:`upgrade_checkpoint`).
+FORMAT_VERSION = 2
+#: Metadata fields that determine the output, covered by ``integrity_sha256``.
+COVERED_KEYS = ("format", "format_version", "architecture", "channels", "seq_len",
+                "hidden_size", "dense_size", "target", "normalization", "parameter_count",
+                "weights_sha256")
+_INTEGRITY_DOMAIN = b"lateral-velocity-toolkit/lstm-checkpoint-integrity/v2\n"
 WEIGHTS_SUFFIX = ".safetensors"
 META_SUFFIX = ".json"
 #: Names of the checkpoints shipped as package data (``estimators/lstm/data``).
@@ -118,30 +135,62 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def integrity_digest(meta: dict[str, Any]) -> str:
+    """SHA-256 of the output-determining fields :data:`COVERED_KEYS` of checkpoint metadata.
+
+    Canonical JSON (sorted keys, no whitespace); a missing field counts as ``null``. Floats are
+    written as Python's shortest round-trip repr, so re-formatting a number without changing
+    its value keeps the digest.
+    """
+    covered = {k: meta.get(k) for k in COVERED_KEYS}
+    blob = json.dumps(covered, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(_INTEGRITY_DOMAIN + blob.encode("utf-8")).hexdigest()
+
+
+def _read_json(meta_path: Path) -> Any:
+    if not meta_path.is_file():
+        raise CheckpointError(f"{meta_path}: checkpoint metadata file not found")
+    if meta_path.stat().st_size > _MAX_META_BYTES:
+        raise CheckpointError(f"{meta_path}: too large for checkpoint metadata")
+    try:
+        return json.loads(meta_path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{meta_path}: not JSON ({exc}); corrupted or foreign file") from None
+
+
 def read_metadata(ref: str | os.PathLike) -> dict[str, Any]:
     """The validated JSON metadata of a checkpoint (weights not read).
 
     Raises
     ------
     CheckpointError
-        Missing file, not JSON, not this format or version, or inconsistent fields.
+        Missing file, not JSON, not this format or version, inconsistent fields, or covered
+        fields edited after writing (``integrity_sha256`` differs).
     """
     _, meta_path = checkpoint_paths(ref)
-    if not meta_path.is_file():
-        raise CheckpointError(f"{meta_path}: checkpoint metadata file not found")
-    if meta_path.stat().st_size > _MAX_META_BYTES:
-        raise CheckpointError(f"{meta_path}: too large for checkpoint metadata")
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CheckpointError(f"{meta_path}: not JSON ({exc}); corrupted or foreign file") from None
+    meta = _read_json(meta_path)
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(f"{meta_path}: not an LSTM checkpoint of this toolkit "
                               f"(format marker {FORMAT!r} missing)")
+    if meta.get("format_version") == 1:
+        raise CheckpointError(
+            f"{meta_path}: checkpoint format version 1 has no integrity hash over its "
+            f"metadata; this toolkit reads {FORMAT_VERSION}. If you trust the file, upgrade it "
+            "with estimators.lstm.checkpoint.upgrade_checkpoint(path)")
     if meta.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{meta_path}: checkpoint format version "
                               f"{meta.get('format_version')!r}, this toolkit reads "
                               f"{FORMAT_VERSION}")
+    try:
+        digest = integrity_digest(meta)
+    except (TypeError, ValueError) as exc:  # e.g. NaN written into the normalization
+        raise CheckpointError(f"{meta_path}: invalid metadata ({exc})") from None
+    if digest != meta.get("integrity_sha256"):
+        raise CheckpointError(
+            f"{meta_path}: integrity SHA-256 {digest[:12]}... differs from the recorded "
+            f"{str(meta.get('integrity_sha256'))[:12]}...: a field that determines the output "
+            f"({', '.join(k for k in COVERED_KEYS if k != 'format')}) was edited after the "
+            "checkpoint was written")
     try:
         channels = resolve_channels(tuple(meta["channels"]))
         sizes = (len(channels), int(meta["hidden_size"]), int(meta["dense_size"]))
@@ -208,8 +257,8 @@ def save_checkpoint(path: str | os.PathLike, weights: dict[str, np.ndarray],
         Canonical weights (cast to float32).
     metadata : dict
         JSON-ready metadata; must hold ``channels``, ``seq_len``, ``hidden_size``,
-        ``dense_size`` and ``normalization``. Format marker, version, parameter count and the
-        weights' SHA-256 are added here.
+        ``dense_size`` and ``normalization``. Format marker, version, parameter count, the
+        weights' SHA-256 and the integrity SHA-256 (:func:`integrity_digest`) are added here.
 
     Returns
     -------
@@ -237,6 +286,8 @@ def save_checkpoint(path: str | os.PathLike, weights: dict[str, np.ndarray],
         meta = {"format": FORMAT, "format_version": FORMAT_VERSION, **metadata,
                 "parameter_count": count(shapes), "weights_file": weights_path.name,
                 "weights_sha256": digest}
+        meta.pop("integrity_sha256", None)
+        meta["integrity_sha256"] = integrity_digest(meta)
         tmp_meta = meta_path.with_name(f".{meta_path.name}.tmp")
         tmp_meta.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
         os.replace(tmp, weights_path)
@@ -245,3 +296,38 @@ def save_checkpoint(path: str | os.PathLike, weights: dict[str, np.ndarray],
         if os.path.exists(tmp):
             os.unlink(tmp)
     return weights_path
+
+
+def upgrade_checkpoint(ref: str | os.PathLike) -> Path:
+    """Rewrite a format-1 checkpoint's JSON as format 2 (adds ``integrity_sha256``).
+
+    The weights file is verified against its recorded SHA-256 and left unchanged; the
+    metadata is trusted as it is, so upgrade only files you trust.
+
+    Returns
+    -------
+    Path
+        The metadata file.
+
+    Raises
+    ------
+    CheckpointError
+        Not a checkpoint of this toolkit, not format 1, or weights that do not match.
+    """
+    weights_path, meta_path = checkpoint_paths(ref)
+    meta = _read_json(meta_path)
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CheckpointError(f"{meta_path}: not an LSTM checkpoint of this toolkit")
+    if meta.get("format_version") != 1:
+        raise CheckpointError(f"{meta_path}: format version {meta.get('format_version')!r}, "
+                              "only version 1 is upgraded")
+    if not weights_path.is_file() or _sha256(weights_path) != meta.get("weights_sha256"):
+        raise CheckpointError(f"{weights_path}: missing, or its SHA-256 differs from the one "
+                              f"recorded in {meta_path.name}; not upgraded")
+    meta["format_version"] = FORMAT_VERSION
+    meta.pop("integrity_sha256", None)
+    meta["integrity_sha256"] = integrity_digest(meta)
+    tmp_meta = meta_path.with_name(f".{meta_path.name}.tmp")
+    tmp_meta.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp_meta, meta_path)
+    return meta_path

@@ -22,7 +22,7 @@ import pandas as pd
 from estimators.base import Estimator, NotResetError, Tags, validate_stream
 from estimators.lstm.checkpoint import Checkpoint, checkpoint_paths, load_checkpoint, read_metadata
 from estimators.lstm.config import resolve_channels
-from estimators.lstm.inference import NumpyLSTM, StreamState
+from estimators.lstm.inference import Float32StreamState, NumpyLSTM
 from estimators.validation import (
     AnyOf,
     Boolean,
@@ -34,8 +34,14 @@ from estimators.validation import (
 )
 from vehicle.channels import BASIC_NAMES, SENSOR_NAMES
 
-#: ``run`` processes a stream in chunks of this many samples (bounds memory on long logs).
-_CHUNK = 32768
+#: ``run`` processes a stream in chunks of this many samples: beyond the stream's own arrays
+#: and the output, memory is bounded by the chunk (about 8192 x 4H x 8 bytes per temporary,
+#: 17 MB for H = 128), whatever the stream's length.
+_CHUNK = 8192
+#: ``run`` (float64) against the ``step`` loop (float32, :class:`Float32StreamState`) [m/s]:
+#: the stated tolerance of the conformance check. Measured differences are about 1e-6 m/s on
+#: the shipped networks (``benchmarks/bench_lstm.py`` prints them).
+RUN_STEP_ATOL_M_S = 1e-4
 
 
 @dataclass(frozen=True)
@@ -123,12 +129,16 @@ class LSTMEstimator(Estimator):
     first valid value it is the training mean of that channel (normalized input 0).
 
     The network assumes 200 Hz samples (the data contract); time stamps are checked for order
-    but not used otherwise. Inference is float64 NumPy (:mod:`estimators.lstm.inference`):
-    ``run`` is batched over the stream and equals the ``step`` loop to rounding.
+    but not used otherwise. Inference is NumPy (:mod:`estimators.lstm.inference`): ``run`` is
+    float64, batched over the stream in chunks of bounded memory; the windowed ``step`` takes a
+    float32 path (:class:`~estimators.lstm.inference.Float32StreamState`, about 3x faster), so
+    ``run`` equals the ``step`` loop within :data:`RUN_STEP_ATOL_M_S` (stated in the tags; the
+    conformance check uses it). The stateful mode is float64 in both.
     """
 
     outputs = ("vy",)
-    tags = Tags(needs_fit=False)
+    tags = Tags(needs_fit=False, run_matches_step_atol=RUN_STEP_ATOL_M_S,
+                run_matches_step_rtol=0.0)
     _parameter_constraints = {
         "checkpoint": Nullable(PathLike()),
         # A set name or comma list (str) or channel names; resolve_channels checks the names.
@@ -212,6 +222,7 @@ class LSTMEstimator(Estimator):
         return {"parameter_count": m.get("parameter_count"),
                 "checkpoint": str(self.checkpoint),
                 "weights_sha256": m.get("weights_sha256"),
+                "integrity_sha256": m.get("integrity_sha256"),
                 "package_version": m.get("package_version"),
                 "training_dataset_hash": m.get("dataset", {}).get("hash"),
                 "split": m.get("split", {}).get("kind"), "epochs": m.get("epochs"),
@@ -259,84 +270,111 @@ class LSTMEstimator(Estimator):
     # --- streaming ------------------------------------------------------------------------
     def _reset(self) -> None:
         model = self._model()
-        self.held_ = np.zeros(len(model.channels))  # normalized last valid readings
-        self.windows_ = StreamState(model.net, model.seq_len)  # windows in flight
+        # Last valid raw readings [SI]; before the first, the training mean (normalized 0).
+        self.held_ = model.mean.copy()
+        self.windows_ = None if self.stateful else Float32StreamState(
+            model.net, model.mean, model.std, model.seq_len)  # windows in flight
         self.count_ = 0
         self.h_: np.ndarray | None = None
         self.c_: np.ndarray | None = None
+        # The sideslip bound, prepared once: |vy| <= tan_max_ |held[vx_index_]|.
+        bounded = self.max_sideslip_deg is not None and "vx" in model.channels
+        self.vx_index_ = model.channels.index("vx") if bounded else -1
+        self.tan_max_ = math.tan(math.radians(self.max_sideslip_deg)) if bounded else math.inf
 
-    def _limit(self, model: _Model, held: np.ndarray) -> float:
+    def _limit(self, model: _Model, held: np.ndarray) -> float | np.ndarray:
+        """Bound on |vy| [m/s] from the raw (held) readings, ``inf`` without one."""
         if self.max_sideslip_deg is None or "vx" not in model.channels:
             return math.inf
-        j = model.channels.index("vx")
-        vx = held[..., j] * model.std[j] + model.mean[j]
+        vx = held[..., model.channels.index("vx")]
         return np.abs(vx) * math.tan(math.radians(self.max_sideslip_deg))
 
     def _step(self, t: float, dt: float, z: tuple[float, ...]) -> tuple[float, ...]:
         model = self.model_
-        zn = (np.asarray(z) - model.mean) / model.std
-        held = np.where(np.isnan(zn), self.held_, zn)
-        self.held_ = held
-        xp = model.net.project(held[None])
+        held = self.held_
+        for i, v in enumerate(z):
+            if v == v:  # not NaN: a measurement
+                held[i] = v
         if self.stateful:
+            xp = model.net.project(((held - model.mean) / model.std)[None])
             self.h_, self.c_ = model.net.cell(xp, self.h_, self.c_)
-            vy = model.net.head(self.h_)[0]
+            vy = float(model.net.head(self.h_)[0])
         else:
-            vy = self.windows_.push(xp[0])
+            vy = self.windows_.push(held)
         self.count_ += 1
-        lim = self._limit(model, held)
-        return (float(min(max(vy, -lim), lim)),)
+        if self.vx_index_ < 0:
+            return (vy,)
+        lim = self.tan_max_ * abs(float(held[self.vx_index_]))
+        return (min(max(vy, -lim), lim),)
 
     def run(self, stream: pd.DataFrame) -> pd.DataFrame:
         """Reset, then estimate over a whole stream, batched; equal to the ``step`` loop.
 
         See :meth:`estimators.base.Estimator.run` for the contract; the state afterwards is the
-        one the ``step`` loop would leave (so ``step`` may continue the stream).
+        one the ``step`` loop would leave (so ``step`` may continue the stream). The stream is
+        processed in chunks of :data:`_CHUNK` samples, so memory beyond the stream's arrays and
+        the output does not grow with its length.
         """
         self.validate_params()  # before required_channels, which reads the checkpoint
         t, z = validate_stream(stream, self.required_channels)
         self.reset()
         model = self.model_
         net = model.net
-        zn = pd.DataFrame((z - model.mean) / model.std).ffill().fillna(0.0).to_numpy()
-        xp = net.project(zn)
         n, length = len(t), model.seq_len
-        if self.stateful:
-            hs = np.empty((n, model.hidden_size))
-            h = c = None
-            for k in range(n):
-                h, c = net.cell(xp[k:k + 1], h, c)
-                hs[k] = h[0]
-            vy = net.head(hs)
-            self.h_, self.c_ = h, c
-        else:
-            padded = np.concatenate([np.repeat(xp[:1], length - 1, axis=0), xp])
-            vy = np.empty(n)
-            for a in range(0, n, _CHUNK):
-                b = min(a + _CHUNK, n)
-                vy[a:b] = net.sliding(padded[a:b + length - 1], length)
-            self._resume_windows(padded[len(padded) - (length - 1):])
-        lim = self._limit(model, zn)
-        vy = np.clip(vy, -lim, lim)
-        self.held_ = zn[-1].copy()
+        vy = np.empty(n)
+        held = self.held_
+        tail = None  # projected inputs of the last seq_len - 1 samples before the chunk
+        h = c = None
+        for a in range(0, n, _CHUNK):
+            b = min(a + _CHUNK, n)
+            raw = _hold_last_valid(z[a:b], held)
+            held = raw[-1].copy()
+            xp = net.project((raw - model.mean) / model.std)
+            if self.stateful:
+                hs = np.empty((b - a, model.hidden_size))
+                for k in range(b - a):
+                    h, c = net.cell(xp[k:k + 1], h, c)
+                    hs[k] = h[0]
+                out = net.head(hs)
+            else:
+                if tail is None:  # before the window is full: pad with the first sample
+                    tail = np.repeat(xp[:1], length - 1, axis=0)
+                window_rows = np.concatenate([tail, xp])
+                out = net.sliding(window_rows, length)
+                tail = window_rows[len(window_rows) - (length - 1):]
+            lim = self._limit(model, raw)
+            vy[a:b] = np.clip(out, -lim, lim)
+        self.held_ = held
+        self.h_, self.c_ = h, c
+        if not self.stateful:
+            self._resume_windows(tail)
         self.count_ = n
         self.t_prev_ = float(t[-1])
         frame = pd.DataFrame({"vy": vy})
         frame.insert(0, "t", t)
         return frame
 
-
     def _resume_windows(self, tail: np.ndarray) -> None:
         # Rebuild the windows in flight after the stream's last sample from its last
         # seq_len - 1 projected inputs, so step() may continue after run().
         model = self.model_
-        state = self.windows_
-        state.started = True
+        hs = np.zeros((model.seq_len, model.hidden_size))
+        cs = np.zeros_like(hs)
         for j in range(1, model.seq_len):
             h = c = None
             for row in tail[len(tail) - j:]:
                 h, c = model.net.cell(row[None], h, c)
-            state.h[j], state.c[j] = h[0], c[0]
+            hs[j], cs[j] = h[0], c[0]
+        self.windows_.set_state(hs, cs)
+
+
+def _hold_last_valid(x: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """``x`` (m, C) with every NaN replaced by the last valid value above it, or by ``start``
+    (C,) before the first (a forward fill that continues across chunks)."""
+    m, n_ch = x.shape
+    rows = np.where(np.isnan(x), 0, np.arange(1, m + 1)[:, None])
+    np.maximum.accumulate(rows, axis=0, out=rows)
+    return np.concatenate([start[None], x])[rows, np.arange(n_ch)]
 
 
 class LSTM5Estimator(LSTMEstimator):

@@ -67,7 +67,12 @@ class NumpyLSTM:
         """One LSTM step on a batch: projected inputs ``xp`` (B, 4H), state ``h``, ``c``
         (B, H); ``None`` is the zero state (its recurrent product is exactly zero, skipped)."""
         hs = self.hidden_size
-        a = np.tanh(xp if h is None else xp + h @ self.w_hh_t)
+        if h is None:
+            a = np.tanh(xp)
+        else:  # in place: one (B, 4H) temporary instead of three
+            a = h @ self.w_hh_t
+            a += xp
+            np.tanh(a, out=a)
         sig = a[..., :3 * hs]
         sig *= 0.5
         sig += 0.5
@@ -146,3 +151,125 @@ class StreamState:
         self.h[1:] = h_new[:-1]
         self.c[1:] = c_new[:-1]
         return vy
+
+
+class Float32StreamState:
+    """The pipelined windows of :class:`StreamState` in float32, for streaming ``step``.
+
+    Same algorithm (every window from the zero state, advanced together); two changes make a
+    sample cost about a third: float32 weights (half the bytes through the cache, and float32
+    SIMD ``tanh``), and preallocated buffers and views (no temporaries). Raw SI readings go in;
+    they are normalized in float64 first (folding the normalization into float32 weights would
+    cancel catastrophically on a channel with a large mean and a small spread). Rounding
+    differs from the float64 path by about 1e-6 relative;
+    :class:`estimators.lstm.estimator.LSTMEstimator` states the tolerance in its tags.
+
+    Parameters
+    ----------
+    net : NumpyLSTM
+    mean, std : ndarray, shape (C,)
+        The normalization [SI units of each channel].
+    seq_len : int
+        Window length [samples].
+    """
+
+    def __init__(self, net: NumpyLSTM, mean: np.ndarray, std: np.ndarray, seq_len: int) -> None:
+        f32 = np.float32
+        hs = net.hidden_size
+        self.mean = np.array(mean, dtype=np.float64)
+        self.inv_std = 1.0 / np.asarray(std, dtype=np.float64)
+        self.w_in = np.ascontiguousarray(net.w_ih_t, dtype=f32)  # (C, 4H)
+        self.b_in = net.bias.astype(f32)
+        self.w_hh = np.ascontiguousarray(net.w_hh_t, dtype=f32)  # (H, 4H)
+        self.dense_t = np.ascontiguousarray(net.dense_t, dtype=f32)  # (H, D)
+        self.dense_b = net.dense_b.astype(f32)
+        self.out_w = net.out_w.astype(f32)
+        self.out_b = f32(net.out_b)
+        self.hidden_size = hs
+        self.seq_len = seq_len
+        self.h = np.zeros((seq_len, hs), f32)  # row j: the window that has consumed j samples
+        self.c = np.zeros((seq_len, hs), f32)
+        self._xn = np.zeros(len(self.mean))  # float64
+        self._x = np.zeros(len(self.mean), f32)
+        self._xp = np.empty(4 * hs, f32)
+        self._c_new = np.empty((seq_len, hs), f32)
+        self._tmp = np.empty((seq_len, hs), f32)
+        self._dense = np.empty(self.dense_t.shape[1], f32)
+        self._a = np.empty((seq_len, 4 * hs), f32)
+        self._make_views()
+        self.started = False
+
+    _VIEWS = ("_a_rest", "_sig", "_gate_i", "_gate_f", "_gate_o", "_gate_g", "_h_rest",
+              "_c_rest", "_h_last", "_tmp_head", "_c_new_head")
+
+    def _make_views(self) -> None:
+        # Views into the buffers, made once (a slice costs as much as a small operation).
+        hs, a = self.hidden_size, self._a
+        self._a_rest = a[1:]
+        self._sig = a[:, :3 * hs]
+        self._gate_i, self._gate_f = a[:, :hs], a[:, hs:2 * hs]
+        self._gate_o, self._gate_g = a[:, 2 * hs:3 * hs], a[:, 3 * hs:]
+        self._h_rest, self._c_rest = self.h[1:], self.c[1:]
+        self._h_last = self._tmp[-1]
+        self._tmp_head, self._c_new_head = self._tmp[:-1], self._c_new[:-1]
+
+    def __getstate__(self) -> dict:
+        # A pickled view would come back as a copy, detached from its buffer: rebuild them.
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._make_views()
+
+    def set_state(self, h: np.ndarray, c: np.ndarray) -> None:
+        """Take over the windows in flight (rows as :attr:`h`, :attr:`c`; any float dtype)."""
+        self.h[:] = h
+        self.c[:] = c
+        self.started = True
+
+    def push(self, x: np.ndarray) -> float:
+        """Advance every window in flight by one sample of raw readings ``x`` (C,) [SI] (held
+        values where there is no measurement); return vy [m/s] of the window ending with it."""
+        xp, a, sig = self._xp, self._a, self._sig
+        np.subtract(x, self.mean, out=self._xn)
+        self._xn *= self.inv_std
+        self._x[:] = self._xn
+        np.dot(self._x, self.w_in, out=xp)
+        xp += self.b_in
+        if not self.started:
+            self._prime(xp)
+        # Row 0 is the zero state of the window that starts now: its pre-activation is xp.
+        np.dot(self._h_rest, self.w_hh, out=self._a_rest)
+        self._a_rest += xp
+        a[0] = xp
+        np.tanh(a, out=a)
+        sig *= 0.5
+        sig += 0.5
+        c_new, tmp = self._c_new, self._tmp
+        np.multiply(self._gate_i, self._gate_g, out=c_new)
+        np.multiply(self._gate_f, self.c, out=tmp)  # row 0 of c is 0: adds exact zeros
+        c_new += tmp
+        np.tanh(c_new, out=tmp)
+        tmp *= self._gate_o  # h_new
+        dense = self._dense
+        np.dot(self._h_last, self.dense_t, out=dense)
+        dense += self.dense_b
+        np.maximum(dense, 0.0, out=dense)
+        vy = float(np.dot(dense, self.out_w)) + float(self.out_b)
+        # The window that consumed j + 1 samples moves to row j + 1; the finished one leaves.
+        self._h_rest[:] = self._tmp_head
+        self._c_rest[:] = self._c_new_head
+        return vy
+
+    def _prime(self, xp: np.ndarray) -> None:
+        # As StreamState.prime: windows before the first are padded with the first sample.
+        hs = self.hidden_size
+        h = np.zeros(hs, np.float32)
+        c = np.zeros(hs, np.float32)
+        for j in range(1, self.seq_len):
+            a = np.tanh(xp + h @ self.w_hh)
+            sig = 0.5 + 0.5 * a[:3 * hs]
+            c = sig[:hs] * a[3 * hs:] + sig[hs:2 * hs] * c
+            h = sig[2 * hs:] * np.tanh(c)
+            self.h[j], self.c[j] = h, c
+        self.started = True

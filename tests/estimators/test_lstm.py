@@ -11,29 +11,24 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from estimators.lstm import estimator as lstm_estimator  # noqa: E402
 from estimators.lstm.checkpoint import (  # noqa: E402
+    COVERED_KEYS,
     CheckpointError,
+    integrity_digest,
     load_checkpoint,
+    read_metadata,
     save_checkpoint,
+    upgrade_checkpoint,
 )
-from estimators.lstm.estimator import LSTMEstimator  # noqa: E402
-from estimators.lstm.inference import NumpyLSTM  # noqa: E402
+from estimators.lstm.estimator import RUN_STEP_ATOL_M_S, LSTMEstimator  # noqa: E402
+from estimators.lstm.inference import Float32StreamState, NumpyLSTM, StreamState  # noqa: E402
 from estimators.lstm.network import LateralVelocityLSTM, parameter_count  # noqa: E402
 from estimators.lstm.windows import Normalization  # noqa: E402
 from estimators.testing import check_estimator, synthetic_stream  # noqa: E402
 from vehicle.channels import SENSOR_NAMES  # noqa: E402
 
-pytestmark = pytest.mark.torch
-
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # Other jobs share this machine's two cores; more torch threads only fight over them.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("torch_one_thread")]
 
 
 # --- fixtures ------------------------------------------------------------------------------------
@@ -49,13 +44,10 @@ def _random_checkpoint(folder, seq_len=3, hidden=32, channels=SENSOR_NAMES, seed
 
 
 @pytest.fixture(scope="module")
-def tiny_trained(tmp_path_factory):
-    """(weights, checkpoint path) of a seeded, untrained seq_len 3 network."""
+def random_ckpt(tmp_path_factory):
+    """(weights, checkpoint path) of a seeded, untrained seq_len 3 network (random weights
+    exercise every gate; training would only cost time here)."""
     return _random_checkpoint(tmp_path_factory.mktemp("ckpt"))
-
-
-def _stream(seconds=3.0, seed=0):
-    return synthetic_stream(duration_s=seconds, seed=seed)
 
 
 # --- network -------------------------------------------------------------------------------------
@@ -95,26 +87,36 @@ def test_numpy_inference_equals_torch():
 
 
 # --- checkpoints ---------------------------------------------------------------------------------
-def test_save_load_round_trip_gives_identical_outputs(tiny_trained):
-    weights, path = tiny_trained
+def test_save_load_round_trip_gives_identical_outputs(random_ckpt):
+    weights, path = random_ckpt
     ckpt = load_checkpoint(path)
     for k, v in weights.items():
         assert np.array_equal(ckpt.weights[k], v)
     assert ckpt.seq_len == 3 and ckpt.channels == SENSOR_NAMES
     assert ckpt.metadata["dataset"]["hash"] == "none"
-    stream = _stream()
+    stream = synthetic_stream()
     a = LSTMEstimator(checkpoint=path).run(stream)
     b = LSTMEstimator(checkpoint=str(path.with_suffix(".json"))).run(stream)
     assert np.array_equal(a["vy"].to_numpy(), b["vy"].to_numpy())
     # and a reloaded copy written again gives the same bytes
     again = save_checkpoint(path.parent / "again", ckpt.weights, {
-        k: v for k, v in ckpt.metadata.items() if not k.startswith(("format", "weights_"))})
+        k: v for k, v in ckpt.metadata.items()
+        if not k.startswith(("format", "weights_", "integrity_"))})
     assert again.read_bytes() == path.read_bytes()
 
 
+def _forge(meta_path, **changes):
+    """Edit a checkpoint's JSON and re-sign it as a forger could (both hashes recomputed): what
+    then stops the file must be a check of the content itself."""
+    d = json.loads(meta_path.read_text())
+    d.update(changes)
+    d["integrity_sha256"] = integrity_digest(d)
+    meta_path.write_text(json.dumps(d))
+
+
 @pytest.fixture()
-def ckpt_copy(tiny_trained, tmp_path):
-    _, path = tiny_trained
+def ckpt_copy(random_ckpt, tmp_path):
+    _, path = random_ckpt
     for suffix in (".safetensors", ".json"):
         shutil.copy(path.with_suffix(suffix), tmp_path / f"m{suffix}")
     return tmp_path / "m"
@@ -160,9 +162,7 @@ def test_foreign_unsigned_safetensors_is_refused(ckpt_copy):
         load_checkpoint(ckpt_copy)
     # Even with metadata "signed" for it (sha matches), wrong tensors are named.
     meta = ckpt_copy.with_suffix(".json")
-    d = json.loads(meta.read_text())
-    d["weights_sha256"] = hashlib.sha256(w.read_bytes()).hexdigest()
-    meta.write_text(json.dumps(d))
+    _forge(meta, weights_sha256=hashlib.sha256(w.read_bytes()).hexdigest())
     with pytest.raises(CheckpointError, match="expected"):
         load_checkpoint(ckpt_copy)
 
@@ -191,9 +191,7 @@ def test_code_payload_is_never_executed(ckpt_copy, tmp_path):
     meta = ckpt_copy.with_suffix(".json")
     with pytest.raises(CheckpointError, match="SHA-256"):
         load_checkpoint(ckpt_copy)
-    d = json.loads(meta.read_text())
-    d["weights_sha256"] = hashlib.sha256(blob).hexdigest()
-    meta.write_text(json.dumps(d))
+    _forge(meta, weights_sha256=hashlib.sha256(blob).hexdigest())
     with pytest.raises(CheckpointError, match="safetensors"):
         load_checkpoint(ckpt_copy)
     with pytest.raises(CheckpointError):
@@ -203,25 +201,28 @@ def test_code_payload_is_never_executed(ckpt_copy, tmp_path):
 
 # --- the estimator -------------------------------------------------------------------------------
 @pytest.mark.parametrize("stateful", [False, True])
-def test_step_equals_run_and_conforms(tiny_trained, stateful):
-    _, path = tiny_trained
+def test_step_equals_run_and_conforms(random_ckpt, stateful):
+    _, path = random_ckpt
     est = LSTMEstimator(checkpoint=path, stateful=stateful)
     check_estimator(est)
-    stream = _stream(seconds=2.0, seed=4)
+    stream = synthetic_stream(duration_s=2.0, seed=4)
     ran = est.run(stream)["vy"].to_numpy()
     est.reset()
     looped = np.array([est.step(r)["vy"] for r in stream.to_dict("records")])
-    assert np.max(np.abs(ran - looped)) < 1e-9
+    # Stateful: float64 both ways. Windowed: step is float32, within the stated tolerance.
+    atol = 1e-9 if stateful else RUN_STEP_ATOL_M_S
+    assert est.tags.run_matches_step_atol == RUN_STEP_ATOL_M_S
+    assert np.max(np.abs(ran - looped)) < atol
     # step() continues a stream after run() as the step loop would
     est.run(stream.iloc[:150])
     cont = [est.step(r)["vy"] for r in stream.iloc[150:].to_dict("records")]
-    assert np.max(np.abs(np.array(cont) - ran[150:])) < 1e-9
+    assert np.max(np.abs(np.array(cont) - looped[150:])) < atol
 
 
-def test_before_the_window_is_full_it_is_padded_with_the_first_sample(tiny_trained):
-    _, path = tiny_trained
+def test_before_the_window_is_full_it_is_padded_with_the_first_sample(random_ckpt):
+    _, path = random_ckpt
     est = LSTMEstimator(checkpoint=path, max_sideslip_deg=None)
-    stream = _stream(seconds=0.1)
+    stream = synthetic_stream(duration_s=0.1)
     out = est.run(stream)["vy"].to_numpy()
     model = est.model_
     zn = (stream[list(SENSOR_NAMES)].to_numpy() - model.mean) / model.std
@@ -231,9 +232,9 @@ def test_before_the_window_is_full_it_is_padded_with_the_first_sample(tiny_train
     assert np.allclose(out[:3], [first, second, third], rtol=0, atol=1e-12)
 
 
-def test_sideslip_bound_limits_the_output(tiny_trained):
-    _, path = tiny_trained
-    stream = _stream(seconds=1.0)
+def test_sideslip_bound_limits_the_output(random_ckpt):
+    _, path = random_ckpt
+    stream = synthetic_stream(duration_s=1.0)
     stream["vx"] = 0.5
     free = LSTMEstimator(checkpoint=path, max_sideslip_deg=None).run(stream)["vy"].to_numpy()
     bound = LSTMEstimator(checkpoint=path, max_sideslip_deg=1.0).run(stream)["vy"].to_numpy()
@@ -242,8 +243,8 @@ def test_sideslip_bound_limits_the_output(tiny_trained):
     assert np.array_equal(bound, np.clip(free, -lim, lim))
 
 
-def test_variant_must_match_the_checkpoint(tiny_trained):
-    _, path = tiny_trained
+def test_variant_must_match_the_checkpoint(random_ckpt):
+    _, path = random_ckpt
     with pytest.raises(ValueError, match="seq_len 5 requested"):
         LSTMEstimator(checkpoint=path, seq_len=5).reset()
     with pytest.raises(ValueError, match="channels"):
@@ -251,3 +252,163 @@ def test_variant_must_match_the_checkpoint(tiny_trained):
     with pytest.raises(CheckpointError, match="not found"):
         LSTMEstimator(checkpoint="/nonexistent/model").reset()
     assert LSTMEstimator(checkpoint=path, seq_len=3).required_channels == SENSOR_NAMES
+
+
+# --- float32 streaming, chunked run ---------------------------------------------------------------
+def test_float32_stream_is_the_float64_pipeline_to_float32_rounding(random_ckpt):
+    _, path = random_ckpt
+    est = LSTMEstimator(checkpoint=path)
+    est.reset()
+    m = est.model_
+    raw = synthetic_stream(duration_s=2.0, seed=5)[list(m.channels)].to_numpy()
+    ref = StreamState(m.net, m.seq_len)
+    fast = Float32StreamState(m.net, m.mean, m.std, m.seq_len)
+    want = np.array([ref.push(r) for r in m.net.project((raw - m.mean) / m.std)])
+    got = np.array([fast.push(r) for r in raw])
+    # float32 has 24 bits: relative to the output scale the difference is a few ulp of
+    # float32 accumulated over one window, far inside the stated tolerance.
+    scale = np.max(np.abs(want))
+    assert np.max(np.abs(got - want)) <= 1e-5 * scale
+    assert np.max(np.abs(got - want)) < RUN_STEP_ATOL_M_S
+    assert not np.array_equal(got, want)  # it is the float32 path, not the float64 one
+
+
+def test_pickled_float32_stream_keeps_its_buffers_linked(random_ckpt):
+    _, path = random_ckpt
+    est = LSTMEstimator(checkpoint=path).reset()
+    recs = synthetic_stream(duration_s=0.5).to_dict("records")
+    for r in recs[:40]:
+        est.step(r)
+    twin = pickle.loads(pickle.dumps(est))
+    assert np.shares_memory(twin.windows_._h_rest, twin.windows_.h)
+    a = [est.step(r)["vy"] for r in recs[40:]]
+    b = [twin.step(r)["vy"] for r in recs[40:]]
+    assert a == b
+
+
+def test_run_is_chunked_and_equals_the_unchunked_run(random_ckpt, monkeypatch):
+    _, path = random_ckpt
+    stream = synthetic_stream(duration_s=5.0, seed=6)
+    stream.loc[stream.index[95:140], "ay"] = np.nan  # a gap across a chunk boundary
+    for stateful in (False, True):
+        whole = LSTMEstimator(checkpoint=path, stateful=stateful).run(stream)["vy"].to_numpy()
+        seen = []
+        project = NumpyLSTM.project
+
+        def spy(self, xn, _seen=seen, _project=project):
+            _seen.append(len(xn))
+            return _project(self, xn)
+
+        monkeypatch.setattr(NumpyLSTM, "project", spy)
+        monkeypatch.setattr(lstm_estimator, "_CHUNK", 100)
+        est = LSTMEstimator(checkpoint=path, stateful=stateful)
+        chunked = est.run(stream)["vy"].to_numpy()
+        monkeypatch.undo()
+        assert len(seen) == 10 and max(seen) == 100  # 1000 samples in chunks of 100
+        np.testing.assert_allclose(chunked, whole, rtol=0, atol=1e-12)
+        # ... and step() continues after a chunked run as after a whole one
+        rec = stream.iloc[-1].to_dict()
+        nxt = {**rec, "t": rec["t"] + 0.005}
+        ref = LSTMEstimator(checkpoint=path, stateful=stateful)
+        ref.run(stream)
+        assert est.step(nxt)["vy"] == pytest.approx(ref.step(nxt)["vy"], abs=1e-12)
+
+
+def test_run_memory_does_not_grow_with_the_projection(monkeypatch):
+    # A full-stream projection costs 4H x 8 = 4096 bytes a sample (H = 128); chunked, the
+    # growth per sample is the stream's and the output's own arrays (a few hundred bytes).
+    import tracemalloc
+
+    est = LSTMEstimator(checkpoint="lstm5")
+    est.reset()
+    monkeypatch.setattr(lstm_estimator, "_CHUNK", 2048)
+    peaks = {}
+    for n_s in (40.0, 160.0):
+        stream = synthetic_stream(duration_s=n_s, seed=1, steer_amplitude_rad=0.1)
+        tracemalloc.start()
+        est.run(stream)
+        peaks[len(stream)] = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    (n1, p1), (n2, p2) = sorted(peaks.items())
+    per_sample = (p2 - p1) / (n2 - n1)
+    assert per_sample < 1024, f"{per_sample:.0f} bytes/sample"
+
+
+# --- checkpoint integrity: everything that affects the output ------------------------------------
+@pytest.mark.parametrize(
+    ("field", "edit"),
+    [
+        ("normalization", lambda d: d["normalization"]["ay"].update(std=2 * d["normalization"]
+                                                                      ["ay"]["std"])),
+        ("channels", lambda d: d["channels"].reverse()),
+        ("seq_len", lambda d: d.update(seq_len=4)),
+        ("hidden_size", lambda d: d.update(hidden_size=16)),
+        ("dense_size", lambda d: d.update(dense_size=8)),
+        ("architecture", lambda d: d.update(architecture="GRU")),
+        ("weights_sha256", lambda d: d.update(weights_sha256="0" * 64)),
+    ],
+)
+def test_editing_what_affects_the_output_is_refused(ckpt_copy, field, edit):
+    meta = ckpt_copy.with_suffix(".json")
+    d = json.loads(meta.read_text())
+    edit(d)
+    meta.write_text(json.dumps(d, indent=2))
+    assert field in COVERED_KEYS
+    with pytest.raises(CheckpointError, match=r"m\.json: integrity SHA-256"):
+        read_metadata(ckpt_copy)
+    with pytest.raises(CheckpointError, match=r"m\.json"):
+        LSTMEstimator(checkpoint=ckpt_copy).run(synthetic_stream(duration_s=0.1))
+
+
+def test_training_provenance_may_be_annotated(ckpt_copy):
+    stream = synthetic_stream(duration_s=1.0)
+    before = LSTMEstimator(checkpoint=ckpt_copy).run(stream)["vy"].to_numpy()
+    meta = ckpt_copy.with_suffix(".json")
+    d = json.loads(meta.read_text())
+    d["dataset"] = {"hash": "other", "n_runs": 3}
+    d.update(history=[], losses={"validation": 1.0}, command="study train ...",
+             training_data_fingerprint={"grid": "train", "simulator": "abc"})
+    meta.write_text(json.dumps(d, indent=1))
+    after = LSTMEstimator(checkpoint=ckpt_copy).run(stream)["vy"].to_numpy()
+    assert np.array_equal(before, after)
+
+
+def test_only_covered_fields_reach_the_network(random_ckpt):
+    # Drop every field the integrity hash does not cover: the estimate is bit-identical, so no
+    # uncovered field can change the output.
+    weights, path = random_ckpt
+    ckpt = load_checkpoint(path)
+    covered = {k: v for k, v in ckpt.metadata.items() if k in COVERED_KEYS}
+    stream = synthetic_stream(duration_s=1.0)
+    full = LSTMEstimator(checkpoint=path)
+    full.run(stream)
+    bare = LSTMEstimator(checkpoint=path)
+    bare.model_ = lstm_estimator._model_from(weights, covered)
+    a = full.run(stream)["vy"].to_numpy()
+    b = bare.run(stream)["vy"].to_numpy()
+    assert np.array_equal(a, b)
+
+
+def test_format_1_is_refused_and_upgraded_with_its_weights_unchanged(ckpt_copy):
+    meta = ckpt_copy.with_suffix(".json")
+    w = ckpt_copy.with_suffix(".safetensors")
+    d = json.loads(meta.read_text())
+    del d["integrity_sha256"]
+    d["format_version"] = 1
+    meta.write_text(json.dumps(d))
+    with pytest.raises(CheckpointError, match="m.json: checkpoint format version 1 has no "
+                                              "integrity hash.*upgrade_checkpoint"):
+        read_metadata(ckpt_copy)
+    weights_before = w.read_bytes()
+    upgrade_checkpoint(ckpt_copy)
+    assert w.read_bytes() == weights_before
+    assert read_metadata(ckpt_copy)["format_version"] == 2
+    with pytest.raises(CheckpointError, match="only version 1"):
+        upgrade_checkpoint(ckpt_copy)
+
+
+def test_info_reports_the_integrity_hash(random_ckpt):
+    _, path = random_ckpt
+    info = LSTMEstimator(checkpoint=path).info()
+    assert info["integrity_sha256"] == read_metadata(path)["integrity_sha256"]
+    assert LSTMEstimator(checkpoint=path).parameter_count() == info["parameter_count"]

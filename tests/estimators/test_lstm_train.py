@@ -17,16 +17,7 @@ from estimators.lstm.train import Hooks, TrainingError, train  # noqa: E402
 from estimators.testing import synthetic_stream  # noqa: E402
 from vehicle.channels import BASIC_NAMES, SENSOR_NAMES  # noqa: E402
 
-pytestmark = pytest.mark.torch
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # Other jobs share this machine's two cores; more torch threads only fight over them.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = [pytest.mark.torch, pytest.mark.usefixtures("torch_one_thread")]
 
 
 # --- fixtures ------------------------------------------------------------------------------------
@@ -51,10 +42,6 @@ def tiny_trained(tiny_samples, tmp_path_factory):
     path = save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny", result.weights,
                            result.metadata)
     return result, path
-
-
-def _stream(seconds=3.0, seed=0):
-    return synthetic_stream(duration_s=seconds, seed=seed)
 
 
 # --- training ------------------------------------------------------------------------------------
@@ -128,7 +115,7 @@ def test_cli_train_writes_a_loadable_checkpoint(tiny_samples, tmp_path):
     assert meta["dataset"]["hash"] == json.loads((folder / "dataset.json").read_text())["hash"]
     assert meta["command"].startswith("study train --data ")
     assert "--channels basic" in meta["command"] and "--split run" in meta["command"]
-    assert LSTMEstimator(checkpoint=out).run(_stream(0.2))["vy"].notna().all()
+    assert LSTMEstimator(checkpoint=out).run(synthetic_stream(duration_s=0.2))["vy"].notna().all()
 
 
 def test_device_auto_picks_cuda_only_when_present():
