@@ -1,4 +1,8 @@
-"""Dataset folders on disk: ``runs.parquet`` and ``samples.parquet`` (the data contract).
+"""Datasets: the :class:`Dataset` type and its folders on disk (``runs.parquet`` and
+``samples.parquet``, the data contract).
+
+This module loads neither the plant nor the simulator (a log reader needs only the type and
+the files); :mod:`vehicle.simulate` re-exports :class:`Dataset`.
 
 Writes are atomic: files go to a temporary folder beside the target, which is renamed into
 place only when complete, so an interruption never leaves a half-written dataset.
@@ -11,12 +15,39 @@ import json
 import os
 import shutil
 import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
 
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES
-from vehicle.simulate import Dataset
+
+
+@dataclass
+class Dataset:
+    """A simulated dataset in the data-contract layout.
+
+    Attributes
+    ----------
+    runs : pandas.DataFrame
+        One row per run: ``run_id``, the scenario fields, ``cone_hits`` (-1 when not a DLC).
+    samples : pandas.DataFrame
+        One row per 200 Hz sample: ``run_id``, ``t``, sensor columns, truth columns.
+    attrs : dict
+        Provenance (vehicle preset, sensor spec, integration step, package version).
+    """
+
+    runs: pd.DataFrame
+    samples: pd.DataFrame
+    attrs: dict = field(default_factory=dict)
+
+    def stream(self, run_id: int) -> pd.DataFrame:
+        """The samples of one run (sensor and truth columns), index reset."""
+        s = self.samples[self.samples["run_id"] == run_id]
+        if s.empty:
+            raise KeyError(f"run_id {run_id} not in dataset (0..{len(self.runs) - 1})")
+        return s.reset_index(drop=True)
+
 
 RUNS_FILE = "runs.parquet"
 SAMPLES_FILE = "samples.parquet"

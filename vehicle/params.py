@@ -8,9 +8,11 @@ Units are in the field names (``_m``, ``_kg``, ``_nm`` ...) and in each field's 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from vehicle.config import ConfigError, check_range, from_mapping, load_toml, param
 
@@ -198,7 +200,10 @@ class VehicleParams:
     frontal_area_m2: float = param("m^2", ge=0)
     air_density_kg_m3: float = param("kg/m^3", gt=0, default=1.2)
     rolling_resistance_coefficient: float = param("1", ge=0)
-    tyre: TyreParams = param("")
+    #: Tyres of the front and of the rear axle (a file's ``[tyre]`` table gives both; see
+    #: :func:`vehicle_from_mapping`).
+    tyre_front: TyreParams = param("")
+    tyre_rear: TyreParams = param("")
     powertrain: PowertrainParams = param("")
     brakes: BrakeParams = param("")
 
@@ -217,6 +222,25 @@ class VehicleParams:
                 )
 
     # Derived quantities: computed, never stored twice.
+    @property
+    def tyre(self) -> TyreParams:
+        """The tyre of both axles; a :class:`ConfigError` if the axles have different tyres
+        (use :attr:`tyre_front` / :attr:`tyre_rear`, or :meth:`axle_tyres`)."""
+        if self.tyre_front != self.tyre_rear:
+            raise ConfigError(
+                f"{self.name}: tyre: the front and rear axles have different tyres; use "
+                "tyre_front and tyre_rear")
+        return self.tyre_front
+
+    @property
+    def axle_tyres(self) -> tuple[TyreParams, TyreParams]:
+        """(front, rear) tyres."""
+        return (self.tyre_front, self.tyre_rear)
+
+    @property
+    def same_tyre_on_both_axles(self) -> bool:
+        return self.tyre_front == self.tyre_rear
+
     @property
     def wheelbase_m(self) -> float:
         return self.cog_to_front_axle_m + self.cog_to_rear_axle_m
@@ -249,8 +273,78 @@ def available_presets() -> list[str]:
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
 
 
+#: Key of a vehicle file naming the preset or file it inherits from.
+BASE_KEY = "base"
+_AXLE_TYRE_KEYS = ("tyre_front", "tyre_rear")
+
+
+def merge_tables(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
+    """``override`` laid over ``base``: nested tables merged key by key, anything else
+    (numbers, strings, lists) replaced whole."""
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = merge_tables(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _preset_path(name: str) -> Path:
+    names = available_presets()
+    if name not in names:
+        raise ConfigError(
+            f"vehicle preset {name!r} unknown; known presets: {', '.join(names)} (or give the "
+            "path of a .toml file)"
+        )
+    return Path(str(resources.files(PRESETS_PACKAGE) / f"{name}.toml"))
+
+
+def _is_path(ref: str | Path) -> bool:
+    text = str(ref)
+    return isinstance(ref, Path) or text.endswith(".toml") or "/" in text or "\\" in text
+
+
+def resolved_vehicle_mapping(preset_or_path: str | Path = "sedan_d",
+                             _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """The vehicle file's table with its ``base`` chain resolved (nothing validated yet).
+
+    ``base`` names a preset or a ``.toml`` path (relative to the file that names it); the
+    file's own keys are laid over the base's (:func:`merge_tables`). A file with a base and no
+    ``name`` is named after its file (stem).
+    """
+    if _is_path(preset_or_path) or Path(preset_or_path).exists():
+        path = Path(preset_or_path)
+    else:
+        path = _preset_path(str(preset_or_path))
+    key = path.resolve()
+    if key in _seen:
+        chain = " -> ".join(str(p) for p in (*_seen, key))
+        raise ConfigError(f"{path}: base: files inherit from each other in a cycle ({chain})")
+    data = load_toml(path)
+    base = data.pop(BASE_KEY, None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base:
+        raise ConfigError(f"{path}: base: expected a preset name or a .toml path, got {base!r}")
+    ref: str | Path = path.parent / base if _is_path(base) else base
+    try:
+        parent = resolved_vehicle_mapping(ref, (*_seen, key))
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: base = {base!r}: {exc}") from None
+    merged = merge_tables(parent, data)
+    if "name" not in data:
+        merged["name"] = path.stem
+    return merged
+
+
 def load_vehicle(preset_or_path: str | Path = "sedan_d") -> VehicleParams:
     """Load vehicle parameters from a shipped preset name or a TOML file path.
+
+    A file may start from another with ``base = "sedan_d"`` (any preset name, or a path
+    relative to the file) and give only the fields it changes; nested tables are merged key by
+    key. Tyres: ``[tyre]`` for both axles, ``[tyre_front]`` / ``[tyre_rear]`` for one axle
+    (each laid over ``[tyre]``), see :func:`vehicle_from_mapping`.
 
     Parameters
     ----------
@@ -261,32 +355,48 @@ def load_vehicle(preset_or_path: str | Path = "sedan_d") -> VehicleParams:
     Raises
     ------
     ConfigError
-        Unknown preset (the message lists the known ones), unreadable file, or any invalid
-        field (the message names it).
+        Unknown preset (the message lists the known ones), unreadable file, a ``base`` cycle,
+        or any invalid field (the message names its dotted path).
     """
-    path = Path(preset_or_path)
-    if path.suffix == ".toml" or path.exists():
-        data = load_toml(path)
-        source = str(path)
-    else:
-        names = available_presets()
-        if str(preset_or_path) not in names:
-            raise ConfigError(
-                f"vehicle preset {str(preset_or_path)!r} unknown; known presets: "
-                f"{', '.join(names)} (or give the path of a .toml file)"
-            )
-        res = resources.files(PRESETS_PACKAGE) / f"{preset_or_path}.toml"
-        data = load_toml(Path(str(res)))
-        source = f"preset {preset_or_path}"
+    is_file = _is_path(preset_or_path) or Path(preset_or_path).exists()
+    source = str(preset_or_path) if is_file else f"preset {preset_or_path}"
+    data = resolved_vehicle_mapping(preset_or_path)
     try:
-        return from_mapping(VehicleParams, data)
+        return vehicle_from_mapping(data)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
 
 
-def vehicle_from_mapping(data: dict) -> VehicleParams:
-    """Build and validate :class:`VehicleParams` from an already parsed mapping."""
-    return from_mapping(VehicleParams, data)
+def vehicle_from_mapping(data: Mapping[str, Any]) -> VehicleParams:
+    """Build and validate :class:`VehicleParams` from an already parsed mapping.
+
+    ``tyre`` (a table) is the tyre of both axles; ``tyre_front`` and ``tyre_rear`` override
+    its keys for one axle (or give the whole tyre). With only ``tyre`` an error names
+    ``tyre.<field>``; otherwise it names the axle's table.
+    """
+    data = dict(data)
+    if BASE_KEY in data:
+        raise ConfigError(f"{BASE_KEY}: only a vehicle file can have a base (load it with "
+                          "load_vehicle)")
+    shared = data.pop("tyre", None)
+    if shared is not None and not isinstance(shared, Mapping):
+        raise ConfigError(f"tyre: expected a table, got {shared!r}")
+    own = {k: k in data for k in _AXLE_TYRE_KEYS}
+    if shared is not None:
+        for key in _AXLE_TYRE_KEYS:
+            axle = data.get(key, {})
+            if not isinstance(axle, Mapping):
+                raise ConfigError(f"{key}: expected a table, got {axle!r}")
+            data[key] = merge_tables(shared, axle)
+    try:
+        return from_mapping(VehicleParams, data)
+    except ConfigError as exc:
+        msg = str(exc)
+        # Both axles were built from [tyre] alone: name the table the user wrote.
+        for key in _AXLE_TYRE_KEYS:
+            if shared is not None and not own[key] and msg.startswith(f"{key}."):
+                msg = "tyre." + msg[len(key) + 1:]
+        raise ConfigError(msg) from None
 
 
 def roll_gradient_rad_per_m_s2(p: VehicleParams) -> float:

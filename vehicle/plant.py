@@ -139,6 +139,34 @@ class Plant:
         )
         self.brake_share = np.array([p.brakes.front_fraction] * 2
                                     + [1 - p.brakes.front_fraction] * 2) / 2
+        # One tyre law call for all four wheels when both axles have the same tyre (the common
+        # case, and the arithmetic the shipped datasets were made with); one per axle otherwise.
+        self.one_tyre = p.same_tyre_on_both_axles
+        tf, tr = p.tyre_front, p.tyre_rear
+        if self.one_tyre:
+            self.relax_long_m: float | np.ndarray = tf.relaxation_length_longitudinal_m
+            self.relax_lat_m: float | np.ndarray = tf.relaxation_length_lateral_m
+        else:
+            self.relax_long_m = np.array([tf.relaxation_length_longitudinal_m] * 2
+                                         + [tr.relaxation_length_longitudinal_m] * 2)
+            self.relax_lat_m = np.array([tf.relaxation_length_lateral_m] * 2
+                                        + [tr.relaxation_length_lateral_m] * 2)
+
+    def tyre_forces(self, kappa: np.ndarray, alpha: np.ndarray | float, fz: np.ndarray,
+                    mu: np.ndarray | float, **kw) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`vehicle.tyre.tyre_forces` of the four wheels (last axis FL, FR, RL, RR),
+        each axle with its own tyre; arguments as there (``mu`` broadcast against ``fz``)."""
+        p = self.p
+        if self.one_tyre:
+            return tyre_forces(kappa, alpha, fz, mu, p.tyre_front, self.side, **kw)
+        shape = np.broadcast(kappa, alpha, fz, mu).shape
+        kappa, alpha, fz, mu = (np.broadcast_to(v, shape) for v in (kappa, alpha, fz, mu))
+        fx, fy = np.empty(shape), np.empty(shape)
+        for cols, tyre in ((slice(0, 2), p.tyre_front), (slice(2, 4), p.tyre_rear)):
+            fx[..., cols], fy[..., cols] = tyre_forces(
+                kappa[..., cols], alpha[..., cols], fz[..., cols], mu[..., cols], tyre,
+                self.side[cols], **kw)
+        return fx, fy
 
     # ------------------------------------------------------------------ initial state
     def steady_state(self, speed_m_s: np.ndarray) -> PlantState:
@@ -197,8 +225,8 @@ class Plant:
         fx = np.where(moving[:, None], fx, 0.0)
         kappa = np.zeros((n, 4))
         for _ in range(8):  # Newton on Fx(kappa) = fx; the tyre law is smooth near zero slip
-            f0 = tyre_forces(kappa, 0.0, fz, 1.0, p.tyre, self.side)[0]
-            f1 = tyre_forces(kappa + 1e-6, 0.0, fz, 1.0, p.tyre, self.side)[0]
+            f0 = self.tyre_forces(kappa, 0.0, fz, 1.0)[0]
+            f1 = self.tyre_forces(kappa + 1e-6, 0.0, fz, 1.0)[0]
             kappa = kappa - (f0 - fx) / ((f1 - f0) / 1e-6)
         kappa = np.where(moving[:, None], kappa, 0.0)
         omega = v[:, None] * (1.0 + kappa) / R
@@ -309,8 +337,8 @@ class Plant:
         fz = self.wheel_loads(s)
 
         # Tyre forces from the transient slip states.
-        fx_w, fy_w = tyre_forces(s.slip_long, s.slip_lat, fz, mu[:, None], p.tyre, self.side,
-                                 alpha_is_tangent=True, check_inputs=False)
+        fx_w, fy_w = self.tyre_forces(s.slip_long, s.slip_lat, fz, mu[:, None],
+                                      alpha_is_tangent=True, check_inputs=False)
         fx_b = fx_w * cos_d - fy_w * sin_d
         fy_b = fx_w * sin_d + fy_w * cos_d
 
@@ -375,10 +403,9 @@ class Plant:
         # Slip states with the new velocities (semi-implicit).
         v_long, v_lat = self._wheel_velocities(s, cos_d, sin_d)
         v_eff = np.maximum(np.abs(v_long), LOW_SPEED_M_S)
-        tyre = p.tyre
-        s.slip_long = s.slip_long + dt / tyre.relaxation_length_longitudinal_m * (
+        s.slip_long = s.slip_long + dt / self.relax_long_m * (
             (s.wheel_speed_rad_s * R - v_long) - v_eff * s.slip_long)
-        s.slip_lat = s.slip_lat + dt / tyre.relaxation_length_lateral_m * (
+        s.slip_lat = s.slip_lat + dt / self.relax_lat_m * (
             v_lat - v_eff * s.slip_lat)
 
         # Gearbox decision for the next cycle (speed seen by the TCU: non-driven wheels).

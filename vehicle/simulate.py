@@ -20,11 +20,15 @@ import numpy as np
 import pandas as pd
 
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES, WHEEL_SPEED_NAMES
+from vehicle.dataset import Dataset
 from vehicle.driver import SpeedController
 from vehicle.manoeuvres import Scenario, make_program, program_family
 from vehicle.params import VehicleParams, load_vehicle
 from vehicle.plant import TCU_PERIOD_S, Plant
 from vehicle.sensors import SensorSpec, load_sensor_spec, measure
+
+__all__ = ["DEFAULT_DT_S", "BatchResult", "Dataset", "SimulationError", "simulate",
+           "simulate_batch"]
 
 DEFAULT_DT_S = 0.001
 OUTPUT_RATE_HZ = 200.0
@@ -152,32 +156,6 @@ def simulate_batch(
         t_ideal=np.arange(n_steps + 1) * dt,
         metadata=program.metadata(),
     )
-
-
-@dataclass
-class Dataset:
-    """A simulated dataset in the data-contract layout.
-
-    Attributes
-    ----------
-    runs : pandas.DataFrame
-        One row per run: ``run_id``, the scenario fields, ``cone_hits`` (-1 when not a DLC).
-    samples : pandas.DataFrame
-        One row per 200 Hz sample: ``run_id``, ``t``, sensor columns, truth columns.
-    attrs : dict
-        Provenance (vehicle preset, sensor spec, integration step, package version).
-    """
-
-    runs: pd.DataFrame
-    samples: pd.DataFrame
-    attrs: dict = field(default_factory=dict)
-
-    def stream(self, run_id: int) -> pd.DataFrame:
-        """The samples of one run (sensor and truth columns), index reset."""
-        s = self.samples[self.samples["run_id"] == run_id]
-        if s.empty:
-            raise KeyError(f"run_id {run_id} not in dataset (0..{len(self.runs) - 1})")
-        return s.reset_index(drop=True)
 
 
 def _n_out(duration_s: float) -> int:

@@ -142,3 +142,30 @@ def test_dlc_passes_every_gate_at_30_and_50_on_dry(reference_dlc, run_id):
     r = st["true_yaw_rate"].to_numpy()
     assert r.max() > 0.1 and r.min() < -0.1  # it did steer both ways
     assert np.abs(st["true_vy"]).max() < 1.0
+
+
+#: ``dataset_hash(simulate(grid("smoke")))`` recorded before the per-axle tyres, roads and
+#: perturbations were added to the plant: with the default flat uniform road and an unchanged
+#: preset the simulation must stay bit for bit what the shipped LSTM checkpoints were trained on.
+SMOKE_HASH = "a9f17b07bb3d3ca33ffb662482e2a5215bd1f542b190bbb37c327cea16d1c016"
+
+
+def test_default_road_and_preset_reproduce_the_recorded_bits():
+    assert dataset_hash(simulate(grid("smoke"), workers=1)) == SMOKE_HASH
+
+
+def test_dataset_module_loads_no_plant():
+    """A log reader imports ``vehicle.dataset``; that must not load the simulator or plant."""
+    import subprocess
+    import sys
+
+    code = ("import sys, vehicle.dataset; "
+            "print(','.join(m for m in ('vehicle.plant', 'vehicle.simulate', 'vehicle.tyre', "
+            "'vehicle.sensors', 'vehicle.driver', 'vehicle.powertrain') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == ""
+    from vehicle.dataset import Dataset
+    from vehicle.simulate import Dataset as Reexported
+
+    assert Reexported is Dataset
