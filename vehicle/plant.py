@@ -82,6 +82,9 @@ class PlantOutputs:
 
     ax_m_s2: np.ndarray  # kinematic acceleration at the CoG, body x
     ay_m_s2: np.ndarray  # kinematic acceleration at the CoG, body y
+    #: lateral acceleration of the whole car's CoG (net lateral force / mass), body y; differs
+    #: from ``ay_m_s2`` (that of the roll axis) by the sprung mass's roll acceleration.
+    ay_cog_m_s2: np.ndarray
     imu_ax_m_s2: np.ndarray  # specific force measured by the body IMU along its x axis
     imu_ay_m_s2: np.ndarray  # ... along its y axis (roll tilts gravity into it)
     fz_n: np.ndarray
@@ -429,5 +432,6 @@ class Plant:
         # roll axis and, tilted by the roll angle, a component of gravity.
         imu_ay = ((ay - self.h_roll_arm * droll_rate) * np.cos(s.roll_rad)
                   + GRAVITY_M_S2 * np.sin(s.roll_rad))
-        return PlantOutputs(ax_m_s2=ax, ay_m_s2=ay, imu_ax_m_s2=ax, imu_ay_m_s2=imu_ay,
-                            fz_n=fz, fx_n=fx_w, fy_n=fy_w, road_wheel_angle_rad=delta)
+        return PlantOutputs(ax_m_s2=ax, ay_m_s2=ay, ay_cog_m_s2=fy_sum / p.mass_kg,
+                            imu_ax_m_s2=ax, imu_ay_m_s2=imu_ay, fz_n=fz, fx_n=fx_w, fy_n=fy_w,
+                            road_wheel_angle_rad=delta)

@@ -35,7 +35,7 @@ OUTPUT_RATE_HZ = 200.0
 MAX_BATCH = 512
 
 #: Diagnostics kept at 200 Hz by :func:`simulate_batch` (not part of the dataset contract).
-DIAGNOSTICS = ("x_m", "y_m", "yaw_rad", "ay_m_s2", "ax_m_s2", "roll_rate_rad_s",
+DIAGNOSTICS = ("x_m", "y_m", "yaw_rad", "ay_m_s2", "ay_cog_m_s2", "ax_m_s2", "roll_rate_rad_s",
                "engine_speed_rad_s", "gear", "throttle", "brake", "steering_wheel_angle",
                "wheel_speed_min_rad_s", "fz_min_n")
 
@@ -133,7 +133,8 @@ def simulate_batch(
             truth["mu"][:, i] = mu
             for name, val in (
                 ("x_m", s0.x_m), ("y_m", s0.y_m), ("yaw_rad", s0.yaw_rad),
-                ("ay_m_s2", out.ay_m_s2), ("ax_m_s2", out.ax_m_s2),
+                ("ay_m_s2", out.ay_m_s2), ("ay_cog_m_s2", out.ay_cog_m_s2),
+                ("ax_m_s2", out.ax_m_s2),
                 ("roll_rate_rad_s", s0.roll_rate_rad_s),
                 ("engine_speed_rad_s", s0.engine_speed_rad_s), ("gear", s0.gear),
                 ("throttle", throttle), ("brake", brake), ("steering_wheel_angle", sw),
