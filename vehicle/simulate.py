@@ -199,7 +199,7 @@ def _chunks(idx: list[int], max_batch: int, workers: int) -> list[list[int]]:
 
 def simulate(
     scenarios: Sequence[Scenario],
-    vehicle: VehicleParams | str = "sedan_d",
+    vehicle: VehicleParams | str | Sequence[VehicleParams] = "sedan_d",
     sensors: SensorSpec | str = "default",
     dt: float = DEFAULT_DT_S,
     max_batch: int = MAX_BATCH,
@@ -217,8 +217,10 @@ def simulate(
     ----------
     scenarios : sequence of Scenario
         Runs; ``run_id`` is the position in this sequence.
-    vehicle : VehicleParams or str
-        Plant parameters, or a preset name / TOML path.
+    vehicle : VehicleParams, str, or a sequence of VehicleParams
+        Plant parameters, or a preset name / TOML path; or one parameter set per scenario
+        (e.g. :func:`vehicle.perturb.perturb`'s per-run truth vehicles): runs with equal
+        parameters are batched together.
     sensors : SensorSpec or str
         Sensor specification, or a spec name / TOML path.
     dt : float
@@ -234,7 +236,22 @@ def simulate(
     scenarios = list(scenarios)
     if not scenarios:
         raise ValueError("scenarios: expected at least one scenario")
-    vp = load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle
+    if isinstance(vehicle, list | tuple):
+        if len(vehicle) != len(scenarios):
+            raise ValueError(f"vehicle: expected one VehicleParams per scenario "
+                             f"({len(scenarios)}), got {len(vehicle)}")
+        if not all(isinstance(v, VehicleParams) for v in vehicle):
+            raise TypeError("vehicle: a sequence must hold VehicleParams only")
+        per_run = list(vehicle)
+    else:
+        per_run = [load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle]
+    vehicles: list[VehicleParams] = []  # distinct parameter sets, first-seen order
+    index: dict[VehicleParams, int] = {}
+    for v in per_run:
+        index.setdefault(v, len(index))
+        if len(vehicles) < len(index):
+            vehicles.append(v)
+    vehicle_of = [index[v] for v in per_run] if len(per_run) > 1 else [0] * len(scenarios)
     spec = load_sensor_spec(sensors) if isinstance(sensors, str) else sensors
     if workers is None:
         workers = min(os.cpu_count() or 1, 8)
@@ -242,13 +259,15 @@ def simulate(
         raise ValueError(f"workers: expected >= 1, got {workers}")
     if mp.current_process().daemon:  # e.g. inside a Dask or pool worker: no grandchildren
         workers = 1
-    groups: dict[str, list[int]] = {}
+    # One batch holds one program family and one vehicle.
+    groups: dict[tuple[str, int], list[int]] = {}
     for i, s in enumerate(scenarios):
-        groups.setdefault(program_family(s), []).append(i)
+        groups.setdefault((program_family(s), vehicle_of[i]), []).append(i)
     # Longest records first so the slowest chunks start early.
     for idx in groups.values():
         idx.sort(key=lambda i: -scenarios[i].record_duration_s)
-    tasks = [c for idx in groups.values() for c in _chunks(idx, max_batch, workers)]
+    tasks = [(vehicles[key[1]], c) for key, idx in groups.items()
+             for c in _chunks(idx, max_batch, workers)]
     columns: dict[int, dict[str, np.ndarray]] = {}
     cone_hits = np.full(len(scenarios), -1)
 
@@ -261,16 +280,16 @@ def simulate(
             progress(len(chunk))
 
     if workers == 1 or len(tasks) == 1:
-        for chunk in tasks:
-            collect(chunk, _simulate_chunk([scenarios[i] for i in chunk], vp, spec, dt))
+        for v, chunk in tasks:
+            collect(chunk, _simulate_chunk([scenarios[i] for i in chunk], v, spec, dt))
     else:
         # fork where the platform has it: a user's script then needs no ``__main__`` guard, and
         # the workers run numpy only; elsewhere spawn.
         methods = mp.get_all_start_methods()
         ctx = mp.get_context("fork" if "fork" in methods else "spawn")
         with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as ex:
-            futures = {ex.submit(_simulate_chunk, [scenarios[i] for i in chunk], vp, spec, dt):
-                       chunk for chunk in tasks}
+            futures = {ex.submit(_simulate_chunk, [scenarios[i] for i in chunk], v, spec, dt):
+                       chunk for v, chunk in tasks}
             for fut in as_completed(futures):
                 collect(futures[fut], fut.result())
     runs = pd.DataFrame([s.as_row() for s in scenarios])
@@ -283,6 +302,8 @@ def simulate(
     samples = pd.DataFrame(data)
     from vehicle import __version__
 
-    attrs = {"vehicle": vp.name, "sensors": getattr(spec, "name", str(sensors)),
+    # Per-run truth vehicles (perturbations) keep their nominal car's name.
+    names = ",".join(dict.fromkeys(v.name for v in vehicles))
+    attrs = {"vehicle": names, "sensors": getattr(spec, "name", str(sensors)),
              "dt_s": dt, "version": __version__}
     return Dataset(runs=runs, samples=samples, attrs=attrs)
