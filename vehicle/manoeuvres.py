@@ -27,6 +27,7 @@ import numpy as np
 
 from vehicle.config import ConfigError
 from vehicle.params import VehicleParams
+from vehicle.road import FLAT_ROAD, Road, road_from_mapping
 
 RUN_IN_S = 2.0
 CONE_SPACING_M = 5.0
@@ -69,6 +70,8 @@ class Scenario:
         a DLC, 20 s for a launch).
     seed : int
         Seed of every random draw for this run (sensor noise and offsets).
+    road : Road
+        Bank, grade and friction changes (:mod:`vehicle.road`); default flat and uniform.
     """
 
     manoeuvre: str
@@ -80,8 +83,10 @@ class Scenario:
     frequency_hz: float = 0.5
     duration_s: float | None = None
     seed: int = 0
+    road: Road = FLAT_ROAD  # vehicle/road.py; a table (e.g. from a study file) is converted
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "road", road_from_mapping(self.road))
         if self.manoeuvre not in KINDS:
             raise ConfigError(f"manoeuvre: expected one of {KINDS}, got {self.manoeuvre!r}")
         if self.direction not in DIRECTIONS:
@@ -130,6 +135,8 @@ class Scenario:
     def as_row(self) -> dict:
         row = dataclasses.asdict(self)
         row["duration_s"] = self.record_duration_s
+        del row["road"]
+        row.update(self.road.as_row())  # road_* columns, none for the default road
         return row
 
 

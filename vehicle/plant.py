@@ -82,8 +82,8 @@ class PlantOutputs:
 
     ax_m_s2: np.ndarray  # kinematic acceleration at the CoG, body x
     ay_m_s2: np.ndarray  # kinematic acceleration at the CoG, body y
-    #: lateral acceleration of the whole car's CoG (net lateral force / mass), body y; differs
-    #: from ``ay_m_s2`` (that of the roll axis) by the sprung mass's roll acceleration.
+    #: lateral acceleration of the whole car's CoG ((tyre forces + gravity) / mass), body y;
+    #: differs from ``ay_m_s2`` (that of the roll axis) by the sprung mass's roll acceleration.
     ay_cog_m_s2: np.ndarray
     imu_ax_m_s2: np.ndarray  # specific force measured by the body IMU along its x axis
     imu_ay_m_s2: np.ndarray  # ... along its y axis (roll tilts gravity into it)
@@ -290,18 +290,24 @@ class Plant:
         vyw = s.vy_m_s[:, None] + s.yaw_rate_rad_s[:, None] * self.wheel_x
         return vxw * cos_d + vyw * sin_d, -vxw * sin_d + vyw * cos_d
 
-    def wheel_loads(self, s: PlantState) -> np.ndarray:
-        """Vertical wheel loads (N), shape (n, 4), never negative."""
+    def wheel_loads(self, s: PlantState, g_normal_m_s2: np.ndarray | None = None) -> np.ndarray:
+        """Vertical wheel loads (N), shape (n, 4), never negative.
+
+        ``g_normal_m_s2`` (n,): gravity's component along the road normal on a tilted road
+        (default: flat, ``g``); the filtered accelerations are then specific forces.
+        """
         p = self.p
         dfz_long = p.mass_kg * s.ax_filt_m_s2 * p.cog_height_m / p.wheelbase_m / 2
         roll_moment = (self.k_roll * s.roll_rad[:, None]
                        + self.c_roll * s.roll_rate_rad_s[:, None])
         dfz_lat = (roll_moment + self.lat_geom * s.ay_filt_m_s2[:, None]) / self.track
         fz = np.empty(s.wheel_speed_rad_s.shape)
-        fz[:, 0] = self.fz_static[0] - dfz_long - dfz_lat[:, 0]
-        fz[:, 1] = self.fz_static[1] - dfz_long + dfz_lat[:, 0]
-        fz[:, 2] = self.fz_static[2] + dfz_long - dfz_lat[:, 1]
-        fz[:, 3] = self.fz_static[3] + dfz_long + dfz_lat[:, 1]
+        fz0 = (self.fz_static if g_normal_m_s2 is None
+               else self.fz_static * (g_normal_m_s2 / GRAVITY_M_S2)[:, None])
+        fz[:, 0] = fz0[..., 0] - dfz_long - dfz_lat[:, 0]
+        fz[:, 1] = fz0[..., 1] - dfz_long + dfz_lat[:, 0]
+        fz[:, 2] = fz0[..., 2] + dfz_long - dfz_lat[:, 1]
+        fz[:, 3] = fz0[..., 3] + dfz_long + dfz_lat[:, 1]
         return np.maximum(fz, 0.0)
 
     # ------------------------------------------------------------------ one step
@@ -314,6 +320,7 @@ class Plant:
         mu: np.ndarray,
         dt: float,
         tcu_due: bool = True,
+        gravity: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> PlantOutputs:
         """Advance ``s`` in place by ``dt`` seconds and return this step's outputs.
 
@@ -325,22 +332,35 @@ class Plant:
             Steering-wheel angle, rad (+ left).
         throttle, brake : array (n,)
             Driver pedals, 0..1.
-        mu : array (n,)
-            Road friction under the car, > 0.
+        mu : array (n,) or (n, 4)
+            Road friction under the car, or under each wheel, > 0.
         dt : float
             Step, s.
         tcu_due : bool
             Whether the transmission controller runs this step (it runs on its own cycle,
             :data:`TCU_PERIOD_S`; the caller decides).
+        gravity : (array (n,), array (n,), array (n,)), optional
+            On a tilted road (:class:`vehicle.road.RoadBatch`): gravity per unit mass along
+            the road plane's x and y axes and along its normal, m/s^2. None: flat road (the
+            equations are then exactly those of the flat plant).
         """
         p = self.p
         R = p.wheel_radius_m
         delta = self.road_wheel_angles(steering_wheel_angle)
         cos_d, sin_d = np.cos(delta), np.sin(delta)
-        fz = self.wheel_loads(s)
+        if gravity is not None:
+            # In-plane gravity in body axes (the body's heading in the road plane is its yaw).
+            g_px, g_py, g_n = gravity
+            c_yaw, s_yaw = np.cos(s.yaw_rad), np.sin(s.yaw_rad)
+            g_x = g_px * c_yaw + g_py * s_yaw
+            g_y = -g_px * s_yaw + g_py * c_yaw
+            fz = self.wheel_loads(s, g_n)
+        else:
+            fz = self.wheel_loads(s)
+        mu_w = mu[:, None] if mu.ndim == 1 else mu
 
         # Tyre forces from the transient slip states.
-        fx_w, fy_w = self.tyre_forces(s.slip_long, s.slip_lat, fz, mu[:, None],
+        fx_w, fy_w = self.tyre_forces(s.slip_long, s.slip_lat, fz, mu_w,
                                       alpha_is_tangent=True, check_inputs=False)
         fx_b = fx_w * cos_d - fy_w * sin_d
         fy_b = fx_w * sin_d + fy_w * cos_d
@@ -355,14 +375,34 @@ class Plant:
         r = s.yaw_rate_rad_s
         dvx = fx_sum / p.mass_kg + r * s.vy_m_s
         rhs_lat = fy_sum - p.mass_kg * r * v
-        rhs_roll = (ms * h * r * v + ms * GRAVITY_M_S2 * h * np.sin(s.roll_rad)
-                    - self.k_roll.sum() * s.roll_rad - self.c_roll.sum() * s.roll_rate_rad_s)
+        if gravity is None:
+            rhs_roll = (ms * h * r * v + ms * GRAVITY_M_S2 * h * np.sin(s.roll_rad)
+                        - self.k_roll.sum() * s.roll_rad - self.c_roll.sum() * s.roll_rate_rad_s)
+        else:
+            # Gravity acts on the whole mass in the plane; on the sprung mass, its in-plane
+            # lateral part rolls the body about the roll axis (-ms h g_y: downhill side down)
+            # and its normal part is what the rolled body's weight leans with.
+            dvx = dvx + g_x
+            rhs_lat = rhs_lat + p.mass_kg * g_y
+            rhs_roll = (ms * h * r * v + ms * g_n * h * np.sin(s.roll_rad) - ms * h * g_y
+                        - self.k_roll.sum() * s.roll_rad - self.c_roll.sum() * s.roll_rate_rad_s)
         mi = self.mass_matrix_inv
         dvy = mi[0, 0] * rhs_lat + mi[0, 1] * rhs_roll
         droll_rate = mi[1, 0] * rhs_lat + mi[1, 1] * rhs_roll
         dr = mz / p.yaw_inertia_kgm2
+        # A braked car at rest is held by static friction (see HOLD_SPEED_M_S): it does not
+        # move, whatever the tyre states or a slope say; only its body rolls on the springs.
+        held0 = ((brake > 0.05) & (np.abs(v) < HOLD_SPEED_M_S)
+                 & (s.wheel_speed_rad_s == 0.0).all(axis=1))
+        if held0.any():
+            dvx = np.where(held0, 0.0, dvx)
+            dvy = np.where(held0, 0.0, dvy)
+            dr = np.where(held0, 0.0, dr)
+            droll_rate = np.where(held0, rhs_roll / p.roll_inertia_kgm2, droll_rate)
         ax = dvx - r * s.vy_m_s
         ay = dvy + r * v
+        # Specific force (what an accelerometer and the load transfer feel): minus gravity.
+        ax_spec, ay_spec = (ax, ay) if gravity is None else (ax - g_x, ay - g_y)
 
         # Powertrain: engine -> converter -> gearbox -> open differential.
         ratio = self.pt.ratios[s.gear]
@@ -400,8 +440,8 @@ class Plant:
         s.x_m = s.x_m + dt * (s.vx_m_s * c - s.vy_m_s * sn)
         s.y_m = s.y_m + dt * (s.vx_m_s * sn + s.vy_m_s * c)
         s.yaw_rad = s.yaw_rad + dt * s.yaw_rate_rad_s
-        s.ax_filt_m_s2 = s.ax_filt_m_s2 + dt / LOAD_TRANSFER_TAU_S * (ax - s.ax_filt_m_s2)
-        s.ay_filt_m_s2 = s.ay_filt_m_s2 + dt / LOAD_TRANSFER_TAU_S * (ay - s.ay_filt_m_s2)
+        s.ax_filt_m_s2 = s.ax_filt_m_s2 + dt / LOAD_TRANSFER_TAU_S * (ax_spec - s.ax_filt_m_s2)
+        s.ay_filt_m_s2 = s.ay_filt_m_s2 + dt / LOAD_TRANSFER_TAU_S * (ay_spec - s.ay_filt_m_s2)
 
         # Slip states with the new velocities (semi-implicit).
         v_long, v_lat = self._wheel_velocities(s, cos_d, sin_d)
@@ -430,8 +470,10 @@ class Plant:
 
         # The IMU rides on the sprung mass at its CoG: it feels the roll acceleration about the
         # roll axis and, tilted by the roll angle, a component of gravity.
-        imu_ay = ((ay - self.h_roll_arm * droll_rate) * np.cos(s.roll_rad)
-                  + GRAVITY_M_S2 * np.sin(s.roll_rad))
-        return PlantOutputs(ax_m_s2=ax, ay_m_s2=ay, ay_cog_m_s2=fy_sum / p.mass_kg,
-                            imu_ax_m_s2=ax, imu_ay_m_s2=imu_ay, fz_n=fz, fx_n=fx_w, fy_n=fy_w,
+        g_n_imu = GRAVITY_M_S2 if gravity is None else g_n
+        imu_ay = ((ay_spec - self.h_roll_arm * droll_rate) * np.cos(s.roll_rad)
+                  + g_n_imu * np.sin(s.roll_rad))
+        ay_cog = fy_sum / p.mass_kg if gravity is None else fy_sum / p.mass_kg + g_y
+        return PlantOutputs(ax_m_s2=ax, ay_m_s2=ay, ay_cog_m_s2=ay_cog,
+                            imu_ax_m_s2=ax_spec, imu_ay_m_s2=imu_ay, fz_n=fz, fx_n=fx_w, fy_n=fy_w,
                             road_wheel_angle_rad=delta)

@@ -25,6 +25,7 @@ from vehicle.driver import SpeedController
 from vehicle.manoeuvres import Scenario, make_program, program_family
 from vehicle.params import VehicleParams, load_vehicle
 from vehicle.plant import TCU_PERIOD_S, Plant
+from vehicle.road import RoadBatch
 from vehicle.sensors import SensorSpec, load_sensor_spec, measure
 
 __all__ = ["DEFAULT_DT_S", "BatchResult", "Dataset", "SimulationError", "simulate",
@@ -92,6 +93,10 @@ def simulate_batch(
     plant = Plant(vehicle)
     program = make_program(scenarios, vehicle)
     mu = np.array([s.mu for s in scenarios])
+    road = RoadBatch([s.road for s in scenarios], mu, plant.wheel_x, plant.wheel_y)
+    # The flat, uniform road takes the plant's flat path: the bits of every earlier dataset.
+    gravity = None if road.flat else (road.g_plane_x, road.g_plane_y, road.g_normal)
+    mu_now = mu
     state, throttle0 = plant.cruise_point(program.initial_speed())
     speed_ctl = SpeedController(n, initial_throttle=throttle0)
     launch = program.full_throttle()
@@ -111,7 +116,10 @@ def simulate_batch(
             throttle = np.where(launch & (state.vx_m_s < target), 1.0, throttle)
         # Plant.step rebinds (never mutates) the state arrays: a shallow copy keeps t_k's state.
         s0 = copy.copy(state)
-        out = plant.step(state, sw, throttle, brake, mu, dt, tcu_due=k % tcu_every == 0)
+        if not road.uniform:
+            mu_now = road.wheel_mu(t, state.x_m, state.y_m, state.yaw_rad)
+        out = plant.step(state, sw, throttle, brake, mu_now, dt, tcu_due=k % tcu_every == 0,
+                         gravity=gravity)
         program.check(t, state)
         ideal["steering_wheel_angle"][:, k] = sw
         ideal["throttle"][:, k] = throttle
@@ -130,7 +138,7 @@ def simulate_batch(
             truth["true_yaw_rate"][:, i] = s0.yaw_rate_rad_s
             truth["true_sideslip"][:, i] = np.arctan2(vy_cog, s0.vx_m_s)
             truth["true_roll"][:, i] = s0.roll_rad
-            truth["mu"][:, i] = mu
+            truth["mu"][:, i] = mu if road.uniform else mu_now.mean(axis=1)
             for name, val in (
                 ("x_m", s0.x_m), ("y_m", s0.y_m), ("yaw_rad", s0.yaw_rad),
                 ("ay_m_s2", out.ay_m_s2), ("ay_cog_m_s2", out.ay_cog_m_s2),
@@ -259,10 +267,12 @@ def simulate(
         raise ValueError(f"workers: expected >= 1, got {workers}")
     if mp.current_process().daemon:  # e.g. inside a Dask or pool worker: no grandchildren
         workers = 1
-    # One batch holds one program family and one vehicle.
-    groups: dict[tuple[str, int], list[int]] = {}
+    # One batch holds one program family and one vehicle; runs on the default road are kept
+    # apart from the others so that they always take the plant's flat path.
+    groups: dict[tuple[str, int, bool], list[int]] = {}
     for i, s in enumerate(scenarios):
-        groups.setdefault((program_family(s), vehicle_of[i]), []).append(i)
+        key = (program_family(s), vehicle_of[i], s.road.is_default)
+        groups.setdefault(key, []).append(i)
     # Longest records first so the slowest chunks start early.
     for idx in groups.values():
         idx.sort(key=lambda i: -scenarios[i].record_duration_s)
@@ -292,7 +302,10 @@ def simulate(
                        chunk for v, chunk in tasks}
             for fut in as_completed(futures):
                 collect(futures[fut], fut.result())
-    runs = pd.DataFrame([s.as_row() for s in scenarios])
+    rows = [s.as_row() for s in scenarios]
+    if not all(s.road.is_default for s in scenarios):  # every run gets the road columns
+        rows = [dict(r, **s.road.as_row(full=True)) for r, s in zip(rows, scenarios, strict=True)]
+    runs = pd.DataFrame(rows)
     runs.insert(0, "run_id", np.arange(len(scenarios), dtype=np.int64))
     runs["cone_hits"] = cone_hits
     n_rows = [len(columns[i]["t"]) for i in range(len(scenarios))]
