@@ -1,13 +1,20 @@
-"""The driver: a speed controller on the pedals and a pure-pursuit path follower on the wheel.
+"""The driver: a speed controller on the pedals and path followers on the wheel.
 
-Both are vectorized over a batch of runs and hold their own small state arrays.
+:class:`PreviewPathFollower` (curvature feed-forward with preview, lateral-error and course
+feedback) drives the ISO 3888-1 double lane change; :class:`PathFollower` (pure pursuit) is the
+simpler law it replaced, kept for comparison. All are vectorized over a batch of runs and hold
+their own small state arrays.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+
+from vehicle.config import check_range, param
+from vehicle.params import VehicleParams
 
 
 def _clip(x, lo, hi):
@@ -117,5 +124,210 @@ class PathFollower:
         target = _clip(delta * self.ratio, -self.max_sw, self.max_sw)
         rate = _clip((target - self.sw) / g.steering_lag_s, -g.max_steering_rate_rad_s,
                        g.max_steering_rate_rad_s)
+        self.sw = self.sw + dt * rate
+        return self.sw
+
+
+@dataclass(frozen=True, kw_only=True)
+class PreviewGains:
+    """Weights and timing of :class:`PreviewPathFollower` (SI units).
+
+    The follower is a discrete linear-quadratic regulator with preview (Tomizuka's optimal
+    preview control) on the linear single-track model: it minimises
+    ``sum (e/e_scale)^2 + (dpsi/heading_scale)^2 + (delta_cmd/steer_scale)^2`` over an infinite
+    horizon, knowing the path's curvature ``preview_s`` ahead.
+
+    Parameters
+    ----------
+    lateral_error_scale_m : float
+        Lateral error that costs as much as ``steer_scale_rad`` of steering (m).
+    heading_error_scale_rad : float
+        Heading error scale (rad).
+    steer_scale_rad : float
+        Road-wheel command scale (rad).
+    preview_s : float
+        Preview horizon (s).
+    control_period_s : float
+        The driver's update period (s): the command is held between updates.
+    max_front_slip_rad : float
+        The command is kept within this slip angle of the front axle's direction of travel
+        (rad): past the tyres' peak more lock only scrubs, and a test driver does not wind on
+        full lock when the front washes out on a slippery road.
+    steering_lag_s, max_steering_rate_rad_s : float
+        First-order lag (s) and rate limit (rad/s) of the driver's arm, at the steering wheel.
+    """
+
+    lateral_error_scale_m: float = param("m", gt=0, default=0.02)
+    heading_error_scale_rad: float = param("rad", gt=0, default=0.05)
+    steer_scale_rad: float = param("rad", gt=0, default=0.01)
+    preview_s: float = param("s", gt=0, default=1.5)
+    control_period_s: float = param("s", gt=0, default=0.01)
+    max_front_slip_rad: float = param("rad", gt=0, default=0.12)
+    steering_lag_s: float = param("s", gt=0, default=0.05)
+    max_steering_rate_rad_s: float = param("rad/s", gt=0, default=15.0)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            check_range(f.name, float(getattr(self, f.name)), f.metadata)
+
+
+def axle_cornering_stiffness_n_rad(vehicle: VehicleParams) -> tuple[float, float]:
+    """(front, rear) axle cornering stiffness (N/rad) at the static loads."""
+    from vehicle.tyre import cornering_stiffness
+
+    front, rear = vehicle.static_axle_load_n
+    tyre_f = getattr(vehicle, "tyre_front", None) or vehicle.tyre
+    tyre_r = getattr(vehicle, "tyre_rear", None) or vehicle.tyre
+    return (2.0 * float(cornering_stiffness(front / 2, tyre_f)),
+            2.0 * float(cornering_stiffness(rear / 2, tyre_r)))
+
+
+def understeer_gradient_rad_s2_m(vehicle: VehicleParams) -> float:
+    """Linear understeer gradient ``K = m/L (l_r/C_f - l_f/C_r)`` (rad of road-wheel angle per
+    m/s^2 of lateral acceleration) from the axles' cornering stiffness at static load."""
+    c_f, c_r = axle_cornering_stiffness_n_rad(vehicle)
+    lf, lr = vehicle.cog_to_front_axle_m, vehicle.cog_to_rear_axle_m
+    return vehicle.mass_kg / vehicle.wheelbase_m * (lr / c_f - lf / c_r)
+
+
+#: States of the follower's design model, in order.
+PREVIEW_STATES = ("vy", "yaw_rate", "lateral_error", "heading_error", "road_wheel_angle")
+
+
+def preview_gains(vehicle: VehicleParams, speed_m_s: float, gains: PreviewGains
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """State gain ``K`` (5,) and preview gains ``K_w`` (N,) of the LQ preview law
+    ``u = -K x - sum_j K_w[j] kappa(s + v j T)`` at one speed (m/s, > 0).
+
+    Model (continuous, then zero-order hold at ``T = control_period_s``): the linear
+    single-track model in ``vy`` (m/s) and ``yaw_rate`` (rad/s) with the axle stiffnesses of
+    :func:`axle_cornering_stiffness_n_rad`, the path errors ``e' = vy + v dpsi`` and
+    ``dpsi' = r - v kappa``, and the arm's first-order lag ``delta' = (u - delta) / tau``.
+    """
+    from scipy.linalg import expm, solve_discrete_are
+
+    v = float(speed_m_s)
+    if not v > 0:
+        raise ValueError(f"speed_m_s: expected > 0 [m/s], got {speed_m_s}")
+    c_f, c_r = axle_cornering_stiffness_n_rad(vehicle)
+    m, iz = vehicle.mass_kg, vehicle.yaw_inertia_kgm2
+    a, b = vehicle.cog_to_front_axle_m, vehicle.cog_to_rear_axle_m
+    tau = gains.steering_lag_s
+    ac = np.zeros((6, 6))  # 5 states + the curvature, held over a period
+    ac[0, :2] = (-(c_f + c_r) / (m * v), (c_r * b - c_f * a) / (m * v) - v)
+    ac[0, 4] = c_f / m
+    ac[1, :2] = ((c_r * b - c_f * a) / (iz * v), -(c_f * a * a + c_r * b * b) / (iz * v))
+    ac[1, 4] = c_f * a / iz
+    ac[2, 0], ac[2, 3] = 1.0, v
+    ac[3, 1], ac[3, 5] = 1.0, -v
+    ac[4, 4] = -1.0 / tau
+    bc = np.zeros((6, 1))
+    bc[4, 0] = 1.0 / tau
+    t = gains.control_period_s
+    # Zero-order hold of [A B; 0 0] gives the discrete A, B and the curvature's column E.
+    big = np.zeros((7, 7))
+    big[:6, :6], big[:6, 6:] = ac * t, bc * t
+    phi = expm(big)
+    ad, bd, ed = phi[:5, :5], phi[:5, 6:7], phi[:5, 5:6]
+    q = np.diag([0.0, 0.0, gains.lateral_error_scale_m**-2, gains.heading_error_scale_rad**-2,
+                 0.0])
+    r = np.array([[gains.steer_scale_rad**-2]])
+    p = solve_discrete_are(ad, bd, q, r)
+    s_inv = 1.0 / float(r[0, 0] + (bd.T @ p @ bd)[0, 0])
+    k = s_inv * (bd.T @ p @ ad).ravel()
+    a_cl_t = (ad - bd @ k[None, :]).T
+    n_prev = max(1, int(round(gains.preview_s / t)))
+    kw = np.empty(n_prev)
+    vec = p @ ed
+    for j in range(n_prev):
+        kw[j] = s_inv * float((bd.T @ vec)[0, 0])
+        vec = a_cl_t @ vec
+    return k, kw
+
+
+class PreviewPathFollower:
+    """Path follower: linear-quadratic regulator with preview of the path's curvature.
+
+    The path is the CoG's lateral offset ``y_ref(x)`` along the course (x axis), one row per
+    run. Every ``control_period_s`` the driver measures (from the true state: the driver sees
+    where the car goes) the lateral error ``e`` and heading error ``dpsi`` against the path, the
+    lateral velocity and yaw rate, and the road-wheel angle it holds, and commands
+    ``u = -K x - sum_j K_w[j] kappa(s + v j T)`` (:func:`preview_gains`, designed per run at
+    its target speed). The command is turned into a steering-wheel angle, clipped to the
+    wheel's range, then lagged and rate-limited like a human arm.
+
+    Parameters
+    ----------
+    n : int
+        Batch size.
+    path_x : ndarray, shape (m,)
+        Uniform, increasing course positions (m).
+    path_y : ndarray, shape (n, m)
+        The CoG's reference lateral offset per run (m, + left).
+    vehicle : VehicleParams
+        Single-track parameters, steering ratio and range.
+    speed_m_s : ndarray, shape (n,)
+        Design speed per run (m/s, > 0).
+    gains : PreviewGains, optional
+    """
+
+    def __init__(self, n: int, path_x: np.ndarray, path_y: np.ndarray, vehicle: VehicleParams,
+                 speed_m_s: np.ndarray, gains: PreviewGains | None = None) -> None:
+        self.g = gains or PreviewGains()
+        x = np.asarray(path_x, dtype=float)
+        y = np.asarray(path_y, dtype=float)
+        if x.ndim != 1 or x.size < 3 or y.shape != (n, x.size):
+            raise ValueError(f"path_y: expected shape ({n}, {x.size}) to match path_x, got "
+                             f"{y.shape}")
+        h = np.diff(x)
+        if np.any(h <= 0) or np.ptp(h) > 1e-9 * h[0]:
+            raise ValueError("path_x: expected a uniform, increasing grid")
+        self.x0, self.h, self.m = float(x[0]), float(h[0]), x.size
+        dy = np.gradient(y, self.h, axis=1)
+        d2y = np.gradient(dy, self.h, axis=1)
+        self.y = y
+        self.heading = np.arctan(dy)
+        self.curvature = d2y / (1.0 + dy**2) ** 1.5
+        self.rows = np.arange(n)
+        speeds = np.asarray(speed_m_s, dtype=float)
+        designs = {v: preview_gains(vehicle, v, self.g) for v in np.unique(speeds)}
+        self.k = np.stack([designs[v][0] for v in speeds])
+        self.kw = np.stack([designs[v][1] for v in speeds])
+        self.preview_t = np.arange(self.kw.shape[1]) * self.g.control_period_s
+        self.ratio = vehicle.steering_ratio
+        self.lf = vehicle.cog_to_front_axle_m
+        self.max_sw = vehicle.max_steering_wheel_angle_rad
+        self.sw = np.zeros(n)
+        self.target = np.zeros(n)
+        self._next_update = -np.inf
+
+    def _at(self, table: np.ndarray, xq: np.ndarray) -> np.ndarray:
+        """Linear interpolation of a per-run table at course positions ``xq`` (clamped);
+        ``xq`` of shape (n,) or (n, k)."""
+        u = _clip((xq - self.x0) / self.h, 0.0, self.m - 1.000001)
+        i = u.astype(np.intp)
+        f = u - i
+        rows = self.rows if xq.ndim == 1 else self.rows[:, None]
+        return table[rows, i] * (1.0 - f) + table[rows, i + 1] * f
+
+    def __call__(self, t: float, x: np.ndarray, y: np.ndarray, yaw: np.ndarray,
+                 vx: np.ndarray, vy: np.ndarray, yaw_rate: np.ndarray, dt: float) -> np.ndarray:
+        """Steering-wheel angle (rad) for this step at time ``t`` (s) from the CoG's position
+        (m), heading (rad), body-frame velocity (m/s) and yaw rate (rad/s)."""
+        g = self.g
+        if t >= self._next_update - 1e-9:
+            self._next_update = t + g.control_period_s
+            psi_ref = self._at(self.heading, x)
+            state = np.stack([vy, yaw_rate, (y - self._at(self.y, x)) * np.cos(psi_ref),
+                              yaw - psi_ref, self.sw / self.ratio], axis=1)
+            ahead = x[:, None] + np.abs(vx)[:, None] * self.preview_t[None, :]
+            u = -np.einsum("ij,ij->i", self.k, state) - np.einsum(
+                "ij,ij->i", self.kw, self._at(self.curvature, ahead))
+            v = np.maximum(np.abs(vx), 1.0)
+            travel = (vy + self.lf * yaw_rate) / v  # direction of the front axle's velocity
+            u = _clip(u, travel - g.max_front_slip_rad, travel + g.max_front_slip_rad)
+            self.target = _clip(u * self.ratio, -self.max_sw, self.max_sw)
+        rate = _clip((self.target - self.sw) / g.steering_lag_s, -g.max_steering_rate_rad_s,
+                     g.max_steering_rate_rad_s)
         self.sw = self.sw + dt * rate
         return self.sw

@@ -26,10 +26,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from vehicle.config import ConfigError
+from vehicle.course import (  # noqa: F401  (CONE_SPACING_M, ISO3888_OFFSET_M re-exported)
+    CONE_SPACING_M,
+    ISO3888_OFFSET_M,
+    ISO3888_SECTIONS_M,
+    PATH_STEP_M,
+    CarOutline,
+    Iso3888Course,
+    plan_dlc_path,
+)
 from vehicle.params import VehicleParams
 
 RUN_IN_S = 2.0
-CONE_SPACING_M = 5.0
 KINDS = ("jturn", "sine", "dlc", "launch")
 DIRECTIONS = ("left", "right", "left_right")
 
@@ -37,8 +45,6 @@ DIRECTIONS = ("left", "right", "left_right")
 DLC_APPROACH_M = 60.0
 DLC_GAP_M = 110.0
 DLC_RUNOUT_M = 30.0
-ISO3888_SECTIONS_M = (15.0, 30.0, 25.0, 25.0, 15.0)
-ISO3888_OFFSET_M = 3.5
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -179,60 +185,18 @@ class OpenLoopProgram:
         return {"cone_hits": np.full(self.n, -1)}
 
 
-@dataclass(frozen=True)
-class Iso3888Course:
-    """Geometry of one ISO 3888-1 double lane change for a vehicle width (m)."""
-
-    vehicle_width_m: float
-
-    @property
-    def lane_widths_m(self) -> tuple[float, float, float]:
-        w = self.vehicle_width_m
-        return (1.1 * w + 0.25, 1.2 * w + 0.25, 1.3 * w + 0.25)
-
-    def lane_centres_m(self) -> tuple[float, float, float]:
-        """Lateral centre of sections 1, 3 and 5 for a change to the left (+y)."""
-        w1, w3, w5 = self.lane_widths_m
-        outer = -w1 / 2
-        return 0.0, outer + ISO3888_OFFSET_M + w3 / 2, outer + w5 / 2
-
-    def gated_sections(self, x_start: float, sign: float) -> list[tuple[float, float, float,
-                                                                          float]]:
-        """(x_from, x_to, y_centre, width) of sections 1, 3, 5."""
-        s = np.cumsum((0.0,) + ISO3888_SECTIONS_M) + x_start
-        c1, c3, c5 = self.lane_centres_m()
-        w1, w3, w5 = self.lane_widths_m
-        return [(s[0], s[1], sign * c1, w1), (s[2], s[3], sign * c3, w3),
-                (s[4], s[5], sign * c5, w5)]
-
-    def cones(self, x_start: float, sign: float) -> np.ndarray:
-        """Cone positions (m), shape (k, 2)."""
-        pts = []
-        for x0, x1, yc, width in self.gated_sections(x_start, sign):
-            n = int(round((x1 - x0) / CONE_SPACING_M)) + 1
-            xs = np.linspace(x0, x1, n)
-            for edge in (-1.0, 1.0):
-                pts.extend((x, yc + edge * width / 2) for x in xs)
-        return np.array(pts)
-
-
-def _smoothstep(u: np.ndarray) -> np.ndarray:
-    """Half-cosine blend 0 -> 1 over u in [0, 1]: the lowest peak curvature of the usual
-    smooth blends (pi^2/2 vs 5.77 for the quintic), so the lowest peak lateral acceleration."""
-    u = np.clip(u, 0.0, 1.0)
-    return 0.5 - 0.5 * np.cos(np.pi * u)
-
-
 class LaneChangeProgram:
-    """ISO 3888-1 double lane change(s) with the pure-pursuit driver at constant target speed.
+    """ISO 3888-1 double lane change(s) with the preview driver at constant target speed.
 
-    The reference path runs through the centres of the gated sections and blends between them
-    over the free sections with a half-cosine. Pure pursuit cuts corners, so at 70 km/h the car
-    clips a few cones (6 of the 28 of one DLC on dry road); at 30 and 50 km/h it passes clean.
+    The reference path is :func:`vehicle.course.plan_dlc_path`'s: the lowest-peak-curvature
+    path that keeps the car inside the lane boundaries (with a margin) and lined up with each
+    gated lane, so the lane changes happen in the free sections as a test driver makes them.
+    The :class:`vehicle.driver.PreviewPathFollower` follows it; on dry road the car passes every
+    gate from 30 to 80 km/h. Cone hits are counted per run (``cone_hits`` in the metadata).
     """
 
     def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
-        from vehicle.driver import PathFollower
+        from vehicle.driver import PreviewPathFollower
 
         self.n = len(scenarios)
         self.target = np.array([s.speed_m_s for s in scenarios])
@@ -240,8 +204,11 @@ class LaneChangeProgram:
         self.half_len = vehicle.length_m / 2
         self.half_w = vehicle.width_m / 2
         self.centre_offset = (vehicle.cog_to_front_axle_m - vehicle.cog_to_rear_axle_m) / 2
+        car = CarOutline(length_m=vehicle.length_m, width_m=vehicle.width_m,
+                         centre_ahead_of_cog_m=self.centre_offset)
+        px, py = plan_dlc_path(car)
         length = max(s.record_duration_s * s.speed_m_s for s in scenarios) + 50.0
-        x = np.arange(-20.0, length, 0.25)
+        x = np.arange(-20.0, length, PATH_STEP_M)
         ys = np.zeros((self.n, x.size))
         cones = []
         for i, s in enumerate(scenarios):
@@ -249,7 +216,7 @@ class LaneChangeProgram:
             run_cones = []
             for k, sign in enumerate(signs):
                 x0 = DLC_APPROACH_M + k * (sum(ISO3888_SECTIONS_M) + DLC_GAP_M)
-                ys[i] += self._path(x, x0, sign)
+                ys[i] += sign * np.interp(x, px + x0, py, left=0.0, right=0.0)
                 run_cones.append(self.course.cones(x0, sign))
             cones.append(np.concatenate(run_cones))
         n_cones = max(len(c) for c in cones)
@@ -258,22 +225,8 @@ class LaneChangeProgram:
             self.cones[i, : len(c)] = c
         self.hit = np.zeros((self.n, n_cones), dtype=bool)
         self.path_x, self.path_y = x, ys
-        self.driver = PathFollower(
-            self.n, x, ys, vehicle.wheelbase_m, vehicle.steering_ratio,
-            vehicle.max_steering_wheel_angle_rad,
-        )
+        self.driver = PreviewPathFollower(self.n, x, ys, vehicle, self.target)
         self._last_check = -np.inf
-
-    def _path(self, x: np.ndarray, x0: float, sign: float) -> np.ndarray:
-        """Reference lateral offset (m) for one DLC starting at ``x0``; 0 outside it."""
-        (a0, a1, c1, _), (b0, b1, c3, _), (d0, d1, c5, _) = self.course.gated_sections(x0, sign)
-        y = np.where(x < a1, c1, 0.0)
-        y = np.where((x >= a1) & (x < b0), c1 + (c3 - c1) * _smoothstep((x - a1) / (b0 - a1)), y)
-        y = np.where((x >= b0) & (x <= b1), c3, y)
-        y = np.where((x > b1) & (x < d0), c3 + (c5 - c3) * _smoothstep((x - b1) / (d0 - b1)), y)
-        # After the exit lane, drift back onto the original line over 20 m.
-        y = np.where(x >= d0, c5 * (1 - _smoothstep((x - d1) / 20.0)), y)
-        return np.where(x < a0, 0.0, y)
 
     def initial_speed(self) -> np.ndarray:
         return self.target.copy()
@@ -282,7 +235,8 @@ class LaneChangeProgram:
         return np.zeros(self.n, dtype=bool)
 
     def controls(self, t: float, state, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        sw = self.driver(state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, dt)
+        sw = self.driver(t, state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, state.vy_m_s,
+                         state.yaw_rate_rad_s, dt)
         return sw, self.target
 
     def check(self, t: float, state) -> None:
