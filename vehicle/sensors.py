@@ -49,6 +49,7 @@ import numpy as np
 
 from vehicle.channels import SENSOR_NAMES, WHEEL_SPEED_NAMES
 from vehicle.config import ConfigError, check_range, from_mapping, load_toml, param
+from vehicle.faults import FAULT_KINDS, apply_faults, fault_from_mapping
 from vehicle.params import VehicleParams
 
 SPECS_PACKAGE = "vehicle.data.sensors"
@@ -150,6 +151,9 @@ class SensorSpec:
         wheel speeds, so ``noise_std`` and ``offset_std`` are normally 0 (extra error if not).
     name : str
         Label for provenance; :func:`load_sensor_spec` fills in the preset name or file stem.
+    faults : tuple of faults
+        Fault layers (:mod:`vehicle.faults`) applied in order to the 200 Hz output; empty by
+        default (the output is then untouched). TOML: ``[[faults]]`` tables with a ``kind``.
     """
 
     output_rate_hz: float = param("Hz", gt=0, default=200.0, doc="ECU output grid rate")
@@ -163,6 +167,7 @@ class SensorSpec:
     yaw_rate: ChannelSpec = param("rad/s")
     vx: ChannelSpec = param("m/s")
     name: str = param("", default="", doc="label for provenance")
+    faults: tuple[Any, ...] = param("", default=(), doc="fault layers, applied in order")
 
     def __post_init__(self) -> None:
         self.validate()
@@ -183,6 +188,10 @@ class SensorSpec:
         if g.resolution not in (0.0, 1.0):
             raise ConfigError(f"{prefix}gear.resolution: the gear is an integer; expected 0 or 1, "
                               f"got {g.resolution}")
+        for k, f in enumerate(self.faults):
+            if type(f) not in FAULT_KINDS.values():
+                raise ConfigError(f"{prefix}faults[{k}]: expected a fault of a kind in "
+                                  f"{', '.join(FAULT_KINDS)}, got {f!r}")
 
     def channel(self, sensor_name: str) -> ChannelSpec:
         """The :class:`ChannelSpec` behind a contract channel name (wheel speeds share one)."""
@@ -201,8 +210,15 @@ def available_sensor_specs() -> list[str]:
 
 
 def sensor_spec_from_mapping(data: Mapping[str, Any]) -> SensorSpec:
-    """Build and validate a :class:`SensorSpec` from a parsed mapping (TOML layout)."""
-    return from_mapping(SensorSpec, data)
+    """Build and validate a :class:`SensorSpec` from a parsed mapping (TOML layout); the
+    ``faults`` list holds tables with a ``kind`` (:func:`vehicle.faults.fault_from_mapping`)."""
+    rest = dict(data)
+    raw = rest.pop("faults", [])
+    if not isinstance(raw, list | tuple):
+        raise ConfigError(f"faults: expected a list of tables ([[faults]]), got {raw!r}")
+    faults = tuple(fault_from_mapping(f, f"faults[{k}]") for k, f in enumerate(raw))
+    spec = from_mapping(SensorSpec, rest)
+    return dataclasses.replace(spec, faults=faults) if faults else spec
 
 
 def load_sensor_spec(name_or_path: str | Path = "default") -> SensorSpec:
@@ -593,4 +609,6 @@ def measure(
         if key != last_key:
             last_key, idx = key, st.index(t_out)
         channels[name] = st.values.ravel().take(idx)
+    if spec.faults:
+        channels = apply_faults(t_out, channels, spec.faults, seeds)
     return t_out, channels
