@@ -31,230 +31,48 @@ in ``SENSOR_NAMES``), drawn in a fixed order (phase, offset, noise per message).
 gives the same bits alone, inside any batch, or in any chunking of a batch.
 
 Specifications ship as TOML under ``vehicle/data/sensors`` (:func:`available_sensor_specs`,
-:func:`load_sensor_spec`); units are SI throughout.
+:func:`load_sensor_spec`); units are SI throughout. Fault layers listed in the spec
+(:mod:`vehicle.faults`) are applied to the output last.
+
+Modules by role: :mod:`vehicle.sensor_spec` (spec types and loading), this module (CAN
+sampling and :func:`measure`), :mod:`vehicle.esp` (the ESP's speed estimate),
+:mod:`vehicle.faults` (fault layers). Their public names stay importable from here.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from vehicle.channels import SENSOR_NAMES, WHEEL_SPEED_NAMES
-from vehicle.config import ConfigError, check_range, from_mapping, load_toml, param
-from vehicle.faults import FAULT_KINDS, apply_faults, fault_from_mapping
+from vehicle.esp import (  # noqa: F401  (re-exported: the public names of vehicle.sensors)
+    ESP_BRAKING_AX_M_S2,
+    ESP_BRAKING_MAX_THROTTLE,
+    ESP_MAX_SLOPE_M_S2,
+    ESP_SLOPE_MARGIN_M_S2,
+    esp_vx_estimate,
+)
+from vehicle.faults import apply_faults
 from vehicle.params import VehicleParams
-
-SPECS_PACKAGE = "vehicle.data.sensors"
+from vehicle.sensor_spec import (  # noqa: F401  (re-exported)
+    CHANNEL_SPEC_FIELDS,
+    SPECS_PACKAGE,
+    ChannelSpec,
+    SensorSpec,
+    available_sensor_specs,
+    load_sensor_spec,
+    sensor_spec_from_mapping,
+)
 
 #: Ideal-signal keys :func:`measure` needs from the plant: every sensor channel but ``vx``.
 IDEAL_SIGNAL_NAMES: tuple[str, ...] = tuple(n for n in SENSOR_NAMES if n != "vx")
 
-#: ESP vx estimator: measured ax (m/s^2) below which the car counts as braking. Coasting drag
-#: of this car is about -0.3 to -0.5 m/s^2 at motorway speed, so -0.5 separates real braking
-#: (where every wheel may carry brake slip and the fastest one is the best speed reference).
-ESP_BRAKING_AX_M_S2 = -0.5
-#: ...and only while the measured throttle is below this (1): with throttle applied the driven
-#: wheels may carry drive slip, so the fastest wheel is not trusted then.
-ESP_BRAKING_MAX_THROTTLE = 0.05
-#: Slack (m/s^2) added to |measured ax| in the estimate's slope limit. It covers the terms the
-#: specific force misses in dvx/dt (yaw_rate * vy, up to about 1 m/s^2 in a J-turn) and the
-#: accelerometer's noise and offset.
-ESP_SLOPE_MARGIN_M_S2 = 2.0
-#: Absolute cap (m/s^2) on the estimate's slope: no car on tyres accelerates or brakes harder.
-ESP_MAX_SLOPE_M_S2 = 15.0
-
 # Fraction of a period added before flooring a time into a message index: a query that lands
 # on a message instant up to round-off must see that message, not the previous one.
 _EPS = 1e-9
-
-
-# ---------------------------------------------------------------------------------------------
-# Specification types
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, kw_only=True)
-class ChannelSpec:
-    """One CAN signal: native rate, error model and transport delay.
-
-    Parameters
-    ----------
-    rate_hz : float
-        Native message rate, Hz (> 0).
-    noise_std : float
-        Standard deviation of white noise added per message, in the channel's SI unit (>= 0).
-    offset_std : float
-        Standard deviation of a per-run constant offset, in the channel's SI unit (>= 0): the
-        residual after the ESP's offset compensation, not the raw sensor's offset.
-    resolution : float
-        Quantization step, in the channel's SI unit (>= 0; 0 = no quantization).
-    delay_s : float
-        Transport delay from sampling to arrival at the ECU, s (>= 0).
-    """
-
-    rate_hz: float = param("Hz", gt=0, doc="native CAN message rate")
-    noise_std: float = param("channel SI unit", ge=0, doc="white noise std per message")
-    offset_std: float = param("channel SI unit", ge=0, doc="std of a per-run constant offset")
-    resolution: float = param("channel SI unit", ge=0, doc="quantization step (0 = none)")
-    delay_s: float = param("s", ge=0, doc="transport delay")
-
-    def __post_init__(self) -> None:
-        # from_mapping checks ranges before construction; this also guards direct construction.
-        self.validate()
-
-    def validate(self, prefix: str = "") -> None:
-        """Raise :class:`ConfigError` naming the first field out of its range."""
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Real):
-                raise ConfigError(f"{prefix}{f.name}: expected a number, got {value!r}")
-            check_range(f"{prefix}{f.name}", float(value), f.metadata)
-
-
-#: Field names of :class:`SensorSpec` that hold a :class:`ChannelSpec`, in contract order.
-CHANNEL_SPEC_FIELDS: tuple[str, ...] = (
-    "steering_wheel_angle",
-    "throttle",
-    "engine_speed",
-    "gear",
-    "wheel_speed",
-    "ax",
-    "ay",
-    "yaw_rate",
-    "vx",
-)
-
-
-@dataclass(frozen=True, kw_only=True)
-class SensorSpec:
-    """The sensor set of a car: one :class:`ChannelSpec` per CAN signal, and the ECU's rate.
-
-    Parameters
-    ----------
-    output_rate_hz : float
-        Rate of the ECU's resampled output grid, Hz (default 200, the data contract's rate).
-    steering_wheel_angle, throttle, engine_speed, gear, ax, ay, yaw_rate : ChannelSpec
-        One spec per channel (units as in :mod:`vehicle.channels`). ``gear`` must have zero
-        noise and offset and a resolution of 0 or 1: it stays an integer.
-    wheel_speed : ChannelSpec
-        Shared by the four wheel-speed channels (rad/s); draws are independent per wheel.
-    vx : ChannelSpec
-        The ESP's vx message (m/s): its rate, resolution and delay. Its error comes from the
-        wheel speeds, so ``noise_std`` and ``offset_std`` are normally 0 (extra error if not).
-    name : str
-        Label for provenance; :func:`load_sensor_spec` fills in the preset name or file stem.
-    faults : tuple of faults
-        Fault layers (:mod:`vehicle.faults`) applied in order to the 200 Hz output; empty by
-        default (the output is then untouched). TOML: ``[[faults]]`` tables with a ``kind``.
-    """
-
-    output_rate_hz: float = param("Hz", gt=0, default=200.0, doc="ECU output grid rate")
-    steering_wheel_angle: ChannelSpec = param("rad")
-    throttle: ChannelSpec = param("1")
-    engine_speed: ChannelSpec = param("rad/s")
-    gear: ChannelSpec = param("1")
-    wheel_speed: ChannelSpec = param("rad/s")
-    ax: ChannelSpec = param("m/s^2")
-    ay: ChannelSpec = param("m/s^2")
-    yaw_rate: ChannelSpec = param("rad/s")
-    vx: ChannelSpec = param("m/s")
-    name: str = param("", default="", doc="label for provenance")
-    faults: tuple[Any, ...] = param("", default=(), doc="fault layers, applied in order")
-
-    def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self, prefix: str = "") -> None:
-        """Raise :class:`ConfigError` naming the field that breaks a cross-field rule."""
-        check_range(f"{prefix}output_rate_hz", float(self.output_rate_hz),
-                    {"gt": 0, "unit": "Hz"})
-        for name in CHANNEL_SPEC_FIELDS:
-            if not isinstance(getattr(self, name), ChannelSpec):
-                raise ConfigError(f"{prefix}{name}: expected a ChannelSpec, got "
-                                  f"{getattr(self, name)!r}")
-        g = self.gear
-        for field_name in ("noise_std", "offset_std"):
-            if getattr(g, field_name) != 0:
-                raise ConfigError(f"{prefix}gear.{field_name}: the gear is an integer and takes "
-                                  f"no noise or offset; expected 0, got {getattr(g, field_name)}")
-        if g.resolution not in (0.0, 1.0):
-            raise ConfigError(f"{prefix}gear.resolution: the gear is an integer; expected 0 or 1, "
-                              f"got {g.resolution}")
-        for k, f in enumerate(self.faults):
-            if type(f) not in FAULT_KINDS.values():
-                raise ConfigError(f"{prefix}faults[{k}]: expected a fault of a kind in "
-                                  f"{', '.join(FAULT_KINDS)}, got {f!r}")
-
-    def channel(self, sensor_name: str) -> ChannelSpec:
-        """The :class:`ChannelSpec` behind a contract channel name (wheel speeds share one)."""
-        if sensor_name in WHEEL_SPEED_NAMES:
-            return self.wheel_speed
-        if sensor_name not in SENSOR_NAMES:
-            raise KeyError(f"unknown sensor channel {sensor_name!r}; known: "
-                           f"{', '.join(SENSOR_NAMES)}")
-        return getattr(self, sensor_name)
-
-
-def available_sensor_specs() -> list[str]:
-    """Names of the sensor specifications shipped with the package."""
-    root = resources.files(SPECS_PACKAGE)
-    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
-
-
-def sensor_spec_from_mapping(data: Mapping[str, Any]) -> SensorSpec:
-    """Build and validate a :class:`SensorSpec` from a parsed mapping (TOML layout); the
-    ``faults`` list holds tables with a ``kind`` (:func:`vehicle.faults.fault_from_mapping`)."""
-    rest = dict(data)
-    raw = rest.pop("faults", [])
-    if not isinstance(raw, list | tuple):
-        raise ConfigError(f"faults: expected a list of tables ([[faults]]), got {raw!r}")
-    faults = tuple(fault_from_mapping(f, f"faults[{k}]") for k, f in enumerate(raw))
-    spec = from_mapping(SensorSpec, rest)
-    return dataclasses.replace(spec, faults=faults) if faults else spec
-
-
-def load_sensor_spec(name_or_path: str | Path = "default") -> SensorSpec:
-    """Load a sensor specification from a shipped name or a TOML file path.
-
-    Parameters
-    ----------
-    name_or_path : str or Path
-        A shipped name (see :func:`available_sensor_specs`) or the path of a TOML file laid out
-        like ``vehicle/data/sensors/default.toml``.
-
-    Raises
-    ------
-    ConfigError
-        Unknown name (the message lists the known ones), unreadable file, or an invalid field
-        (the message names its dotted path, e.g. ``yaw_rate.noise_std``).
-    """
-    path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
-        data = load_toml(path)
-        source, label = str(path), path.stem
-    else:
-        names = available_sensor_specs()
-        if str(name_or_path) not in names:
-            raise ConfigError(
-                f"sensor spec {str(name_or_path)!r} unknown; known specs: {', '.join(names)} "
-                "(or give the path of a .toml file)"
-            )
-        res = resources.files(SPECS_PACKAGE) / f"{name_or_path}.toml"
-        data = load_toml(Path(str(res)))
-        source, label = f"sensor spec {name_or_path}", str(name_or_path)
-    try:
-        spec = sensor_spec_from_mapping(data)
-    except ConfigError as exc:
-        raise ConfigError(f"{source}: {exc}") from None
-    return spec if spec.name else dataclasses.replace(spec, name=label)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -345,90 +163,6 @@ def _finish(name: str, values: np.ndarray, cs: ChannelSpec, d: _Draws) -> np.nda
             # Only matters for a step that does not divide 1; keeps the contract's range.
             np.clip(values, 0.0, 1.0, out=values)
     return values
-
-
-# ---------------------------------------------------------------------------------------------
-# ESP longitudinal speed
-# ---------------------------------------------------------------------------------------------
-
-
-def esp_vx_estimate(
-    wheel_speeds: np.ndarray,
-    yaw_rate: np.ndarray,
-    steering_wheel_angle: np.ndarray,
-    ax: np.ndarray,
-    throttle: np.ndarray,
-    period_s: float,
-    vehicle: VehicleParams,
-) -> np.ndarray:
-    """The ESP's longitudinal-speed estimate from measured wheel speeds, per message.
-
-    Algorithm, at every wheel-speed message ``k`` (all inputs are what the ESP has then):
-
-    1. Ground speed of each wheel, ``v_w = omega_w * R`` with ``R = vehicle.wheel_radius_m``
-       (free rolling assumed).
-    2. Correct each corner to the CoG's longitudinal speed, with the measured yaw rate ``r``.
-       A rear wheel at lateral position ``y`` (``+t_r/2`` left, ``-t_r/2`` right) rolls at
-       ``vx - r y``, so ``vx_rl = v_rl + r t_r/2`` and ``vx_rr = v_rr - r t_r/2``. A front wheel
-       rolls along its heading, steered by ``delta = steering_wheel_angle / steering_ratio``
-       (parallel steer). Neglecting the front slip angle, the front axle centre moves along
-       that heading (lateral speed ``vx tan(delta)``), so a front wheel rolls at
-       ``(vx - r y) cos(delta) + vx tan(delta) sin(delta)``; inverted:
-       ``vx_fl = v_fl cos(delta) + r (t_f/2) cos(delta)^2`` and
-       ``vx_fr = v_fr cos(delta) - r (t_f/2) cos(delta)^2`` (the cos correction). The residual
-       of the front correction is about ``vx * delta * alpha_f`` (front slip angle
-       ``alpha_f``, rad): second order, under 0.5 % at delta = 0.1 rad, alpha_f = 0.05 rad.
-    3. Combine. Braking (measured ``ax < ESP_BRAKING_AX_M_S2`` with the throttle below
-       ``ESP_BRAKING_MAX_THROTTLE``): every wheel may carry brake slip, so take the fastest
-       corrected wheel. Otherwise (driving, coasting): the mean of the non-driven axle's two
-       corrected wheels, which carry no drive slip (``vehicle.powertrain.driven_axle``).
-    4. Limit the slope: ``|v_k - v_(k-1)| <= min(|ax_k| + ESP_SLOPE_MARGIN_M_S2,
-       ESP_MAX_SLOPE_M_S2) * period_s``, so a spinning or locking wheel (or all four in an ABS
-       cycle) cannot drag the estimate faster than the car can change speed. The first message
-       starts the estimate unlimited.
-
-    Parameters
-    ----------
-    wheel_speeds : ndarray, shape (4, n_runs, n_msg)
-        Measured wheel angular speeds FL, FR, RL, RR, rad/s.
-    yaw_rate : ndarray, shape (n_runs, n_msg)
-        Measured yaw rate, rad/s (+ counter-clockwise from above).
-    steering_wheel_angle : ndarray, shape (n_runs, n_msg)
-        Measured steering-wheel angle, rad.
-    ax : ndarray, shape (n_runs, n_msg)
-        Measured longitudinal specific force, m/s^2.
-    throttle : ndarray, shape (n_runs, n_msg)
-        Measured throttle opening, 1.
-    period_s : float
-        Time between messages, s.
-    vehicle : VehicleParams
-        Wheel radius, tracks, steering ratio and driven axle.
-
-    Returns
-    -------
-    ndarray, shape (n_runs, n_msg)
-        Estimated longitudinal speed at the CoG, m/s.
-    """
-    v = np.asarray(wheel_speeds, dtype=float) * vehicle.wheel_radius_m
-    cos_d = np.cos(steering_wheel_angle / vehicle.steering_ratio)
-    half_f = 0.5 * vehicle.track_front_m * yaw_rate * cos_d**2
-    half_r = 0.5 * vehicle.track_rear_m * yaw_rate
-    corner = np.stack((v[0] * cos_d + half_f, v[1] * cos_d - half_f,
-                       v[2] + half_r, v[3] - half_r))
-    free = (2, 3) if vehicle.powertrain.driven_axle == "front" else (0, 1)
-    driving = 0.5 * (corner[free[0]] + corner[free[1]])
-    braking = (ax < ESP_BRAKING_AX_M_S2) & (throttle < ESP_BRAKING_MAX_THROTTLE)
-    cand = np.where(braking, corner.max(axis=0), driving)
-    step = np.minimum(np.abs(ax) + ESP_SLOPE_MARGIN_M_S2, ESP_MAX_SLOPE_M_S2) * period_s
-    # The slope limit is a recursion: loop over messages (50 Hz), vectorized over runs, on
-    # time-major copies so each step touches contiguous memory.
-    cand_t, step_t = np.ascontiguousarray(cand.T), np.ascontiguousarray(step.T)
-    est = np.empty_like(cand_t)
-    est[0] = cand_t[0]
-    for k in range(1, est.shape[0]):
-        np.minimum(np.maximum(cand_t[k], est[k - 1] - step_t[k]), est[k - 1] + step_t[k],
-                   out=est[k])
-    return est.T.copy()
 
 
 # ---------------------------------------------------------------------------------------------
