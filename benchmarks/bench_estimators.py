@@ -14,15 +14,16 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 import estimators
-from estimators.model import single_track
-from estimators.noise import PROCESS_NOISE_DEFAULT, measurement_std
+from estimators.model import N_X, State, single_track
+from estimators.noise import load_noise
 from estimators.testing import synthetic_stream
 
 
 def naive(kind: str, stream) -> float:
     model = single_track()
-    q = np.diag(PROCESS_NOISE_DEFAULT)
-    r = np.diag(np.square(measurement_std()))
+    noise = load_noise()
+    q = np.diag(noise.process_noise)
+    r = np.diag(np.square(noise.measurement_std))
     swa, ax = stream["steering_wheel_angle"].to_numpy(), stream["ax"].to_numpy()
     z = stream[["yaw_rate", "ay", "vx"]].to_numpy()
     t = stream["t"].to_numpy()
@@ -38,10 +39,13 @@ def naive(kind: str, stream) -> float:
         return np.asarray(model.h_jac(x, u["now"])[1])
 
     if kind == "ekf":
-        f = ExtendedKalmanFilter(3, 3)
+        f = ExtendedKalmanFilter(N_X, 3)
     else:
-        f = UnscentedKalmanFilter(3, 3, 0.005, hx, fx, MerweScaledSigmaPoints(3, 1.0, 2.0, 0.0))
-    f.x, f.P, f.R = np.array([z[0, 2], 0.0, z[0, 0]]), np.diag([1.0, 1.0, 0.01]), r
+        f = UnscentedKalmanFilter(N_X, 3, 0.005, hx, fx,
+                                  MerweScaledSigmaPoints(N_X, 1.0, 2.0, 0.0))
+    x0 = np.zeros(N_X)
+    x0[State.VX], x0[State.YAW_RATE] = z[0, 2], z[0, 0]
+    f.x, f.P, f.R = x0, np.diag([1.0, 1.0, 0.01, 1e-4, 0.09]), r
     start = time.perf_counter()
     for k in range(1, len(t)):
         dt = t[k] - t[k - 1]

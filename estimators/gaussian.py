@@ -3,22 +3,46 @@
 Both filters are one :class:`GaussianFilter`; they differ only in :meth:`propagate`, how a
 Gaussian ``(x, P)`` is pushed through the discrete model and the measurement model (Jacobians for
 the EKF, sigma points for the UKF). The rest, written once here, is the measurement update, the
-handling of missing measurements, the covariance hygiene and the divergence guard.
+innovation gate, the adaptation of R, the handling of missing measurements, standstill, the
+covariance hygiene and the divergence guard.
 
-The whole step (propagation and update) is one symbolic CasADi graph, compiled to C once per
-parameter set (:mod:`estimators.codegen`): a step costs one call. The algebra is filterpy's
-(``filterpy.kalman.ExtendedKalmanFilter``, ``UnscentedKalmanFilter`` with
+The state includes the offsets of the yaw-rate and ay channels (:class:`estimators.model.State`
+``YAW_RATE_BIAS``, ``AY_BIAS``; a 1.75 deg road bank puts 0.3 m/s^2 of gravity into ay).
+
+The whole step (propagation, gate, update, adaptation) is one symbolic CasADi graph, compiled
+to C once per parameter set (:mod:`estimators.codegen`): a step costs one call. The algebra is
+filterpy's (``filterpy.kalman.ExtendedKalmanFilter``, ``UnscentedKalmanFilter`` with
 ``MerweScaledSigmaPoints``); the tests check the two agree step by step.
 
 Missing measurements: a channel without a finite reading gets mask 0. Its row of the predicted
 measurement covariance and of the cross covariance is zeroed and its innovation is 0, so its
-gain column is exactly 0: identical to leaving the channel out, with no Python branch. A sample
-with no channel at all is a pure prediction.
+gain column is exactly 0: identical to leaving the channel out, with no Python branch.
+
+Gate: a channel whose innovation exceeds ``gate_sigma`` standard deviations of its predicted
+innovation (``nu_i^2 > g^2 S_ii``, a chi-square test with one degree of freedom per channel)
+is treated as missing for that step and counted (``rejected_``, ``events_``).
+
+Adaptive R (residual-based covariance matching, Mohamed and Schwarz 1999; a bounded
+Sage-Husa): for each measured channel ``R_i <- (1 - lam) R_i + lam (eps_i^2 + (H P+ H')_ii)``
+with the post-update residual ``eps``, clipped to the bounds of the noise file,
+``lam = dt / adapt_time_constant_s``. ``E[eps eps'] = R - H P+ H'`` makes this an unbiased
+estimate of R that stays positive (the innovation form ``nu^2 - H P- H'`` goes negative while
+P is still large after the start). A channel rejected by the gate contributes its innovation
+clipped at the gate, ``min(nu_i^2, g^2 S_ii)``: single spikes barely move R, while a channel
+that is persistently noisier than R raises R geometrically (each rejected step by up to a
+factor ``1 + lam g^2``), so the gate cannot lock a channel out for good.
+
+Standstill and reverse (:mod:`estimators.robust`): vy is pulled to zero, vx follows the
+measurement, the yaw rate is zero; the offsets keep being estimated from the readings (at rest
+the true yaw rate and ay are zero) by a scalar Kalman update per channel. Nothing is integrated
+through the model.
 """
 
 from __future__ import annotations
 
 import math
+from collections import Counter
+from pathlib import Path
 from typing import ClassVar
 
 import casadi as ca
@@ -26,11 +50,20 @@ import numpy as np
 
 from estimators.base import Estimator, Tags
 from estimators.codegen import compiled
-from estimators.model import N_X, N_Y, Input, State, single_track
+from estimators.model import DEFAULT_VEHICLE, N_X, N_Y, Input, Output, State, single_track
+from estimators.noise import FilterNoise, load_noise
+from estimators.params import SingleTrackParams, load_single_track
+from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
 
 _STEP_CACHE: dict[tuple, tuple[ca.Function, dict]] = {}
 #: Longest interval [s] integrated in one Runge-Kutta step; longer gaps are split.
 MAX_STEP_S = 0.02
+#: Gate value that accepts everything (a finite stand-in for infinity in the compiled graph).
+NO_GATE = 1e30
+#: Std of vy [m/s] and of the yaw rate [rad/s] at rest (the car is not moving sideways).
+REST_STD = {State.VY: 0.02, State.YAW_RATE: 0.005}
+#: (state, output) pairs: each offset and the channel it shifts.
+BIAS_OF = ((State.YAW_RATE_BIAS, Output.YAW_RATE), (State.AY_BIAS, Output.AY))
 
 
 def masked_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, mask, r_var):
@@ -52,6 +85,29 @@ def masked_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, mask, r_var):
     return x, p, nu, nis, s
 
 
+def gated_adaptive_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, mask, r_var, gate2, lam,
+                          r_lo, r_hi):
+    """Gate each channel, update, and adapt R (see the module docstring); symbolic.
+
+    Returns ``x, P, innovation, NIS, accepted, r_var_new``.
+    """
+    nu_raw = mask * (z - y_pred)
+    s_diag = ca.diag(p_yy) + r_var
+    accepted = mask * (nu_raw * nu_raw <= gate2 * s_diag)
+    x, p, nu, nis, s = masked_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, accepted, r_var)
+    # Residual after the update and the posterior output covariance, to first order:
+    # eps = nu - P_yy M S^-1 nu, H P+ H' = P_yy - P_yy M S^-1 M P_yy.
+    m = ca.diag(accepted)
+    gain_y = p_yy @ m @ ca.inv(s)
+    eps = nu - gain_y @ nu
+    post = ca.diag(p_yy - gain_y @ m @ p_yy)
+    # A rejected channel contributes its innovation clipped at the gate.
+    eps2 = ca.if_else(accepted > 0, eps * eps, ca.fmin(nu_raw * nu_raw, gate2 * s_diag))
+    matched = (1 - lam) * r_var + lam * (eps2 + post)
+    r_new = ca.if_else(mask > 0, ca.fmin(ca.fmax(matched, r_lo), r_hi), r_var)
+    return x, p, nu, nis, accepted, r_new
+
+
 def leading_minors(p) -> ca.SX:
     """The leading principal minors of ``p``: all > 0 iff ``p`` is positive definite."""
     return ca.vertcat(*[ca.det(p[:k, :k]) for k in range(1, p.shape[0] + 1)])
@@ -62,36 +118,44 @@ class GaussianFilter(Estimator):
 
     Parameters
     ----------
-    vehicle : str
-        Vehicle preset name or TOML path (the plant's parameter files).
+    vehicle : str, Path or SingleTrackParams
+        The estimators' vehicle parameters: a shipped name, a TOML path or the parameters
+        (:func:`estimators.params.load_single_track`).
     mu_nominal : float
         Road friction the model assumes [1]; never the true one.
-    process_noise : tuple of 3 float, optional
-        Spectral densities of the process noise on (vx, vy, yaw_rate)
-        [(m/s)^2/s, (m/s)^2/s, (rad/s)^2/s]; ``Q = diag(q) dt``. Default
-        :data:`estimators.noise.PROCESS_NOISE_DEFAULT`.
+    noise : str, Path or FilterNoise
+        Noise prior, adaptation bounds and gate (:func:`estimators.noise.load_noise`).
+    process_noise : tuple of 5 float, optional
+        Override of the process-noise spectral densities in :class:`estimators.model.State`
+        order [(m/s)^2/s, (m/s)^2/s, (rad/s)^2/s, (rad/s)^2/s, (m/s^2)^2/s]; ``Q = diag(q) dt``.
     measurement_std : tuple of 3 float, optional
-        Standard deviations of (yaw_rate [rad/s], ay [m/s^2], vx [m/s]). Default derived from
-        ``sensor_spec`` by :func:`estimators.noise.measurement_std`.
-    sensor_spec : str
-        Sensor spec name for the default measurement noise.
+        Override of the prior standard deviations of (yaw_rate [rad/s], ay [m/s^2], vx [m/s]).
     initial_std : tuple of 3 float
-        Initial standard deviations of (vx [m/s], vy [m/s], yaw_rate [rad/s]).
+        Initial standard deviations of (vx [m/s], vy [m/s], yaw_rate [rad/s]); the offsets'
+        come from ``noise``.
     low_speed_m_s : float
         Speed floor of the model's slip angles [m/s].
     max_abs_vy_m_s : float
         Divergence guard: a ``|vy|`` above this [m/s] re-initialises the filter.
+    adaptive : bool
+        Estimate R from the innovations (else R stays at the prior).
 
     Attributes
     ----------
     innovation_ : ndarray, shape (3,)
-        Last innovation (yaw_rate, ay, vx), 0 where there was no measurement.
+        Last innovation (yaw_rate, ay, vx), 0 where there was no accepted measurement.
     nis_ : float
         Last normalised innovation squared.
     nis_dof_ : int
-        Number of channels measured at the last step (NIS degrees of freedom).
+        Number of channels accepted at the last step (NIS degrees of freedom).
+    r_std_ : ndarray, shape (3,)
+        Current (adapted) measurement standard deviations (yaw_rate, ay, vx).
+    rejected_ : Counter
+        Channel -> number of samples rejected, by the plausibility check or the gate.
     events_ : list of (float, str)
-        ``(t, reason)`` of every re-initialisation by the divergence guard.
+        ``(t, reason)`` of every re-initialisation and every start of a run of rejections.
+    motion_ : Motion
+        Rest, forward or reverse (:mod:`estimators.robust`).
     """
 
     required_channels = ("steering_wheel_angle", "ax", "yaw_rate", "ay", "vx")
@@ -101,23 +165,25 @@ class GaussianFilter(Estimator):
 
     def __init__(
         self,
-        vehicle: str = "sedan_d",
+        vehicle: str | Path | SingleTrackParams = DEFAULT_VEHICLE,
         mu_nominal: float = 1.0,
-        process_noise: tuple[float, float, float] | None = None,
+        noise: str | Path | FilterNoise = "default",
+        process_noise: tuple[float, float, float, float, float] | None = None,
         measurement_std: tuple[float, float, float] | None = None,
-        sensor_spec: str = "default",
         initial_std: tuple[float, float, float] = (1.0, 1.0, 0.1),
         low_speed_m_s: float = 1.0,
         max_abs_vy_m_s: float = 25.0,
+        adaptive: bool = True,
     ) -> None:
         self.vehicle = vehicle
         self.mu_nominal = mu_nominal
+        self.noise = noise
         self.process_noise = process_noise
         self.measurement_std = measurement_std
-        self.sensor_spec = sensor_spec
         self.initial_std = initial_std
         self.low_speed_m_s = low_speed_m_s
         self.max_abs_vy_m_s = max_abs_vy_m_s
+        self.adaptive = adaptive
 
     # --- what subclasses define ------------------------------------------------------------
     def propagate(self, fd: ca.Function, h: ca.Function, x, p, u_prev, u, dt, q):
@@ -132,37 +198,47 @@ class GaussianFilter(Estimator):
     def step_function(self, fd: ca.Function, h: ca.Function) -> ca.Function:
         """The symbolic filter step for discrete model ``fd(x, u, dt)`` and output ``h(x, u)``.
 
-        Inputs ``x, P, u_prev, u, dt, z, mask, q, r_var``; outputs ``x, P, innovation, nis,
-        minors``.
+        Inputs ``x, P, u_prev, u, dt, z, mask, q, r_var, gate2, lam, r_lo, r_hi``; outputs
+        ``x_new, P_new, innovation, nis, minors, accepted, r_var_new``. ``gate2`` is the
+        squared gate per channel (:data:`NO_GATE` accepts all), ``lam`` the adaptation weight
+        (0: R fixed).
         """
-        n_u = fd.size1_in(1)
-        x = ca.SX.sym("x", N_X)
-        p = ca.SX.sym("P", N_X, N_X)
+        n_x, n_u, n_y = fd.size1_in(0), fd.size1_in(1), h.size1_out(0)
+        x = ca.SX.sym("x", n_x)
+        p = ca.SX.sym("P", n_x, n_x)
         u_prev = ca.SX.sym("u_prev", n_u)
         u = ca.SX.sym("u", n_u)
         dt = ca.SX.sym("dt")
-        z = ca.SX.sym("z", N_Y)
-        mask = ca.SX.sym("mask", N_Y)
-        q = ca.SX.sym("q", N_X)
-        r_var = ca.SX.sym("r_var", N_Y)
+        z = ca.SX.sym("z", n_y)
+        mask = ca.SX.sym("mask", n_y)
+        q = ca.SX.sym("q", n_x)
+        r_var = ca.SX.sym("r_var", n_y)
+        gate2 = ca.SX.sym("gate2", n_y)
+        lam = ca.SX.sym("lam")
+        r_lo = ca.SX.sym("r_lo", n_y)
+        r_hi = ca.SX.sym("r_hi", n_y)
         x_pr, p_pr, y_pred, p_yy, p_xy = self.propagate(fd, h, x, p, u_prev, u, dt, q)
-        x_new, p_new, nu, nis, _ = masked_update(x_pr, p_pr, y_pred, p_yy, p_xy, z, mask, r_var)
+        x_new, p_new, nu, nis, accepted, r_new = gated_adaptive_update(
+            x_pr, p_pr, y_pred, p_yy, p_xy, z, mask, r_var, gate2, lam, r_lo, r_hi)
+        names_in = ["x", "P", "u_prev", "u", "dt", "z", "mask", "q", "r_var", "gate2", "lam",
+                    "r_lo", "r_hi"]
         return ca.Function(
             f"{self._kind}_step",
-            [x, p, u_prev, u, dt, z, mask, q, r_var],
-            [x_new, p_new, nu, nis, leading_minors(p_new)],
-            ["x", "P", "u_prev", "u", "dt", "z", "mask", "q", "r_var"],
-            ["x_new", "P_new", "innovation", "nis", "minors"],
+            [x, p, u_prev, u, dt, z, mask, q, r_var, gate2, lam, r_lo, r_hi],
+            [x_new, p_new, nu, nis, leading_minors(p_new), accepted, r_new],
+            names_in,
+            ["x_new", "P_new", "innovation", "nis", "minors", "accepted", "r_var_new"],
         )
 
     def _graph_key(self) -> tuple:
         """The parameters the symbolic step depends on (the cache key of its graph)."""
-        return (str(self.vehicle), float(self.mu_nominal), float(self.low_speed_m_s))
+        return (load_single_track(self.vehicle), float(self.mu_nominal),
+                float(self.low_speed_m_s))
 
     def _reset(self) -> None:
-        from estimators.noise import PROCESS_NOISE_DEFAULT, measurement_std
-
-        model = single_track(self.vehicle, self.mu_nominal, self.low_speed_m_s)
+        params = load_single_track(self.vehicle)
+        noise = load_noise(self.noise)
+        model = single_track(params, self.mu_nominal, self.low_speed_m_s)
         key = (type(self), self._graph_key())
         if key not in _STEP_CACHE:
             _STEP_CACHE[key] = packed(self.step_function(model.discrete, model.h))
@@ -170,18 +246,32 @@ class GaussianFilter(Estimator):
         self.layout_ = _STEP_CACHE[key][1]
         lay = self.layout_
         w = self.fn_.inputs[0][:, 0]
-        w[lay["q"]] = PROCESS_NOISE_DEFAULT if self.process_noise is None else self.process_noise
-        std = measurement_std(self.sensor_spec) if self.measurement_std is None else (
-            self.measurement_std)
+        q = noise.process_noise if self.process_noise is None else self.process_noise
+        w[lay["q"]] = np.asarray(q, float)
+        std = noise.measurement_std if self.measurement_std is None else self.measurement_std
         w[lay["r_var"]] = np.asarray(std, float) ** 2
-        self.p0_ = np.diag(np.asarray(self.initial_std, float) ** 2).ravel(order="F")
+        lo, hi = (np.asarray(b, float) ** 2 for b in noise.std_bounds)
+        # An explicit prior outside the file's bounds widens them: the prior is always allowed.
+        w[lay["r_lo"]] = np.minimum(lo, w[lay["r_var"]])
+        w[lay["r_hi"]] = np.maximum(hi, w[lay["r_var"]])
+        w[lay["gate2"]] = noise.gate_sigma**2
+        self.adapt_tau_s_ = noise.adapt_time_constant_s
+        p0 = np.zeros(N_X)
+        p0[[State.VX, State.VY, State.YAW_RATE]] = np.asarray(self.initial_std, float) ** 2
+        p0[State.YAW_RATE_BIAS] = noise.initial_yaw_rate_bias_std_rad_s**2
+        p0[State.AY_BIAS] = noise.initial_ay_bias_std_m_s2**2
+        self.p0_ = np.diag(p0).ravel(order="F")
         w[lay["P"]] = self.p0_
         w[lay["u"]] = 0.0
         self.ratio_ = model.params.steering_ratio
+        self.guard_ = SampleGuard.for_vehicle(params)
+        self.gate_ = MotionGate()
         self.started_ = False
         self.nis_ = 0.0
         self.nis_dof_ = 0
-        self.events_: list[tuple[float, str]] = []
+        self.rejected_: Counter[str] = self.guard_.rejected
+        self.events_: list[tuple[float, str]] = self.guard_.events
+        self._gated_run = [False] * N_Y
 
     @property
     def innovation_(self) -> np.ndarray:
@@ -194,11 +284,24 @@ class GaussianFilter(Estimator):
 
     @property
     def P_(self) -> np.ndarray:
-        """Current covariance, shape (3, 3)."""
+        """Current covariance, shape (5, 5)."""
         return self.fn_.inputs[0][self.layout_["P"], 0].reshape(N_X, N_X, order="F").copy()
+
+    @property
+    def r_std_(self) -> np.ndarray:
+        return np.sqrt(self.fn_.inputs[0][self.layout_["r_var"], 0])
+
+    @property
+    def motion_(self) -> Motion:
+        return self.gate_.motion
 
     def _step(self, t: float, dt: float, z: tuple[float, ...]) -> tuple[float, ...]:
         swa, ax, yaw_rate, ay, vx = z
+        guard = self.guard_
+        vx = guard.vx(t, vx)
+        swa = guard.steering(t, swa)
+        ay = guard.ay(t, ay)
+        yaw_rate = guard.yaw_rate(t, yaw_rate, vx)
         lay = self.layout_
         w = self.fn_.inputs[0][:, 0]
         w[lay["u_prev"]] = w[lay["u"]]
@@ -208,47 +311,118 @@ class GaussianFilter(Estimator):
         if ax == ax:
             w[lay["u"].start + Input.AX] = ax
         meas = (yaw_rate, ay, vx)
+        motion = self.gate_.update(vx)
         if not self.started_:  # first sample: start from what is measured
             self._initialise(meas)
             self.started_ = True
+            return self._outputs(w)
+        if motion is not Motion.FORWARD:
+            self._rest_step(t, dt, meas)
             return self._outputs(w)
         z0, m0 = lay["z"].start, lay["mask"].start
         n_sub = max(1, math.ceil(dt / MAX_STEP_S - 1e-9))
         w[lay["dt"]] = dt / n_sub
         w[lay["mask"]] = 0.0
+        w[lay["lam"]] = 0.0
         out = self.fn_.outputs[0][:, 0]
         state, out_state = lay["state"], lay["out_state"]
         for _ in range(n_sub - 1):  # a gap in the time stamps: predict only
             self.fn_.call()
             w[state] = out[out_state]
-        dof = 0
+        measured = 0
         for i, v in enumerate(meas):
             if v == v:  # not NaN (non-finite readings arrive as NaN)
                 w[z0 + i] = v
                 w[m0 + i] = 1.0
-                dof += 1
+                measured += 1
+        w[lay["lam"]] = min(dt / self.adapt_tau_s_, 1.0) if self.adaptive else 0.0
         self.fn_.call()
         o = out.tolist()
         self.nis_ = o[lay["out_nis"]]
+        acc = lay["out_accepted"].start
+        dof = 0
+        for i in range(N_Y):
+            if w[m0 + i] > 0:
+                if o[acc + i] > 0:
+                    dof += 1
+                    self._gated_run[i] = False
+                else:
+                    self._gate_rejected(t, i, meas[i])
         self.nis_dof_ = dof
         mn = lay["out_minors"]
         vy = o[lay["out_state"].start + State.VY]
-        if o[mn.start] > 0 and o[mn.start + 1] > 0 and o[mn.start + 2] > 0 and (
+        if all(o[k] > 0 for k in range(mn.start, mn.stop)) and (
             abs(vy) < self.max_abs_vy_m_s and all(map(math.isfinite, o))
         ):
             w[state] = out[out_state]
+            if self.adaptive:
+                w[lay["r_var"]] = out[lay["out_r_var_new"]]
         else:
             self.events_.append((t, f"re-initialised: vy={vy!r}, minors={o[mn]!r}"))
             self._initialise(meas)
         return self._outputs(w)
 
+    def _gate_rejected(self, t: float, channel: int, value: float) -> None:
+        name = Output(channel).name.lower()
+        self.rejected_[name] += 1
+        if not self._gated_run[channel]:
+            self._gated_run[channel] = True
+            self.events_.append((t, f"{name} gated: innovation beyond the gate (value "
+                                    f"{value:.4g})"))
+
+    def _rest_step(self, t: float, dt: float, meas: tuple[float, float, float]) -> None:
+        """At rest or reversing: no model; vy -> 0, offsets from the readings."""
+        lay = self.layout_
+        w = self.fn_.inputs[0][:, 0]
+        x0, p0 = lay["x"].start, lay["P"].start
+        p = w[lay["P"]].reshape(N_X, N_X, order="F").copy()
+        w[x0 + State.VY] *= rest_decay(dt)
+        w[x0 + State.YAW_RATE] = 0.0
+        if meas[Output.VX] == meas[Output.VX]:
+            w[x0 + State.VX] = meas[Output.VX]
+        # The motion states decouple from the offsets: their uncertainty is that of rest.
+        keep = p[State.YAW_RATE_BIAS:, State.YAW_RATE_BIAS:].copy()
+        p[:, :] = 0.0
+        p[State.YAW_RATE_BIAS:, State.YAW_RATE_BIAS:] = keep
+        p[State.VX, State.VX] = w[lay["r_var"].start + Output.VX]
+        for s, std in REST_STD.items():
+            p[s, s] = std**2
+        q = w[lay["q"]]
+        r_var = w[lay["r_var"]]
+        gate2 = w[lay["gate2"].start]
+        lam = min(dt / self.adapt_tau_s_, 1.0) if self.adaptive else 0.0
+        for b, o in BIAS_OF:
+            p[b, b] += q[b] * dt
+            z = meas[o]
+            if z != z:
+                continue
+            nu = z - w[x0 + b]  # the true yaw rate and ay are zero at rest
+            s = p[b, b] + r_var[o]
+            if nu * nu > gate2 * s:
+                self._gate_rejected(t, int(o), z)
+            else:
+                self._gated_run[o] = False
+                k = p[b, b] / s
+                w[x0 + b] += k * nu
+                p[b, b] *= 1.0 - k
+            if lam > 0:
+                matched = (1 - lam) * r_var[o] + lam * (min(nu * nu, gate2 * s) - p[b, b])
+                lo, hi = w[lay["r_lo"].start + o], w[lay["r_hi"].start + o]
+                w[lay["r_var"].start + o] = min(max(matched, lo), hi)
+        w[p0:p0 + N_X * N_X] = p.ravel(order="F")
+        self.nis_, self.nis_dof_ = 0.0, 0
+
     def _initialise(self, meas: tuple[float, float, float]) -> None:
         lay = self.layout_
         w = self.fn_.inputs[0][:, 0]
-        x = np.zeros(N_X)
+        x = w[lay["x"]].copy()
         yaw_rate, _, vx = meas
         x[State.VX] = vx if vx == vx else 0.0
-        x[State.YAW_RATE] = yaw_rate if yaw_rate == yaw_rate else 0.0
+        x[State.VY] = 0.0
+        x[State.YAW_RATE] = yaw_rate - x[State.YAW_RATE_BIAS] if yaw_rate == yaw_rate else 0.0
+        if not self.started_:
+            x[State.YAW_RATE_BIAS] = x[State.AY_BIAS] = 0.0
+        # A re-initialisation keeps the offsets learnt so far (they did not diverge with vy).
         w[lay["x"]] = x
         w[lay["P"]] = self.p0_
 

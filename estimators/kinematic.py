@@ -1,7 +1,9 @@
 """Kinematic baseline: integrate ``dvy/dt = ay - r vx`` open loop.
 
 It uses no vehicle model and no feedback, so any sensor offset integrates into a drift that
-grows linearly with time: the motivation for every other estimator here.
+grows linearly with time: the motivation for every other estimator here. Like every estimator
+it rejects implausible samples and does not integrate at rest or reversing
+(:mod:`estimators.robust`, with limits that hold for any road car).
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 import math
 
 from estimators.base import Estimator, Tags
+from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
 
 
 class KinematicIntegrator(Estimator):
@@ -36,12 +39,22 @@ class KinematicIntegrator(Estimator):
     def _reset(self) -> None:
         self.vy_ = float(self.vy_initial)
         self.held_ = [0.0, 0.0, 0.0]  # ay [m/s^2], yaw rate [rad/s], vx [m/s]
+        self.guard_ = SampleGuard.generic()
+        self.gate_ = MotionGate()
+        self.events_ = self.guard_.events
 
     def _step(self, t: float, dt: float, z: tuple[float, ...]) -> tuple[float, ...]:
         ay, r, vx = self.held_
-        self.vy_ += dt * (ay - r * vx)
+        if self.gate_.motion is Motion.FORWARD:
+            self.vy_ += dt * (ay - r * vx)
+        else:  # rest or reverse: nothing is integrated
+            self.vy_ *= rest_decay(dt)
+        guard = self.guard_
+        vx_new = guard.vx(t, z[2])
+        clean = (guard.ay(t, z[0]), guard.yaw_rate(t, z[1], vx_new), vx_new)
         held = self.held_
-        for i, v in enumerate(z):
+        for i, v in enumerate(clean):
             if not math.isnan(v):
                 held[i] = v
+        self.gate_.update(vx_new)
         return (self.vy_,)

@@ -1,7 +1,9 @@
-"""The estimators' 3-DOF single-track (bicycle) model, written once in CasADi.
+"""The estimators' single-track (bicycle) model with IMU-offset states, written once in CasADi.
 
 States (:class:`State`): longitudinal velocity ``vx`` [m/s], lateral velocity ``vy`` [m/s,
-+left] and yaw rate ``yaw_rate`` [rad/s], all at the CoG in the body frame. Inputs
++left] and yaw rate ``yaw_rate`` [rad/s], all at the CoG in the body frame, plus the offsets of
+the two IMU channels, ``yaw_rate_bias`` [rad/s] and ``ay_bias`` [m/s^2] (a random walk each: a
+sensor offset, or gravity on a banked road, which the IMU cannot tell apart). Inputs
 (:class:`Input`): road-wheel angle [rad] (steering-wheel angle / steering ratio) and the measured
 longitudinal acceleration ``ax`` [m/s^2]. Outputs (:class:`Output`), named like the sensor
 channels they predict: ``yaw_rate``, ``ay`` (lateral acceleration at the CoG) and ``vx``.
@@ -10,21 +12,24 @@ Equations (one axle force per axle, no roll, no load transfer)::
 
     alpha_f = delta - atan2(vy + lf r, v)        v = sqrt(vx^2 + v0^2)
     alpha_r =       - atan2(vy - lr r, v)
-    F_i     = D_i sin(C atan(B_i alpha_i))        B_i = K_i / (C D_i)
+    F_i     = D_i sin(C atan(B_i alpha_i))        B_i = K_i / (C D_i),  D_i = mu mu_peak Fz_i
     ay      = (F_f cos(delta) + F_r) / m
     dvx/dt  = ax + r vy
     dvy/dt  = ay - r vx
     dr/dt   = (lf F_f cos(delta) - lr F_r) / Iz
+    d(bias)/dt = 0
+    y       = (r + b_r, ay + b_ay, vx)
 
-``K_i`` is the axle's cornering stiffness, 2 x :func:`vehicle.tyre.cornering_stiffness` at the
-static wheel load; ``D_i = mu_nominal x mu_y x Fz_i`` with ``mu_y`` from
-:func:`vehicle.tyre.peak_friction` at that load; ``C`` is the tyre's ``pcy1``. This simplified
-Magic Formula is deliberately different code from the plant's tyre law. ``v0`` (``low_speed_m_s``)
-keeps slip angles defined at standstill: no division by zero as ``|vx| -> 0``.
+Every number comes from :class:`estimators.params.SingleTrackParams` (axle cornering stiffness
+``K_i``, peak friction ``mu_peak``, shape ``C``, static axle load ``Fz_i``) and the assumed road
+friction ``mu`` (``mu_nominal``, never the true one). Nothing here reads the truth plant's tyre
+law. ``v0`` (``low_speed_m_s``) keeps slip angles defined at standstill: no division by zero as
+``|vx| -> 0``.
 
 The model is discretised by one classical Runge-Kutta step over the sample interval ``dt``,
 which is an input of every discrete function (taken from the time stamps). Jacobians come from
-:func:`casadi.jacobian`; each function is built once per parameter set and cached.
+:func:`casadi.jacobian`. Each model is built once per parameter *contents* and cached: editing a
+vehicle file gives a new model.
 """
 
 from __future__ import annotations
@@ -37,7 +42,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from vehicle.params import VehicleParams, load_vehicle
+from estimators.params import SingleTrackParams, load_single_track
+
+#: Vehicle the estimators use when told nothing else. ``sedan_d`` is the sedan identified from
+#: the J-turn training grid (the fair default); until that file ships this is the oracle set.
+DEFAULT_VEHICLE = "sedan_d_oracle"
 
 
 class State(IntEnum):
@@ -46,6 +55,8 @@ class State(IntEnum):
     VX = 0
     VY = 1
     YAW_RATE = 2
+    YAW_RATE_BIAS = 3
+    AY_BIAS = 4
 
 
 class Input(IntEnum):
@@ -67,6 +78,9 @@ STATE_NAMES: tuple[str, ...] = tuple(s.name.lower() for s in State)
 #: Sensor channels the outputs predict, in :class:`Output` order.
 OUTPUT_CHANNELS: tuple[str, ...] = tuple(o.name.lower() for o in Output)
 N_X, N_U, N_Y = len(State), len(Input), len(Output)
+#: The lateral states of the linearisation, in order.
+LATERAL_STATES: tuple[State, ...] = (State.VY, State.YAW_RATE, State.YAW_RATE_BIAS,
+                                     State.AY_BIAS)
 
 
 @dataclass(frozen=True)
@@ -102,46 +116,40 @@ class ModelParams:
     low_speed_m_s: float
 
 
-def resolve_vehicle(vehicle: str | Path | VehicleParams) -> VehicleParams:
-    """A :class:`VehicleParams` from a preset name, a TOML path or the params themselves."""
-    return vehicle if isinstance(vehicle, VehicleParams) else load_vehicle(vehicle)
-
-
 def model_params(
-    vehicle: str | Path | VehicleParams = "sedan_d",
+    vehicle: str | Path | SingleTrackParams = DEFAULT_VEHICLE,
     mu_nominal: float = 1.0,
     low_speed_m_s: float = 1.0,
 ) -> ModelParams:
-    """Derive the model's numbers from the vehicle's parameter file.
+    """The model's numbers from the estimators' vehicle parameters.
 
     Parameters
     ----------
-    vehicle : str, Path or VehicleParams
-        Preset name, TOML path, or parameters (the same files as the plant's).
+    vehicle : str, Path or SingleTrackParams
+        Shipped name, TOML path or parameters (see :func:`estimators.params.load_single_track`).
     mu_nominal : float
-        Road friction the model assumes [1]; never the true one.
+        Road friction the model assumes [1], > 0; never the true one.
     low_speed_m_s : float
         ``v0`` of the slip-angle regularisation [m/s], > 0.
     """
-    from vehicle.tyre import cornering_stiffness, peak_friction  # numpy only, but lazy
-
-    if not mu_nominal > 0 or not low_speed_m_s > 0:
-        raise ValueError("mu_nominal and low_speed_m_s must be > 0")
-    p = resolve_vehicle(vehicle)
-    axles = []
-    for fz_axle in p.static_axle_load_n:
-        fz_wheel = fz_axle / 2.0
-        k = 2.0 * float(cornering_stiffness(fz_wheel, p.tyre))
-        _, mu_y = peak_friction(fz_wheel, p.tyre, mu=mu_nominal)
-        axles.append(AxleTyre(k, float(mu_y) * fz_axle, p.tyre.pcy1))
+    if not mu_nominal > 0:
+        raise ValueError(f"mu_nominal: expected > 0 [1], got {mu_nominal!r}")
+    if not low_speed_m_s > 0:
+        raise ValueError(f"low_speed_m_s: expected > 0 [m/s], got {low_speed_m_s!r}")
+    p = load_single_track(vehicle)
+    stiffness = (p.cornering_stiffness_front_n_rad, p.cornering_stiffness_rear_n_rad)
+    front, rear = (
+        AxleTyre(k, mu_nominal * p.peak_friction * fz, p.tyre_shape)
+        for k, fz in zip(stiffness, p.static_axle_load_n, strict=True)
+    )
     return ModelParams(
         mass_kg=p.mass_kg,
         yaw_inertia_kgm2=p.yaw_inertia_kgm2,
         cog_to_front_axle_m=p.cog_to_front_axle_m,
         cog_to_rear_axle_m=p.cog_to_rear_axle_m,
         steering_ratio=p.steering_ratio,
-        front=axles[0],
-        rear=axles[1],
+        front=front,
+        rear=rear,
         low_speed_m_s=low_speed_m_s,
     )
 
@@ -205,8 +213,9 @@ class SingleTrackModel:
         xdot[State.VY] = ay - r * vx
         xdot[State.YAW_RATE] = (lf * fyf - lr * fyr) / p.yaw_inertia_kgm2
         y = ca.SX.zeros(N_Y)
-        y[Output.YAW_RATE] = r
-        y[Output.AY] = ay
+        # The offsets are constants of the model (random walks only through the filters' Q).
+        y[Output.YAW_RATE] = r + x[State.YAW_RATE_BIAS]
+        y[Output.AY] = ay + x[State.AY_BIAS]
         y[Output.VX] = vx
         return xdot, y
 
@@ -227,32 +236,46 @@ class SingleTrackModel:
         """``y`` in python-control's signature ``h(t, x, u, params)``."""
         return np.asarray(self.h(x, u)).ravel()
 
-    def lateral_linearisation(self, vx: float) -> tuple[np.ndarray, ...]:
+    def lateral_linearisation(self, vx: float, with_bias: bool = False) -> tuple[np.ndarray, ...]:
         """Linear lateral model at straight running, speed ``vx`` [m/s].
+
+        Parameters
+        ----------
+        vx : float
+            Longitudinal speed [m/s] of the operating point.
+        with_bias : bool
+            Include the two offset states (:data:`LATERAL_STATES`); else only (vy, yaw_rate).
 
         Returns
         -------
         A, B, C, D : ndarray
-            States (vy, yaw_rate), input road-wheel angle, outputs (yaw_rate, ay):
-            ``dx/dt = A x + B delta``, ``y = C x + D delta``; shapes (2, 2), (2, 1), (2, 2),
-            (2, 1).
+            States (vy, yaw_rate[, yaw_rate_bias, ay_bias]), input road-wheel angle, outputs
+            (yaw_rate, ay): ``dx/dt = A x + B delta``, ``y = C x + D delta``.
         """
         x0 = np.zeros(N_X)
         x0[State.VX] = vx
         a, b, c, d = (np.asarray(m) for m in self.linear(x0, np.zeros(N_U)))
-        s = [State.VY, State.YAW_RATE]
+        s = list(LATERAL_STATES if with_bias else LATERAL_STATES[:2])
         o = [Output.YAW_RATE, Output.AY]
         i = [Input.ROAD_WHEEL_ANGLE]
         return a[np.ix_(s, s)], b[np.ix_(s, i)], c[np.ix_(o, s)], d[np.ix_(o, i)]
 
 
 @lru_cache(maxsize=32)
-def _cached(vehicle: str, mu_nominal: float, low_speed_m_s: float) -> SingleTrackModel:
+def _cached(vehicle: SingleTrackParams, mu_nominal: float,
+            low_speed_m_s: float) -> SingleTrackModel:
+    # Keyed by the parameters' contents (a frozen dataclass hashes its fields), not by a name:
+    # an edited file is a new model.
     return SingleTrackModel(model_params(vehicle, mu_nominal, low_speed_m_s))
 
 
 def single_track(
-    vehicle: str | Path = "sedan_d", mu_nominal: float = 1.0, low_speed_m_s: float = 1.0
+    vehicle: str | Path | SingleTrackParams = DEFAULT_VEHICLE,
+    mu_nominal: float = 1.0,
+    low_speed_m_s: float = 1.0,
 ) -> SingleTrackModel:
-    """The (cached) model for a vehicle preset or TOML path; see :func:`model_params`."""
-    return _cached(str(vehicle), float(mu_nominal), float(low_speed_m_s))
+    """The (cached) model for a vehicle name, TOML path or parameters; see :func:`model_params`.
+
+    The file is read on every call, so the cache follows its current contents.
+    """
+    return _cached(load_single_track(vehicle), float(mu_nominal), float(low_speed_m_s))

@@ -1,52 +1,106 @@
-"""Default noise levels of the model-based estimators, derived from the sensor spec.
+"""Noise model of the Gaussian filters: a prior shipped as data, adapted on the stream.
 
-Measurement noise variance of each measured channel (SI units squared)::
-
-    R = noise_std^2 + resolution^2 / 12 + offset_std^2 + latency^2 + model^2
-
-* ``noise_std``, ``resolution``, ``offset_std``: from :func:`vehicle.sensors.load_sensor_spec`.
-  Quantisation is uniform over one step (variance ``q^2/12``). The offset is a bias the filters do
-  not estimate, so it enters as error.
-* ``latency``: a channel sampled at ``rate_hz`` with transport delay ``delay_s`` and resampled to
-  200 Hz by zero-order hold lags the truth by ``delay_s + 0.5 / rate_hz`` on average; times the
-  RMS rate of change in a lane change (yaw acceleration about 0.5 rad/s^2, jerk about 5 m/s^3,
-  ax about 1 m/s^2 for vx) it is an error the model does not have.
-* ``model``: what the 3-DOF model leaves out. For ``ay`` that is mainly gravity through body roll
-  (roll gradient about 4 deg/g: 0.2-0.35 m/s^2 at 5-8 m/s^2) and the load transfer the axle law
-  ignores: 0.25 m/s^2. Yaw rate and vx are states, not model outputs: 0.
+The prior (:class:`FilterNoise`, files in ``estimators/data/tuning/``) holds the measurement
+standard deviations of ``yaw_rate``, ``ay`` and ``vx``, the process-noise spectral densities of
+the five model states (:class:`estimators.model.State`), the bounds within which the filters may
+adapt R, the adaptation time constant and the innovation gate. Nothing here reads the sensor
+simulator: the noise of a real log is whatever that log's sensors have (an idle accelerometer
+reads 4 m/s^2 where a spec sheet says 0.04), so the filters estimate R from their innovations
+(covariance matching, see :mod:`estimators.gaussian`) and use the file as the starting point.
 """
 
 from __future__ import annotations
 
-import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
 
-from estimators.model import OUTPUT_CHANNELS
+from vehicle.config import ConfigError, from_mapping, load_toml, param
 
-#: RMS rate of change of each measured channel in a lane change [unit/s].
-RATE_OF_CHANGE_RMS: dict[str, float] = {"yaw_rate": 0.5, "ay": 5.0, "vx": 1.0}
-#: Model error of each output [unit], see the module docstring.
-MODEL_ERROR_STD: dict[str, float] = {"yaw_rate": 0.0, "ay": 0.25, "vx": 0.0}
-
-#: Process noise spectral densities (states vx, vy, yaw_rate) [(m/s)^2/s, (m/s)^2/s,
-#: (rad/s)^2/s]: vx from the ax offset and noise; vy and yaw rate from tyre-law and friction error.
-PROCESS_NOISE_DEFAULT: tuple[float, float, float] = (0.02, 0.05, 0.02)
+_DATA_PACKAGE = "estimators.data.tuning"
 
 
-def measurement_std(sensor_spec: str = "default") -> tuple[float, ...]:
-    """Standard deviation [SI] of each measured channel, in :data:`OUTPUT_CHANNELS` order."""
-    from vehicle.sensors import load_sensor_spec
+@dataclass(frozen=True)
+class FilterNoise:
+    """Noise prior and adaptation settings of the Gaussian filters (SI units)."""
 
-    spec = load_sensor_spec(sensor_spec)
-    stds = []
-    for name in OUTPUT_CHANNELS:
-        ch = getattr(spec, name)
-        latency = ch.delay_s + 0.5 / ch.rate_hz
-        var = (
-            ch.noise_std**2
-            + ch.resolution**2 / 12.0
-            + ch.offset_std**2
-            + (RATE_OF_CHANGE_RMS[name] * latency) ** 2
-            + MODEL_ERROR_STD[name] ** 2
-        )
-        stds.append(math.sqrt(var))
-    return tuple(stds)
+    yaw_rate_std_rad_s: float = param("rad/s", gt=0.0, doc="prior std of the yaw-rate channel")
+    ay_std_m_s2: float = param("m/s^2", gt=0.0, doc="prior std of the ay channel")
+    vx_std_m_s: float = param("m/s", gt=0.0, doc="prior std of the vx channel")
+    process_vx_m2_s3: float = param("(m/s)^2/s", gt=0.0, doc="process noise density of vx")
+    process_vy_m2_s3: float = param("(m/s)^2/s", gt=0.0, doc="process noise density of vy")
+    process_yaw_rate_rad2_s3: float = param("(rad/s)^2/s", gt=0.0,
+                                            doc="process noise density of the yaw rate")
+    process_yaw_rate_bias_rad2_s3: float = param("(rad/s)^2/s", gt=0.0,
+                                                 doc="random-walk density of the yaw-rate offset")
+    process_ay_bias_m2_s5: float = param("(m/s^2)^2/s", gt=0.0,
+                                         doc="random-walk density of the ay offset")
+    initial_yaw_rate_bias_std_rad_s: float = param("rad/s", gt=0.0,
+                                                   doc="initial std of the yaw-rate offset")
+    initial_ay_bias_std_m_s2: float = param("m/s^2", gt=0.0, doc="initial std of the ay offset")
+    yaw_rate_std_min_rad_s: float = param("rad/s", gt=0.0, doc="lower bound of adapted std")
+    yaw_rate_std_max_rad_s: float = param("rad/s", gt=0.0, doc="upper bound of adapted std")
+    ay_std_min_m_s2: float = param("m/s^2", gt=0.0, doc="lower bound of adapted std")
+    ay_std_max_m_s2: float = param("m/s^2", gt=0.0, doc="upper bound of adapted std")
+    vx_std_min_m_s: float = param("m/s", gt=0.0, doc="lower bound of adapted std")
+    vx_std_max_m_s: float = param("m/s", gt=0.0, doc="upper bound of adapted std")
+    adapt_time_constant_s: float = param("s", gt=0.0, doc="memory of the R estimate")
+    gate_sigma: float = param("1", gt=1.0, doc="per-channel innovation gate in standard deviations")
+    source: str = param("", default="", doc="where the numbers come from (provenance)")
+
+    def validate(self, prefix: str = "") -> None:
+        """Each prior lies within its adaptation bounds."""
+        for name in ("yaw_rate_std_rad_s", "ay_std_m_s2", "vx_std_m_s"):
+            stem, unit = name.split("_std_")
+            lo = getattr(self, f"{stem}_std_min_{unit}")
+            hi = getattr(self, f"{stem}_std_max_{unit}")
+            value = getattr(self, name)
+            if not lo <= value <= hi:
+                raise ConfigError(f"{prefix}{name}: expected within [{lo}, {hi}] (the "
+                                  f"adaptation bounds), got {value!r}")
+
+    @property
+    def measurement_std(self) -> tuple[float, float, float]:
+        """Prior std of (yaw_rate [rad/s], ay [m/s^2], vx [m/s]), Output order."""
+        return (self.yaw_rate_std_rad_s, self.ay_std_m_s2, self.vx_std_m_s)
+
+    @property
+    def std_bounds(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(lower, upper) bounds of the adapted std, Output order."""
+        return ((self.yaw_rate_std_min_rad_s, self.ay_std_min_m_s2, self.vx_std_min_m_s),
+                (self.yaw_rate_std_max_rad_s, self.ay_std_max_m_s2, self.vx_std_max_m_s))
+
+    @property
+    def process_noise(self) -> tuple[float, float, float, float, float]:
+        """Process-noise densities in :class:`estimators.model.State` order."""
+        return (self.process_vx_m2_s3, self.process_vy_m2_s3, self.process_yaw_rate_rad2_s3,
+                self.process_yaw_rate_bias_rad2_s3, self.process_ay_bias_m2_s5)
+
+
+def available_noise() -> list[str]:
+    """Names of the shipped noise/tuning files."""
+    root = resources.files(_DATA_PACKAGE)
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def load_noise(noise: str | Path | FilterNoise = "default") -> FilterNoise:
+    """A :class:`FilterNoise` from a shipped name, a TOML path or the object itself.
+
+    Raises
+    ------
+    ConfigError
+        Unknown name, or a field missing, unknown or out of range (the message names it).
+    """
+    if isinstance(noise, FilterNoise):
+        return noise
+    text = str(noise)
+    path = Path(text)
+    if not (text.endswith(".toml") or path.is_file()):
+        if text not in available_noise():
+            raise ConfigError(f"noise: unknown noise file {text!r}; shipped: "
+                              f"{', '.join(available_noise())} (or give a TOML path)")
+        path = Path(str(resources.files(_DATA_PACKAGE) / f"{text}.toml"))
+    try:
+        return from_mapping(FilterNoise, load_toml(path))
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-import math
+from pathlib import Path
 
+import numpy as np
+
+from estimators.model import DEFAULT_VEHICLE
 from estimators.observers import ScheduledObserver
+from estimators.params import SingleTrackParams
 
 
 class SlidingModeObserver(ScheduledObserver):
@@ -23,19 +27,23 @@ class SlidingModeObserver(ScheduledObserver):
         ``rho`` for (yaw_rate [rad/s], ay [m/s^2]).
     boundary_layer : tuple of 2 float
         ``phi`` for (yaw_rate [rad/s], ay [m/s^2]), > 0.
-    vehicle, mu_nominal, pole_factor, low_speed_m_s
+    vehicle, mu_nominal, pole_factor, low_speed_m_s, bias_pole_1_s
         See :class:`estimators.observers.ScheduledObserver`.
     """
 
-    def __init__(self, vehicle: str = "sedan_d", mu_nominal: float = 1.0,
-                 pole_factor: float = 1.5, low_speed_m_s: float = 1.0,
+    def __init__(self, vehicle: str | Path | SingleTrackParams = DEFAULT_VEHICLE,
+                 mu_nominal: float = 1.0, pole_factor: float = 1.5,
+                 low_speed_m_s: float = 1.0, bias_pole_1_s: float = 0.2,
                  switching_gain: tuple[float, float] = (0.02, 0.4),
                  boundary_layer: tuple[float, float] = (0.012, 0.4)) -> None:
-        super().__init__(vehicle, mu_nominal, pole_factor, low_speed_m_s)
+        super().__init__(vehicle, mu_nominal, pole_factor, low_speed_m_s, bias_pole_1_s)
         self.switching_gain = switching_gain
         self.boundary_layer = boundary_layer
 
-    def correction(self, e_r: float, e_ay: float) -> tuple[float, float]:
-        rho_r, rho_a = self.switching_gain
-        phi_r, phi_a = self.boundary_layer
-        return e_r + rho_r * math.tanh(e_r / phi_r), e_ay + rho_a * math.tanh(e_ay / phi_a)
+    def _reset(self) -> None:
+        super()._reset()
+        self.rho_ = np.asarray(self.switching_gain, float)
+        self.phi_ = np.asarray(self.boundary_layer, float)
+
+    def correction(self, e: np.ndarray) -> np.ndarray:
+        return e + self.rho_ * np.tanh(e / self.phi_)

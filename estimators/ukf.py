@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import casadi as ca
 
 from estimators.gaussian import GaussianFilter
-from estimators.model import N_X
+from estimators.model import DEFAULT_VEHICLE, N_X
+from estimators.noise import FilterNoise
+from estimators.params import SingleTrackParams
 
 
 def cholesky_lower(p) -> ca.SX:
@@ -46,20 +50,21 @@ class UKF(GaussianFilter):
 
     def __init__(
         self,
-        vehicle: str = "sedan_d",
+        vehicle: str | Path | SingleTrackParams = DEFAULT_VEHICLE,
         mu_nominal: float = 1.0,
-        process_noise: tuple[float, float, float] | None = None,
+        noise: str | Path | FilterNoise = "default",
+        process_noise: tuple[float, float, float, float, float] | None = None,
         measurement_std: tuple[float, float, float] | None = None,
-        sensor_spec: str = "default",
         initial_std: tuple[float, float, float] = (1.0, 1.0, 0.1),
         low_speed_m_s: float = 1.0,
         max_abs_vy_m_s: float = 25.0,
+        adaptive: bool = True,
         alpha: float = 1.0,
         beta: float = 2.0,
         kappa: float = 0.0,
     ) -> None:
-        super().__init__(vehicle, mu_nominal, process_noise, measurement_std, sensor_spec,
-                         initial_std, low_speed_m_s, max_abs_vy_m_s)
+        super().__init__(vehicle, mu_nominal, noise, process_noise, measurement_std,
+                         initial_std, low_speed_m_s, max_abs_vy_m_s, adaptive)
         self.alpha = alpha
         self.beta = beta
         self.kappa = kappa
@@ -67,27 +72,28 @@ class UKF(GaussianFilter):
     def _graph_key(self) -> tuple:
         return (*super()._graph_key(), float(self.alpha), float(self.beta), float(self.kappa))
 
-    def sigma_points(self):
-        """filterpy's sigma-point object for these parameters (weights ``Wm``, ``Wc``)."""
+    def sigma_points(self, n: int = N_X):
+        """filterpy's sigma-point object for ``n`` states (weights ``Wm``, ``Wc``)."""
         from filterpy.kalman import MerweScaledSigmaPoints
 
-        return MerweScaledSigmaPoints(N_X, self.alpha, self.beta, self.kappa)
+        return MerweScaledSigmaPoints(n, self.alpha, self.beta, self.kappa)
 
     def propagate(self, fd, h, x, p, u_prev, u, dt, q):
-        points = self.sigma_points()
+        n = x.shape[0]
+        points = self.sigma_points(n)
         wm, wc = points.Wm.tolist(), points.Wc.tolist()
-        lam = self.alpha**2 * (N_X + self.kappa) - N_X
-        root = cholesky_lower((N_X + lam) * p)
-        sigmas = [x] + [x + root[:, k] for k in range(N_X)] + [x - root[:, k] for k in range(N_X)]
+        lam = self.alpha**2 * (n + self.kappa) - n
+        root = cholesky_lower((n + lam) * p)
+        sigmas = [x] + [x + root[:, k] for k in range(n)] + [x - root[:, k] for k in range(n)]
         prop = [fd(s, u_prev, dt) for s in sigmas]
-        x_pr = sum((w * s for w, s in zip(wm, prop, strict=True)), ca.SX.zeros(N_X))
+        x_pr = sum((w * s for w, s in zip(wm, prop, strict=True)), ca.SX.zeros(n))
         dx = [s - x_pr for s in prop]
         p_pr = sum((w * d @ d.T for w, d in zip(wc, dx, strict=True)), ca.diag(q) * dt)
         # Redraw the sigma points from the prior (which includes Q) for the measurement, so
         # that on a linear model the UKF is the Kalman filter exactly.
-        root_pr = cholesky_lower((N_X + lam) * p_pr)
-        prior = ([x_pr] + [x_pr + root_pr[:, k] for k in range(N_X)]
-                 + [x_pr - root_pr[:, k] for k in range(N_X)])
+        root_pr = cholesky_lower((n + lam) * p_pr)
+        prior = ([x_pr] + [x_pr + root_pr[:, k] for k in range(n)]
+                 + [x_pr - root_pr[:, k] for k in range(n)])
         dx = [s - x_pr for s in prior]
         ys = [h(s, u) for s in prior]
         n_y = ys[0].shape[0]
@@ -95,5 +101,5 @@ class UKF(GaussianFilter):
         dy = [y - y_pred for y in ys]
         p_yy = sum((w * d @ d.T for w, d in zip(wc, dy, strict=True)), ca.SX.zeros(n_y, n_y))
         p_xy = sum((w * a @ b.T for w, a, b in zip(wc, dx, dy, strict=True)),
-                   ca.SX.zeros(N_X, n_y))
+                   ca.SX.zeros(n, n_y))
         return x_pr, p_pr, y_pred, p_yy, p_xy

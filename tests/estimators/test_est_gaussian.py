@@ -13,6 +13,12 @@ from estimators.ukf import UKF
 DT = 0.005
 Q = np.array([0.02, 0.05, 0.02])
 R = np.array([0.01, 0.3, 0.02]) ** 2
+# The full model has two offset states more (random walks).
+Q5 = np.array([0.02, 0.05, 0.02, 1e-6, 1e-4])
+X0 = np.array([14.0, 0.0, 0.0, 0.0, 0.0])
+P0 = np.diag([1.0, 1.0, 0.01, 1e-4, 0.01])
+# Gate off, R fixed: the plain Kalman filter the references implement.
+PLAIN = (np.full(3, 1e30), 0.0, np.zeros(3), np.full(3, 1e30))
 
 
 def _linear_model():
@@ -49,7 +55,7 @@ def test_equal_to_a_linear_kalman_filter_on_a_linear_model(cls):
         u_prev, u = _inputs(k), _inputs(k + 1)
         z = _measure(k, rng)
         mask = np.array([1.0, 0.0 if k % 7 == 0 else 1.0, 1.0])  # some ay dropouts
-        out = step(x, p, u_prev, u, DT, z, mask, Q, R)
+        out = step(x, p, u_prev, u, DT, z, mask, Q, R, *PLAIN)
         x, p = np.asarray(out[0]).ravel(), np.asarray(out[1])
         kf.predict(u=u_prev)
         keep = mask > 0
@@ -71,20 +77,20 @@ def _stream_steps(n=150):
 
 
 def test_ekf_matches_filterpy_extended_kalman_filter():
-    model = single_track()
-    ours = EKF(process_noise=tuple(Q), measurement_std=tuple(np.sqrt(R)))
+    model = single_track("sedan_d_oracle")
+    ours = EKF()
     step = ours.step_function(model.discrete, model.h)
-    ref = ExtendedKalmanFilter(dim_x=3, dim_z=3)
-    ref.x = np.array([14.0, 0.0, 0.0])
-    ref.P = np.diag([1.0, 1.0, 0.01])
+    ref = ExtendedKalmanFilter(dim_x=5, dim_z=3)
+    ref.x = X0.copy()
+    ref.P = P0.copy()
     ref.R = np.diag(R)
     x, p = ref.x.copy(), ref.P.copy()
     u_prev = np.zeros(2)
     for u, z in _stream_steps():
-        out = step(x, p, u_prev, u, DT, z, np.ones(3), Q, R)
+        out = step(x, p, u_prev, u, DT, z, np.ones(3), Q5, R, *PLAIN)
         x, p = np.asarray(out[0]).ravel(), np.asarray(out[1])
         x_next, f_jac = (np.asarray(m) for m in model.discrete_jac(ref.x, u_prev, DT))
-        ref.F, ref.Q = f_jac, np.diag(Q) * DT
+        ref.F, ref.Q = f_jac, np.diag(Q5) * DT
         ref.predict()  # covariance F P F' + Q; the state is overwritten with the nonlinear one
         ref.x = x_next.ravel()
 
@@ -103,8 +109,8 @@ def test_ekf_matches_filterpy_extended_kalman_filter():
 
 
 def test_ukf_matches_filterpy_unscented_kalman_filter():
-    model = single_track()
-    ours = UKF(process_noise=tuple(Q), measurement_std=tuple(np.sqrt(R)))
+    model = single_track("sedan_d_oracle")
+    ours = UKF()
     step = ours.step_function(model.discrete, model.h)
     state = {"u_prev": np.zeros(2), "u": np.zeros(2)}
 
@@ -114,13 +120,13 @@ def test_ukf_matches_filterpy_unscented_kalman_filter():
     def hx(s):
         return np.asarray(model.h(s, state["u"])).ravel()
 
-    ref = UnscentedKalmanFilter(3, 3, DT, hx, fx, ours.sigma_points())
-    ref.x = np.array([14.0, 0.0, 0.0])
-    ref.P = np.diag([1.0, 1.0, 0.01])
-    ref.Q, ref.R = np.diag(Q) * DT, np.diag(R)
+    ref = UnscentedKalmanFilter(5, 3, DT, hx, fx, ours.sigma_points())
+    ref.x = X0.copy()
+    ref.P = P0.copy()
+    ref.Q, ref.R = np.diag(Q5) * DT, np.diag(R)
     x, p = ref.x.copy(), ref.P.copy()
     for u, z in _stream_steps():
-        out = step(x, p, state["u_prev"], u, DT, z, np.ones(3), Q, R)
+        out = step(x, p, state["u_prev"], u, DT, z, np.ones(3), Q5, R, *PLAIN)
         x, p = np.asarray(out[0]).ravel(), np.asarray(out[1])
         state["u"] = u
         ref.predict()
@@ -173,4 +179,4 @@ def test_packed_layout_round_trips():
     fn = EKF().step_function(*_linear_model()[:2])
     fast, layout = packed(fn)
     assert fast.numel_in(0) == sum(fn.numel_in(i) for i in range(fn.n_in()))
-    assert layout["state"] == slice(0, 12)
+    assert layout["state"] == slice(0, 12)  # x (3) and P (3 x 3) of the test model
