@@ -25,7 +25,9 @@ is treated as missing for that step and counted (``rejected_``, ``events_``).
 Adaptive R (residual-based covariance matching, Mohamed and Schwarz 1999; a bounded
 Sage-Husa): for each measured channel ``R_i <- (1 - lam) R_i + lam (eps_i^2 + (H P+ H')_ii)``
 with the post-update residual ``eps``, clipped to the bounds of the noise file,
-``lam = dt / adapt_time_constant_s``. ``E[eps eps'] = R - H P+ H'`` makes this an unbiased
+``lam = max(1 / k, dt / adapt_time_constant_s)`` at a channel's ``k``-th reading (the
+Sage-Husa weights: a plain average at first, so R is right within a few samples, then a fading
+memory). ``E[eps eps'] = R - H P+ H'`` makes this an unbiased
 estimate of R that stays positive (the innovation form ``nu^2 - H P- H'`` goes negative while
 P is still large after the start). A channel rejected by the gate contributes its innovation
 clipped at the gate, ``min(nu_i^2, g^2 S_ii)``: single spikes barely move R, while a channel
@@ -201,7 +203,7 @@ class GaussianFilter(Estimator):
         Inputs ``x, P, u_prev, u, dt, z, mask, q, r_var, gate2, lam, r_lo, r_hi``; outputs
         ``x_new, P_new, innovation, nis, minors, accepted, r_var_new``. ``gate2`` is the
         squared gate per channel (:data:`NO_GATE` accepts all), ``lam`` the adaptation weight
-        (0: R fixed).
+        per channel (0: R fixed).
         """
         n_x, n_u, n_y = fd.size1_in(0), fd.size1_in(1), h.size1_out(0)
         x = ca.SX.sym("x", n_x)
@@ -214,7 +216,7 @@ class GaussianFilter(Estimator):
         q = ca.SX.sym("q", n_x)
         r_var = ca.SX.sym("r_var", n_y)
         gate2 = ca.SX.sym("gate2", n_y)
-        lam = ca.SX.sym("lam")
+        lam = ca.SX.sym("lam", n_y)
         r_lo = ca.SX.sym("r_lo", n_y)
         r_hi = ca.SX.sym("r_hi", n_y)
         x_pr, p_pr, y_pred, p_yy, p_xy = self.propagate(fd, h, x, p, u_prev, u, dt, q)
@@ -272,6 +274,7 @@ class GaussianFilter(Estimator):
         self.rejected_: Counter[str] = self.guard_.rejected
         self.events_: list[tuple[float, str]] = self.guard_.events
         self._gated_run = [False] * N_Y
+        self.n_adapted_ = [0] * N_Y
 
     @property
     def innovation_(self) -> np.ndarray:
@@ -317,7 +320,8 @@ class GaussianFilter(Estimator):
             self.started_ = True
             return self._outputs(w)
         if motion is not Motion.FORWARD:
-            self._rest_step(t, dt, meas)
+            # Offsets are learnt at rest only: reversing, the true yaw rate and ay are not 0.
+            self._rest_step(t, dt, meas if motion is Motion.REST else (math.nan,) * 2 + (vx,))
             return self._outputs(w)
         z0, m0 = lay["z"].start, lay["mask"].start
         n_sub = max(1, math.ceil(dt / MAX_STEP_S - 1e-9))
@@ -329,13 +333,12 @@ class GaussianFilter(Estimator):
         for _ in range(n_sub - 1):  # a gap in the time stamps: predict only
             self.fn_.call()
             w[state] = out[out_state]
-        measured = 0
+        lam0 = lay["lam"].start
         for i, v in enumerate(meas):
             if v == v:  # not NaN (non-finite readings arrive as NaN)
                 w[z0 + i] = v
                 w[m0 + i] = 1.0
-                measured += 1
-        w[lay["lam"]] = min(dt / self.adapt_tau_s_, 1.0) if self.adaptive else 0.0
+                w[lam0 + i] = self._adapt_weight(i, dt)
         self.fn_.call()
         o = out.tolist()
         self.nis_ = o[lay["out_nis"]]
@@ -362,6 +365,13 @@ class GaussianFilter(Estimator):
             self._initialise(meas)
         return self._outputs(w)
 
+    def _adapt_weight(self, channel: int, dt: float) -> float:
+        """Sage-Husa weight of a channel's next reading: 1/k at first, then dt / tau."""
+        if not self.adaptive:
+            return 0.0
+        self.n_adapted_[channel] += 1
+        return max(1.0 / self.n_adapted_[channel], min(dt / self.adapt_tau_s_, 1.0))
+
     def _gate_rejected(self, t: float, channel: int, value: float) -> None:
         name = Output(channel).name.lower()
         self.rejected_[name] += 1
@@ -371,7 +381,7 @@ class GaussianFilter(Estimator):
                                     f"{value:.4g})"))
 
     def _rest_step(self, t: float, dt: float, meas: tuple[float, float, float]) -> None:
-        """At rest or reversing: no model; vy -> 0, offsets from the readings."""
+        """At rest or reversing: no model; vy -> 0, offsets from the readings (if any)."""
         lay = self.layout_
         w = self.fn_.inputs[0][:, 0]
         x0, p0 = lay["x"].start, lay["P"].start
@@ -390,7 +400,6 @@ class GaussianFilter(Estimator):
         q = w[lay["q"]]
         r_var = w[lay["r_var"]]
         gate2 = w[lay["gate2"].start]
-        lam = min(dt / self.adapt_tau_s_, 1.0) if self.adaptive else 0.0
         for b, o in BIAS_OF:
             p[b, b] += q[b] * dt
             z = meas[o]
@@ -400,13 +409,16 @@ class GaussianFilter(Estimator):
             s = p[b, b] + r_var[o]
             if nu * nu > gate2 * s:
                 self._gate_rejected(t, int(o), z)
+                contribution = gate2 * s  # clipped at the gate, as in the moving step
             else:
                 self._gated_run[o] = False
                 k = p[b, b] / s
                 w[x0 + b] += k * nu
                 p[b, b] *= 1.0 - k
+                contribution = (z - w[x0 + b]) ** 2 + p[b, b]  # residual^2 + H P+ H'
+            lam = self._adapt_weight(int(o), dt)
             if lam > 0:
-                matched = (1 - lam) * r_var[o] + lam * (min(nu * nu, gate2 * s) - p[b, b])
+                matched = (1 - lam) * r_var[o] + lam * contribution
                 lo, hi = w[lay["r_lo"].start + o], w[lay["r_hi"].start + o]
                 w[lay["r_var"].start + o] = min(max(matched, lo), hi)
         w[p0:p0 + N_X * N_X] = p.ravel(order="F")

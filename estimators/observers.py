@@ -171,7 +171,9 @@ class ScheduledObserver(Estimator):
         elif dt > 0:  # rest or reverse: nothing integrated
             x[VY] *= rest_decay(dt)
             x[R] = 0.0
-            k = 1.0 - math.exp(-dt * self.bias_pole_1_s)
+            # Offsets are learnt at rest only: reversing, the true yaw rate and ay are not 0.
+            k = 0.0 if self.gate_.motion is Motion.REVERSE else 1.0 - math.exp(
+                -dt * self.bias_pole_1_s)
             if r_meas == r_meas:  # at rest the true yaw rate and ay are zero
                 x[R_BIAS] += k * (r_meas - x[R_BIAS])
             if ay_meas == ay_meas:

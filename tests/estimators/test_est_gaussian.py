@@ -18,7 +18,7 @@ Q5 = np.array([0.02, 0.05, 0.02, 1e-6, 1e-4])
 X0 = np.array([14.0, 0.0, 0.0, 0.0, 0.0])
 P0 = np.diag([1.0, 1.0, 0.01, 1e-4, 0.01])
 # Gate off, R fixed: the plain Kalman filter the references implement.
-PLAIN = (np.full(3, 1e30), 0.0, np.zeros(3), np.full(3, 1e30))
+PLAIN = (np.full(3, 1e30), np.zeros(3), np.zeros(3), np.full(3, 1e30))
 
 
 def _linear_model():
