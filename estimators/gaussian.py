@@ -56,6 +56,7 @@ from estimators.model import DEFAULT_VEHICLE, N_X, N_Y, Input, Output, State, si
 from estimators.noise import FilterNoise, load_noise
 from estimators.params import SingleTrackParams, load_single_track
 from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
+from estimators.validation import AnyOf, Boolean, InstanceOf, Interval, Nullable, PathLike, Tuple
 
 _STEP_CACHE: dict[tuple, tuple[ca.Function, dict]] = {}
 #: Longest interval [s] integrated in one Runge-Kutta step; longer gaps are split.
@@ -162,8 +163,21 @@ class GaussianFilter(Estimator):
 
     required_channels = ("steering_wheel_angle", "ax", "yaw_rate", "ay", "vx")
     outputs = ("vy", "vx", "yaw_rate", "vy_var")
-    tags = Tags(gives_covariance=True)
+    tags = Tags(gives_covariance=True, gives_nis=True)
     _kind: ClassVar[str] = ""
+    _parameter_constraints = {
+        "vehicle": AnyOf(PathLike(), InstanceOf(SingleTrackParams)),
+        "mu_nominal": Interval(0, 1.5, closed="right"),
+        "noise": AnyOf(PathLike(), InstanceOf(FilterNoise)),
+        # Spectral densities may be 0 (a state without process noise), never negative.
+        "process_noise": Nullable(Tuple(N_X, Interval(0, None, closed="left"))),
+        # 0 would make the innovation covariance singular when a channel is missing.
+        "measurement_std": Nullable(Tuple(N_Y, Interval(0, None, closed="neither"))),
+        "initial_std": Tuple(3, Interval(0, None, closed="neither")),
+        "low_speed_m_s": Interval(0, None, closed="neither"),
+        "max_abs_vy_m_s": Interval(0, None, closed="neither"),
+        "adaptive": Boolean(),
+    }
 
     def __init__(
         self,

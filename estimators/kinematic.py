@@ -12,6 +12,7 @@ import math
 
 from estimators.base import Estimator, Tags
 from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
+from estimators.validation import Interval
 
 
 class KinematicIntegrator(Estimator):
@@ -32,6 +33,9 @@ class KinematicIntegrator(Estimator):
     required_channels = ("ay", "yaw_rate", "vx")
     outputs = ("vy",)
     tags = Tags()
+    _parameter_constraints = {
+        "vy_initial": Interval(None, None, closed="neither"),  # any finite speed [m/s]
+    }
 
     def __init__(self, vy_initial: float = 0.0) -> None:
         self.vy_initial = vy_initial

@@ -44,9 +44,9 @@ import numpy as np
 
 from estimators.params import SingleTrackParams, load_single_track
 
-#: Vehicle the estimators use when told nothing else. ``sedan_d`` is the sedan identified from
-#: the J-turn training grid (the fair default); until that file ships this is the oracle set.
-DEFAULT_VEHICLE = "sedan_d_oracle"
+#: Vehicle the estimators use when told nothing else: the sedan identified from the J-turn
+#: training grid (the fair default; ``sedan_d_oracle`` is the plant-derived upper bound).
+DEFAULT_VEHICLE = "sedan_d"
 
 
 class State(IntEnum):

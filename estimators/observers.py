@@ -28,6 +28,7 @@ from estimators.base import Estimator, Tags
 from estimators.model import DEFAULT_VEHICLE, single_track
 from estimators.params import SingleTrackParams, load_single_track
 from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
+from estimators.validation import AnyOf, InstanceOf, Interval, PathLike
 
 #: Speed grid of the schedule [m/s].
 SPEED_GRID_M_S = np.arange(0.0, 70.0 + 1e-9, 0.5)
@@ -97,6 +98,15 @@ class ScheduledObserver(Estimator):
     required_channels = ("steering_wheel_angle", "yaw_rate", "ay", "vx")
     outputs = ("vy", "yaw_rate")
     tags = Tags()
+    _parameter_constraints = {
+        "vehicle": AnyOf(PathLike(), InstanceOf(SingleTrackParams)),
+        "mu_nominal": Interval(0, 1.5, closed="right"),
+        # Below 1 the observer is slower than the open-loop model; 0 or less is not an observer.
+        "pole_factor": Interval(0, None, closed="neither"),
+        "low_speed_m_s": Interval(0, None, closed="neither"),
+        # Slower than 1/60 s-1 cannot follow a bank; faster than 5 s-1 eats the transients.
+        "bias_pole_1_s": Interval(0.01, 5.0),
+    }
 
     def __init__(self, vehicle: str | Path | SingleTrackParams = DEFAULT_VEHICLE,
                  mu_nominal: float = 1.0, pole_factor: float = 2.0,

@@ -9,6 +9,7 @@ import numpy as np
 from estimators.model import DEFAULT_VEHICLE
 from estimators.observers import ScheduledObserver
 from estimators.params import SingleTrackParams
+from estimators.validation import Interval, Tuple
 
 
 class SlidingModeObserver(ScheduledObserver):
@@ -30,6 +31,13 @@ class SlidingModeObserver(ScheduledObserver):
     vehicle, mu_nominal, pole_factor, low_speed_m_s, bias_pole_1_s
         See :class:`estimators.observers.ScheduledObserver`.
     """
+
+    _parameter_constraints = {
+        **ScheduledObserver._parameter_constraints,
+        "switching_gain": Tuple(2, Interval(0, None, closed="left")),
+        # phi divides the error: 0 is a division by zero.
+        "boundary_layer": Tuple(2, Interval(0, None, closed="neither")),
+    }
 
     def __init__(self, vehicle: str | Path | SingleTrackParams = DEFAULT_VEHICLE,
                  mu_nominal: float = 1.0, pole_factor: float = 1.5,

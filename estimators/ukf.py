@@ -10,6 +10,7 @@ from estimators.gaussian import GaussianFilter
 from estimators.model import DEFAULT_VEHICLE, N_X
 from estimators.noise import FilterNoise
 from estimators.params import SingleTrackParams
+from estimators.validation import Interval
 
 
 def cholesky_lower(p) -> ca.SX:
@@ -47,6 +48,13 @@ class UKF(GaussianFilter):
     """
 
     _kind = "ukf"
+    _parameter_constraints = {
+        **GaussianFilter._parameter_constraints,
+        "alpha": Interval(0, 1, closed="right"),
+        "beta": Interval(0, None, closed="left"),
+        # The sigma-point spread alpha^2 (n + kappa) must be > 0 (n = 5 states).
+        "kappa": Interval(-N_X, None, closed="neither"),
+    }
 
     def __init__(
         self,
