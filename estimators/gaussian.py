@@ -35,8 +35,9 @@ that is persistently noisier than R raises R geometrically (each rejected step b
 factor ``1 + lam g^2``), so the gate cannot lock a channel out for good.
 
 Standstill and reverse (:mod:`estimators.robust`): vy is pulled to zero, vx follows the
-measurement, the yaw rate is zero; the offsets keep being estimated from the readings (at rest
-the true yaw rate and ay are zero) by a scalar Kalman update per channel. Nothing is integrated
+measurement, the yaw rate is zero; at rest the offsets keep being estimated from the readings
+(the true yaw rate and ay are zero) by a scalar Kalman update per channel, with a noise estimate
+of its own (idle engine vibration is not the noise met while driving). Nothing is integrated
 through the model.
 """
 
@@ -283,12 +284,17 @@ class GaussianFilter(Estimator):
         self.guard_ = SampleGuard.for_vehicle(params)
         self.gate_ = MotionGate()
         self.started_ = False
+        self.resting_ = False
         self.nis_ = 0.0
         self.nis_dof_ = 0
         self.rejected_: Counter[str] = self.guard_.rejected
         self.events_: list[tuple[float, str]] = self.guard_.events
         self._gated_run = [False] * N_Y
         self.n_adapted_ = [0] * N_Y
+        # At rest the readings are idle vibration, not the noise met while driving: a noise
+        # estimate of its own, used only for the offsets learnt at rest.
+        self.rest_r_var_ = w[lay["r_var"]].copy()
+        self.n_rest_ = [0] * N_Y
 
     @property
     def innovation_(self) -> np.ndarray:
@@ -336,7 +342,12 @@ class GaussianFilter(Estimator):
         if motion is not Motion.FORWARD:
             # Offsets are learnt at rest only: reversing, the true yaw rate and ay are not 0.
             self._rest_step(t, dt, meas if motion is Motion.REST else (math.nan,) * 2 + (vx,))
+            self.resting_ = True
             return self._outputs(w)
+        if self.resting_ and vx == vx:
+            # Moving off: vx starts from its reading (as at rest), not from the last rest value.
+            w[lay["x"].start + State.VX] = vx
+        self.resting_ = False
         z0, m0 = lay["z"].start, lay["mask"].start
         n_sub = max(1, math.ceil(dt / MAX_STEP_S - 1e-9))
         w[lay["dt"]] = dt / n_sub
@@ -412,7 +423,7 @@ class GaussianFilter(Estimator):
         for s, std in REST_STD.items():
             p[s, s] = std**2
         q = w[lay["q"]]
-        r_var = w[lay["r_var"]]
+        r_var = self.rest_r_var_
         gate2 = w[lay["gate2"].start]
         for b, o in BIAS_OF:
             p[b, b] += q[b] * dt
@@ -430,11 +441,12 @@ class GaussianFilter(Estimator):
                 w[x0 + b] += k * nu
                 p[b, b] *= 1.0 - k
                 contribution = (z - w[x0 + b]) ** 2 + p[b, b]  # residual^2 + H P+ H'
-            lam = self._adapt_weight(int(o), dt)
-            if lam > 0:
+            if self.adaptive:
+                self.n_rest_[o] += 1
+                lam = max(1.0 / self.n_rest_[o], min(dt / self.adapt_tau_s_, 1.0))
                 matched = (1 - lam) * r_var[o] + lam * contribution
                 lo, hi = w[lay["r_lo"].start + o], w[lay["r_hi"].start + o]
-                w[lay["r_var"].start + o] = min(max(matched, lo), hi)
+                r_var[o] = min(max(matched, lo), hi)
         w[p0:p0 + N_X * N_X] = p.ravel(order="F")
         self.nis_, self.nis_dof_ = 0.0, 0
 
