@@ -11,6 +11,13 @@ simulator's source code. An estimate's key hashes the estimator's class, its par
 source code, its ``provenance()`` (e.g. a checkpoint hash) where it has one, and the dataset hash
 and run of the stream. A key that exists is complete: files are renamed into place only when
 fully written, so an interrupted run leaves either the whole file or none.
+
+Every entry carries a content check: the SHA-256 of the bytes written, in a ``.sha256`` file
+beside it (for a dataset, of each of its files), written after the entry itself. On read the
+bytes are hashed again; an entry that is missing its check, does not match it (truncated,
+altered) or cannot be parsed is a miss: it is removed, recomputed, and listed in
+:attr:`StudyCache.invalid` so the run can report it. A damaged cache never stops a run and is
+never used as is.
 """
 
 from __future__ import annotations
@@ -18,8 +25,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
-import os
-import tempfile
+import shutil
 from collections.abc import Sequence
 from functools import lru_cache
 from pathlib import Path
@@ -28,6 +34,16 @@ from typing import Any
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+# The one atomic writer lives in study.atomic; re-exported here for existing callers.
+from study.atomic import (  # noqa: F401
+    file_sha256,
+    write_bytes_atomic,
+    write_csv_atomic,
+    write_parquet_atomic,
+    write_table_atomic,
+    write_text_atomic,
+)
 
 META_KEY = b"study"
 #: Modules of ``vehicle`` a simulated dataset does not depend on (file I/O, named grids: the
@@ -87,75 +103,124 @@ def dataset_key(scenarios: Sequence[Any], vehicle: Any, sensors: Any, dt: float)
 
 
 class StudyCache:
-    """Paths and atomic reads/writes of one cache folder."""
+    """Paths and checked, atomic reads and writes of one cache folder.
+
+    Attributes
+    ----------
+    root : Path
+        The cache folder.
+    invalid : list of str
+        One line per entry found damaged and discarded (path and why), in this object's life.
+    """
 
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root)
+        self.invalid: list[str] = []
 
+    # --- content checks ------------------------------------------------------------------
+    @staticmethod
+    def _check_path(path: Path) -> Path:
+        return path.with_name(path.name + ".sha256")
+
+    def _write_check(self, files: dict[str, Path], check: Path) -> None:
+        write_text_atomic(json.dumps({n: file_sha256(p) for n, p in files.items()},
+                                     sort_keys=True), check)
+
+    def _verify(self, files: dict[str, Path], check: Path) -> str | None:
+        """None if every file matches its recorded hash, else why not."""
+        try:
+            want = json.loads(check.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            return f"content check {check.name} unreadable ({type(exc).__name__})"
+        if not isinstance(want, dict) or set(want) != set(files):
+            return f"content check {check.name} does not list the entry's files"
+        for name, p in files.items():
+            if not p.is_file():
+                return f"{p.name} missing"
+            if file_sha256(p) != want[name]:
+                return f"{p.name} does not match its content check (truncated or altered)"
+        return None
+
+    def _discard(self, paths: list[Path], why: str) -> None:
+        self.invalid.append(f"{paths[0]}: {why}; discarded and recomputed")
+        for p in paths:
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+
+    # --- datasets --------------------------------------------------------------------------
     def dataset_dir(self, key: str) -> Path:
         return self.root / "datasets" / key
+
+    def _dataset_files(self, key: str) -> dict[str, Path]:
+        from vehicle.dataset import META_FILE, RUNS_FILE, SAMPLES_FILE
+
+        d = self.dataset_dir(key)
+        return {n: d / n for n in (RUNS_FILE, SAMPLES_FILE, META_FILE)}
 
     def has_dataset(self, key: str) -> bool:
         return (self.dataset_dir(key) / "samples.parquet").is_file()
 
+    def save_dataset(self, key: str, ds: Any) -> Path:
+        """Write a dataset entry (``vehicle.dataset.save_dataset``), then its content check."""
+        from vehicle.dataset import save_dataset
+
+        folder = save_dataset(ds, self.dataset_dir(key))
+        self._write_check(self._dataset_files(key), self._check_path(folder))
+        return folder
+
+    def load_dataset(self, key: str) -> Any | None:
+        """The dataset of ``key``, or None (a miss) if absent or damaged (then discarded)."""
+        from vehicle.dataset import load_dataset
+
+        folder = self.dataset_dir(key)
+        if not folder.is_dir():
+            return None
+        check = self._check_path(folder)
+        why = self._verify(self._dataset_files(key), check)
+        if why is None:
+            try:
+                return load_dataset(folder)
+            except Exception as exc:  # parse errors of any kind: a miss, never fatal
+                why = f"unreadable ({type(exc).__name__}: {exc})"
+        self._discard([folder, check], why)
+        return None
+
+    # --- estimates -------------------------------------------------------------------------
     def estimate_path(self, key: str) -> Path:
         return self.root / "estimates" / f"{key}.parquet"
 
     def has_estimate(self, key: str) -> bool:
+        """Whether an entry exists (it is verified only when read, by :meth:`load_estimate`)."""
         return self.estimate_path(key).is_file()
 
     def save_estimate(self, key: str, frame: pd.DataFrame, meta: dict[str, Any]) -> Path:
-        """Write an estimate with its metadata (JSON in the parquet schema), atomically."""
+        """Write an estimate with its metadata (JSON in the parquet schema), then its check."""
         path = self.estimate_path(key)
         table = pa.Table.from_pandas(frame, preserve_index=False)
         schema_meta = dict(table.schema.metadata or {})
         schema_meta[META_KEY] = json.dumps(_canonical(meta)).encode()
         write_table_atomic(table.replace_schema_metadata(schema_meta), path)
+        self._write_check({"estimate": path}, self._check_path(path))
         return path
 
-    def load_estimate(self, key: str) -> tuple[pd.DataFrame, dict[str, Any]]:
-        table = pq.read_table(self.estimate_path(key))
-        meta = json.loads((table.schema.metadata or {}).get(META_KEY, b"{}"))
-        return table.to_pandas(), meta
+    def load_estimate(self, key: str) -> tuple[pd.DataFrame, dict[str, Any]] | None:
+        """The estimate of ``key`` and its metadata, or None (a miss) if absent or damaged.
 
-
-def _atomic(path: Path, write) -> Path:
-    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then rename it into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    try:
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs are ordinary files
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def write_table_atomic(table: pa.Table, path: Path) -> Path:
-    """Write a parquet file atomically."""
-    return _atomic(Path(path), lambda tmp: pq.write_table(table, tmp))
-
-
-def write_parquet_atomic(frame: pd.DataFrame, path: str | Path) -> Path:
-    """Write a DataFrame as parquet atomically (no index)."""
-    return _atomic(Path(path), lambda tmp: frame.to_parquet(tmp, index=False))
-
-
-def write_csv_atomic(frame: pd.DataFrame, path: str | Path) -> Path:
-    """Write a DataFrame as CSV atomically (no index)."""
-    return _atomic(Path(path), lambda tmp: frame.to_csv(tmp, index=False))
-
-
-def write_text_atomic(text: str, path: str | Path) -> Path:
-    """Write a text file atomically (UTF-8)."""
-    return _atomic(Path(path), lambda tmp: tmp.write_text(text, encoding="utf-8"))
-
-
-def write_bytes_atomic(data: bytes, path: str | Path) -> Path:
-    """Write a binary file atomically."""
-    return _atomic(Path(path), lambda tmp: tmp.write_bytes(data))
+        A damaged entry is removed and recorded in :attr:`invalid`.
+        """
+        path = self.estimate_path(key)
+        if not path.is_file():
+            return None
+        check = self._check_path(path)
+        why = self._verify({"estimate": path}, check)
+        if why is None:
+            try:
+                table = pq.read_table(path)
+                meta = json.loads((table.schema.metadata or {}).get(META_KEY, b"{}"))
+                return table.to_pandas(), meta
+            except Exception as exc:  # parse errors of any kind: a miss, never fatal
+                why = f"unreadable ({type(exc).__name__}: {exc})"
+        self._discard([path, check], why)
+        return None

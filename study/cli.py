@@ -8,10 +8,29 @@ from pathlib import Path
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.text import Text
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+# Messages and help print literally: a bracketed text such as "[[segments]]" or
+# "[samples at 200 Hz]" is content, not rich markup.
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Compare estimators of vehicle lateral velocity.")
 console = Console(stderr=True)
+
+
+def _say(kind: str, message: object, style: str) -> None:
+    """Print ``kind: message`` with only the label styled; the message is never markup."""
+    console.print(Text.assemble((f"{kind}:", style), " ", str(message)), highlight=False)
+
+
+def fail(message: object) -> typer.Exit:
+    """Print a one-line error; return the exit to raise (status 2)."""
+    _say("error", message, "red")
+    return typer.Exit(2)
+
+
+def warn(message: object) -> None:
+    """Print a one-line warning."""
+    _say("warning", message, "yellow")
 
 
 def _progress(quiet: bool) -> Progress:
@@ -22,12 +41,14 @@ def _progress(quiet: bool) -> Progress:
 @app.command()
 def simulate(
     grid: str = typer.Option("test", help="Scenario grid: train, test, train-small, test-small."),
-    out: Path = typer.Option(..., help="Dataset folder to write (runs.parquet, samples.parquet)."),
+    out: Path = typer.Option(..., help="Dataset folder to write (runs.parquet, samples.parquet); "
+                             "new, empty, or a dataset folder written before."),
     vehicle: str = typer.Option("sedan_d", help="Vehicle preset name or TOML file."),
     sensors: str = typer.Option("default", help="Sensor spec name or TOML file."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Simulate a scenario grid and write the dataset folder of the data contract."""
+    from study.outdir import check_out_dir
     from vehicle.config import ConfigError
     from vehicle.dataset import save_dataset
     from vehicle.grids import grid as make_grid
@@ -35,18 +56,26 @@ def simulate(
 
     try:
         scenarios = make_grid(grid)
+        # Refused before the simulation: a file, a folder of someone else's, no write access.
+        check_out_dir(out, "dataset")
         t0 = time.perf_counter()
         with _progress(quiet) as bar:
             task = bar.add_task(f"simulating {grid}", total=len(scenarios))
             ds = run_sim(scenarios, vehicle=vehicle, sensors=sensors,
                          progress=lambda k: bar.advance(task, k))
+        # Again just before the write: something may have appeared there meanwhile. (Two
+        # simulations into one folder need no lock: the dataset is renamed into place whole.)
+        check_out_dir(out, "dataset")
         folder = save_dataset(ds, out)
     except ConfigError as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+        raise fail(exc) from None
     if not quiet:
         console.print(f"{len(ds.runs)} runs, {len(ds.samples)} samples in "
-                      f"{time.perf_counter() - t0:.1f} s -> {folder}")
+                      f"{time.perf_counter() - t0:.1f} s -> {folder}", highlight=False)
+
+
+#: Default output folder of runs on logs (``study run --log`` and its alias ``run-log``).
+LOG_OUT = Path("reports") / "logs"
 
 
 @app.command("run")
@@ -56,10 +85,12 @@ def run_cmd(
     study: str = typer.Option(None, help="Shipped study name (see `study list`; default: "
                               "reference)."),
     config: Path = typer.Option(None, help="Study TOML file (instead of --study)."),
-    out: Path = typer.Option(None, help="Output folder (default: reports/<study name>)."),
+    out: Path = typer.Option(None, help="Output folder, new, empty or written by a run before "
+                             "(default: reports/<study name>, with --log reports/logs)."),
     scheduler: str = typer.Option(None, help="Dask scheduler address: run the estimation on "
                                   "that cluster instead of local processes."),
-    workers: int = typer.Option(None, help="Local worker processes (default: CPU cores)."),
+    workers: int = typer.Option(None, help="Local worker processes, >= 1 (default: CPU "
+                                "cores)."),
     cache: Path = typer.Option(None, help="Cache folder (default: OUT/.cache)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars or summary."),
     log: list[Path] = typer.Option(None, "--log", help="Run on this vehicle log instead of a "
@@ -70,41 +101,41 @@ def run_cmd(
 ) -> None:
     """Run a study: simulate (cached), run the estimators, write metrics and report.md.
 
-    With ``--log``: import the logs through ``--map`` instead (see ``study run-log``).
+    With --log: import the logs through --map instead.
     """
-    if log:
-        if study is not None or config is not None:
-            console.print("[red]error:[/red] give --log or a study (--study/--config), not both")
-            raise typer.Exit(2)
-        names = None if estimators is None else [n.strip() for n in estimators.split(",")
-                                                 if n.strip()]
-        run_logs_cli(log, map_file, vehicle, names, out or Path("reports") / "logs", workers,
-                     quiet)
-        return
     from study.config import DEFAULT_STUDY, load_study
+    from study.outdir import OutDirLock
     from study.progress import RichProgress
     from study.report import write_report
     from study.runner import run_study
+    from study.tasks import check_workers, parse_estimator_names
     from vehicle.config import ConfigError
 
+    try:
+        names = None if estimators is None else parse_estimator_names(estimators)
+        check_workers(workers)
+    except ConfigError as exc:
+        raise fail(exc) from None
+    if log:
+        if study is not None or config is not None:
+            raise fail("give --log or a study (--study/--config), not both")
+        run_logs_cli(log, map_file, vehicle, names, out or LOG_OUT, workers, quiet)
+        return
     if study is not None and config is not None:
-        console.print("[red]error:[/red] give --study or --config, not both")
-        raise typer.Exit(2)
-    names = None
-    if estimators is not None:
-        names = [n.strip() for n in estimators.split(",") if n.strip()]
+        raise fail("give --study or --config, not both")
     t0 = time.perf_counter()
     try:
         spec = load_study(config if config is not None else (study or DEFAULT_STUDY))
         folder = out if out is not None else Path("reports") / spec.name
-        with _progress(quiet) as bar:
+        with OutDirLock(folder), _progress(quiet) as bar:
             hook = RichProgress(bar)
             result = run_study(spec, folder, estimators=names, cache_dir=cache,
                                workers=workers, scheduler=scheduler, progress=hook)
-            report = write_report(result, folder, progress=hook)
+            report = write_report(result, folder, progress=hook, workers=workers)
     except ConfigError as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+        raise fail(exc) from None
+    for line in result.stats.get("cache_invalid", []):
+        warn(f"cache: {line}")
     if not quiet:
         st = result.stats
         console.print(f"{len(result.cells)} cells x {len(result.estimators)} estimators "
@@ -112,8 +143,7 @@ def run_cmd(
                       f"{'run' if st['simulated'] else 'cached'}) in "
                       f"{time.perf_counter() - t0:.1f} s -> {report}", highlight=False)
         for _, f in result.failures.iterrows():
-            console.print(f"[yellow]failed:[/yellow] {f['estimator']} in {f['cell']}: "
-                          f"{f['error']}", highlight=False)
+            _say("failed", f"{f['estimator']} in {f['cell']}: {f['error']}", "yellow")
 
 
 @app.command("list")
@@ -164,51 +194,53 @@ def run_log(
                                    "repeat for several (one report)."),
     map_file: Path = typer.Option(..., "--map", help="Channel map TOML (see examples/)."),
     vehicle: str = typer.Option(None, help="The logged vehicle: preset name or TOML file "
-                                "[default: sedan_d, with a warning in the report]."),
-    estimators: str = typer.Option(None, help="Comma-separated names [default: every one that "
-                                   "can run on the log's channels]."),
-    out: Path = typer.Option(Path("out/logs"), help="Output folder (metrics, report)."),
-    workers: int = typer.Option(None, help="Worker processes [default: CPU cores]."),
+                                "(default: sedan_d, with a warning in the report)."),
+    estimators: str = typer.Option(None, help="Comma-separated names (default: every one that "
+                                   "can run on the log's channels)."),
+    out: Path = typer.Option(LOG_OUT, help="Output folder (metrics, report), new, empty or "
+                             "written by a run before."),
+    workers: int = typer.Option(None, help="Worker processes, >= 1 (default: CPU cores)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No summary table."),
 ) -> None:
-    """Run the estimators on vehicle logs mapped onto the data contract, and report."""
-    names = None if estimators is None else [n.strip() for n in estimators.split(",")
-                                             if n.strip()]
-    run_logs_cli(log, map_file, vehicle, names, out, workers, quiet)
+    """Alias of `study run --log ...` (same options, same defaults)."""
+    run_cmd(estimators=estimators, study=None, config=None, out=out, scheduler=None,
+            workers=workers, cache=None, quiet=quiet, log=log, map_file=map_file,
+            vehicle=vehicle)
 
 
 def run_logs_cli(log: list[Path], map_file: Path | None, vehicle: str | None,
                  names: list[str] | None, out: Path, workers: int | None, quiet: bool) -> None:
-    """The log path of the CLI (``study run-log``, ``study run --log``): run, print, report."""
+    """The log path of the CLI (``study run --log``, alias ``study run-log``)."""
     from rich.table import Table
 
     from estimators.registry import UnknownEstimatorError
     from study.logs import LogError
     from study.logs.run import run_logs
+    from study.outdir import OutDirLock
     from vehicle.config import ConfigError
 
     if map_file is None:
-        console.print("[red]error:[/red] --log needs --map (the channel map TOML)")
-        raise typer.Exit(2)
+        raise fail("--log needs --map (the channel map TOML)")
     try:
-        res = run_logs(log, map_file, out, vehicle=vehicle, estimators=names, workers=workers)
+        with OutDirLock(out):
+            res = run_logs(log, map_file, out, vehicle=vehicle, estimators=names,
+                           workers=workers)
     except (ConfigError, LogError, UnknownEstimatorError) as exc:
-        console.print(f"[red]error:[/red] {exc}", highlight=False)
-        raise typer.Exit(2) from None
+        raise fail(exc) from None
     for w in res.warnings:
-        console.print(f"[yellow]warning:[/yellow] {w}", highlight=False)
+        warn(w)
     for name, why in res.skipped.items():
-        console.print(f"skipped {name}: {why}", highlight=False)
+        console.print(f"skipped {name}: {why}", highlight=False, markup=False)
     if not quiet:
         rmse = res.table("rmse_vy")
-        table = Table(title="RMSE of vy \\[m/s]")
-        table.add_column("estimator")
-        for cell in rmse.columns:
-            table.add_column(str(cell), justify="right")
-        for est, row in rmse.iterrows():
-            table.add_row(str(est), *("n/a" if v != v else f"{v:.4f}" for v in row))
+        table = Table(title=Text("RMSE of vy [m/s]"))
+        table.add_column("log / segment")
+        for est in rmse.columns:
+            table.add_column(Text(str(est)), justify="right")
+        for cell, row in rmse.iterrows():
+            table.add_row(Text(str(cell)), *("n/a" if v != v else f"{v:.4f}" for v in row))
         Console().print(table)
-    console.print(f"report: {res.report}", highlight=False)
+    console.print(f"report: {res.report}", highlight=False, markup=False)
 
 
 @app.command()
@@ -244,9 +276,8 @@ def train(
     try:
         import torch
     except ImportError:
-        console.print("[red]error:[/red] training needs the torch extra "
-                      "(pip install 'lateral-velocity-toolkit[torch]')")
-        raise typer.Exit(2) from None
+        raise fail("training needs the torch extra "
+                   "(pip install 'lateral-velocity-toolkit[torch]')") from None
     if threads > 0:
         torch.set_num_threads(threads)
     try:
@@ -255,8 +286,7 @@ def train(
                              max_epochs=max_epochs, split=split, retrain=retrain, seed=seed)
         ds = load_dataset(data)
     except (ValueError, FileNotFoundError) as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+        raise fail(exc) from None
     # The command that reproduces this run, from the values actually used.
     command = " ".join(["study train", *(
         f"--{k.replace('_', '-')} {shlex.quote(str(v))}" for k, v in (
@@ -294,8 +324,7 @@ def train(
             result = run_training(ds.samples, config, dataset_hash=digest, work_dir=work,
                                   device=device, hooks=Hooks(epoch_start, batches, epoch_end))
     except (TrainingError, ValueError) as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+        raise fail(exc) from None
     from importlib.metadata import PackageNotFoundError, version
 
     try:
@@ -321,17 +350,14 @@ def export(
 ) -> None:
     """Export a learned estimator's network (raw SI window in, vy [m/s] out)."""
     if format != "onnx":
-        console.print(f"[red]error:[/red] format {format!r} unknown; known formats: onnx")
-        raise typer.Exit(2)
+        raise fail(f"format {format!r} unknown; known formats: onnx")
     try:
         from estimators.lstm.checkpoint import CheckpointError
         from estimators.lstm.export import export_onnx
     except ImportError as exc:
-        console.print(f"[red]error:[/red] export needs the torch extra ({exc})")
-        raise typer.Exit(2) from None
+        raise fail(f"export needs the torch extra ({exc})") from None
     try:
         path = export_onnx(name, out)
     except CheckpointError as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from None
+        raise fail(exc) from None
     console.print(f"{name} -> {path} ({path.stat().st_size / 1024:.0f} KiB)", highlight=False)

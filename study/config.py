@@ -119,6 +119,17 @@ class StudyFile:
     scenario: tuple[ScenarioSpec, ...] = param("", default=())
     warmup: WarmupPolicy = param("", default=WarmupPolicy())
     estimator_params: dict | None = param("", default=None)
+    estimator_vehicle: str | None = param("", default=None)
+    estimator_variants: dict | None = param("", default=None)
+
+
+@dataclass(frozen=True, kw_only=True)
+class VariantFile:
+    """One ``[estimator_variants.LABEL]`` table, as parsed."""
+
+    estimator: str = param("")
+    oracle: bool = param("", default=False)
+    params: dict | None = param("", default=None)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -149,6 +160,13 @@ class Study:
         Initial time excluded from the metrics.
     estimator_params : dict
         Estimator name -> constructor keyword arguments (TOML lists become tuples).
+    estimator_vehicle : str
+        The vehicle (preset or TOML path) given to every estimator with a ``vehicle``
+        parameter that its parameters leave out (default: ``vehicle``, the simulated car).
+    estimator_variants : dict
+        Label -> :class:`study.tasks.EstimatorVariant`: labelled configurations of a
+        registered estimator, selectable by label (e.g. an oracle with the plant's own
+        parameters beside the same estimator with identified ones).
     source : str
         Where the study came from (``study reference`` or a file path).
     source_sha256 : str
@@ -165,6 +183,12 @@ class Study:
     estimator_params: dict[str, dict[str, Any]] = field(default_factory=dict)
     source: str = ""
     source_sha256: str = ""
+    estimator_vehicle: str = ""
+    estimator_variants: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.estimator_vehicle:  # the estimators model the simulated car by default
+            object.__setattr__(self, "estimator_vehicle", self.vehicle)
 
     @property
     def scenarios(self) -> list[Scenario]:
@@ -247,6 +271,42 @@ def _estimator_params(raw: dict | None) -> dict[str, dict[str, Any]]:
     return out
 
 
+def _estimator_variants(raw: dict | None, base: Path | None) -> dict[str, Any]:
+    from study.tasks import EstimatorVariant
+
+    out: dict[str, Any] = {}
+    for label, table in (raw or {}).items():
+        key = f"estimator_variants.{label}"
+        if not isinstance(table, dict):
+            raise ConfigError(f"{key}: expected a table with estimator, oracle, params; got "
+                              f"{table!r}")
+        try:
+            v = from_mapping(VariantFile, table)
+        except ConfigError as exc:
+            raise ConfigError(f"{key}.{exc}") from None
+        cls = check_estimator_name(v.estimator, f"{key}.estimator")
+        if label in _registered():
+            raise ConfigError(f"{key}: the label {label!r} is a registered estimator's name; "
+                              "expected a label of its own (e.g. ekf_oracle)")
+        known = cls._param_names() if hasattr(cls, "_param_names") else []
+        params = dict(v.params or {})
+        for p in params:
+            if p not in known:
+                raise ConfigError(f"{key}.params.{p}: unknown parameter of estimator "
+                                  f"{v.estimator!r}; known parameters: "
+                                  f"{', '.join(known) or '(none)'}")
+        params = {p: (_resolve_path(x, base) if isinstance(x, str) else _tuples(x))
+                  for p, x in params.items()}
+        out[label] = EstimatorVariant(estimator=v.estimator, params=params, oracle=v.oracle)
+    return out
+
+
+def _registered() -> set[str]:
+    from estimators.registry import available
+
+    return set(available())
+
+
 def _resolve_path(value: str, base: Path | None) -> str:
     """A ``.toml`` path relative to the study file becomes absolute; names stay names."""
     if base is not None and value.endswith(".toml") and not Path(value).is_absolute():
@@ -280,17 +340,20 @@ def study_from_mapping(data: dict[str, Any], *, source: str = "", base_dir: Path
         if raw.grid is None and not raw.scenario:
             raise ConfigError("grid: missing; give a [grid] table or [[scenario]] tables")
         cells = _grid_cells(raw.grid) if raw.grid is not None else _listed_cells(raw.scenario)
+        variants = _estimator_variants(raw.estimator_variants, base_dir)
         if raw.estimators is not None:
-            if not raw.estimators:
-                raise ConfigError("estimators: expected at least one name (or leave it out)")
-            for i, name in enumerate(raw.estimators):
-                check_estimator_name(name, f"estimators[{i}]")
+            from study.tasks import check_estimator_names
+
+            check_estimator_names(raw.estimators, "estimators", extra=variants)
         params = _estimator_params(raw.estimator_params)
-        return Study(name=raw.name, description=raw.description,
-                     vehicle=_resolve_path(raw.vehicle, base_dir),
+        vehicle = _resolve_path(raw.vehicle, base_dir)
+        est_vehicle = (_resolve_path(raw.estimator_vehicle, base_dir)
+                       if raw.estimator_vehicle is not None else vehicle)
+        return Study(name=raw.name, description=raw.description, vehicle=vehicle,
                      sensors=_resolve_path(raw.sensors, base_dir),
                      estimators=raw.estimators, cells=tuple(cells), warmup=raw.warmup,
-                     estimator_params=params, source=source, source_sha256=sha256)
+                     estimator_params=params, source=source, source_sha256=sha256,
+                     estimator_vehicle=est_vehicle, estimator_variants=variants)
     except ConfigError as exc:
         raise ConfigError(f"{prefix}{exc}") from None
 

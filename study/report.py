@@ -272,6 +272,10 @@ def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 
             f"{', '.join(f'{m:g}' for m in mus)}), {len(names)} estimators "
             f"({', '.join(names)}), every estimator on the same sensor streams at 200 Hz.", "",
             f"**Warm-up policy:** {result.warmup.describe()}.", ""]
+    invalid = result.stats.get("cache_invalid") or []
+    if invalid:
+        out += [f"**Cache:** {len(invalid)} damaged cache entr{'y' if len(invalid) == 1 else 'ies'}"
+                " found, discarded and recomputed:", ""] + [f"- `{w}`" for w in invalid] + [""]
     if result.skipped:
         out += ["Not run: " + "; ".join(f"{n}: {why}" for n, why in result.skipped.items())
                 + ".", ""]

@@ -29,8 +29,17 @@ import pandas as pd
 
 from study import cache as cache_mod
 from study.config import Study, WarmupPolicy, cell_name
+from study.identity import estimator_identity
 from study.metrics import METRIC_INFO, METRICS, score
-from study.tasks import EstimatorEntry, estimate_task, select_estimators
+from study.outdir import MANIFEST, check_out_dir
+from study.tasks import (
+    EstimatorEntry,
+    EstimatorVariant,
+    check_estimator_names,
+    check_workers,
+    estimate_task,
+    select_estimators,
+)
 from vehicle.channels import SENSOR_NAMES
 
 #: Metric rows of a failed (estimator, cell): every accuracy metric, NaN.
@@ -191,7 +200,6 @@ def simulate_cached(study: Study, cache: cache_mod.StudyCache, *, workers: int |
     simulated : bool
         Whether it was simulated now.
     """
-    from vehicle.dataset import load_dataset, save_dataset
     from vehicle.params import load_vehicle
     from vehicle.sensors import load_sensor_spec
     from vehicle.simulate import DEFAULT_DT_S, simulate
@@ -201,9 +209,10 @@ def simulate_cached(study: Study, cache: cache_mod.StudyCache, *, workers: int |
     spec = load_sensor_spec(study.sensors)
     key = cache_mod.dataset_key(study.scenarios, vp, spec, DEFAULT_DT_S)
     progress.start("simulate", len(study.cells))
-    if cache.has_dataset(key):
+    cached = cache.load_dataset(key)  # None: absent, or damaged (discarded and reported)
+    if cached is not None:
         progress.advance("simulate", len(study.cells))
-        return load_dataset(cache.dataset_dir(key)), key, False
+        return cached, key, False
     if scheduler is None:
         ds = simulate(study.scenarios, vehicle=vp, sensors=spec, workers=workers,
                       progress=lambda k: progress.advance("simulate", k))
@@ -211,7 +220,7 @@ def simulate_cached(study: Study, cache: cache_mod.StudyCache, *, workers: int |
         ds = simulate_distributed(study.scenarios, vp, spec, scheduler,
                                   progress=lambda k: progress.advance("simulate", k))
     ds.attrs.update(vehicle_source=study.vehicle, sensors_source=study.sensors)
-    save_dataset(ds, cache.dataset_dir(key))
+    cache.save_dataset(key, ds)
     return ds, key, True
 
 
@@ -224,7 +233,6 @@ def run_study(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: ProgressHook | None = None,
-    classes: Mapping[str, type] | None = None,
 ) -> StudyResult:
     """Run a study: simulate (cached), estimate (cached per estimator and cell), score.
 
@@ -234,9 +242,10 @@ def run_study(
         The study (see :func:`study.config.load_study`).
     out_dir : path
         Output folder (data outputs and report; the cache by default under ``.cache``).
-    estimators : sequence of str, optional
-        Overrides the study's list; None and no list in the study: every registered
-        estimator that can run on the streams.
+    estimators : sequence of str or EstimatorEntry, optional
+        Overrides the study's list (registered names, the study's variant labels, or ready
+        entries); None and no list in the study: every registered estimator that can run on
+        the streams.
     cache_dir : path, optional
         Cache folder (default ``<out_dir>/.cache``).
     workers : int, optional
@@ -245,9 +254,6 @@ def run_study(
         Dask scheduler address; simulation and estimation then run on that cluster.
     progress : ProgressHook, optional
         Progress reporting (stages ``simulate``, ``estimate``).
-    classes : mapping, optional
-        Estimator classes by name, used before the registry (see
-        :func:`study.tasks.select_estimators`).
 
     Returns
     -------
@@ -255,18 +261,25 @@ def run_study(
         Also written to ``out_dir`` by :func:`write_outputs`.
     """
     t0 = time.perf_counter()
+    names = list(estimators) if estimators is not None else (
+        list(study.estimators) if study.estimators is not None else None)
+    # Everything that can be checked is checked before minutes of simulation.
+    check_workers(workers)
+    check_out_dir(out_dir, "run")
+    if names is not None:
+        check_estimator_names([n.name if isinstance(n, EstimatorEntry) else n for n in names],
+                              extra=[*study.estimator_variants,
+                                     *(n.name for n in names if isinstance(n, EstimatorEntry))])
     cache = cache_mod.StudyCache(cache_dir or default_cache_dir(out_dir))
     ds, key, simulated = simulate_cached(study, cache, workers=workers, scheduler=scheduler,
                                          progress=progress)
     t_sim = time.perf_counter() - t0
-    names = list(estimators) if estimators is not None else (
-        list(study.estimators) if study.estimators is not None else None)
     cells = [c.name for c in study.cells]
     result = run_on_dataset(
         ds, names, out_dir, cell_names=cells, params=study.estimator_params,
         warmup=study.warmup, cache_dir=cache.root, workers=workers, scheduler=scheduler,
-        progress=progress, classes=classes, study_name=study.name,
-        study_defaults={"vehicle": study.vehicle, "sensor_spec": study.sensors},
+        progress=progress, study_name=study.name, variants=study.estimator_variants,
+        study_defaults={"vehicle": study.estimator_vehicle, "sensor_spec": study.sensors},
         provenance={"study": study.source, "study_sha256": study.source_sha256,
                     "study_description": study.description, "seeds": study.seeds,
                     "dataset_key": key, "vehicle": study.vehicle, "sensors": study.sensors},
@@ -276,7 +289,8 @@ def run_study(
     if training:
         result.provenance["training_data"] = training
     result.stats.update(simulated=simulated, simulate_s=t_sim,
-                        wall_s=time.perf_counter() - t0)
+                        wall_s=time.perf_counter() - t0,
+                        cache_invalid=[*cache.invalid, *result.stats.get("cache_invalid", [])])
     return result
 
 
@@ -364,7 +378,7 @@ def run_on_dataset(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: ProgressHook | None = None,
-    classes: Mapping[str, type] | None = None,
+    variants: Mapping[str, EstimatorVariant] | None = None,
     study_name: str = "dataset",
     study_defaults: Mapping[str, Any] | None = None,
     provenance: Mapping[str, Any] | None = None,
@@ -382,8 +396,9 @@ def run_on_dataset(
         ``runs`` (``run_id``, ``speed_kmh``, ``mu``, ...) and ``samples`` (``run_id``, ``t``,
         sensor and truth channels), as :func:`vehicle.dataset.load_dataset` returns.
     estimators : sequence of str or EstimatorEntry, or None
-        Registered names, ready entries, or None for every registered estimator that can run
-        on the dataset's channels.
+        Registered names, variant labels, ready entries, or None for every registered
+        estimator that can run on the dataset's channels (see
+        :func:`study.tasks.select_estimators`).
     out_dir : path
         Output folder; the data outputs are written there (:func:`write_outputs`).
     cell_names : sequence of str, optional
@@ -394,8 +409,10 @@ def run_on_dataset(
         Initial time left out of every metric (default: none).
     cache_dir : path, optional
         Cache folder (default ``<out_dir>/.cache``).
-    workers, scheduler, progress, classes
+    workers, scheduler, progress
         See :func:`run_study`.
+    variants : mapping, optional
+        Label -> :class:`study.tasks.EstimatorVariant`, selectable by label.
     study_name : str
         Name for the report.
     study_defaults : mapping, optional
@@ -411,6 +428,8 @@ def run_on_dataset(
     from vehicle.dataset import dataset_hash
 
     t0 = time.perf_counter()
+    check_workers(workers)
+    check_out_dir(out_dir, "run")
     warmup = warmup or WarmupPolicy()
     progress = progress or NullProgress()
     cache = cache_mod.StudyCache(cache_dir or default_cache_dir(out_dir))
@@ -420,18 +439,8 @@ def run_on_dataset(
     defaults.setdefault("vehicle", dataset.attrs.get("vehicle"))
     defaults.setdefault("sensor_spec", dataset.attrs.get("sensors"))
     defaults = {k: v for k, v in defaults.items() if v is not None}
-    skipped: dict[str, str] = {}
-    if estimators is None:
-        entries, skipped = select_estimators(None, params, channels=channels,
-                                             study_defaults=defaults, classes=classes)
-    else:
-        named = [e for e in estimators if isinstance(e, str)]
-        resolved, _ = select_estimators(named, params, channels=channels,
-                                        study_defaults=defaults, classes=classes)
-        by_name = {e.name: e for e in resolved}
-        entries = [by_name[e] if isinstance(e, str) else e for e in estimators]
-    if len({e.name for e in entries}) != len(entries):
-        raise ValueError(f"estimators: names must be unique, got {[e.name for e in entries]}")
+    entries, skipped = select_estimators(estimators, params, channels=channels,
+                                         study_defaults=defaults, variants=variants)
     ds_hash = dataset.attrs.get("hash") or dataset_hash(dataset)
 
     groups = dict(tuple(dataset.samples.groupby("run_id", sort=False)))
@@ -445,15 +454,16 @@ def run_on_dataset(
     built = {e.name: e.build() for e in entries}  # __init__ only stores: cheap
     keys: dict[tuple[str, str], str] = {}
     for e in entries:
-        ident = _estimator_identity(e, built[e.name])
+        ident = estimator_identity(e, built[e.name])
         for cell, run_id in zip(cells["cell"], cells["run_id"], strict=True):
             keys[(e.name, cell)] = cache_mod.digest(
                 {"estimator": ident, "dataset": ds_hash, "run_id": int(run_id)})
     done: dict[tuple[str, str], dict[str, Any]] = {}
     todo: list[tuple[str, str]] = []
     for pair, key in keys.items():
-        if cache.has_estimate(key):
-            frame, meta = cache.load_estimate(key)
+        entry = cache.load_estimate(key)  # None: absent, or damaged (discarded, reported)
+        if entry is not None:
+            frame, meta = entry
             done[pair] = {"frame": frame, "us_per_step": meta.get("us_per_step", np.nan),
                           "error": None, "provenance": meta.get("provenance", {})}
         else:
@@ -493,7 +503,8 @@ def run_on_dataset(
                                          ignore_index=True),
                          failures=failures, warmup=warmup, provenance=prov,
                          stats={"simulated": False, "estimated": len(todo), "cached": n_cached,
-                                "estimate_s": t_est, "wall_s": time.perf_counter() - t0})
+                                "estimate_s": t_est, "wall_s": time.perf_counter() - t0,
+                                "cache_invalid": list(cache.invalid)})
     write_outputs(result, out_dir)
     return result
 
@@ -510,17 +521,6 @@ def _truth(samples: pd.DataFrame) -> pd.DataFrame:
         out["true_sideslip"] = np.nan
     out["vx"] = samples["vx"].to_numpy() if "vx" in samples.columns else np.nan
     return out
-
-
-def _estimator_identity(entry: EstimatorEntry, est: Any) -> dict[str, Any]:
-    from study.tasks import estimator_provenance
-
-    cls = entry.cls
-    get_params = getattr(est, "get_params", None)
-    return {"name": entry.name, "class": f"{cls.__module__}.{cls.__qualname__}",
-            "params": get_params() if callable(get_params) else entry.params,
-            "source": cache_mod.source_hash(cls.__module__),
-            "provenance": estimator_provenance(est)}
 
 
 def _score_all(entries, cells, done, truths, warmup):
@@ -593,8 +593,22 @@ def _provenance(entries, built, done, ds_hash, dataset, extra, workers, schedule
 
 
 def write_outputs(result: StudyResult, out_dir: str | Path) -> list[Path]:
-    """Write ``metrics.csv``, ``metrics.parquet`` and ``estimates.parquet``, each atomically."""
-    out = Path(out_dir)
-    return [cache_mod.write_csv_atomic(result.metrics, out / "metrics.csv"),
-            cache_mod.write_parquet_atomic(result.metrics, out / "metrics.parquet"),
-            cache_mod.write_parquet_atomic(result.estimates, out / "estimates.parquet")]
+    """Write ``metrics.csv``, ``metrics.parquet``, ``estimates.parquet`` and the manifest.
+
+    Each file is written atomically, and only into a folder that is new, empty or one of ours
+    (:func:`study.outdir.check_out_dir`); the manifest (:data:`study.outdir.MANIFEST`) marks
+    the folder as a study output folder.
+    """
+    import json
+
+    out = check_out_dir(out_dir, "run")
+    files = [cache_mod.write_csv_atomic(result.metrics, out / "metrics.csv"),
+             cache_mod.write_parquet_atomic(result.metrics, out / "metrics.parquet"),
+             cache_mod.write_parquet_atomic(result.estimates, out / "estimates.parquet")]
+    manifest = {"study": result.name, "estimators": [e.name for e in result.estimators],
+                "cells": [str(c) for c in result.cells["cell"]],
+                "started": result.provenance.get("started"),
+                "files": {p.name: cache_mod.file_sha256(p) for p in files}}
+    files.append(cache_mod.write_text_atomic(json.dumps(manifest, indent=2, sort_keys=True),
+                                             out / MANIFEST))
+    return files

@@ -41,11 +41,14 @@ class EstimatorEntry:
         The :class:`estimators.base.Estimator` subclass.
     params : dict
         Constructor keyword arguments.
+    oracle : bool
+        Given the plant's own parameters (labelled "oracle" in the report).
     """
 
     name: str
     cls: type
     params: dict[str, Any] = field(default_factory=dict)
+    oracle: bool = False
 
     def build(self):
         """A new estimator instance."""
@@ -109,30 +112,119 @@ def estimator_provenance(est: Any) -> dict[str, Any]:
     return {}
 
 
+def parse_estimator_names(text: str, option: str = "--estimators") -> list[str]:
+    """Split a comma list of estimator names, refusing empty entries and duplicates.
+
+    Raises
+    ------
+    ConfigError
+        ``text`` is empty, has an empty entry (``"ekf,,ukf"``) or repeats a name.
+    """
+    names = [n.strip() for n in text.split(",")]
+    if not any(names):
+        raise ConfigError(f"{option}: empty list; expected names such as ekf,ukf (see "
+                          "`study list`), got " + repr(text))
+    if not all(names):
+        raise ConfigError(f"{option}: empty name in the list; expected names separated by "
+                          f"single commas, got {text!r}")
+    check_estimator_names(names, option)
+    return names
+
+
+def check_estimator_names(names: Sequence[str], option: str = "estimators",
+                          extra: Iterable[str] = ()) -> None:
+    """Refuse, before any work, an empty selection, a repeated name and an unknown name.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The selection (registered names, or names in ``extra``).
+    option : str
+        The option or key named in the message.
+    extra : iterable of str
+        Names known besides the registry (variants of a study, injected classes).
+
+    Raises
+    ------
+    ConfigError
+    """
+    from estimators.registry import available
+
+    names = list(names)
+    if not names:
+        raise ConfigError(f"{option}: empty list; expected at least one estimator name (see "
+                          "`study list`)")
+    seen: set[str] = set()
+    dupes = [n for n in names if n in seen or seen.add(n)]
+    if dupes:
+        raise ConfigError(f"{option}: {dupes[0]!r} is given more than once; expected each "
+                          f"estimator once, got {', '.join(names)}")
+    known = set(available()) | set(extra)
+    unknown = [i for i, n in enumerate(names) if n not in known]
+    if unknown:
+        i = unknown[0]
+        where = option if option.startswith("--") else f"{option}[{i}]"  # a file's key
+        raise ConfigError(f"{where}: unknown estimator {names[i]!r}; known estimators: "
+                          f"{', '.join(sorted(known))}")
+
+
+def check_workers(workers: int | None, option: str = "--workers") -> None:
+    """Refuse a worker count below 1 (None: the default, CPU cores)."""
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ConfigError(f"{option}: expected an integer >= 1 (worker processes), got "
+                          f"{workers!r}")
+
+
+@dataclass(frozen=True)
+class EstimatorVariant:
+    """A labelled estimator configuration of a study (``[estimator_variants.LABEL]``).
+
+    Parameters
+    ----------
+    estimator : str
+        The registered estimator it configures.
+    params : dict
+        Constructor keyword arguments (over the study's defaults).
+    oracle : bool
+        Whether it is given the plant's own parameters (an upper bound, labelled as such).
+    """
+
+    estimator: str
+    params: dict[str, Any] = field(default_factory=dict)
+    oracle: bool = False
+
+
+def _missing_note(missing: Sequence[str]) -> str:
+    # The one wording of "skipped: needs channels" everywhere (report, CLI, logs).
+    return f"needs channel(s) {', '.join(missing)}, which the streams lack"
+
+
 def select_estimators(
-    names: Sequence[str] | None,
+    names: Sequence[str | EstimatorEntry] | None,
     params: Mapping[str, Mapping[str, Any]] | None = None,
     *,
     channels: Iterable[str] = SENSOR_NAMES,
     study_defaults: Mapping[str, Any] | None = None,
-    classes: Mapping[str, type] | None = None,
+    variants: Mapping[str, EstimatorVariant] | None = None,
 ) -> tuple[list[EstimatorEntry], dict[str, str]]:
-    """Resolve estimator names into entries.
+    """Resolve an estimator selection into entries: the one selection of the toolkit.
 
     Parameters
     ----------
-    names : sequence of str or None
-        Estimators to run; None means every registered one (and every one in ``classes``)
-        whose required channels are all in ``channels``.
+    names : sequence of str or EstimatorEntry, or None
+        Estimators to run: registered names, variant labels, or ready entries (the way to
+        run a class without an entry point, e.g. in tests). None means every registered
+        one (and every variant) whose required channels are all in ``channels``.
     params : mapping, optional
-        Name -> constructor keyword arguments.
+        Registered name -> constructor keyword arguments.
     channels : iterable of str
         Sensor channels the streams carry.
     study_defaults : mapping, optional
-        Values for :data:`STUDY_DEFAULTS` parameters the estimator has and ``params`` omits.
-    classes : mapping, optional
-        Extra name -> class, used before the registry (estimators injected without entry
-        points, e.g. in tests).
+        Values for :data:`STUDY_DEFAULTS` parameters the estimator has and its parameters
+        omit.
+    variants : mapping, optional
+        Label -> :class:`EstimatorVariant`.
 
     Returns
     -------
@@ -143,35 +235,46 @@ def select_estimators(
     Raises
     ------
     ConfigError
-        An explicitly named estimator is unknown, cannot be imported, or needs a channel the
-        streams lack.
+        An explicitly named estimator is empty, repeated, unknown, cannot be imported, or
+        needs a channel the streams lack.
     """
-    from estimators.registry import UnknownEstimatorError, available, get_class
+    from estimators.registry import available, get_class
 
     params = params or {}
-    classes = dict(classes or {})
+    variants = dict(variants or {})
     defaults = dict(study_defaults or {})
     have = set(channels)
     explicit = names is not None
-    todo = list(names) if explicit else sorted(set(available()) | set(classes))
+    if explicit:
+        check_estimator_names([n.name if isinstance(n, EstimatorEntry) else n for n in names],
+                              extra=[*variants, *(n.name for n in names
+                                                  if isinstance(n, EstimatorEntry))])
+        todo: list[str | EstimatorEntry] = list(names)
+    else:
+        todo = [*sorted(available()), *variants]
     entries, skipped = [], {}
-    for name in todo:
-        try:
-            cls = classes[name] if name in classes else get_class(name)
-        except UnknownEstimatorError as exc:
-            raise ConfigError(f"estimators: {exc}") from None
-        except Exception as exc:  # e.g. an optional dependency (torch) is not installed
-            if explicit:
-                raise ConfigError(f"estimators: {name!r} cannot be loaded: "
-                                  f"{type(exc).__name__}: {exc}") from None
-            skipped[name] = f"cannot be loaded ({type(exc).__name__}: {exc})"
-            continue
-        kw = dict(params.get(name, {}))
+    for item in todo:
+        if isinstance(item, EstimatorEntry):
+            name, cls, kw, oracle = item.name, item.cls, dict(item.params), item.oracle
+        else:
+            name = item
+            variant = variants.get(name)
+            base = variant.estimator if variant else name
+            kw = dict(variant.params) if variant else dict(params.get(name, {}))
+            oracle = bool(variant and variant.oracle)
+            try:
+                cls = get_class(base)
+            except Exception as exc:  # unknown, or an optional dependency is not installed
+                if explicit:
+                    raise ConfigError(f"estimators: {name!r} cannot be loaded: "
+                                      f"{type(exc).__name__}: {exc}") from None
+                skipped[name] = f"cannot be loaded ({type(exc).__name__}: {exc})"
+                continue
         accepted = cls._param_names() if hasattr(cls, "_param_names") else []
         for key in STUDY_DEFAULTS:
             if key in accepted and key not in kw and key in defaults:
                 kw[key] = defaults[key]
-        entry = EstimatorEntry(name=name, cls=cls, params=kw)
+        entry = EstimatorEntry(name=name, cls=cls, params=kw, oracle=oracle)
         try:
             # From an instance: an estimator may derive its channels from its parameters
             # (e.g. a checkpoint's inputs).
@@ -185,9 +288,8 @@ def select_estimators(
         missing = [c for c in required if c not in have]
         if missing:
             if explicit:
-                raise ConfigError(f"estimators: {name!r} needs channel(s) {missing} that the "
-                                  "streams lack")
-            skipped[name] = f"needs channel(s) {missing} that the streams lack"
+                raise ConfigError(f"estimators: {name!r} {_missing_note(missing)}")
+            skipped[name] = _missing_note(missing)
             continue
         entries.append(entry)
     return entries, skipped

@@ -9,9 +9,7 @@ from study.logs.channel_map import ChannelMap, ColumnSpec, load_map, map_from_ma
 from study.logs.errors import LogError, LogWarning
 from study.logs.importer import LogImport, import_logs
 from study.logs.readers import RawLog, read_log
-from study.logs.select import split_runnable
 from study.logs.units import UNITS, UnitError
 
 __all__ = ["UNITS", "ChannelMap", "ColumnSpec", "LogError", "LogImport", "LogWarning",
-           "RawLog", "UnitError", "import_logs", "load_map", "map_from_mapping", "read_log",
-           "split_runnable"]
+           "RawLog", "UnitError", "import_logs", "load_map", "map_from_mapping", "read_log"]

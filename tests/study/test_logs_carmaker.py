@@ -11,6 +11,7 @@ import pytest
 from estimators.base import Estimator
 from study.logs import LogError, import_logs, load_map
 from study.logs.run import run_logs
+from vehicle.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
 LOG = ROOT / "tests/data/carmaker/lc_turning.csv"
@@ -70,9 +71,10 @@ def test_import_of_the_carmaker_log():
 
 def _check_run(res, out):
     assert set(res.estimators) == set(ALL)
-    assert res.skipped["wheels"] == "needs wheel_speed_fl, wheel_speed_rr, which the logs lack"
     rmse = res.table("rmse_vy")
-    assert set(rmse.index) == set(ALL)
+    # One row per log segment, in log order; the estimators are the columns.
+    assert list(rmse.index) == ["lc_turning/lane change", "lc_turning/turn"]
+    assert list(rmse.columns) == list(ALL)
     assert np.isfinite(rmse.to_numpy()).all() and (rmse.to_numpy() > 0).all()
     # Every estimator follows the truth (peak |vy| 0.62 m/s) within a few cm/s.
     assert (rmse.to_numpy() < 0.05).all()
@@ -83,25 +85,39 @@ def _check_run(res, out):
     assert set(est["estimator"]) == set(ALL) and np.isfinite(est["vy"]).all()
     text = (out / "report.md").read_text()
     assert "## Logs" in text and "lc_turning/turn" in text
-    assert "**wheels**: needs wheel_speed_fl, wheel_speed_rr, which the logs lack" in text
     assert "Truth: lateral velocity from the logs" in text
     return rmse
 
 
-def test_whole_path_minimal_scorer(tmp_path):
-    res = run_logs([LOG], MAP, tmp_path, vehicle=VEHICLE, estimators=[*ALL, "wheels"],
-                   classes={"wheels": WheelSpeedEstimator}, use_runner=False)
-    assert not res.runner
-    _check_run(res, tmp_path)
-
-
 def test_whole_path_with_the_study_runner(tmp_path):
-    pytest.importorskip("study.runner")
-    pytest.importorskip("study.report")
-    res = run_logs([LOG], MAP, tmp_path, vehicle=VEHICLE, estimators=[*ALL, "wheels"],
-                   classes={"wheels": WheelSpeedEstimator}, use_runner=True, workers=1)
-    assert res.runner
+    res = run_logs([LOG], MAP, tmp_path, vehicle=VEHICLE, estimators=list(ALL), workers=1)
     _check_run(res, tmp_path)
+    # Log reports are ordinary files, as a study's.
+    assert (tmp_path / "report.md").stat().st_mode & 0o777 == 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def test_default_selection_skips_what_the_log_cannot_feed(tmp_path):
+    from study.tasks import EstimatorEntry
+
+    wheels = EstimatorEntry("wheels", WheelSpeedEstimator)
+    with pytest.raises(ConfigError, match="'wheels' needs channel.s. wheel_speed_fl, "
+                       "wheel_speed_rr, which the streams lack"):
+        run_logs([LOG], MAP, tmp_path / "o", vehicle=VEHICLE, estimators=["kinematic", wheels])
+    assert not (tmp_path / "o").exists()
+    res = run_logs([LOG], MAP, tmp_path / "all", vehicle=VEHICLE, workers=1)
+    # The 12-channel LSTM needs what the CarMaker log lacks; it is named, not run.
+    assert "lstm" not in res.estimators and "throttle" in res.skipped["lstm"]
+    assert set(ALL) <= set(res.estimators)
+    text = (tmp_path / "all/report.md").read_text()
+    assert f"**lstm**: {res.skipped['lstm']}" in text
 
 
 def test_no_truth_gives_estimates_without_errors(tmp_path):
@@ -111,7 +127,7 @@ def test_no_truth_gives_estimates_without_errors(tmp_path):
     bare.write_text(text[:text.index("[truth.true_vy]")] + text[text.index("[run]"):])
     assert not load_map(bare).truth and cmap.truth
     res = run_logs([LOG], bare, tmp_path / "out", vehicle=VEHICLE, estimators=["kinematic"],
-                   use_runner=False)
+                   workers=1)
     assert np.isnan(res.table("rmse_vy").to_numpy()).all()
     assert any("no error metrics" in w.problem for w in res.warnings)
     report = (tmp_path / "out/report.md").read_text()
@@ -121,13 +137,12 @@ def test_no_truth_gives_estimates_without_errors(tmp_path):
 
 def test_nothing_is_written_on_bad_input(tmp_path):
     out = tmp_path / "out"
-    with pytest.raises(LogError, match="no estimator can run"):
-        run_logs([LOG], MAP, out, vehicle=VEHICLE, estimators=["wheels"],
-                 classes={"wheels": WheelSpeedEstimator}, use_runner=False)
     empty = tmp_path / "empty.csv"
     empty.write_text("")
     with pytest.raises(LogError, match="empty.csv: empty file"):
-        run_logs([LOG, empty], MAP, out, vehicle=VEHICLE, use_runner=False)
+        run_logs([LOG, empty], MAP, out, vehicle=VEHICLE)
+    with pytest.raises(ConfigError, match="unknown estimator 'nope'"):
+        run_logs([LOG], MAP, out, vehicle=VEHICLE, estimators=["nope"])
     assert not out.exists()
 
 

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 import scipy.io
 
-from study.logs import LogError, import_logs, map_from_mapping, read_log, split_runnable
+from study.logs import LogError, import_logs, map_from_mapping, read_log
 from study.logs.readers import ReaderOptions
 from study.logs.resample import monotonic_order, resample, uniform_grid
 from vehicle.channels import TRUTH_NAMES
@@ -390,8 +390,17 @@ def test_monotonic_order_keeps_the_first_of_equal_stamps():
     assert list(monotonic_order(t)) == [0, 2, 1, 4]
 
 
-def test_split_runnable_names_the_missing_channels():
-    run, skipped = split_runnable(["kinematic", "ekf", "luenberger"], ["ay", "yaw_rate", "vx"])
-    assert run == ["kinematic"]
-    assert skipped == {"ekf": "needs steering_wheel_angle, ax, which the logs lack",
-                       "luenberger": "needs steering_wheel_angle, which the logs lack"}
+def test_selection_names_the_missing_channels():
+    # The one selection (study.tasks) decides for logs too: the default list skips what the
+    # channels cannot feed, naming the channels; a name asked for explicitly is an error.
+    from study.tasks import select_estimators
+    from vehicle.config import ConfigError
+
+    entries, skipped = select_estimators(None, channels=["ay", "yaw_rate", "vx"])
+    assert "kinematic" in [e.name for e in entries]
+    assert skipped["ekf"] == ("needs channel(s) steering_wheel_angle, ax, which the streams "
+                              "lack")
+    assert skipped["luenberger"] == ("needs channel(s) steering_wheel_angle, which the streams "
+                                     "lack")
+    with pytest.raises(ConfigError, match="'ekf' needs channel"):
+        select_estimators(["kinematic", "ekf"], channels=["ay", "yaw_rate", "vx"])

@@ -163,8 +163,11 @@ class NaNs(Estimator):
 def test_failing_estimators_are_reported_and_the_rest_completes(tiny_run, tiny_study,
                                                                 primed_cache, tmp_path):
     out = tmp_path / "out"
-    res = run_study(tiny_study, out, estimators=["kinematic", "boom", "nan"],
-                    cache_dir=primed_cache, workers=1, classes={"boom": Boom, "nan": NaNs})
+    from study.tasks import EstimatorEntry
+
+    res = run_study(tiny_study, out, estimators=["kinematic", EstimatorEntry("boom", Boom),
+                                                 EstimatorEntry("nan", NaNs)],
+                    cache_dir=primed_cache, workers=1)
     report = write_report(res, out).read_text()
     f = res.failures.set_index(["estimator", "cell"])["error"]
     cells = list(res.cells["cell"])
