@@ -19,7 +19,8 @@ console = Console(stderr=True)
 
 def _say(kind: str, message: object, style: str) -> None:
     """Print ``kind: message`` with only the label styled; the message is never markup."""
-    console.print(Text.assemble((f"{kind}:", style), " ", str(message)), highlight=False)
+    console.print(Text.assemble((f"{kind}:", style), " ", str(message)), highlight=False,
+                  soft_wrap=True)  # one line, whatever the terminal width
 
 
 def fail(message: object) -> typer.Exit:

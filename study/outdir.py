@@ -130,17 +130,25 @@ class OutDirLock:
         The output folder (created if missing).
     option : str
         The option name used in the error message.
+    kind : {"run", "dataset"}
+        What the folder holds (see :func:`check_out_dir`).
     """
 
-    def __init__(self, folder: str | Path, option: str = "--out") -> None:
+    def __init__(self, folder: str | Path, option: str = "--out", kind: Kind = "run") -> None:
         self.folder = Path(folder)
         self.option = option
+        self.kind = kind
         self.path = self.folder / LOCK_FILE
         self._held = False
         self._created = False
 
     def acquire(self) -> OutDirLock:
-        """Take the lock; raise :class:`OutDirError` if another run holds it."""
+        """Take the lock; raise :class:`OutDirError` if another run holds it.
+
+        The folder is checked first (:func:`check_out_dir`): a file or a user's folder is
+        refused before the lock would create anything.
+        """
+        check_out_dir(self.folder, self.kind, self.option)
         self._created = not self.folder.exists()
         self.folder.mkdir(parents=True, exist_ok=True)
         me = {"pid": os.getpid(), "host": socket.gethostname()}
