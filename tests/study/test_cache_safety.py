@@ -1,0 +1,187 @@
+"""Cache safety: damaged entries are misses, keys follow the files estimators read (issue 12/13)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from study.config import load_study
+from study.identity import estimator_identity
+from study.runner import run_study
+from study.tasks import EstimatorEntry
+
+ACCURACY = ["rmse_vy", "mae_vy", "max_abs_error_vy", "rmse_sideslip_deg", "nrmse_vy"]
+
+
+def _accuracy(result):
+    m = result.metrics[result.metrics["metric"].isin(ACCURACY)]
+    return m.sort_values(["estimator", "cell", "metric"])["value"].to_numpy()
+
+
+@pytest.fixture()
+def warm_cache(tiny_run, tmp_path):
+    """A copy of the tiny study's whole cache (dataset and every estimate)."""
+    _, _, cache = tiny_run
+    dst = tmp_path / "cache"
+    shutil.copytree(cache, dst)
+    return dst
+
+
+def test_truncated_estimate_is_recomputed_and_reported(tiny_run, tiny_study, warm_cache,
+                                                       tmp_path):
+    full, _, _ = tiny_run
+    victim = sorted((warm_cache / "estimates").glob("*.parquet"))[0]
+    victim.write_bytes(victim.read_bytes()[:100])
+    res = run_study(tiny_study, tmp_path / "out", cache_dir=warm_cache, workers=1)
+    assert res.stats["estimated"] == 1 and res.stats["cached"] == 3
+    assert len(res.stats["cache_invalid"]) == 1
+    assert str(victim) in res.stats["cache_invalid"][0]
+    assert "truncated or altered" in res.stats["cache_invalid"][0]
+    assert np.allclose(_accuracy(res), _accuracy(full))
+    # The entry is whole again: the next run uses it.
+    again = run_study(tiny_study, tmp_path / "out", cache_dir=warm_cache, workers=1)
+    assert again.stats["estimated"] == 0 and again.stats["cache_invalid"] == []
+
+
+def test_a_valid_parquet_with_altered_values_is_not_used(tiny_run, tiny_study, warm_cache,
+                                                         tmp_path):
+    full, _, _ = tiny_run
+    for victim in (warm_cache / "estimates").glob("*.parquet"):
+        table = pq.read_table(victim)
+        vy = pa.array(np.asarray(table.column("vy")) + 5.0)
+        pq.write_table(table.set_column(table.schema.get_field_index("vy"), "vy", vy), victim)
+    res = run_study(tiny_study, tmp_path / "out", cache_dir=warm_cache, workers=1)
+    assert res.stats["estimated"] == 4 and len(res.stats["cache_invalid"]) == 4
+    assert np.allclose(_accuracy(res), _accuracy(full))  # not RMSE + 5 m/s
+
+
+def test_damaged_dataset_is_resimulated(tiny_run, tiny_study, warm_cache, tmp_path):
+    full, _, _ = tiny_run
+    samples = next((warm_cache / "datasets").iterdir()) / "samples.parquet"
+    samples.write_bytes(samples.read_bytes()[:-50])
+    res = run_study(tiny_study, tmp_path / "out", cache_dir=warm_cache, workers=1)
+    assert res.stats["simulated"]
+    assert any("samples.parquet" in w for w in res.stats["cache_invalid"])
+    assert np.allclose(_accuracy(res), _accuracy(full))
+
+
+def test_the_report_lists_discarded_entries(tiny_run, tiny_study, warm_cache, tmp_path):
+    from study.report import write_report
+
+    victim = sorted((warm_cache / "estimates").glob("*.parquet"))[0]
+    victim.write_bytes(b"garbage")
+    res = run_study(tiny_study, tmp_path / "out", cache_dir=warm_cache, workers=1)
+    text = write_report(res, tmp_path / "out", workers=1).read_text()
+    assert "1 damaged cache entry found, discarded and recomputed" in text
+
+
+# --- keys follow the contents of the files an estimator reads ------------------------------
+def _identity(name: str, **params) -> str:
+    from estimators.registry import get_class
+    from study.cache import digest
+
+    entry = EstimatorEntry(name, get_class(name), params)
+    return digest(estimator_identity(entry, entry.build()))
+
+
+def test_identity_follows_vehicle_and_sensor_files(tmp_path):
+    src = Path(__file__).resolve().parents[2] / "vehicle/data/presets/sedan_d.toml"
+    veh = tmp_path / "car.toml"
+    veh.write_text(src.read_text())
+    sens_src = Path(__file__).resolve().parents[2] / "vehicle/data/sensors/default.toml"
+    sens = tmp_path / "sensors.toml"
+    sens.write_text(sens_src.read_text())
+    before = _identity("ekf", vehicle=str(veh), sensor_spec=str(sens))
+    assert _identity("ekf", vehicle=str(veh), sensor_spec=str(sens)) == before
+    veh.write_text(src.read_text().replace("mass_kg = 1530.0", "mass_kg = 1600.0"))
+    assert veh.read_text() != src.read_text()
+    after_vehicle = _identity("ekf", vehicle=str(veh), sensor_spec=str(sens))
+    assert after_vehicle != before
+    text = sens_src.read_text()
+    # A comment changes the bytes, not the parsed spec: the estimates stay valid.
+    sens.write_text(text + "\n# reviewed\n")
+    assert _identity("ekf", vehicle=str(veh), sensor_spec=str(sens)) == after_vehicle
+    edited = text.replace("noise_std = 0.0008726646259971648", "noise_std = 0.002", 1)
+    assert edited != text
+    sens.write_text(edited)
+    assert _identity("ekf", vehicle=str(veh), sensor_spec=str(sens)) != after_vehicle
+
+
+def test_identity_follows_the_checkpoint_json_and_weights(tmp_path):
+    pytest.importorskip("safetensors")
+    from estimators.lstm.checkpoint import checkpoint_paths
+
+    weights, meta = checkpoint_paths("lstm5")
+    stem = tmp_path / "mine"
+    shutil.copy(weights, stem.with_name("mine.safetensors"))
+    shutil.copy(meta, stem.with_name("mine.json"))
+    before = _identity("lstm5", checkpoint=str(stem))
+    data = json.loads(stem.with_name("mine.json").read_text())
+    data["edited"] = True  # any change of the JSON's bytes
+    stem.with_name("mine.json").write_text(json.dumps(data))
+    after_json = _identity("lstm5", checkpoint=str(stem))
+    assert after_json != before
+    w = stem.with_name("mine.safetensors")
+    raw = bytearray(w.read_bytes())
+    raw[-1] ^= 1
+    w.write_bytes(bytes(raw))
+    assert _identity("lstm5", checkpoint=str(stem)) != after_json
+
+
+ESTIMATOR_VEHICLE_STUDY = """
+name = "tiny_ev"
+estimators = ["kinematic", "ekf"]
+estimator_vehicle = "car.toml"
+[grid]
+manoeuvre = "jturn"
+direction = "left"
+speeds_kmh = [40.0]
+mu = [0.5, 1.0]
+steering_wheel_angle_deg = 60.0
+duration_s = 4.0
+[warmup]
+exclude_s = 1.0
+"""
+
+
+def _cli_run(*args: str) -> str:
+    """``study run`` in a fresh interpreter, as a user reruns it (no in-process caches)."""
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", "from study.cli import app; app()", "run",
+                          *args], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    return res.stderr
+
+
+@pytest.mark.slow
+def test_editing_the_estimators_vehicle_file_redoes_exactly_its_estimates(primed_cache,
+                                                                          tmp_path):
+    import pandas as pd
+
+    src = Path(__file__).resolve().parents[2] / "vehicle/data/presets/sedan_d.toml"
+    car = tmp_path / "car.toml"
+    car.write_text(src.read_text())
+    path = tmp_path / "tiny_ev.toml"
+    path.write_text(textwrap.dedent(ESTIMATOR_VEHICLE_STUDY))
+    study = load_study(path)
+    assert study.estimator_vehicle == str(car.resolve()) and study.vehicle == "sedan_d"
+    out = tmp_path / "out"
+    args = ("--config", str(path), "--out", str(out), "--cache", str(primed_cache),
+            "--workers", "1")
+    assert "(4 run, 0 cached, simulation cached)" in _cli_run(*args)
+    m1 = pd.read_csv(out / "metrics.csv").set_index(["estimator", "cell", "metric"])["value"]
+    car.write_text(src.read_text().replace("mass_kg = 1530.0", "mass_kg = 1700.0"))
+    # Only the EKF reads the file: its two cells are redone, the kinematic ones are cached.
+    assert "(2 run, 2 cached, simulation cached)" in _cli_run(*args)
+    m2 = pd.read_csv(out / "metrics.csv").set_index(["estimator", "cell", "metric"])["value"]
+    assert m1[("kinematic", "v40_mu1", "rmse_vy")] == m2[("kinematic", "v40_mu1", "rmse_vy")]
+    assert m1[("ekf", "v40_mu1", "rmse_vy")] != m2[("ekf", "v40_mu1", "rmse_vy")]
