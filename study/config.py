@@ -107,6 +107,34 @@ class WarmupPolicy:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ScoringPolicy:
+    """Which samples the accuracy metrics score (the same for every estimator).
+
+    Parameters
+    ----------
+    min_speed_kmh : float
+        Samples where the reference speed (``true_vx``, else the ESP's ``vx``) is below this
+        are not scored [km/h]: there the sideslip angle is undefined and the car is at rest
+        (the benchmarks of the field gate at 5 km/h). The largest |vy| an estimator gives on
+        those samples is reported separately, so a drift at rest stays visible.
+    """
+
+    min_speed_kmh: float = param("km/h", ge=0, le=100, default=5.0)
+
+    @property
+    def min_speed_m_s(self) -> float:
+        return self.min_speed_kmh / 3.6
+
+    def describe(self) -> str:
+        if self.min_speed_kmh == 0:
+            return "every sample is scored whatever the speed"
+        return (f"samples below {self.min_speed_kmh:g} km/h (true vx where the data has it, "
+                "else the ESP's vx) are not scored (standstill and walking pace, where the "
+                "sideslip angle is undefined); the largest |vy| estimated there is reported "
+                "as its own metric")
+
+
+@dataclass(frozen=True, kw_only=True)
 class StudyFile:
     """The top-level keys of a study file, as parsed (see :class:`Study`)."""
 
@@ -118,6 +146,7 @@ class StudyFile:
     grid: GridSpec | None = param("", default=None)
     scenario: tuple[ScenarioSpec, ...] = param("", default=())
     warmup: WarmupPolicy = param("", default=WarmupPolicy())
+    scoring: ScoringPolicy = param("", default=ScoringPolicy())
     estimator_params: dict | None = param("", default=None)
     estimator_vehicle: str | None = param("", default=None)
     estimator_variants: dict | None = param("", default=None)
@@ -158,6 +187,8 @@ class Study:
         The cells, in report order.
     warmup : WarmupPolicy
         Initial time excluded from the metrics.
+    scoring : ScoringPolicy
+        The speed gate of the metrics.
     estimator_params : dict
         Estimator name -> constructor keyword arguments (TOML lists become tuples).
     estimator_vehicle : str
@@ -185,6 +216,7 @@ class Study:
     source_sha256: str = ""
     estimator_vehicle: str = ""
     estimator_variants: dict[str, Any] = field(default_factory=dict)
+    scoring: ScoringPolicy = ScoringPolicy()
 
     def __post_init__(self) -> None:
         if not self.estimator_vehicle:  # the estimators model the simulated car by default
@@ -353,7 +385,8 @@ def study_from_mapping(data: dict[str, Any], *, source: str = "", base_dir: Path
                      sensors=_resolve_path(raw.sensors, base_dir),
                      estimators=raw.estimators, cells=tuple(cells), warmup=raw.warmup,
                      estimator_params=params, source=source, source_sha256=sha256,
-                     estimator_vehicle=est_vehicle, estimator_variants=variants)
+                     estimator_vehicle=est_vehicle, estimator_variants=variants,
+                     scoring=raw.scoring)
     except ConfigError as exc:
         raise ConfigError(f"{prefix}{exc}") from None
 

@@ -31,16 +31,52 @@ def _plt():
     return plt
 
 
+def is_grid(cells) -> bool:
+    """Whether the cells form a speed x mu grid (a simulated study) rather than records.
+
+    Logs are records with their own names (``log_file`` in the cells) and often no known
+    friction: they are listed by name, never laid out on speed and mu.
+    """
+    if "log_file" in cells.columns:
+        return False
+    values = cells[["speed_kmh", "mu"]].to_numpy(dtype=float)
+    if not np.isfinite(values).all():
+        return False
+    return not cells.duplicated(["speed_kmh", "mu"]).any()
+
+
+def _slug(text: str) -> str:
+    keep = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(text))
+    return keep.strip("_.") or "log"
+
+
+def record_groups(cells) -> list[tuple[str, list[str]]]:
+    """(title, cell names) of the time figures of records: one figure per log file."""
+    if "log_file" not in cells.columns:
+        return [(str(c), [str(c)]) for c in cells["cell"]]
+    out: dict[str, list[str]] = {}
+    for f, c in zip(cells["log_file"], cells["cell"], strict=True):
+        out.setdefault(Path(str(f)).name, []).append(str(c))
+    return list(out.items())
+
+
 def plan(result) -> list[tuple[str, object, str, str]]:
     """``(kind, argument, file name, title)`` of every figure of a result."""
     out = []
-    for s in sorted(result.cells["speed_kmh"].unique()):
-        out.append(("vy", float(s), f"vy_{s:g}kmh.png",
-                    f"True and estimated vy at {s:g} km/h"))
+    grid = is_grid(result.cells)
+    if grid:
+        for s in sorted(result.cells["speed_kmh"].unique()):
+            out.append(("vy", float(s), f"vy_{s:g}kmh.png",
+                        f"True and estimated vy at {s:g} km/h"))
+    else:
+        for title, cells in record_groups(result.cells):
+            out.append(("vy", tuple(cells), f"vy_{_slug(Path(title).stem)}.png",
+                        f"True and estimated vy: {title}"))
     if len(result.metrics):
         out += [("rmse", "rmse_vy", "rmse_by_cell.png", "RMSE by cell"),
-                ("mae", "mae_vy", "mae_by_cell.png", "MAE by cell"),
-                ("nrmse", "nrmse_vy", "nrmse_heatmap.png", "normalised RMSE")]
+                ("mae", "mae_vy", "mae_by_cell.png", "MAE by cell")]
+        if grid:  # a mu x speed heat map needs the grid
+            out.append(("nrmse", "nrmse_vy", "nrmse_heatmap.png", "normalised RMSE"))
     return out
 
 
@@ -56,9 +92,21 @@ def _colours(names: list[str]) -> dict[str, object]:
     return {n: cmap(i % 10) for i, n in enumerate(names)}
 
 
-def vy_over_time(result, speed: float, path: Path) -> Path:
+def _axis_title(c, speed: float | None) -> str:
+    mu = "μ unknown" if not np.isfinite(c["mu"]) else f"μ = {c['mu']:g}"
+    if speed is None:
+        return f"{c['cell']}: mean {c['speed_kmh']:.1f} km/h, {mu}"
+    return f"{c['cell']}: {speed:g} km/h, {mu}"
+
+
+def vy_over_time(result, speed: float | tuple[str, ...], path: Path) -> Path:
+    """True and estimated vy over time: the cells at one grid speed, or the named cells."""
     plt = _plt()
-    cells = result.cells[result.cells["speed_kmh"] == speed].sort_values("mu")
+    if isinstance(speed, tuple):
+        cells = result.cells[result.cells["cell"].isin(speed)]
+        speed = None
+    else:
+        cells = result.cells[result.cells["speed_kmh"] == speed].sort_values("mu")
     names = [e.name for e in result.estimators]
     colours = _colours(names)
     fig, axes = plt.subplots(len(cells), 1, figsize=(9, 2.3 * len(cells) + 0.6), sharex=True,
@@ -81,7 +129,7 @@ def vy_over_time(result, speed: float, path: Path) -> Path:
             ax.axvspan(truth["t"].iloc[0], truth["t"].iloc[0] + result.warmup.exclude_s,
                        color="0.9", zorder=0)
         ax.set_ylabel("vy [m/s]")
-        ax.set_title(f"{c['cell']}: {speed:g} km/h, μ = {c['mu']:g}", fontsize=9)
+        ax.set_title(_axis_title(c, speed), fontsize=9)
         ax.grid(alpha=0.3)
     axes[0, 0].legend(loc="upper right", fontsize=7, ncol=min(len(names) + 1, 4))
     axes[-1, 0].set_xlabel("t [s]  (grey: warm-up, not scored)")
@@ -93,7 +141,8 @@ def bars(result, metric: str, path: Path) -> Path:
     plt = _plt()
     names = [e.name for e in result.estimators]
     colours = _colours(names)
-    cells = result.cells.sort_values(["speed_kmh", "mu"])
+    cells = (result.cells.sort_values(["speed_kmh", "mu"]) if is_grid(result.cells)
+             else result.cells)
     m = result.metrics[result.metrics["metric"] == metric].set_index(["estimator", "cell"])[
         "value"]
     fig, ax = plt.subplots(figsize=(min(14, max(7, 0.35 * len(cells) * max(len(names), 2))),
@@ -109,8 +158,12 @@ def bars(result, metric: str, path: Path) -> Path:
     finite = finite[np.isfinite(finite) & (finite > 0)]
     if finite.size and finite.max() / finite.min() > 30:
         ax.set_yscale("log")  # the open-loop baseline is orders of magnitude off
-    ax.set_xticks(x, [f"{s:g} km/h\nμ {u:g}" for s, u in zip(cells["speed_kmh"], cells["mu"],
-                                                              strict=True)], fontsize=7)
+    if is_grid(result.cells):
+        labels = [f"{s:g} km/h\nμ {u:g}" for s, u in zip(cells["speed_kmh"], cells["mu"],
+                                                          strict=True)]
+    else:  # records by their own names
+        labels = [str(c).replace("/", "/\n") for c in cells["cell"]]
+    ax.set_xticks(x, labels, fontsize=7)
     unit = "m/s"
     ax.set_ylabel(f"{metric.split('_')[0].upper()} of vy [{unit}]")
     ax.legend(fontsize=7, ncol=min(len(names), 5))
@@ -158,7 +211,7 @@ def heatmap(result, metric: str, path: Path) -> Path:
 def draw(kind: str, arg, result, path: Path) -> Path:
     """Draw one figure of :func:`plan` into ``path``."""
     if kind == "vy":
-        return vy_over_time(result, float(arg), path)
+        return vy_over_time(result, arg if isinstance(arg, tuple) else float(arg), path)
     if kind in ("rmse", "mae"):
         return bars(result, str(arg), path)
     if kind == "nrmse":

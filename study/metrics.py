@@ -76,6 +76,8 @@ METRICS: tuple[MetricInfo, ...] = (
     MetricInfo("nis_frac_above", "1", "fraction of samples with NIS above chi2(dof) 95 %",
                False, "{:.3f}"),
     MetricInfo("n_samples", "1", "samples scored", False, "{:.0f}"),
+    MetricInfo("max_abs_vy_below_gate", "m/s", "largest |vy| estimated below the speed gate",
+               False),
 )
 METRIC_INFO: dict[str, MetricInfo] = {m.name: m for m in METRICS}
 
@@ -195,7 +197,8 @@ def nis_summary(nis: np.ndarray, dof: np.ndarray, confidence: float = CONFIDENCE
 
 def score(t: np.ndarray, true_vy: np.ndarray, true_sideslip: np.ndarray, vy: np.ndarray,
           vx: np.ndarray, *, vy_var: np.ndarray | None = None, nis: np.ndarray | None = None,
-          nis_dof: np.ndarray | None = None, exclude_s: float = 0.0) -> dict[str, float]:
+          nis_dof: np.ndarray | None = None, exclude_s: float = 0.0,
+          speed_m_s: np.ndarray | None = None, min_speed_m_s: float = 0.0) -> dict[str, float]:
     """Every accuracy and consistency metric of one estimate over one record.
 
     Parameters
@@ -210,6 +213,11 @@ def score(t: np.ndarray, true_vy: np.ndarray, true_sideslip: np.ndarray, vy: np.
         The estimator's variance of vy [m^2/s^2], NIS and NIS degrees of freedom.
     exclude_s : float
         Warm-up: samples with ``t - t[0] < exclude_s`` are left out [s].
+    speed_m_s : ndarray, optional
+        Reference speed of every sample [m/s] (true vx where known); with ``min_speed_m_s``.
+    min_speed_m_s : float
+        Speed gate: samples with ``|speed_m_s| < min_speed_m_s`` are not scored [m/s]; the
+        largest |vy| estimated on them is ``max_abs_vy_below_gate`` (NaN if there is none).
 
     Returns
     -------
@@ -221,12 +229,23 @@ def score(t: np.ndarray, true_vy: np.ndarray, true_sideslip: np.ndarray, vy: np.
     if not keep.any():
         raise ValueError(f"warm-up of {exclude_s} s leaves no sample of a {t[-1] - t[0]:.2f} s "
                          "record")
+    below_max = float("nan")
+    if speed_m_s is not None and min_speed_m_s > 0:
+        speed = np.abs(np.asarray(speed_m_s, dtype=float))
+        # NaN speed (a dropout) is not known to be moving: gated like standstill.
+        slow = keep & ~(speed >= min_speed_m_s)
+        if slow.any():
+            below_max = float(np.max(np.abs(np.asarray(vy, float)[slow])))
+        keep = keep & ~slow
+        if not keep.any():
+            raise ValueError(f"speed gate of {min_speed_m_s * 3.6:g} km/h leaves no sample of "
+                             f"a {t[-1] - t[0]:.2f} s record (the car never moves faster)")
     tv, ev = np.asarray(true_vy, float)[keep], np.asarray(vy, float)[keep]
     out = {"rmse_vy": rmse(tv, ev), "mae_vy": mae(tv, ev), "max_abs_error_vy":
            max_abs_error(tv, ev), "nrmse_vy": nrmse(tv, ev),
            "rmse_sideslip_deg": sideslip_rmse_deg(np.asarray(true_sideslip, float)[keep], ev,
                                                   np.asarray(vx, float)[keep]),
-           "n_samples": float(keep.sum())}
+           "n_samples": float(keep.sum()), "max_abs_vy_below_gate": below_max}
     if vy_var is not None:
         out.update(nees_summary(tv, ev, np.asarray(vy_var, float)[keep]))
     if nis is not None and nis_dof is not None:

@@ -18,6 +18,7 @@ import pandas as pd
 
 from study import figures
 from study.cache import write_text_atomic
+from study.figures import is_grid
 from study.metrics import METRIC_INFO
 from study.runner import NullProgress, ProgressHook, StudyResult
 from study.tasks import TIMED_SAMPLES
@@ -30,11 +31,6 @@ FAILED = "FAILED"
 
 def _speeds_mus(cells: pd.DataFrame) -> tuple[list[float], list[float]]:
     return sorted(cells["speed_kmh"].unique()), sorted(cells["mu"].unique())
-
-
-def is_grid(cells: pd.DataFrame) -> bool:
-    """Whether every cell has its own (speed, mu) pair, so tables can be mu x speed."""
-    return not cells.duplicated(["speed_kmh", "mu"]).any()
 
 
 def _values(result: StudyResult, metric: str) -> dict[tuple[str, str], float]:
@@ -128,6 +124,9 @@ def findings(result: StudyResult) -> list[str]:
         lo, hi = g.loc[g["value"].idxmin()], g.loc[g["value"].idxmax()]
         text = (f"**{n}**: best cell {lo['cell']} (RMSE {lo['value']:.3f} m/s), worst cell "
                 f"{hi['cell']} ({hi['value']:.3f} m/s)")
+        if not is_grid(result.cells):  # records: no speed x mu structure to summarise
+            out.append(text + ".")
+            continue
         spreads = []
         for s, gs in g.groupby("speed_kmh"):
             if gs["mu"].nunique() > 1:
@@ -165,7 +164,7 @@ def _excitation_findings(result: StudyResult) -> list[str]:
     t0 = truth.groupby("cell")["t"].transform("min")
     scored = truth[truth["t"] - t0 >= result.warmup.exclude_s - 1e-9]
     rms = scored.groupby("speed_kmh")["true_vy"].apply(lambda v: float(np.sqrt(np.mean(v**2))))
-    if len(rms):
+    if len(rms) and is_grid(result.cells):  # records have no speed grid to tabulate by
         out.append("RMS of the true vy over the scored samples, by speed: " + ", ".join(
             f"{v:.3f} m/s at {s:g} km/h" for s, v in rms.items()) + " (the normalised RMSE "
             "divides by this per cell).")
@@ -268,10 +267,15 @@ def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 
     out = [f"# Lateral-velocity estimator study: {result.name}", ""]
     if desc:
         out += [desc, ""]
-    out += [f"{len(cells)} cells ({', '.join(f'{s:g}' for s in speeds)} km/h × μ "
-            f"{', '.join(f'{m:g}' for m in mus)}), {len(names)} estimators "
+    if is_grid(cells):
+        what = (f"{len(cells)} cells ({', '.join(f'{s:g}' for s in speeds)} km/h × μ "
+                f"{', '.join(f'{m:g}' for m in mus)})")
+    else:
+        what = f"{len(cells)} records ({', '.join(str(c) for c in cells['cell'])})"
+    out += [f"{what}, {len(names)} estimators "
             f"({', '.join(names)}), every estimator on the same sensor streams at 200 Hz.", "",
-            f"**Warm-up policy:** {result.warmup.describe()}.", ""]
+            f"**Warm-up policy:** {result.warmup.describe()}.", "",
+            f"**Speed gate:** {result.scoring.describe()}.", ""]
     invalid = result.stats.get("cache_invalid") or []
     if invalid:
         out += [f"**Cache:** {len(invalid)} damaged cache entr{'y' if len(invalid) == 1 else 'ies'}"

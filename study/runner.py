@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from study import cache as cache_mod
-from study.config import Study, WarmupPolicy, cell_name
+from study.config import ScoringPolicy, Study, WarmupPolicy, cell_name
 from study.identity import estimator_identity
 from study.metrics import METRIC_INFO, METRICS, score
 from study.outdir import MANIFEST, check_out_dir
@@ -90,6 +90,8 @@ class StudyResult:
         ``estimator``, ``cell``, ``error`` of every failed task.
     warmup : WarmupPolicy
         The warm-up policy the metrics used.
+    scoring : ScoringPolicy
+        The speed gate the metrics used.
     provenance : dict
         See :func:`run_on_dataset`.
     stats : dict
@@ -108,6 +110,7 @@ class StudyResult:
     warmup: WarmupPolicy
     provenance: dict[str, Any] = field(default_factory=dict)
     stats: dict[str, Any] = field(default_factory=dict)
+    scoring: ScoringPolicy = ScoringPolicy()
 
     def table(self, metric: str) -> pd.DataFrame:
         """One metric as a wide table: index (estimator, cell), the value."""
@@ -277,7 +280,8 @@ def run_study(
     cells = [c.name for c in study.cells]
     result = run_on_dataset(
         ds, names, out_dir, cell_names=cells, params=study.estimator_params,
-        warmup=study.warmup, cache_dir=cache.root, workers=workers, scheduler=scheduler,
+        warmup=study.warmup, scoring=study.scoring, cache_dir=cache.root, workers=workers,
+        scheduler=scheduler,
         progress=progress, study_name=study.name, variants=study.estimator_variants,
         study_defaults={"vehicle": study.estimator_vehicle, "sensor_spec": study.sensors},
         provenance={"study": study.source, "study_sha256": study.source_sha256,
@@ -374,6 +378,7 @@ def run_on_dataset(
     cell_names: Sequence[str] | None = None,
     params: Mapping[str, Mapping[str, Any]] | None = None,
     warmup: WarmupPolicy | None = None,
+    scoring: ScoringPolicy | None = None,
     cache_dir: str | Path | None = None,
     workers: int | None = None,
     scheduler: str | None = None,
@@ -407,6 +412,8 @@ def run_on_dataset(
         Estimator name -> constructor keyword arguments (for names given as str).
     warmup : WarmupPolicy, optional
         Initial time left out of every metric (default: none).
+    scoring : ScoringPolicy, optional
+        Speed gate of the metrics (default: 5 km/h).
     cache_dir : path, optional
         Cache folder (default ``<out_dir>/.cache``).
     workers, scheduler, progress
@@ -431,6 +438,7 @@ def run_on_dataset(
     check_workers(workers)
     check_out_dir(out_dir, "run")
     warmup = warmup or WarmupPolicy()
+    scoring = scoring or ScoringPolicy()
     progress = progress or NullProgress()
     cache = cache_mod.StudyCache(cache_dir or default_cache_dir(out_dir))
     cells = _cells_table(dataset.runs, cell_names)
@@ -495,13 +503,15 @@ def run_on_dataset(
               workers=workers, scheduler=scheduler)
     t_est = time.perf_counter() - t_est
 
-    metrics, estimates, failures = _score_all(entries, cells, done, truths, warmup)
+    metrics, estimates, failures = _score_all(entries, cells, done, truths, warmup,
+                                             scoring)
     prov = _provenance(entries, built, done, ds_hash, dataset, provenance, workers, scheduler)
     result = StudyResult(name=study_name, cells=cells, estimators=entries, skipped=skipped,
                          metrics=metrics, estimates=estimates,
                          truth=pd.concat([t.assign(cell=c) for c, t in truths.items()],
                                          ignore_index=True),
-                         failures=failures, warmup=warmup, provenance=prov,
+                         failures=failures, warmup=warmup, scoring=scoring,
+                         provenance=prov,
                          stats={"simulated": False, "estimated": len(todo), "cached": n_cached,
                                 "estimate_s": t_est, "wall_s": time.perf_counter() - t0,
                                 "cache_invalid": list(cache.invalid)})
@@ -520,10 +530,17 @@ def _truth(samples: pd.DataFrame) -> pd.DataFrame:
     else:
         out["true_sideslip"] = np.nan
     out["vx"] = samples["vx"].to_numpy() if "vx" in samples.columns else np.nan
+    # The speed gate's reference: the true speed where known, else the ESP's.
+    speed = out["vx"].to_numpy(dtype=float)
+    if "true_vx" in samples.columns:
+        true_vx = samples["true_vx"].to_numpy(dtype=float)
+        speed = np.where(np.isfinite(true_vx), true_vx, speed)
+    out["speed"] = speed
     return out
 
 
-def _score_all(entries, cells, done, truths, warmup):
+def _score_all(entries, cells, done, truths, warmup,
+                                             scoring):
     rows, frames, failures = [], [], []
     for e in entries:
         for cell, speed, mu in zip(cells["cell"], cells["speed_kmh"], cells["mu"],
@@ -544,7 +561,8 @@ def _score_all(entries, cells, done, truths, warmup):
                         vy_var=frame["vy_var"].to_numpy() if "vy_var" in frame else None,
                         nis=frame["nis"].to_numpy() if "nis" in frame else None,
                         nis_dof=frame["nis_dof"].to_numpy() if "nis_dof" in frame else None,
-                        exclude_s=warmup.exclude_s)
+                        exclude_s=warmup.exclude_s, speed_m_s=truth["speed"].to_numpy(),
+                        min_speed_m_s=scoring.min_speed_m_s)
                     values["us_per_step"] = float(res["us_per_step"])
                     frames.append(frame.assign(estimator=e.name, cell=cell))
                 except ValueError as exc:

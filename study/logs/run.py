@@ -66,7 +66,8 @@ class LogRun:
         m = self.metrics[self.metrics["metric"] == metric]
         t = m.pivot(index="cell", columns="estimator", values="value")
         cells = [c for c in self.imported.dataset.runs["cell"] if c in t.index]
-        return t.reindex(index=cells, columns=[e for e in self.estimators if e in t.columns])
+        return t.reindex(index=cells, columns=[e for e in self.estimators if e in t.columns]
+                         ).astype(float)
 
 
 def log_section(run_imp: LogImport, vehicle: str, estimators: Sequence[str],
