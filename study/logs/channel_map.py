@@ -37,6 +37,17 @@ A map file has these tables (every key is checked; unknown keys, channels and un
     start_s = 0.0
     end_s = 12.0
 
+    [checks]                      # optional: import checks' limits and actions
+    range = "mark_missing"        # out-of-range samples: mark_missing | keep | refuse
+    rate = "mark_missing"         # samples changing faster than possible (steering glitches)
+    units = "refuse"              # a channel off by a unit factor (3.6, 9.81, 57.3, 1000)
+    time_unit = "refuse"          # a time step implausible for the declared time unit
+    max_steering_rate_deg_s = 2000.0
+    max_yaw_rate_deg_s = 143.0
+    max_ay_g = 2.0
+
+(see :mod:`study.logs.policy`; the steering-wheel range is the vehicle file's maximum angle).
+
 Wheel speeds may be given as a linear speed (m/s, km/h): they are divided by the vehicle's
 wheel radius, as the road-wheel angle is multiplied by its steering ratio.
 """
@@ -49,6 +60,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from study.logs.policy import CheckPolicy
 from study.logs.readers import FORMATS, ReaderOptions
 from study.logs.units import UnitError, check_convertible
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES, WHEEL_SPEED_NAMES, unit_of
@@ -123,6 +135,7 @@ class ChannelMap:
     truth: Mapping[str, ColumnSpec]
     run: RunInfo
     segments: tuple[Segment, ...]
+    checks: CheckPolicy = CheckPolicy()
 
     @property
     def sensor_channels(self) -> tuple[str, ...]:
@@ -179,7 +192,7 @@ def _channel_table(path: str, data: Any, known: tuple[str, ...]) -> dict[str, Co
 
 
 def _parse(data: Mapping[str, Any]) -> ChannelMap:
-    known = ("reader", "time", "channels", "truth", "run", "segments")
+    known = ("reader", "time", "channels", "truth", "run", "segments", "checks")
     unknown = sorted(set(data) - set(known))
     if unknown:
         raise ConfigError(f"{unknown[0]}: unknown table; known tables: {', '.join(known)}")
@@ -223,8 +236,13 @@ def _parse(data: Mapping[str, Any]) -> ChannelMap:
         if not s.end_s > s.start_s:
             raise ConfigError(f"segments[{i}]: end_s = {s.end_s} s must be after start_s = "
                               f"{s.start_s} s")
+    try:
+        checks = from_mapping(CheckPolicy, data.get("checks", {}), _path="checks")
+    except ConfigError as exc:  # the policy's own checks do not know their table's name
+        text = str(exc)
+        raise ConfigError(text if text.startswith("checks") else f"checks.{text}") from None
     return ChannelMap(source="", reader=reader, time=time, channels=channels, truth=truth,
-                      run=run, segments=segments)
+                      run=run, segments=segments, checks=checks)
 
 
 def _bad_segment(i: int, value: Any) -> Segment:

@@ -24,13 +24,19 @@ import pandas as pd
 
 from study.logs.channel_map import ROAD_WHEEL_ANGLE, ChannelMap, ColumnSpec, load_map
 from study.logs.checks import (
-    check_ay,
     check_finite,
     check_speed_jumps,
     check_time,
     check_yaw_rate,
 )
 from study.logs.errors import LogError, LogWarning
+from study.logs.policy import (
+    Finding,
+    range_findings,
+    rate_findings,
+    time_unit_findings,
+    unit_findings,
+)
 from study.logs.readers import RawLog, read_log
 from study.logs.resample import (
     HELD_CHANNELS,
@@ -190,6 +196,13 @@ def _read_one(path: Path, cmap: ChannelMap, vp: VehicleParams
         if name in series:
             s = series[name]
             cols[name] = resample(s.t, s.values, grid, hold=name in HELD_CHANNELS)
+    findings = _policy_checks(path, cmap, vp, reader, series, cols)
+    for f in findings:  # marked samples are "no measurement": resampled across
+        if f.action == "mark_missing" and f.mask is not None:
+            s = series[f.channel]
+            series[f.channel] = _Series(s.t, np.where(f.mask, np.nan, s.values))
+            cols[f.channel] = resample(s.t, series[f.channel].values, grid,
+                                       hold=f.channel in HELD_CHANNELS)
     for name in TRUTH_NAMES:
         s = truth.get(name)
         cols[name] = np.full(len(grid), np.nan) if s is None else resample(s.t, s.values, grid)
@@ -202,11 +215,13 @@ def _read_one(path: Path, cmap: ChannelMap, vp: VehicleParams
 
     warnings = reader.warnings
     file = str(path)
+    for f in findings:
+        spec = cmap.channels.get(f.channel) or (cmap.channels.get(ROAD_WHEEL_ANGLE)
+                                                if f.channel == "steering_wheel_angle" else None)
+        label = spec.label if spec is not None else str(cmap.time.column or "")
+        warnings.append(LogWarning(file, f.channel, label, f.describe()))
     # Value checks look only at what the cells use: a padding row left out by the segments
     # is no finding.
-    if "ay" in cmap.channels:
-        s = series["ay"]
-        warnings += check_ay(file, cmap.channels["ay"].label, s.values[_used(cmap, s.t)])
     for key, s in (("vx", series.get("vx")), ("true_vx", truth.get("true_vx"))):
         spec = cmap.channels.get(key) or cmap.truth.get(key)
         if s is not None and spec is not None:
@@ -217,6 +232,49 @@ def _read_one(path: Path, cmap: ChannelMap, vp: VehicleParams
                                    cmap.channels["yaw_rate"].unit, cols["yaw_rate"],
                                    cols.get("ay"), cols.get("vx"))
     return _cells(path, cmap, cols, warnings), warnings
+
+
+#: Range limits of the policy checks: channel -> (limit from policy and vehicle [SI],
+#: display unit, factor SI -> display unit).
+def _limits(cmap: ChannelMap, vp: VehicleParams) -> dict[str, tuple[float, str, float]]:
+    p = cmap.checks
+    g = 9.80665
+    return {"steering_wheel_angle": (vp.max_steering_wheel_angle_rad, "deg", 180 / np.pi),
+            "yaw_rate": (np.radians(p.max_yaw_rate_deg_s), "deg/s", 180 / np.pi),
+            "ay": (p.max_ay_g * g, "g", 1 / g)}
+
+
+def _policy_checks(path: Path, cmap: ChannelMap, vp: VehicleParams, reader: _LogReader,
+                   series: dict[str, _Series], cols: dict[str, np.ndarray]) -> list[Finding]:
+    """Time unit, unit mix-ups, ranges and rates (see :mod:`study.logs.policy`).
+
+    Findings whose policy is ``refuse`` raise :class:`LogError` here, before any estimate.
+    """
+    policy = cmap.checks
+    found: list[Finding] = []
+    if reader.t_common is not None:
+        found += time_unit_findings(reader.t_common, cmap.time.unit, policy)
+    wheelbase = vp.cog_to_front_axle_m + vp.cog_to_rear_axle_m
+    found += unit_findings(cols, vp.steering_ratio, wheelbase, policy)
+    wrong_unit = {f.channel for f in found if f.check == "units"}
+    for name, (limit, label, scale) in _limits(cmap, vp).items():
+        s = series.get(name)
+        if s is None or name in wrong_unit:  # a wrong unit is one finding, not thousands
+            continue
+        out_of_range = range_findings(name, s.t, s.values, limit, label, scale, policy)
+        found += out_of_range
+        if name == "steering_wheel_angle":
+            # A sample out of range is one finding, not two: the rate looks at the rest.
+            rest = s.values if not out_of_range else np.where(out_of_range[0].mask, np.nan,
+                                                              s.values)
+            found += rate_findings(name, s.t, rest, np.radians(policy.max_steering_rate_deg_s),
+                                   label, scale, policy)
+    refused = [f for f in found if f.action == "refuse"]
+    if refused:
+        f = refused[0]
+        raise LogError(f"{path}: {f.channel}: {f.describe()}; fix the map's unit, or set "
+                       f"[checks] {f.check} = \"keep\" to import it as it is")
+    return found
 
 
 def _used(cmap: ChannelMap, t: np.ndarray) -> np.ndarray:
@@ -316,6 +374,9 @@ def import_logs(paths: Sequence[str | Path], channel_map: ChannelMap | str | Pat
                                    "truth.true_sideslip with truth.true_vx): estimates only, "
                                    "no error metrics"))
     attrs = {"source": "logs", "logs": [str(p) for p in paths], "map": cmap.source,
+             "checks": {k: getattr(cmap.checks, k) for k in
+                        ("range", "rate", "units", "time_unit", "max_steering_rate_deg_s",
+                         "max_yaw_rate_deg_s", "max_ay_g")},
              "vehicle": vp.name, "log_channels": list(cmap.sensor_channels),
              "has_truth": cmap.has_truth_vy, "warnings": [str(w) for w in warnings]}
     dataset = Dataset(runs=pd.DataFrame(rows), samples=samples, attrs=attrs)

@@ -290,9 +290,16 @@ def test_yaw_rate_in_deg_s_declared_as_rad_s(tmp_path):
             "channels": {**{k: vars(v) | {"column": list(v.column)}
                             for k, v in cmap.channels.items()},
                          "yaw_rate": {"column": "Car.YawRate", "unit": "rad/s"}}}
-    res = import_logs([path], map_from_mapping(data))
-    [p] = _problems(res, "yaw_rate")
-    assert "looks like deg/s declared as rad/s" in p and "11.5 rad/s" in p
+    # A unit mix-up is refused by default (no sample of the channel is right) ...
+    with pytest.raises(LogError, match=r"log\.csv: yaw_rate: ay is 0\.0175 x yaw rate x vx in "
+                       r"cornering \(1 expected\): yaw rate in deg/s declared as rad/s; refused"):
+        import_logs([path], map_from_mapping(data))
+    # ... and imported with the warnings under the policy "keep".
+    res = import_logs([path], map_from_mapping({**data, "checks": {"units": "keep"}}))
+    found = _problems(res, "yaw_rate")
+    assert any("yaw rate in deg/s declared as rad/s; kept as logged" in p for p in found)
+    [p] = [p for p in found if "11.5 rad/s" in p]
+    assert "looks like deg/s declared as rad/s" in p
     assert all(w.file == str(path) and w.column == "Car.YawRate"
                for w in res.warnings if w.channel == "yaw_rate")
 
@@ -306,8 +313,12 @@ def test_small_deg_s_yaw_rate_caught_by_the_kinematics(tmp_path):
     data = {"time": {"column": "Time"},
             "channels": {"yaw_rate": {"column": "Car.YawRate", "unit": "rad/s"},
                          "ay": {"column": "Car.ay", "unit": "g"},
-                         "vx": {"column": "Car.vx", "unit": "km/h"}}}
-    [p] = _problems(import_logs([path], map_from_mapping(data)), "yaw_rate")
+                         "vx": {"column": "Car.vx", "unit": "km/h"}},
+            "checks": {"units": "keep"}}
+    found = _problems(import_logs([path], map_from_mapping(data)), "yaw_rate")
+    # The consistency check names the mix-up; the older kinematic warning says it too.
+    assert any("yaw rate in deg/s declared as rad/s; kept as logged" in p for p in found)
+    [p] = [p for p in found if "yaw rate x vx is" in p]
     assert "yaw rate x vx is 5" in p and "looks like deg/s declared as rad/s" in p
 
 
@@ -323,8 +334,17 @@ def test_ay_beyond_2g(tmp_path):
     cols = _columns()
     cols["Car.ay"] = cols["Car.ay"] * 9.80665  # m/s^2 values, declared g
     path = _write("csv", tmp_path / "log.csv", cols)
-    problems = _problems(import_logs([path], _map()), "ay")
-    assert len(problems) == 1 and "beyond 2 g" in problems[0]
+    with pytest.raises(LogError, match="ay: ay is 9.81 x yaw rate x vx in cornering .* ay in "
+                       "m/s.2 declared as g; refused"):
+        import_logs([path], _map())
+    # Peaks beyond the limit with the unit right: those samples are marked missing.
+    cols = _columns()
+    cols["Car.ay"][[100, 101]] = 3.0  # 3 g
+    path = _write("csv", tmp_path / "peaks.csv", cols)
+    res = import_logs([path], _map())
+    [p] = _problems(res, "ay")
+    assert ("|ay| up to 3 g, beyond the limit 2 g: 2 sample(s) at t = 1.000, 1.010 s; marked "
+            "as missing") in p
 
 
 def test_time_stamps_backwards_duplicated_and_gaps(tmp_path):
