@@ -1,4 +1,4 @@
-"""Import checks with a policy on the CarMaker log: glitches, unit mix-ups, time units (issue 12)."""
+"""Import checks with a policy on the CarMaker log: glitches, unit mix-ups, time units."""
 
 from __future__ import annotations
 
