@@ -41,6 +41,7 @@ from study.logs.readers import RawLog, read_log
 from study.logs.resample import (
     HELD_CHANNELS,
     RATE_HZ,
+    anti_alias,
     monotonic_order,
     resample,
     uniform_grid,
@@ -191,6 +192,7 @@ def _read_one(path: Path, cmap: ChannelMap, vp: VehicleParams
     if len(grid) < 2:
         raise LogError(f"{path}: fewer than two samples at 200 Hz in the time range its "
                        f"channels share ({start:.6g} to {end:.6g} s)")
+    # First a plain resampling for the unit checks (they compare channels on one grid) ...
     cols = {"t": grid}
     for name in SENSOR_NAMES:
         if name in series:
@@ -201,11 +203,18 @@ def _read_one(path: Path, cmap: ChannelMap, vp: VehicleParams
         if f.action == "mark_missing" and f.mask is not None:
             s = series[f.channel]
             series[f.channel] = _Series(s.t, np.where(f.mask, np.nan, s.values))
-            cols[f.channel] = resample(s.t, series[f.channel].values, grid,
-                                       hold=f.channel in HELD_CHANNELS)
+    # ... then the contract's columns: low-passed below 100 Hz where the log is faster than
+    # 200 Hz (after the glitches are out: a filter would smear them), then resampled.
+    for name in SENSOR_NAMES:
+        if name in series:
+            s = series[name]
+            held = name in HELD_CHANNELS
+            v = s.values if held else anti_alias(s.t, s.values)
+            cols[name] = resample(s.t, v, grid, hold=held)
     for name in TRUTH_NAMES:
         s = truth.get(name)
-        cols[name] = np.full(len(grid), np.nan) if s is None else resample(s.t, s.values, grid)
+        cols[name] = (np.full(len(grid), np.nan) if s is None else
+                      resample(s.t, anti_alias(s.t, s.values), grid))
     if "true_vy" not in truth and "true_sideslip" in truth:
         cols["true_vy"] = cols["true_vx"] * np.tan(cols["true_sideslip"])
     if "true_sideslip" not in truth and "true_vy" in truth and "true_vx" in truth:

@@ -5,8 +5,10 @@ never "2.5"). Samples that are not finite are left out before interpolating, so 
 costs its interval and not the whole channel. Nothing is extrapolated: grid points outside a
 signal's own time range are NaN ("no measurement" to every estimator).
 
-Linear interpolation does not low-pass: a log recorded much faster than 200 Hz keeps its
-noise (aliased), which is what an ECU sampling the same bus at 200 Hz would see too.
+Linear interpolation does not low-pass, so a log recorded faster than 200 Hz is first
+low-passed by :func:`anti_alias` (zero-phase Butterworth below the grid's Nyquist frequency):
+without it, content above 100 Hz (engine vibration on an accelerometer logged at 1 kHz) folds
+into the band the estimators use.
 """
 
 from __future__ import annotations
@@ -76,3 +78,53 @@ def resample(t: np.ndarray, values: np.ndarray, grid: np.ndarray, hold: bool = F
         out = np.where((idx >= 0) & (grid <= t[-1]), out, np.nan)
         return out
     return np.interp(grid, t, v, left=np.nan, right=np.nan)
+
+
+#: Anti-alias cut-off as a fraction of the output Nyquist frequency (100 Hz at 200 Hz).
+CUTOFF_FRACTION = 0.8
+#: Butterworth order of the anti-alias filter (applied forwards and backwards).
+FILTER_ORDER = 4
+#: A log is "faster than the grid" above this multiple of the output rate.
+FASTER_FACTOR = 1.1
+
+
+def anti_alias(t: np.ndarray, values: np.ndarray, rate_hz: float = RATE_HZ) -> np.ndarray:
+    """Low-pass ``values`` below the output Nyquist frequency if they are sampled faster.
+
+    Parameters
+    ----------
+    t : ndarray
+        Strictly increasing time stamps [s].
+    values : ndarray
+        Samples at ``t``; non-finite ones stay non-finite (they are bridged linearly for the
+        filter only).
+    rate_hz : float
+        Output rate [Hz]; the cut-off is ``CUTOFF_FRACTION * rate_hz / 2``.
+
+    Returns
+    -------
+    ndarray
+        ``values`` unchanged if the log is not faster than ``FASTER_FACTOR * rate_hz`` (or too
+        short to filter), else zero-phase filtered (Butterworth, order
+        :data:`FILTER_ORDER`, forwards and backwards: no delay) at the log's median rate.
+    """
+    from scipy.signal import butter, sosfiltfilt
+
+    v = np.asarray(values, dtype=float)
+    ok = np.isfinite(v)
+    if ok.sum() < 2:
+        return v
+    steps = np.diff(t)
+    steps = steps[steps > 0]
+    if not len(steps):
+        return v
+    fs = 1.0 / float(np.median(steps))
+    if fs <= FASTER_FACTOR * rate_hz:
+        return v
+    sos = butter(FILTER_ORDER, CUTOFF_FRACTION * rate_hz / 2.0, fs=fs, output="sos")
+    bridged = np.interp(t, t[ok], v[ok])  # the filter needs every sample; NaNs come back
+    if len(bridged) <= 3 * (2 * len(sos) + 1):  # sosfiltfilt's default padding
+        return v
+    out = sosfiltfilt(sos, bridged)
+    out[~ok] = np.nan
+    return out

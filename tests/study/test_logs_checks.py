@@ -140,3 +140,28 @@ def test_a_bad_policy_value_names_the_key():
                        "refuse, got 'drop'"):
         _map(**{"checks.range": "drop"})
     assert load_map(MAP).checks.range == "mark_missing"
+
+
+def test_anti_alias_removes_what_would_fold_into_the_band_and_keeps_the_band():
+    from study.logs.resample import anti_alias, resample, uniform_grid
+
+    t = np.arange(0, 4.0, 1e-3)  # a 1 kHz log
+    slow = np.sin(2 * np.pi * 2.0 * t)
+    fast = np.sin(2 * np.pi * 450.0 * t)  # at 200 Hz it would alias to |450 - 2 x 200| = 50 Hz
+    grid = uniform_grid(0.5, 3.5)  # away from the ends, where the filter settles
+    truth = np.sin(2 * np.pi * 2.0 * grid)
+    naive = resample(t, slow + fast, grid)
+    assert np.sqrt(np.mean((naive - truth) ** 2)) > 0.5  # the alias is there without a filter
+    filtered = resample(t, anti_alias(t, slow + fast), grid)
+    # Butterworth order 4 at 80 Hz, forwards and backwards: 450 Hz is down by ~1e-12 and the
+    # 2 Hz content passes with no delay (zero phase).
+    np.testing.assert_allclose(filtered, truth, atol=1e-3)
+    # A log at the grid rate or slower is not touched; NaNs stay "no measurement".
+    t200 = np.arange(0, 1.0, 0.005)
+    v = np.sin(t200)
+    v[10] = np.nan
+    out = anti_alias(t200, v)
+    assert np.array_equal(out, v, equal_nan=True)
+    gappy = slow + fast
+    gappy[1000] = np.nan
+    assert np.isnan(anti_alias(t, gappy)[1000])
