@@ -246,9 +246,15 @@ def provenance_section(result: StudyResult, report_s: float) -> str:
                   f"`{training['grid']}` simulated now with this study's vehicle and sensors "
                   f"(hash `{training['grid_hash'][:16]}…`):", ""]
         for name, t in sorted(training["estimators"].items()):
-            verdict = ("matches" if t["matches"] else "**DIFFERS: the checkpoint was trained on "
-                       "other data (another simulator version, vehicle or sensor set)**")
-            lines.append(f"- {name}: trained on `{t['trained_on'][:16]}…`, {verdict}")
+            by = t.get("by", "hash")
+            how = ("training-data fingerprint within tolerance" if by == "fingerprint" else
+                   "bit-exact hash")
+            verdict = (f"matches ({how})" if t["matches"] else
+                       "**DIFFERS: the checkpoint was trained on other data (another simulator "
+                       "version, vehicle or sensor set)**"
+                       + (f": {t['detail']}" if t.get("detail") else ""))
+            lines.append(f"- {name}: trained on `{(t['trained_on'] or 'n/a')[:16]}…`, "
+                         f"{verdict}")
     lines += ["", f"Vehicle: {_vehicle_text(vehicle)}.", "", _sensor_table(sensors),
               "", "Estimators (class, constructor parameters, and what the estimator reports "
               "about itself, e.g. a checkpoint hash):", "", "```json",

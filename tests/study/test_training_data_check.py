@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from study import cache as cache_mod
 from study.runner import check_training_data
 from vehicle.dataset import dataset_hash
@@ -13,8 +15,9 @@ from vehicle.simulate import simulate
 
 def test_training_hash_checked_and_cached(tiny_study, tmp_path):
     cache = cache_mod.StudyCache(tmp_path / "cache")
-    expected = dataset_hash(simulate(grid("smoke"), vehicle=tiny_study.vehicle,
-                                     sensors=tiny_study.sensors, workers=1))
+    ds = simulate(grid("smoke"), vehicle=tiny_study.vehicle, sensors=tiny_study.sensors,
+                  workers=1)
+    expected = dataset_hash(ds)
     info = {
         "good": {"provenance": {"training_dataset_hash": expected}},
         "stale": {"provenance": {"training_dataset_hash": "0" * 64}},
@@ -23,15 +26,64 @@ def test_training_hash_checked_and_cached(tiny_study, tmp_path):
     out = check_training_data(tiny_study, cache, info, grid_name="smoke", workers=1)
     assert out["grid_hash"] == expected
     assert out["estimators"] == {
-        "good": {"trained_on": expected, "matches": True},
-        "stale": {"trained_on": "0" * 64, "matches": False},
+        "good": {"trained_on": expected, "matches": True, "by": "hash", "detail": ""},
+        "stale": {"trained_on": "0" * 64, "matches": False, "by": "hash", "detail": ""},
     }
-    # The grid's hash is cached: a second check reads it instead of simulating.
+    # The grid's hash and fingerprint are cached: a second check reads them.
     files = list((cache.root / "training-hashes").glob("*.json"))
-    assert len(files) == 1 and json.loads(files[0].read_text())["hash"] == expected
-    files[0].write_text(json.dumps({"grid": "smoke", "hash": "f" * 64}))
+    ref = json.loads(files[0].read_text())
+    assert len(files) == 1 and ref["hash"] == expected
+    files[0].write_text(json.dumps({**ref, "hash": "f" * 64}))
     again = check_training_data(tiny_study, cache, info, grid_name="smoke", workers=1)
     assert again["grid_hash"] == "f" * 64
+
+
+def test_fingerprint_matches_across_last_digit_noise_and_catches_other_data(tiny_study,
+                                                                            tmp_path):
+    import numpy as np
+
+    from study.fingerprint import data_fingerprint
+
+    cache = cache_mod.StudyCache(tmp_path / "cache")
+    ds = simulate(grid("smoke"), vehicle=tiny_study.vehicle, sensors=tiny_study.sensors,
+                  workers=1)
+    # What another CPU gives: every float off in its last digits (relative 1e-15).
+    noisy = ds.samples.copy()
+    rng = np.random.default_rng(0)
+    for c in noisy.columns:
+        if noisy[c].dtype.kind == "f":
+            noisy[c] = noisy[c] * (1 + 1e-15 * rng.standard_normal(len(noisy)))
+    other_machine = data_fingerprint(noisy, n_runs=len(ds.runs))
+    assert dataset_hash(ds) != dataset_hash(type(ds)(runs=ds.runs, samples=noisy,
+                                                     attrs=ds.attrs))
+    # Other data: the same grid with every lateral acceleration 2 % larger.
+    scaled = ds.samples.copy()
+    scaled["ay"] = scaled["ay"] * 1.02
+    other_data = data_fingerprint(scaled, n_runs=len(ds.runs))
+    info = {"same": {"provenance": {"training_dataset_hash": "1" * 64,
+                                    "training_data_fingerprint": other_machine}},
+            "other": {"provenance": {"training_data_fingerprint": other_data}}}
+    out = check_training_data(tiny_study, cache, info, grid_name="smoke", workers=1)
+    assert out["estimators"]["same"] == {"trained_on": "1" * 64, "matches": True,
+                                         "by": "fingerprint", "detail": ""}
+    bad = out["estimators"]["other"]
+    assert not bad["matches"] and bad["detail"].startswith("ay ")
+
+
+@pytest.mark.slow
+def test_shipped_checkpoints_match_the_training_grid_simulated_here():
+    # What a fresh clone's `study run` reports: the shipped fingerprint against this machine.
+    from estimators.lstm.checkpoint import read_metadata
+    from study.fingerprint import CHECKPOINT_KEY, compare_fingerprints, data_fingerprint
+
+    shipped = {n: read_metadata(n)[CHECKPOINT_KEY] for n in ("lstm", "lstm5")}
+    assert shipped["lstm"] == shipped["lstm5"]  # one training grid
+    ds = simulate(grid(shipped["lstm"]["generator"]["grid"]),
+                  vehicle=shipped["lstm"]["generator"]["vehicle"],
+                  sensors=shipped["lstm"]["generator"]["sensors"])
+    ok, detail = compare_fingerprints(shipped["lstm"], data_fingerprint(ds.samples,
+                                                                        n_runs=len(ds.runs)))
+    assert ok, detail
 
 
 def test_no_learned_estimator_no_check(tiny_study, tmp_path):
@@ -47,8 +99,10 @@ def test_report_shows_the_verdict():
 
     result = SimpleNamespace(stats={}, provenance={"training_data": {
         "grid": "train", "grid_hash": "a" * 64,
-        "estimators": {"lstm": {"trained_on": "a" * 64, "matches": True},
+        "estimators": {"lstm": {"trained_on": "a" * 64, "matches": True,
+                                "by": "fingerprint", "detail": ""},
                        "lstm5": {"trained_on": "b" * 64, "matches": False}}}})
     text = provenance_section(result, 0.0)
-    assert "- lstm: trained on `aaaaaaaaaaaaaaaa…`, matches" in text
+    assert ("- lstm: trained on `aaaaaaaaaaaaaaaa…`, matches (training-data fingerprint within "
+            "tolerance)") in text
     assert "- lstm5: trained on `bbbbbbbbbbbbbbbb…`, **DIFFERS" in text
