@@ -268,11 +268,9 @@ def train(
 
     from rich.progress import TimeRemainingColumn
 
-    from estimators.lstm.checkpoint import save_checkpoint
     from estimators.lstm.config import TrainConfig
     from estimators.lstm.train import Hooks, TrainingError
-    from estimators.lstm.train import train as run_training
-    from vehicle.dataset import dataset_hash, load_dataset
+    from study.training import train_checkpoint
 
     try:
         import torch
@@ -285,8 +283,7 @@ def train(
         config = TrainConfig(channels=channels, seq_len=seq_len, hidden_size=hidden_size,
                              dense_size=dense_size, batch_size=batch_size, patience=patience,
                              max_epochs=max_epochs, split=split, retrain=retrain, seed=seed)
-        ds = load_dataset(data)
-    except (ValueError, FileNotFoundError) as exc:
+    except ValueError as exc:
         raise fail(exc) from None
     # The command that reproduces this run, from the values actually used.
     command = " ".join(["study train", *(
@@ -296,9 +293,6 @@ def train(
             ("batch_size", batch_size), ("patience", patience), ("max_epochs", max_epochs),
             ("split", split), ("seed", seed), ("device", device), ("threads", threads))),
         "--retrain" if retrain else "--no-retrain"])
-    digest = ds.attrs.get("hash") or dataset_hash(ds)
-    work = work_dir if work_dir is not None else out.with_name(out.name + ".work")
-    t0 = time.perf_counter()
     bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                    TextColumn("{task.fields[losses]}"), TimeElapsedColumn(),
                    TimeRemainingColumn(), console=console, disable=quiet)
@@ -322,21 +316,11 @@ def train(
 
     try:
         with bar:
-            result = run_training(ds.samples, config, dataset_hash=digest, work_dir=work,
-                                  device=device, hooks=Hooks(epoch_start, batches, epoch_end))
-    except (TrainingError, ValueError) as exc:
+            path, meta = train_checkpoint(data, out, config, command=command, device=device,
+                                          work_dir=work_dir,
+                                          hooks=Hooks(epoch_start, batches, epoch_end))
+    except (TrainingError, ValueError, FileNotFoundError) as exc:
         raise fail(exc) from None
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        pkg_version = version("lateral-velocity-toolkit")
-    except PackageNotFoundError:
-        pkg_version = "unknown"
-    meta = dict(result.metadata, package_version=pkg_version,
-                dataset=dict(result.metadata["dataset"], path=str(data), attrs=ds.attrs),
-                command=command,
-                wall_seconds_this_invocation=time.perf_counter() - t0)
-    path = save_checkpoint(out, result.weights, meta)
     losses = meta["losses"]
     console.print(f"{path}: train {losses['train']:.4g}, validation {losses['validation']:.4g}, "
                   f"test {losses['test']:.4g} (m/s)^2; test RMSE {meta['test_rmse_m_s']:.4f} m/s; "
