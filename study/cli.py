@@ -99,6 +99,10 @@ def run_cmd(
     map_file: Path = typer.Option(None, "--map", help="Channel map TOML of the --log files."),
     vehicle: str = typer.Option(None, help="With --log: the logged vehicle, preset or TOML "
                                 "(default sedan_d, with a warning)."),
+    estimator_vehicle: str = typer.Option(None, help="With --log: the vehicle file the "
+                                          "model-based estimators get (default: --vehicle)."),
+    min_speed_kmh: float = typer.Option(None, help="With --log: samples below this speed are "
+                                        "not scored, in km/h (default 5)."),
 ) -> None:
     """Run a study: simulate (cached), run the estimators, write metrics and report.md.
 
@@ -120,8 +124,12 @@ def run_cmd(
     if log:
         if study is not None or config is not None:
             raise fail("give --log or a study (--study/--config), not both")
-        run_logs_cli(log, map_file, vehicle, names, out or LOG_OUT, workers, quiet)
+        run_logs_cli(log, map_file, vehicle, names, out or LOG_OUT, workers, quiet,
+                     estimator_vehicle=estimator_vehicle, min_speed_kmh=min_speed_kmh)
         return
+    if estimator_vehicle is not None or min_speed_kmh is not None:
+        raise fail("--estimator-vehicle and --min-speed-kmh go with --log; a study file sets "
+                   "estimator_vehicle and [scoring] min_speed_kmh")
     if study is not None and config is not None:
         raise fail("give --study or --config, not both")
     t0 = time.perf_counter()
@@ -202,15 +210,21 @@ def run_log(
                              "written by a run before."),
     workers: int = typer.Option(None, help="Worker processes, >= 1 (default: CPU cores)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No summary table."),
+    estimator_vehicle: str = typer.Option(None, help="The vehicle file the model-based "
+                                          "estimators get (default: --vehicle)."),
+    min_speed_kmh: float = typer.Option(None, help="Samples below this speed are not scored, "
+                                        "in km/h (default 5)."),
 ) -> None:
     """Alias of `study run --log ...` (same options, same defaults)."""
     run_cmd(estimators=estimators, study=None, config=None, out=out, scheduler=None,
             workers=workers, cache=None, quiet=quiet, log=log, map_file=map_file,
-            vehicle=vehicle)
+            vehicle=vehicle, estimator_vehicle=estimator_vehicle, min_speed_kmh=min_speed_kmh)
 
 
 def run_logs_cli(log: list[Path], map_file: Path | None, vehicle: str | None,
-                 names: list[str] | None, out: Path, workers: int | None, quiet: bool) -> None:
+                 names: list[str] | None, out: Path, workers: int | None, quiet: bool, *,
+                 estimator_vehicle: str | None = None,
+                 min_speed_kmh: float | None = None) -> None:
     """The log path of the CLI (``study run --log``, alias ``study run-log``)."""
     from rich.table import Table
 
@@ -225,7 +239,8 @@ def run_logs_cli(log: list[Path], map_file: Path | None, vehicle: str | None,
     try:
         with OutDirLock(out):
             res = run_logs(log, map_file, out, vehicle=vehicle, estimators=names,
-                           workers=workers)
+                           workers=workers, estimator_vehicle=estimator_vehicle,
+                           min_speed_kmh=min_speed_kmh)
     except (ConfigError, LogError, UnknownEstimatorError) as exc:
         raise fail(exc) from None
     for w in res.warnings:

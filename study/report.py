@@ -48,6 +48,7 @@ def metric_table(result: StudyResult, metric: str) -> str:
     """One metric as a markdown table: rows mu (and estimator), columns speed; best in bold."""
     info = METRIC_INFO[metric]
     names = [e.name for e in result.estimators]
+    label = labels(result)
     values = _values(result, metric)
     failed = {(f, c) for f, c in zip(result.failures["estimator"], result.failures["cell"],
                                      strict=True)}
@@ -73,14 +74,28 @@ def metric_table(result: StudyResult, metric: str) -> str:
             for n in names:
                 row = [entry(n, where[(s, mu)], bests[s]) if (s, mu) in where else ""
                        for s in speeds]
-                lines.append(f"| {mu:g} | {n} | " + " | ".join(row) + " |")
+                lines.append(f"| {mu:g} | {label[n]} | " + " | ".join(row) + " |")
     else:
-        lines.append("| cell | " + " | ".join(names) + " |")
+        lines.append("| cell | " + " | ".join(label[n] for n in names) + " |")
         lines.append("|---|" + "---:|" * len(names))
         for c in cells["cell"]:
             best = _best(values, names, c)
             lines.append(f"| {c} | " + " | ".join(entry(n, c, best) for n in names) + " |")
     return "\n".join(lines)
+
+
+#: Mark of an oracle estimator in the tables, and its footnote.
+ORACLE_MARK = "†"
+ORACLE_NOTE = (f"{ORACLE_MARK} oracle: given the plant's own parameters (the simulated car's "
+               "exact mass, inertia, geometry and tyres), an upper bound no real deployment "
+               "has; compare the learned estimators with the same estimator on identified "
+               "parameters.")
+
+
+def labels(result: StudyResult) -> dict[str, str]:
+    """Estimator name -> how the report shows it (oracles marked)."""
+    return {e.name: f"{e.name} {ORACLE_MARK}" if getattr(e, "oracle", False) else e.name
+            for e in result.estimators}
 
 
 def consistency_table(result: StudyResult) -> str | None:
@@ -303,6 +318,8 @@ def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 
     for metric in TABLE_METRICS:
         info = METRIC_INFO[metric]
         out += [f"### {info.label} [{info.unit}]", "", metric_table(result, metric), ""]
+    if any(getattr(e, "oracle", False) for e in result.estimators):
+        out += [ORACLE_NOTE, ""]
     cons = consistency_table(result)
     if cons:
         out += ["### Consistency (estimators with a covariance)", "",

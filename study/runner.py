@@ -646,7 +646,8 @@ def _provenance(entries, built, done, ds_hash, dataset, extra, workers, schedule
     for e in entries:
         est = built[e.name]
         info = {"class": f"{e.cls.__module__}.{e.cls.__qualname__}",
-                "params": est.get_params() if hasattr(est, "get_params") else e.params}
+                "params": est.get_params() if hasattr(est, "get_params") else e.params,
+                "oracle": bool(e.oracle)}
         runtime = next((r["provenance"] for (n, _), r in done.items()
                         if n == e.name and r.get("provenance")), {})
         if runtime:

@@ -111,6 +111,7 @@ def run_logs(
     workers: int | None = None,
     progress: Any = None,
     name: str = "logs",
+    min_speed_kmh: float | None = None,
 ) -> LogRun:
     """Import logs, run every estimator that can run on their channels, score, report.
 
@@ -136,6 +137,8 @@ def run_logs(
         Passed to the runner and the figure pool (see :func:`study.runner.run_on_dataset`).
     name : str
         Title of the report.
+    min_speed_kmh : float, optional
+        Speed gate of the metrics [km/h] (default: :class:`study.config.ScoringPolicy`'s).
 
     Raises
     ------
@@ -144,13 +147,21 @@ def run_logs(
     vehicle.config.ConfigError
         A bad map, vehicle file, estimator selection or output folder.
     """
+    from study.config import ScoringPolicy
     from study.outdir import check_out_dir
     from study.report import write_report
     from study.runner import run_on_dataset
     from study.tasks import check_workers, select_estimators
+    from vehicle.config import ConfigError, from_mapping
 
     check_workers(workers)
     out = check_out_dir(out_dir, "run")
+    scoring = ScoringPolicy()
+    if min_speed_kmh is not None:
+        try:
+            scoring = from_mapping(ScoringPolicy, {"min_speed_kmh": float(min_speed_kmh)})
+        except ConfigError as exc:  # named as the option the user gave
+            raise ConfigError(f"--min-speed-kmh: {str(exc).split(': ', 1)[-1]}") from None
     cmap = channel_map if isinstance(channel_map, ChannelMap) else load_map(channel_map)
     notes = []
     if vehicle is None:
@@ -175,6 +186,7 @@ def run_logs(
     ds = imp.dataset
     result = run_on_dataset(
         ds, entries, out, workers=workers, progress=progress, study_name=name,
+        scoring=scoring,
         study_defaults=defaults,
         provenance={"logs": ds.attrs["logs"], "map": ds.attrs["map"], "vehicle": vehicle,
                     "estimator_vehicle": est_vehicle,

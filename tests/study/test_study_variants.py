@@ -1,0 +1,86 @@
+"""Estimator variants and the estimators' own vehicle in a study file (issue 9's comparison)."""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from study.config import load_study
+from study.report import ORACLE_NOTE, write_report
+from study.runner import run_study
+from vehicle.config import ConfigError
+
+PRESET = Path(__file__).resolve().parents[2] / "vehicle/data/presets/sedan_d.toml"
+STUDY = """
+name = "variants"
+estimators = ["kinematic", "ekf", "ekf_oracle"]
+estimator_vehicle = "identified.toml"
+[estimator_variants.ekf_oracle]
+estimator = "ekf"
+oracle = true
+params = { vehicle = "sedan_d" }
+[grid]
+manoeuvre = "jturn"
+direction = "left"
+speeds_kmh = [40.0]
+mu = [0.5, 1.0]
+steering_wheel_angle_deg = 60.0
+duration_s = 4.0
+[warmup]
+exclude_s = 1.0
+"""
+
+
+def _study(tmp_path: Path, text: str = STUDY):
+    # The "identified" vehicle: the plant's, with a heavier car (a parameter error).
+    (tmp_path / "identified.toml").write_text(
+        PRESET.read_text().replace("mass_kg = 1530.0", "mass_kg = 1700.0"))
+    path = tmp_path / "variants.toml"
+    path.write_text(textwrap.dedent(text))
+    return load_study(path)
+
+
+def test_variants_are_parsed_and_the_estimators_vehicle_is_theirs(tmp_path):
+    st = _study(tmp_path)
+    assert st.vehicle == "sedan_d"  # what is simulated
+    assert st.estimator_vehicle == str((tmp_path / "identified.toml").resolve())
+    v = st.estimator_variants["ekf_oracle"]
+    assert (v.estimator, v.oracle, v.params) == ("ekf", True, {"vehicle": "sedan_d"})
+    # Without the key the estimators get the simulated car, as before.
+    plain = _study(tmp_path, STUDY.replace('estimator_vehicle = "identified.toml"\n', ""))
+    assert plain.estimator_vehicle == "sedan_d"
+
+
+@pytest.mark.parametrize(("old", "new", "expected"), [
+    ('estimator = "ekf"', 'estimator = "ekff"', "estimator_variants.ekf_oracle.estimator"),
+    ('params = { vehicle = "sedan_d" }', 'params = { vehicel = "sedan_d" }',
+     "estimator_variants.ekf_oracle.params.vehicel: unknown parameter of estimator 'ekf'"),
+    ("[estimator_variants.ekf_oracle]", "[estimator_variants.ukf]",
+     "estimator_variants.ukf: the label 'ukf' is a registered estimator's name"),
+    ('"ekf", "ekf_oracle"]', '"ekf", "ekf_orakel"]', "estimators[2]: unknown estimator"),
+])
+def test_bad_variants_name_the_key(tmp_path, old, new, expected):
+    assert old in STUDY
+    with pytest.raises(ConfigError, match=expected.replace("[", r"\[").replace("]", r"\]")):
+        _study(tmp_path, STUDY.replace(old, new))
+
+
+def test_oracle_and_identified_side_by_side(tmp_path, primed_cache):
+    st = _study(tmp_path)
+    out = tmp_path / "out"
+    res = run_study(st, out, cache_dir=primed_cache, workers=1)
+    by = {e.name: e for e in res.estimators}
+    assert by["ekf"].params["vehicle"] == st.estimator_vehicle and not by["ekf"].oracle
+    assert by["ekf_oracle"].params["vehicle"] == "sedan_d" and by["ekf_oracle"].oracle
+    rmse = res.table("rmse_vy")
+    # The same filter, with the plant's own parameters, is at least as good in every cell
+    # as with a 170 kg mass error (the oracle bound).
+    for cell in res.cells["cell"]:
+        assert rmse[("ekf_oracle", cell)] <= rmse[("ekf", cell)]
+    text = write_report(res, out, workers=1).read_text()
+    assert "| ekf_oracle † |" in text or "ekf_oracle †" in text
+    assert ORACLE_NOTE in text
+    assert res.provenance["estimators"]["ekf_oracle"]["oracle"] is True
+    assert res.provenance["estimators"]["ekf"]["oracle"] is False
