@@ -120,7 +120,7 @@ def test_bad_constraint_definitions_are_refused():
         ("ekf", {"process_noise": (-1, 0.1, 0.01)}, "process_noise"),
         ("ekf", {"measurement_std": (-0.01, 0.1, 0.1)}, "measurement_std"),
         ("ekf", {"max_abs_vy_m_s": -1}, "max_abs_vy_m_s"),
-        ("ukf", {"kappa": -3.0}, "kappa"),
+        ("ukf", {"kappa": -10.0}, "kappa"),  # spread alpha^2 (n + kappa) <= 0
         ("ukf", {"max_abs_vy_m_s": math.nan}, "max_abs_vy_m_s"),
         ("kinematic", {"vy_initial": math.inf}, "vy_initial"),
         ("lstm", {"seq_len": 0}, "seq_len"),
