@@ -250,6 +250,13 @@ class HybridEstimator(WindowNetEstimator):
 
 
 
+class HybridEKFEstimator(WindowNetEstimator):
+    """Feed-forward network correcting the EKF (shipped ``hybrid_ekf``)."""
+
+    def __init__(self, checkpoint: str | os.PathLike = "hybrid_ekf") -> None:
+        super().__init__(checkpoint)
+
+
 class FFNEstimator(WindowNetEstimator):
     """Feed-forward network on delayed portable inputs, no physics (shipped ``ffn``)."""
 
@@ -278,5 +285,6 @@ class TDNNEstimator(WindowNetEstimator):
         super().__init__(checkpoint)
 
 
-__all__ = ["FFNEstimator", "GRUEstimator", "HybridEstimator", "TCNEstimator", "TDNNEstimator",
+__all__ = ["FFNEstimator", "GRUEstimator", "HybridEKFEstimator", "HybridEstimator", "TCNEstimator",
+           "TDNNEstimator",
            "WindowNetEstimator", "load_model", "symmetric_head"]

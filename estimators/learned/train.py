@@ -414,6 +414,12 @@ def train(samples: pd.DataFrame, config: LearnedTrainConfig, *, dataset_hash: st
         "seed": config.seed,
         "member": member,
     }
+    if spec.physics is not None:  # what the physics estimator was when the network learned it
+        from estimators.registry import make
+
+        provenance["physics_estimator_params"] = {
+            k: (list(v) if isinstance(v, tuple) else v)
+            for k, v in make(spec.physics, **spec.physics_params).get_params().items()}
     return weights, provenance, prep
 
 

@@ -9,7 +9,7 @@ from estimators.registry import GROUP, LEGACY_GROUP
 
 #: Every estimator this distribution registers (pyproject.toml).
 OURS = {"kinematic", "luenberger", "sliding_mode", "ekf", "ukf", "lstm", "lstm5", "hybrid",
-        "ffn"}
+        "hybrid_ekf", "ffn"}
 
 
 def test_ours_are_registered_and_recognised_as_ours():
