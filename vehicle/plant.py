@@ -176,7 +176,10 @@ class Plant:
         """Straight running at ``speed_m_s`` (m/s) in equilibrium (see :meth:`cruise_point`)."""
         return self.cruise_point(speed_m_s)[0]
 
-    def cruise_point(self, speed_m_s: np.ndarray) -> tuple[PlantState, np.ndarray]:
+    def cruise_point(
+        self, speed_m_s: np.ndarray,
+        gravity: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[PlantState, np.ndarray]:
         """Equilibrium of straight running at constant speed, and the throttle that holds it.
 
         The gear is the one the schedule holds at the throttle found. Tyre forces balance the
@@ -185,6 +188,11 @@ class Plant:
         wheels' torque fixes the turbine torque; the converter's speed ratio and the engine
         speed follow from its capacity law, and the throttle from inverting the engine map.
         At zero speed the car stands in gear with the engine at idle.
+
+        ``gravity`` (as in :meth:`step`, heading along the road's x axis): on a grade the
+        tyres also carry the slope's force and the loads start transferred by it; the
+        load-transfer filters start at the specific force. (A bank has no straight-running
+        equilibrium without steering: it only sets the filters' start.)
 
         Returns
         -------
@@ -197,8 +205,18 @@ class Plant:
         n = v.shape[0]
         z = np.zeros(n)
         gear = pt.gear_for_speed(v).astype(int)
+        slope = None
+        ax0, ay0 = z.copy(), z.copy()
+        if gravity is not None:
+            g_px, g_py, g_n = (np.broadcast_to(np.asarray(g, dtype=float), (n,)) for g in gravity)
+            ax0, ay0 = -g_px, -g_py  # specific force of a car at rest or cruising
+            p = self.p
+            dfz = p.mass_kg * ax0 * p.cog_height_m / p.wheelbase_m / 2
+            fz = self.fz_static * (g_n / GRAVITY_M_S2)[:, None] + np.array(
+                [-1.0, -1.0, 1.0, 1.0]) * dfz[:, None]
+            slope = (-p.mass_kg * g_px, fz)
         for _ in range(3):  # the gear depends on the throttle it needs: iterate to agreement
-            omega, kappa, engine, throttle = self._cruise_in_gear(v, gear)
+            omega, kappa, engine, throttle = self._cruise_in_gear(v, gear, slope)
             new_gear = pt.gear_for_speed(v, throttle).astype(int)
             if (new_gear == gear).all():
                 break
@@ -208,17 +226,22 @@ class Plant:
             yaw_rate_rad_s=z.copy(), roll_rad=z.copy(), roll_rate_rad_s=z.copy(),
             wheel_speed_rad_s=omega, slip_long=kappa, slip_lat=np.zeros((n, 4)),
             engine_speed_rad_s=engine, gear=gear,
-            time_since_shift_s=np.full(n, 10.0), ax_filt_m_s2=z.copy(), ay_filt_m_s2=z.copy(),
+            time_since_shift_s=np.full(n, 10.0), ax_filt_m_s2=ax0, ay_filt_m_s2=ay0,
         )
         return state, throttle
 
-    def _cruise_in_gear(self, v: np.ndarray, gear: np.ndarray):
-        """Wheel speeds, slips, engine speed and throttle of straight cruise in ``gear``."""
+    def _cruise_in_gear(self, v: np.ndarray, gear: np.ndarray,
+                        slope: tuple[np.ndarray, np.ndarray] | None = None):
+        """Wheel speeds, slips, engine speed and throttle of straight cruise in ``gear``;
+        ``slope``: (the grade's resisting force in N, the wheel loads in N) on a tilted road."""
         p, pt = self.p, self.pt
         R = p.wheel_radius_m
         n = v.shape[0]
         fz = np.broadcast_to(self.fz_static, (n, 4))
         drag = 0.5 * p.air_density_kg_m3 * p.drag_coefficient * p.frontal_area_m2 * v * v
+        if slope is not None:
+            drag = drag + slope[0]
+            fz = slope[1]
         t_roll = p.rolling_resistance_coefficient * fz * R
         moving = v > 0
         fx_free = np.where(moving[:, None], -t_roll / R, 0.0)[:, self.free_idx]

@@ -97,7 +97,7 @@ def simulate_batch(
     # The flat, uniform road takes the plant's flat path: the bits of every earlier dataset.
     gravity = None if road.flat else (road.g_plane_x, road.g_plane_y, road.g_normal)
     mu_now = mu
-    state, throttle0 = plant.cruise_point(program.initial_speed())
+    state, throttle0 = plant.cruise_point(program.initial_speed(), gravity)
     speed_ctl = SpeedController(n, initial_throttle=throttle0)
     launch = program.full_throttle()
 

@@ -144,6 +144,16 @@ def test_grade_throttle_and_ax_at_steady_speed():
         assert abs(ax_kin) < 0.02
         imu = res.ideal["ax"][i, -2000:].mean()
         assert imu - ax_kin == pytest.approx(G * math.sin(math.radians(g)), abs=0.02)
+        # The run starts in equilibrium on its grade (cruise_point takes the slope): no speed
+        # transient in the run-in, and the start throttle is the one the controller ends with.
+        # Not downhill: there the car needs the brakes, which cruise_point does not preset
+        # (measured: 0.22 m/s overspeed in the run-in at -4 %).
+        if g < 0:
+            continue
+        k = int(RUN_IN_S * 200)
+        vx = res.truth["true_vx"][i, :k]
+        assert np.abs(vx - 60 / 3.6).max() < 0.02, g
+        assert res.diagnostics["throttle"][i, 1] == pytest.approx(thr[i], abs=0.01), g
 
 
 # ------------------------------------------------------------------ friction changes
