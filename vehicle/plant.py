@@ -415,6 +415,7 @@ class Plant:
         dr = mz / p.yaw_inertia_kgm2
         # A braked car at rest is held by static friction (see HOLD_SPEED_M_S): it does not
         # move, whatever the tyre states or a slope say; only its body rolls on the springs.
+        # (Whether the road's friction could hold it on that slope is not checked.)
         held0 = ((brake > 0.05) & (np.abs(v) < HOLD_SPEED_M_S)
                  & (s.wheel_speed_rad_s == 0.0).all(axis=1))
         if held0.any():
