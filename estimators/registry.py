@@ -78,15 +78,23 @@ def make(name: str, **params: Any):
         If a keyword is not a parameter of that estimator; the message lists the known ones.
     """
     cls = get_class(name)
-    known = _constructor_params(cls)
-    if known is not None:
-        unknown = sorted(set(params) - set(known))
-        if unknown:
-            raise UnknownParameterError(
-                f"{name}: unknown parameter(s) {', '.join(unknown)}; known parameters: "
-                f"{', '.join(known) or '(none)'}"
-            )
+    check_keywords(cls, params, name)
     return cls(**params)
+
+
+def check_keywords(cls: type, params: Any, name: str | None = None) -> None:
+    """Raise :class:`UnknownParameterError` if a key of ``params`` is not a constructor
+    parameter of ``cls`` (the message lists the known ones; ``name`` labels it, default the
+    class name). A constructor taking ``**kwargs`` accepts anything."""
+    known = _constructor_params(cls)
+    if known is None:
+        return
+    unknown = sorted(set(params) - set(known))
+    if unknown:
+        raise UnknownParameterError(
+            f"{name or cls.__name__}: unknown parameter(s) {', '.join(unknown)}; known "
+            f"parameters: {', '.join(known) or '(none)'}"
+        )
 
 
 def _constructor_params(cls: type) -> list[str] | None:

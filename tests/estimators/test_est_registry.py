@@ -38,6 +38,12 @@ def test_unknown_keyword_lists_the_known_parameters():
     assert str(info.value) == ("kinematic: unknown parameter(s) vy_init; known parameters: "
                                "vy_initial")
     assert isinstance(info.value, TypeError)
+    from estimators.kinematic import KinematicIntegrator
+    from estimators.registry import check_keywords
+
+    check_keywords(KinematicIntegrator, {"vy_initial": 1.0})
+    with pytest.raises(UnknownParameterError, match="^KinematicIntegrator: unknown parameter"):
+        check_keywords(KinematicIntegrator, {"gain": 1.0})
 
 
 def test_both_groups_are_read_and_the_namespaced_one_wins(monkeypatch):
