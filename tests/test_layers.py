@@ -21,8 +21,11 @@ PACKAGES = ("vehicle", "estimators", "study")
 #: The parameter/contract layer of ``vehicle``: what ``estimators`` may import. A new vehicle
 #: module is forbidden to the estimators until it is listed here (the allow-list is the point:
 #: the plant, tyres, sensors, driver, manoeuvres and powertrain stay out).
-ESTIMATORS_MAY_USE = frozenset({"vehicle", "vehicle.channels", "vehicle.config",
-                                "vehicle.params"})
+ESTIMATORS_MAY_USE = frozenset({
+    "vehicle", "vehicle.channels", "vehicle.config", "vehicle.params",
+    # The sensor-spec types (issue 13 item 1) and the fault layers they are built from.
+    "vehicle.sensor_spec", "vehicle.faults",
+})
 
 #: Modules that break the contract today and are being fixed (issue 13, item 1). Strict xfail:
 #: when the fix lands the case passes unexpectedly and fails CI, and the entry is removed.
