@@ -18,6 +18,7 @@ import pandas as pd
 
 from study import figures
 from study.cache import write_text_atomic
+from study.figures import is_grid
 from study.metrics import METRIC_INFO
 from study.runner import NullProgress, ProgressHook, StudyResult
 from study.tasks import TIMED_SAMPLES
@@ -30,11 +31,6 @@ FAILED = "FAILED"
 
 def _speeds_mus(cells: pd.DataFrame) -> tuple[list[float], list[float]]:
     return sorted(cells["speed_kmh"].unique()), sorted(cells["mu"].unique())
-
-
-def is_grid(cells: pd.DataFrame) -> bool:
-    """Whether every cell has its own (speed, mu) pair, so tables can be mu x speed."""
-    return not cells.duplicated(["speed_kmh", "mu"]).any()
 
 
 def _values(result: StudyResult, metric: str) -> dict[tuple[str, str], float]:
@@ -52,6 +48,7 @@ def metric_table(result: StudyResult, metric: str) -> str:
     """One metric as a markdown table: rows mu (and estimator), columns speed; best in bold."""
     info = METRIC_INFO[metric]
     names = [e.name for e in result.estimators]
+    label = labels(result)
     values = _values(result, metric)
     failed = {(f, c) for f, c in zip(result.failures["estimator"], result.failures["cell"],
                                      strict=True)}
@@ -77,14 +74,28 @@ def metric_table(result: StudyResult, metric: str) -> str:
             for n in names:
                 row = [entry(n, where[(s, mu)], bests[s]) if (s, mu) in where else ""
                        for s in speeds]
-                lines.append(f"| {mu:g} | {n} | " + " | ".join(row) + " |")
+                lines.append(f"| {mu:g} | {label[n]} | " + " | ".join(row) + " |")
     else:
-        lines.append("| cell | " + " | ".join(names) + " |")
+        lines.append("| cell | " + " | ".join(label[n] for n in names) + " |")
         lines.append("|---|" + "---:|" * len(names))
         for c in cells["cell"]:
             best = _best(values, names, c)
             lines.append(f"| {c} | " + " | ".join(entry(n, c, best) for n in names) + " |")
     return "\n".join(lines)
+
+
+#: Mark of an oracle estimator in the tables, and its footnote.
+ORACLE_MARK = "†"
+ORACLE_NOTE = (f"{ORACLE_MARK} oracle: given the plant's own parameters (the simulated car's "
+               "exact mass, inertia, geometry and tyres), an upper bound no real deployment "
+               "has; compare the learned estimators with the same estimator on identified "
+               "parameters.")
+
+
+def labels(result: StudyResult) -> dict[str, str]:
+    """Estimator name -> how the report shows it (oracles marked)."""
+    return {e.name: f"{e.name} {ORACLE_MARK}" if getattr(e, "oracle", False) else e.name
+            for e in result.estimators}
 
 
 def consistency_table(result: StudyResult) -> str | None:
@@ -128,6 +139,9 @@ def findings(result: StudyResult) -> list[str]:
         lo, hi = g.loc[g["value"].idxmin()], g.loc[g["value"].idxmax()]
         text = (f"**{n}**: best cell {lo['cell']} (RMSE {lo['value']:.3f} m/s), worst cell "
                 f"{hi['cell']} ({hi['value']:.3f} m/s)")
+        if not is_grid(result.cells):  # records: no speed x mu structure to summarise
+            out.append(text + ".")
+            continue
         spreads = []
         for s, gs in g.groupby("speed_kmh"):
             if gs["mu"].nunique() > 1:
@@ -165,7 +179,7 @@ def _excitation_findings(result: StudyResult) -> list[str]:
     t0 = truth.groupby("cell")["t"].transform("min")
     scored = truth[truth["t"] - t0 >= result.warmup.exclude_s - 1e-9]
     rms = scored.groupby("speed_kmh")["true_vy"].apply(lambda v: float(np.sqrt(np.mean(v**2))))
-    if len(rms):
+    if len(rms) and is_grid(result.cells):  # records have no speed grid to tabulate by
         out.append("RMS of the true vy over the scored samples, by speed: " + ", ".join(
             f"{v:.3f} m/s at {s:g} km/h" for s, v in rms.items()) + " (the normalised RMSE "
             "divides by this per cell).")
@@ -247,9 +261,15 @@ def provenance_section(result: StudyResult, report_s: float) -> str:
                   f"`{training['grid']}` simulated now with this study's vehicle and sensors "
                   f"(hash `{training['grid_hash'][:16]}…`):", ""]
         for name, t in sorted(training["estimators"].items()):
-            verdict = ("matches" if t["matches"] else "**DIFFERS: the checkpoint was trained on "
-                       "other data (another simulator version, vehicle or sensor set)**")
-            lines.append(f"- {name}: trained on `{t['trained_on'][:16]}…`, {verdict}")
+            by = t.get("by", "hash")
+            how = ("training-data fingerprint within tolerance" if by == "fingerprint" else
+                   "bit-exact hash")
+            verdict = (f"matches ({how})" if t["matches"] else
+                       "**DIFFERS: the checkpoint was trained on other data (another simulator "
+                       "version, vehicle or sensor set)**"
+                       + (f": {t['detail']}" if t.get("detail") else ""))
+            lines.append(f"- {name}: trained on `{(t['trained_on'] or 'n/a')[:16]}…`, "
+                         f"{verdict}")
     lines += ["", f"Vehicle: {_vehicle_text(vehicle)}.", "", _sensor_table(sensors),
               "", "Estimators (class, constructor parameters, and what the estimator reports "
               "about itself, e.g. a checkpoint hash):", "", "```json",
@@ -268,10 +288,19 @@ def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 
     out = [f"# Lateral-velocity estimator study: {result.name}", ""]
     if desc:
         out += [desc, ""]
-    out += [f"{len(cells)} cells ({', '.join(f'{s:g}' for s in speeds)} km/h × μ "
-            f"{', '.join(f'{m:g}' for m in mus)}), {len(names)} estimators "
+    if is_grid(cells):
+        what = (f"{len(cells)} cells ({', '.join(f'{s:g}' for s in speeds)} km/h × μ "
+                f"{', '.join(f'{m:g}' for m in mus)})")
+    else:
+        what = f"{len(cells)} records ({', '.join(str(c) for c in cells['cell'])})"
+    out += [f"{what}, {len(names)} estimators "
             f"({', '.join(names)}), every estimator on the same sensor streams at 200 Hz.", "",
-            f"**Warm-up policy:** {result.warmup.describe()}.", ""]
+            f"**Warm-up policy:** {result.warmup.describe()}.", "",
+            f"**Speed gate:** {result.scoring.describe()}.", ""]
+    invalid = result.stats.get("cache_invalid") or []
+    if invalid:
+        out += [f"**Cache:** {len(invalid)} damaged cache entr{'y' if len(invalid) == 1 else 'ies'}"
+                " found, discarded and recomputed:", ""] + [f"- `{w}`" for w in invalid] + [""]
     if result.skipped:
         out += ["Not run: " + "; ".join(f"{n}: {why}" for n, why in result.skipped.items())
                 + ".", ""]
@@ -289,6 +318,8 @@ def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 
     for metric in TABLE_METRICS:
         info = METRIC_INFO[metric]
         out += [f"### {info.label} [{info.unit}]", "", metric_table(result, metric), ""]
+    if any(getattr(e, "oracle", False) for e in result.estimators):
+        out += [ORACLE_NOTE, ""]
     cons = consistency_table(result)
     if cons:
         out += ["### Consistency (estimators with a covariance)", "",
