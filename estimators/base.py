@@ -81,6 +81,7 @@ class Estimator:
     Optional hooks, with defaults here, that the study runner reads (override as needed):
 
     - :meth:`info` -- provenance (checkpoint hash, training data, ...), a JSON-able dict;
+    - :meth:`identity` -- content hashes of files the estimator reads (cache identity);
     - :meth:`parameter_count` -- number of learned parameters, or ``None``;
     - :meth:`diagnostics` -- per-step diagnostics after the last ``step``; with
       ``tags.gives_nis`` it holds ``nis`` and ``nis_dof``.
@@ -132,6 +133,17 @@ class Estimator:
         dict
             JSON-able; recorded with every estimate and part of its cache identity. Empty by
             default.
+        """
+        return {}
+
+    def identity(self) -> dict[str, Any]:
+        """Content hashes of what the estimator reads beyond its parameters (files it loads by
+        name, e.g. a parameter file), so that editing them invalidates cached estimates.
+
+        Returns
+        -------
+        dict
+            JSON-able; part of each estimate's cache key in the study runner. Empty by default.
         """
         return {}
 

@@ -419,8 +419,9 @@ def check_parameter_constraints(est: Estimator) -> None:
 
 
 def check_hooks(est: Estimator) -> None:
-    """``info()`` is a JSON-able mapping, ``parameter_count()`` an int >= 0 or None, and with
-    ``tags.gives_nis`` the ``diagnostics()`` after each step hold a finite NIS >= 0 and its dof."""
+    """``info()`` and ``identity()`` are JSON-able mappings, ``parameter_count()`` an int >= 0 or
+    None, and with ``tags.gives_nis`` the ``diagnostics()`` after each step hold a finite
+    NIS >= 0 and its dof."""
     name = "hooks"
     ready = _prepared(est)
     ready.reset()
@@ -428,9 +429,16 @@ def check_hooks(est: Estimator) -> None:
     if not isinstance(info, Mapping):
         _fail(name, f"info() must return a mapping, got {type(info).__name__}")
     try:
-        json.dumps(dict(info), default=None)
+        json.dumps(dict(info))
     except (TypeError, ValueError) as exc:
         _fail(name, f"info() is not JSON-able: {exc}")
+    ident = ready.identity()
+    if not isinstance(ident, Mapping):
+        _fail(name, f"identity() must return a mapping, got {type(ident).__name__}")
+    try:
+        json.dumps(dict(ident))
+    except (TypeError, ValueError) as exc:
+        _fail(name, f"identity() is not JSON-able: {exc}")
     count = ready.parameter_count()
     if count is not None and not (isinstance(count, int) and not isinstance(count, bool)
                                   and count >= 0):

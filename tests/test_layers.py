@@ -29,11 +29,9 @@ ESTIMATORS_MAY_USE = frozenset({
 
 #: Modules that break the contract today and are being fixed (issue 13, item 1). Strict xfail:
 #: when the fix lands the case passes unexpectedly and fails CI, and the entry is removed.
-KNOWN_OFFENDERS = {
-    "estimators/model.py": "issue 13 item 1: imports vehicle.tyre (est moves the tyre "
-                           "characteristics into the parameter layer)",
-    "estimators/noise.py": "issue 13 item 1: imports vehicle.sensors (est moves the sensor-spec "
-                           "types into their own module)",
+KNOWN_OFFENDERS: dict[str, str] = {
+    # estimators/model.py (vehicle.tyre) and estimators/noise.py (vehicle.sensors) were listed
+    # here until est's fix for issue 13 item 1 landed; their strict xfail then failed as meant.
 }
 
 

@@ -83,6 +83,7 @@ def test_step_on_a_bad_sample_is_a_one_line_error(sample, exc, text):
 def test_optional_hooks_have_defaults():
     est = KinematicIntegrator().reset()
     assert est.info() == {}
+    assert est.identity() == {}
     assert est.parameter_count() is None
     assert est.diagnostics() == {}
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import estimators
+from estimators.model import N_X
 from estimators.validation import (
     AnyOf,
     Boolean,
@@ -117,10 +118,11 @@ def test_bad_constraint_definitions_are_refused():
         ("sliding_mode", {"boundary_layer": (0, 0.4)}, "boundary_layer"),
         ("luenberger", {"pole_factor": 0.0}, "pole_factor"),
         ("ekf", {"initial_std": (1, 1)}, "initial_std"),
-        ("ekf", {"process_noise": (-1, 0.1, 0.01)}, "process_noise"),
+        # The right length (one density per model state), one of them negative.
+        ("ekf", {"process_noise": (-1.0,) + (0.1,) * (N_X - 1)}, "process_noise"),
         ("ekf", {"measurement_std": (-0.01, 0.1, 0.1)}, "measurement_std"),
         ("ekf", {"max_abs_vy_m_s": -1}, "max_abs_vy_m_s"),
-        ("ukf", {"kappa": -3.0}, "kappa"),
+        ("ukf", {"kappa": -float(N_X)}, "kappa"),  # alpha^2 (n + kappa) = 0: no spread
         ("ukf", {"max_abs_vy_m_s": math.nan}, "max_abs_vy_m_s"),
         ("kinematic", {"vy_initial": math.inf}, "vy_initial"),
         ("lstm", {"seq_len": 0}, "seq_len"),
