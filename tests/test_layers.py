@@ -21,16 +21,17 @@ PACKAGES = ("vehicle", "estimators", "study")
 #: The parameter/contract layer of ``vehicle``: what ``estimators`` may import. A new vehicle
 #: module is forbidden to the estimators until it is listed here (the allow-list is the point:
 #: the plant, tyres, sensors, driver, manoeuvres and powertrain stay out).
-ESTIMATORS_MAY_USE = frozenset({"vehicle", "vehicle.channels", "vehicle.config",
-                                "vehicle.params"})
+ESTIMATORS_MAY_USE = frozenset({
+    "vehicle", "vehicle.channels", "vehicle.config", "vehicle.params",
+    # The sensor-spec types (issue 13 item 1) and the fault layers they are built from.
+    "vehicle.sensor_spec", "vehicle.faults",
+})
 
 #: Modules that break the contract today and are being fixed (issue 13, item 1). Strict xfail:
 #: when the fix lands the case passes unexpectedly and fails CI, and the entry is removed.
-KNOWN_OFFENDERS = {
-    "estimators/model.py": "issue 13 item 1: imports vehicle.tyre (est moves the tyre "
-                           "characteristics into the parameter layer)",
-    "estimators/noise.py": "issue 13 item 1: imports vehicle.sensors (est moves the sensor-spec "
-                           "types into their own module)",
+KNOWN_OFFENDERS: dict[str, str] = {
+    # estimators/model.py (vehicle.tyre) and estimators/noise.py (vehicle.sensors) were listed
+    # here until est's fix for issue 13 item 1 landed; their strict xfail then failed as meant.
 }
 
 
