@@ -38,10 +38,30 @@ def _file_like(value: Any) -> Path | None:
 
 
 def _vehicle_contents(value: Any) -> Any:
+    """What a ``vehicle`` name or file resolves to, for either kind of vehicle file.
+
+    An estimator's ``vehicle`` is a truth-plant preset/file or (``estimators.params``) a
+    single-track file; one name may exist as both (``sedan_d``). Every kind that loads is
+    hashed, so an edit of either file is a new key whichever the estimator reads.
+    """
     from vehicle.config import to_mapping
     from vehicle.params import load_vehicle
 
-    return to_mapping(load_vehicle(value))
+    out: dict[str, Any] = {}
+    errors = []
+    try:
+        out["plant"] = to_mapping(load_vehicle(value))
+    except Exception as exc:  # not a plant file: maybe a single-track one
+        errors.append(f"{type(exc).__name__}: {exc}")
+    try:
+        from estimators.params import load_single_track
+
+        out["single_track"] = to_mapping(load_single_track(value))
+    except Exception as exc:  # not a single-track file (or that layer is absent)
+        errors.append(f"{type(exc).__name__}: {exc}")
+    if not out:
+        raise ValueError("; ".join(errors))
+    return out
 
 
 def _sensor_contents(value: Any) -> Any:

@@ -64,7 +64,8 @@ def test_a_valid_parquet_with_altered_values_is_not_used(tiny_run, tiny_study, w
 
 def test_damaged_dataset_is_resimulated(tiny_run, tiny_study, warm_cache, tmp_path):
     full, _, _ = tiny_run
-    samples = next((warm_cache / "datasets").iterdir()) / "samples.parquet"
+    folder = next(p for p in (warm_cache / "datasets").iterdir() if p.is_dir())
+    samples = folder / "samples.parquet"
     samples.write_bytes(samples.read_bytes()[:-50])
     res = run_study(tiny_study, tmp_path / "out", cache_dir=warm_cache, workers=1)
     assert res.stats["simulated"]
@@ -185,3 +186,16 @@ def test_editing_the_estimators_vehicle_file_redoes_exactly_its_estimates(primed
     m2 = pd.read_csv(out / "metrics.csv").set_index(["estimator", "cell", "metric"])["value"]
     assert m1[("kinematic", "v40_mu1", "rmse_vy")] == m2[("kinematic", "v40_mu1", "rmse_vy")]
     assert m1[("ekf", "v40_mu1", "rmse_vy")] != m2[("ekf", "v40_mu1", "rmse_vy")]
+
+
+def test_identity_follows_a_single_track_vehicle_file(tmp_path):
+    # The estimators' own vehicle files (estimators/params.py) are hashed by content too.
+    pytest.importorskip("estimators.params")
+    src = Path(__file__).resolve().parents[2] / "estimators/data/vehicles/sedan_d.toml"
+    st = tmp_path / "car.toml"
+    st.write_text(src.read_text())
+    before = _identity("ekf", vehicle=str(st))
+    st.write_text(src.read_text() + "\n# a comment only\n")
+    assert _identity("ekf", vehicle=str(st)) == before
+    st.write_text(src.read_text().replace("mass_kg = 1530.0", "mass_kg = 1600.0"))
+    assert _identity("ekf", vehicle=str(st)) != before

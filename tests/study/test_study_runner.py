@@ -189,7 +189,7 @@ def test_run_on_dataset_takes_a_built_dataset(tiny_run, tmp_path):
     from vehicle.dataset import load_dataset
 
     full, _, cache = tiny_run
-    folder = next((cache / "datasets").iterdir())
+    folder = next(p for p in (cache / "datasets").iterdir() if p.is_dir())
     ds = load_dataset(folder)
     res = run_on_dataset(ds, ["ekf"], tmp_path / "logs", workers=1)
     assert list(res.cells["cell"]) == ["v40_mu0.5", "v40_mu1"]  # derived from the runs
@@ -232,7 +232,7 @@ def test_dask_simulation_equals_the_local_one(tiny_run, tiny_study):
     from vehicle.sensors import load_sensor_spec
 
     _, _, cache = tiny_run
-    local = load_dataset(next((cache / "datasets").iterdir()))
+    local = load_dataset(next(p for p in (cache / "datasets").iterdir() if p.is_dir()))
     done = []
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                       dashboard_address=None) as cluster:
