@@ -14,15 +14,20 @@ interrupted run resumes with only the missing work. An estimator that raises or 
 non-finite vy is reported in its cells with the error; the rest of the study completes.
 The data outputs (``metrics.csv``, ``metrics.parquet``, ``estimates.parquet``) are written
 by :func:`write_outputs`; the report by :func:`study.report.write_report`.
+
+The parts by role: :mod:`study.result` (result and progress types), :mod:`study.simulation`
+(the dataset, cached, local or Dask), :mod:`study.tasks` (selection and the unit of work),
+:mod:`study.identity` (cache identity), :mod:`study.scoring` (the one scorer),
+:mod:`study.training_check` (learned estimators' training data), :mod:`study.outputs`
+(provenance and writing); this module schedules them.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -30,8 +35,21 @@ import pandas as pd
 from study import cache as cache_mod
 from study.config import ScoringPolicy, Study, WarmupPolicy, cell_name
 from study.identity import estimator_identity
-from study.metrics import METRIC_INFO, METRICS, score
-from study.outdir import MANIFEST, check_out_dir
+from study.outdir import check_out_dir
+from study.outputs import run_provenance, write_outputs
+from study.result import (  # noqa: F401  (re-exported: the runner's public types)
+    FAILED_METRICS,
+    METRICS_COLUMNS,
+    NullProgress,
+    ProgressHook,
+    StudyResult,
+)
+from study.scoring import score_all, truth_table
+from study.simulation import (  # noqa: F401  (re-exported)
+    default_cache_dir,
+    simulate_cached,
+    simulate_distributed,
+)
 from study.tasks import (
     EstimatorEntry,
     EstimatorVariant,
@@ -40,191 +58,11 @@ from study.tasks import (
     estimate_task,
     select_estimators,
 )
+from study.training_check import (  # noqa: F401  (re-exported)
+    check_training_data,
+    training_grid_reference,
+)
 from vehicle.channels import SENSOR_NAMES
-
-#: Metric rows of a failed (estimator, cell): every accuracy metric, NaN.
-FAILED_METRICS = ("rmse_vy", "mae_vy", "max_abs_error_vy", "rmse_sideslip_deg", "nrmse_vy",
-                  "us_per_step")
-METRICS_COLUMNS = ["estimator", "cell", "speed_kmh", "mu", "metric", "unit", "value", "error"]
-
-
-class ProgressHook(Protocol):
-    """What the runner reports progress to (the CLI's rich bars implement it)."""
-
-    def start(self, stage: str, total: int) -> None: ...
-
-    def advance(self, stage: str, n: int = 1) -> None: ...
-
-
-class NullProgress:
-    """A progress hook that shows nothing."""
-
-    def start(self, stage: str, total: int) -> None:
-        pass
-
-    def advance(self, stage: str, n: int = 1) -> None:
-        pass
-
-
-@dataclass
-class StudyResult:
-    """Everything a report needs.
-
-    Attributes
-    ----------
-    name : str
-        Study name.
-    cells : DataFrame
-        One row per cell: ``cell``, ``run_id``, ``speed_kmh``, ``mu`` and the other run fields.
-    estimators : list of EstimatorEntry
-        The estimators run, in report order.
-    skipped : dict
-        Estimators not selected by default, and why.
-    metrics : DataFrame
-        The tidy table (:data:`METRICS_COLUMNS`): one row per estimator, cell and metric.
-    estimates : DataFrame
-        ``estimator``, ``cell``, ``t`` and the estimate columns of every successful task.
-    truth : DataFrame
-        ``cell``, ``t``, ``true_vy``, ``true_sideslip`` (for figures).
-    failures : DataFrame
-        ``estimator``, ``cell``, ``error`` of every failed task.
-    warmup : WarmupPolicy
-        The warm-up policy the metrics used.
-    scoring : ScoringPolicy
-        The speed gate the metrics used.
-    provenance : dict
-        See :func:`run_on_dataset`.
-    stats : dict
-        ``simulated`` (bool), ``estimated`` (tasks run now), ``cached`` (tasks from cache),
-        ``wall_s`` and per-stage times [s].
-    """
-
-    name: str
-    cells: pd.DataFrame
-    estimators: list[EstimatorEntry]
-    skipped: dict[str, str]
-    metrics: pd.DataFrame
-    estimates: pd.DataFrame
-    truth: pd.DataFrame
-    failures: pd.DataFrame
-    warmup: WarmupPolicy
-    provenance: dict[str, Any] = field(default_factory=dict)
-    stats: dict[str, Any] = field(default_factory=dict)
-    scoring: ScoringPolicy = ScoringPolicy()
-
-    def table(self, metric: str) -> pd.DataFrame:
-        """One metric as a wide table: index (estimator, cell), the value."""
-        m = self.metrics[self.metrics["metric"] == metric]
-        return m.set_index(["estimator", "cell"])["value"]
-
-
-def default_cache_dir(out_dir: str | Path) -> Path:
-    """The cache folder of an output folder: ``<out>/.cache``."""
-    return Path(out_dir) / ".cache"
-
-
-# --- simulation --------------------------------------------------------------------------
-def _simulate_part(scenarios: list, vehicle, sensors) -> Any:
-    from vehicle.simulate import simulate
-
-    return simulate(scenarios, vehicle=vehicle, sensors=sensors, workers=1)
-
-
-def simulate_distributed(scenarios: Sequence[Any], vehicle, sensors, scheduler: str, *,
-                         parts: int | None = None, progress=None):
-    """Simulate on a Dask cluster: the scenarios in ``parts`` parts, merged in order.
-
-    The simulator's result does not depend on how runs are batched (each run is integrated
-    independently and its sensor noise depends only on its seed), so the merged dataset is
-    the one :func:`vehicle.simulate.simulate` gives for all scenarios at once.
-
-    Parameters
-    ----------
-    scenarios : sequence of Scenario
-        The runs; ``run_id`` is the position in this sequence.
-    vehicle : VehicleParams
-    sensors : SensorSpec
-    scheduler : str
-        Dask scheduler address.
-    parts : int, optional
-        Number of parts (default: one per worker thread of the cluster, at most one a run).
-    progress : callable, optional
-        Called with the number of runs just finished.
-    """
-    from study.execute import run_tasks
-    from vehicle.simulate import Dataset
-
-    scenarios = list(scenarios)
-    if parts is None:
-        from distributed import Client
-
-        with Client(scheduler, set_as_default=False) as client:
-            parts = max(1, sum(client.nthreads().values()))
-    parts = max(1, min(parts, len(scenarios)))
-    # Interleaved parts: long and short records spread over the workers.
-    index = [list(range(i, len(scenarios), parts)) for i in range(parts)]
-    results: dict[int, Any] = {}
-
-    def on_done(i: int, ds) -> None:
-        results[i] = ds
-        if progress is not None:
-            progress(len(index[i]))
-
-    run_tasks(_simulate_part, [([scenarios[j] for j in idx], vehicle, sensors)
-                               for idx in index], on_done, scheduler=scheduler)
-    runs, samples = [], []
-    for i, idx in enumerate(index):
-        ds = results[i]
-        ids = np.asarray(idx, dtype=np.int64)
-        r = ds.runs.copy()
-        r["run_id"] = ids[r["run_id"].to_numpy()]
-        s_ = ds.samples.copy()
-        s_["run_id"] = ids[s_["run_id"].to_numpy()]
-        runs.append(r)
-        samples.append(s_)
-    run_tab = pd.concat(runs).sort_values("run_id", kind="stable").reset_index(drop=True)
-    sample_tab = (pd.concat(samples).sort_values("run_id", kind="stable")
-                  .reset_index(drop=True))
-    return Dataset(runs=run_tab, samples=sample_tab, attrs=dict(results[0].attrs))
-
-
-def simulate_cached(study: Study, cache: cache_mod.StudyCache, *, workers: int | None = None,
-                    scheduler: str | None = None, progress: ProgressHook | None = None):
-    """The study's dataset: from the cache if present, else simulated and saved.
-
-    Simulation runs on local processes, or on the Dask cluster at ``scheduler``
-    (:func:`simulate_distributed`).
-
-    Returns
-    -------
-    dataset : vehicle.simulate.Dataset
-    key : str
-        The dataset's cache key.
-    simulated : bool
-        Whether it was simulated now.
-    """
-    from vehicle.params import load_vehicle
-    from vehicle.sensors import load_sensor_spec
-    from vehicle.simulate import DEFAULT_DT_S, simulate
-
-    progress = progress or NullProgress()
-    vp = load_vehicle(study.vehicle)
-    spec = load_sensor_spec(study.sensors)
-    key = cache_mod.dataset_key(study.scenarios, vp, spec, DEFAULT_DT_S)
-    progress.start("simulate", len(study.cells))
-    cached = cache.load_dataset(key)  # None: absent, or damaged (discarded and reported)
-    if cached is not None:
-        progress.advance("simulate", len(study.cells))
-        return cached, key, False
-    if scheduler is None:
-        ds = simulate(study.scenarios, vehicle=vp, sensors=spec, workers=workers,
-                      progress=lambda k: progress.advance("simulate", k))
-    else:
-        ds = simulate_distributed(study.scenarios, vp, spec, scheduler,
-                                  progress=lambda k: progress.advance("simulate", k))
-    ds.attrs.update(vehicle_source=study.vehicle, sensors_source=study.sensors)
-    cache.save_dataset(key, ds)
-    return ds, key, True
 
 
 def run_study(
@@ -296,109 +134,6 @@ def run_study(
                         wall_s=time.perf_counter() - t0,
                         cache_invalid=[*cache.invalid, *result.stats.get("cache_invalid", [])])
     return result
-
-
-def _training_fingerprint(prov: Mapping[str, Any]) -> dict[str, Any] | None:
-    """A learned estimator's training-data fingerprint: from its ``info()``, else from the
-    JSON of the checkpoint it names."""
-    from study.fingerprint import CHECKPOINT_KEY
-
-    fp = prov.get(CHECKPOINT_KEY)
-    if isinstance(fp, Mapping):
-        return dict(fp)
-    ref = prov.get("checkpoint")
-    if not ref:
-        return None
-    try:
-        from estimators.lstm.checkpoint import read_metadata
-
-        fp = read_metadata(ref).get(CHECKPOINT_KEY)
-    except Exception:  # another kind of checkpoint, or torch-free install: no fingerprint
-        return None
-    return dict(fp) if isinstance(fp, Mapping) else None
-
-
-def training_grid_reference(study: Study, cache: cache_mod.StudyCache, grid_name: str = "train",
-                            *, workers: int | None = None) -> dict[str, Any]:
-    """Hash and fingerprint of the training grid simulated now with the study's vehicle and
-    sensors (cached by the grid's dataset key: only these, not the data).
-
-    Returns
-    -------
-    dict
-        ``grid``, ``hash`` (bit-exact, this machine), ``fingerprint``
-        (:func:`study.fingerprint.data_fingerprint`).
-    """
-    import json
-
-    from study.fingerprint import data_fingerprint
-    from vehicle.dataset import dataset_hash
-    from vehicle.grids import grid
-    from vehicle.params import load_vehicle
-    from vehicle.sensors import load_sensor_spec
-    from vehicle.simulate import DEFAULT_DT_S, simulate
-
-    vp, spec = load_vehicle(study.vehicle), load_sensor_spec(study.sensors)
-    scenarios = grid(grid_name)
-    key = cache_mod.dataset_key(scenarios, vp, spec, DEFAULT_DT_S)
-    path = cache.root / "training-hashes" / f"{key}.json"
-    try:
-        ref = json.loads(path.read_text())
-        if {"hash", "fingerprint"} <= set(ref):
-            return ref
-    except (OSError, ValueError):  # absent or damaged: recomputed
-        pass
-    ds = simulate(scenarios, vehicle=vp, sensors=spec, workers=workers)
-    ref = {"grid": grid_name, "hash": dataset_hash(ds),
-           "fingerprint": data_fingerprint(ds.samples, n_runs=len(ds.runs), generator={
-               "grid": grid_name, "vehicle": study.vehicle, "sensors": study.sensors})}
-    cache_mod.write_text_atomic(json.dumps(ref), path)
-    return ref
-
-
-def check_training_data(study: Study, cache: cache_mod.StudyCache,
-                        estimator_info: Mapping[str, Any], *, grid_name: str = "train",
-                        workers: int | None = None) -> dict[str, Any]:
-    """Compare each learned estimator's training data with what this study would train on.
-
-    A learned estimator reports its training data: a fingerprint (column statistics, in its
-    checkpoint's JSON or its ``info()``) and the bit-exact ``training_dataset_hash``. The
-    reference training grid (``grid_name``) is simulated with this study's vehicle, sensors
-    and the current simulator; the fingerprints are compared with a tolerance
-    (:func:`study.fingerprint.compare_fingerprints`), so the verdict holds across machines
-    whose floating-point results differ in the last digits. Without a fingerprint the hashes
-    are compared (exact: on another machine they may differ with the same data).
-
-    Returns
-    -------
-    dict
-        Empty when no estimator reports its training data; else ``grid``, ``grid_hash`` and,
-        per estimator, ``{"trained_on": hash, "matches": bool, "by": "fingerprint" or
-        "hash", "detail": the largest difference, if any}``.
-    """
-    from study.fingerprint import compare_fingerprints
-
-    learned = {}
-    for name, info in estimator_info.items():
-        prov = info.get("provenance") if isinstance(info, Mapping) else None
-        if not isinstance(prov, Mapping):
-            continue
-        fp = _training_fingerprint(prov)
-        if fp is not None or prov.get("training_dataset_hash"):
-            learned[name] = (str(prov.get("training_dataset_hash") or ""), fp)
-    if not learned:
-        return {}
-    ref = training_grid_reference(study, cache, grid_name, workers=workers)
-    out: dict[str, Any] = {"grid": grid_name, "grid_hash": ref["hash"], "estimators": {}}
-    for name, (h, fp) in learned.items():
-        if fp is not None:
-            ok, detail = compare_fingerprints(fp, ref["fingerprint"])
-            out["estimators"][name] = {"trained_on": h, "matches": ok, "by": "fingerprint",
-                                       "detail": detail}
-        else:
-            out["estimators"][name] = {"trained_on": h, "matches": h == ref["hash"],
-                                       "by": "hash", "detail": ""}
-    return out
 
 
 def _cells_table(runs: pd.DataFrame, cell_names: Sequence[str] | None) -> pd.DataFrame:
@@ -510,7 +245,7 @@ def run_on_dataset(
     for cell, run_id in zip(cells["cell"], cells["run_id"], strict=True):
         s = groups[run_id].reset_index(drop=True)
         streams[cell] = s[["t", *channels]]
-        truths[cell] = _truth(s)
+        truths[cell] = truth_table(s)
 
     # Keys and cache look-up; the rest becomes tasks.
     built = {e.name: e.build() for e in entries}  # __init__ only stores: cheap
@@ -557,9 +292,9 @@ def run_on_dataset(
               workers=workers, scheduler=scheduler)
     t_est = time.perf_counter() - t_est
 
-    metrics, estimates, failures = _score_all(entries, cells, done, truths, warmup,
+    metrics, estimates, failures = score_all(entries, cells, done, truths, warmup,
                                              scoring)
-    prov = _provenance(entries, built, done, ds_hash, dataset, provenance, workers, scheduler)
+    prov = run_provenance(entries, built, done, ds_hash, dataset, provenance, workers, scheduler)
     result = StudyResult(name=study_name, cells=cells, estimators=entries, skipped=skipped,
                          metrics=metrics, estimates=estimates,
                          truth=pd.concat([t.assign(cell=c) for c, t in truths.items()],
@@ -571,117 +306,3 @@ def run_on_dataset(
                                 "cache_invalid": list(cache.invalid)})
     write_outputs(result, out_dir)
     return result
-
-
-def _truth(samples: pd.DataFrame) -> pd.DataFrame:
-    if "true_vy" not in samples.columns:
-        raise ValueError("dataset: samples lack true_vy; the estimators cannot be scored")
-    out = samples[["t", "true_vy"]].copy()
-    if "true_sideslip" in samples.columns:
-        out["true_sideslip"] = samples["true_sideslip"].to_numpy()
-    elif "true_vx" in samples.columns:
-        out["true_sideslip"] = np.arctan2(samples["true_vy"], samples["true_vx"])
-    else:
-        out["true_sideslip"] = np.nan
-    out["vx"] = samples["vx"].to_numpy() if "vx" in samples.columns else np.nan
-    # The speed gate's reference: the true speed where known, else the ESP's.
-    speed = out["vx"].to_numpy(dtype=float)
-    if "true_vx" in samples.columns:
-        true_vx = samples["true_vx"].to_numpy(dtype=float)
-        speed = np.where(np.isfinite(true_vx), true_vx, speed)
-    out["speed"] = speed
-    return out
-
-
-def _score_all(entries, cells, done, truths, warmup,
-                                             scoring):
-    rows, frames, failures = [], [], []
-    for e in entries:
-        for cell, speed, mu in zip(cells["cell"], cells["speed_kmh"], cells["mu"],
-                                   strict=True):
-            res = done[(e.name, cell)]
-            base = {"estimator": e.name, "cell": cell, "speed_kmh": float(speed),
-                    "mu": float(mu)}
-            values: dict[str, float] = {}
-            error = res["error"]
-            if error is None:
-                frame, truth = res["frame"], truths[cell]
-                vx = frame["vx"] if "vx" in frame.columns else truth["vx"]
-                try:
-                    values = score(
-                        truth["t"].to_numpy(), truth["true_vy"].to_numpy(),
-                        truth["true_sideslip"].to_numpy(), frame["vy"].to_numpy(),
-                        np.asarray(vx, float),
-                        vy_var=frame["vy_var"].to_numpy() if "vy_var" in frame else None,
-                        nis=frame["nis"].to_numpy() if "nis" in frame else None,
-                        nis_dof=frame["nis_dof"].to_numpy() if "nis_dof" in frame else None,
-                        exclude_s=warmup.exclude_s, speed_m_s=truth["speed"].to_numpy(),
-                        min_speed_m_s=scoring.min_speed_m_s)
-                    values["us_per_step"] = float(res["us_per_step"])
-                    frames.append(frame.assign(estimator=e.name, cell=cell))
-                except ValueError as exc:
-                    error = f"{type(exc).__name__}: {exc}"
-            if error is not None:
-                failures.append({**base, "error": error})
-                values = dict.fromkeys(FAILED_METRICS, np.nan)
-            for m in METRICS:  # fixed metric order in the tidy table
-                if m.name in values:
-                    rows.append({**base, "metric": m.name, "unit": METRIC_INFO[m.name].unit,
-                                 "value": float(values[m.name]), "error": error or ""})
-    metrics = pd.DataFrame(rows, columns=METRICS_COLUMNS)
-    estimates = (pd.concat(frames, ignore_index=True) if frames else
-                 pd.DataFrame(columns=["estimator", "cell", "t", "vy"]))
-    front = ["estimator", "cell", "t"]
-    estimates = estimates[front + [c for c in estimates.columns if c not in front]]
-    return metrics, estimates, pd.DataFrame(
-        failures, columns=["estimator", "cell", "speed_kmh", "mu", "error"])
-
-
-def _provenance(entries, built, done, ds_hash, dataset, extra, workers, scheduler):
-    from study.execute import default_workers
-    from study.provenance import git_commit, machine, now_utc, package_version
-    from study.tasks import parameter_count
-
-    est_info = {}
-    for e in entries:
-        est = built[e.name]
-        info = {"class": f"{e.cls.__module__}.{e.cls.__qualname__}",
-                "params": est.get_params() if hasattr(est, "get_params") else e.params,
-                "oracle": bool(e.oracle)}
-        runtime = next((r["provenance"] for (n, _), r in done.items()
-                        if n == e.name and r.get("provenance")), {})
-        if runtime:
-            info["provenance"] = runtime
-        n_par = parameter_count(est)
-        if n_par is not None:
-            info["parameter_count"] = n_par
-        est_info[e.name] = info
-    prov = {"package_version": package_version(), "git_commit": git_commit(),
-            "dataset_hash": ds_hash, "dataset_attrs": dict(dataset.attrs),
-            "estimators": est_info, "machine": machine(), "started": now_utc(),
-            "execution": (f"Dask cluster at {scheduler}" if scheduler else
-                          f"{workers or default_workers()} local process(es)")}
-    prov.update(extra or {})
-    return prov
-
-
-def write_outputs(result: StudyResult, out_dir: str | Path) -> list[Path]:
-    """Write ``metrics.csv``, ``metrics.parquet``, ``estimates.parquet`` and the manifest.
-
-    Each file is written atomically, and only into a folder that is new, empty or one of ours
-    (:func:`study.outdir.check_out_dir`); the manifest (:data:`study.outdir.MANIFEST`) marks
-    the folder as a study output folder.
-    """
-    import json
-
-    out = check_out_dir(out_dir, "run")
-    files = [cache_mod.write_csv_atomic(result.metrics, out / "metrics.csv"),
-             cache_mod.write_parquet_atomic(result.metrics, out / "metrics.parquet"),
-             cache_mod.write_parquet_atomic(result.estimates, out / "estimates.parquet")]
-    manifest = {"study": result.name, "estimators": [e.name for e in result.estimators],
-                "cells": [str(c) for c in result.cells["cell"]],
-                "started": result.provenance.get("started"),
-                "files": {p.name: cache_mod.file_sha256(p) for p in files}}
-    files.append(cache_mod.write_text_atomic(json.dumps(manifest, indent=2, sort_keys=True),
-                                             out / MANIFEST))
-    return files

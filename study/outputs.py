@@ -1,0 +1,64 @@
+"""A run's data outputs and its provenance record.
+
+:func:`write_outputs` writes ``metrics.csv``, ``metrics.parquet``, ``estimates.parquet`` and
+the manifest, atomically and only into a folder that may be written
+(:func:`study.outdir.check_out_dir`); :func:`run_provenance` is the provenance of a run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from study import cache as cache_mod
+from study.outdir import MANIFEST, check_out_dir
+from study.result import StudyResult
+
+
+def run_provenance(entries, built, done, ds_hash, dataset, extra, workers, scheduler):
+    from study.execute import default_workers
+    from study.provenance import git_commit, machine, now_utc, package_version
+    from study.tasks import parameter_count
+
+    est_info = {}
+    for e in entries:
+        est = built[e.name]
+        info = {"class": f"{e.cls.__module__}.{e.cls.__qualname__}",
+                "params": est.get_params() if hasattr(est, "get_params") else e.params,
+                "oracle": bool(e.oracle)}
+        runtime = next((r["provenance"] for (n, _), r in done.items()
+                        if n == e.name and r.get("provenance")), {})
+        if runtime:
+            info["provenance"] = runtime
+        n_par = parameter_count(est)
+        if n_par is not None:
+            info["parameter_count"] = n_par
+        est_info[e.name] = info
+    prov = {"package_version": package_version(), "git_commit": git_commit(),
+            "dataset_hash": ds_hash, "dataset_attrs": dict(dataset.attrs),
+            "estimators": est_info, "machine": machine(), "started": now_utc(),
+            "execution": (f"Dask cluster at {scheduler}" if scheduler else
+                          f"{workers or default_workers()} local process(es)")}
+    prov.update(extra or {})
+    return prov
+
+
+def write_outputs(result: StudyResult, out_dir: str | Path) -> list[Path]:
+    """Write ``metrics.csv``, ``metrics.parquet``, ``estimates.parquet`` and the manifest.
+
+    Each file is written atomically, and only into a folder that is new, empty or one of ours
+    (:func:`study.outdir.check_out_dir`); the manifest (:data:`study.outdir.MANIFEST`) marks
+    the folder as a study output folder.
+    """
+    import json
+
+    out = check_out_dir(out_dir, "run")
+    files = [cache_mod.write_csv_atomic(result.metrics, out / "metrics.csv"),
+             cache_mod.write_parquet_atomic(result.metrics, out / "metrics.parquet"),
+             cache_mod.write_parquet_atomic(result.estimates, out / "estimates.parquet")]
+    manifest = {"study": result.name, "estimators": [e.name for e in result.estimators],
+                "cells": [str(c) for c in result.cells["cell"]],
+                "started": result.provenance.get("started"),
+                "files": {p.name: cache_mod.file_sha256(p) for p in files}}
+    files.append(cache_mod.write_text_atomic(json.dumps(manifest, indent=2, sort_keys=True),
+                                             out / MANIFEST))
+    return files

@@ -1,0 +1,78 @@
+"""Scoring every (estimator, cell): the tidy metrics table, the estimates, the failures.
+
+The one scorer of the toolkit (simulated studies and logs alike): :func:`truth_table` takes
+what the metrics need from a run's samples, :func:`score_all` applies
+:func:`study.metrics.score` with the warm-up and speed-gate policies.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from study.metrics import METRIC_INFO, METRICS, score
+from study.result import FAILED_METRICS, METRICS_COLUMNS
+
+
+def truth_table(samples: pd.DataFrame) -> pd.DataFrame:
+    if "true_vy" not in samples.columns:
+        raise ValueError("dataset: samples lack true_vy; the estimators cannot be scored")
+    out = samples[["t", "true_vy"]].copy()
+    if "true_sideslip" in samples.columns:
+        out["true_sideslip"] = samples["true_sideslip"].to_numpy()
+    elif "true_vx" in samples.columns:
+        out["true_sideslip"] = np.arctan2(samples["true_vy"], samples["true_vx"])
+    else:
+        out["true_sideslip"] = np.nan
+    out["vx"] = samples["vx"].to_numpy() if "vx" in samples.columns else np.nan
+    # The speed gate's reference: the true speed where known, else the ESP's.
+    speed = out["vx"].to_numpy(dtype=float)
+    if "true_vx" in samples.columns:
+        true_vx = samples["true_vx"].to_numpy(dtype=float)
+        speed = np.where(np.isfinite(true_vx), true_vx, speed)
+    out["speed"] = speed
+    return out
+
+
+def score_all(entries, cells, done, truths, warmup,
+                                             scoring):
+    rows, frames, failures = [], [], []
+    for e in entries:
+        for cell, speed, mu in zip(cells["cell"], cells["speed_kmh"], cells["mu"],
+                                   strict=True):
+            res = done[(e.name, cell)]
+            base = {"estimator": e.name, "cell": cell, "speed_kmh": float(speed),
+                    "mu": float(mu)}
+            values: dict[str, float] = {}
+            error = res["error"]
+            if error is None:
+                frame, truth = res["frame"], truths[cell]
+                vx = frame["vx"] if "vx" in frame.columns else truth["vx"]
+                try:
+                    values = score(
+                        truth["t"].to_numpy(), truth["true_vy"].to_numpy(),
+                        truth["true_sideslip"].to_numpy(), frame["vy"].to_numpy(),
+                        np.asarray(vx, float),
+                        vy_var=frame["vy_var"].to_numpy() if "vy_var" in frame else None,
+                        nis=frame["nis"].to_numpy() if "nis" in frame else None,
+                        nis_dof=frame["nis_dof"].to_numpy() if "nis_dof" in frame else None,
+                        exclude_s=warmup.exclude_s, speed_m_s=truth["speed"].to_numpy(),
+                        min_speed_m_s=scoring.min_speed_m_s)
+                    values["us_per_step"] = float(res["us_per_step"])
+                    frames.append(frame.assign(estimator=e.name, cell=cell))
+                except ValueError as exc:
+                    error = f"{type(exc).__name__}: {exc}"
+            if error is not None:
+                failures.append({**base, "error": error})
+                values = dict.fromkeys(FAILED_METRICS, np.nan)
+            for m in METRICS:  # fixed metric order in the tidy table
+                if m.name in values:
+                    rows.append({**base, "metric": m.name, "unit": METRIC_INFO[m.name].unit,
+                                 "value": float(values[m.name]), "error": error or ""})
+    metrics = pd.DataFrame(rows, columns=METRICS_COLUMNS)
+    estimates = (pd.concat(frames, ignore_index=True) if frames else
+                 pd.DataFrame(columns=["estimator", "cell", "t", "vy"]))
+    front = ["estimator", "cell", "t"]
+    estimates = estimates[front + [c for c in estimates.columns if c not in front]]
+    return metrics, estimates, pd.DataFrame(
+        failures, columns=["estimator", "cell", "speed_kmh", "mu", "error"])

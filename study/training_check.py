@@ -1,0 +1,116 @@
+"""Whether a learned estimator was trained on the data this study would train it on.
+
+The reference training grid is simulated with the study's vehicle and sensors; its fingerprint
+(:mod:`study.fingerprint`) is compared with the one in the checkpoint, within a tolerance.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from study import cache as cache_mod
+from study.config import Study
+
+
+def _training_fingerprint(prov: Mapping[str, Any]) -> dict[str, Any] | None:
+    """A learned estimator's training-data fingerprint: from its ``info()``, else from the
+    JSON of the checkpoint it names."""
+    from study.fingerprint import CHECKPOINT_KEY
+
+    fp = prov.get(CHECKPOINT_KEY)
+    if isinstance(fp, Mapping):
+        return dict(fp)
+    ref = prov.get("checkpoint")
+    if not ref:
+        return None
+    try:
+        from estimators.lstm.checkpoint import read_metadata
+
+        fp = read_metadata(ref).get(CHECKPOINT_KEY)
+    except Exception:  # another kind of checkpoint, or torch-free install: no fingerprint
+        return None
+    return dict(fp) if isinstance(fp, Mapping) else None
+
+
+def training_grid_reference(study: Study, cache: cache_mod.StudyCache, grid_name: str = "train",
+                            *, workers: int | None = None) -> dict[str, Any]:
+    """Hash and fingerprint of the training grid simulated now with the study's vehicle and
+    sensors (cached by the grid's dataset key: only these, not the data).
+
+    Returns
+    -------
+    dict
+        ``grid``, ``hash`` (bit-exact, this machine), ``fingerprint``
+        (:func:`study.fingerprint.data_fingerprint`).
+    """
+    import json
+
+    from study.fingerprint import data_fingerprint
+    from vehicle.dataset import dataset_hash
+    from vehicle.grids import grid
+    from vehicle.params import load_vehicle
+    from vehicle.sensors import load_sensor_spec
+    from vehicle.simulate import DEFAULT_DT_S, simulate
+
+    vp, spec = load_vehicle(study.vehicle), load_sensor_spec(study.sensors)
+    scenarios = grid(grid_name)
+    key = cache_mod.dataset_key(scenarios, vp, spec, DEFAULT_DT_S)
+    path = cache.root / "training-hashes" / f"{key}.json"
+    try:
+        ref = json.loads(path.read_text())
+        if {"hash", "fingerprint"} <= set(ref):
+            return ref
+    except (OSError, ValueError):  # absent or damaged: recomputed
+        pass
+    ds = simulate(scenarios, vehicle=vp, sensors=spec, workers=workers)
+    ref = {"grid": grid_name, "hash": dataset_hash(ds),
+           "fingerprint": data_fingerprint(ds.samples, n_runs=len(ds.runs), generator={
+               "grid": grid_name, "vehicle": study.vehicle, "sensors": study.sensors})}
+    cache_mod.write_text_atomic(json.dumps(ref), path)
+    return ref
+
+
+def check_training_data(study: Study, cache: cache_mod.StudyCache,
+                        estimator_info: Mapping[str, Any], *, grid_name: str = "train",
+                        workers: int | None = None) -> dict[str, Any]:
+    """Compare each learned estimator's training data with what this study would train on.
+
+    A learned estimator reports its training data: a fingerprint (column statistics, in its
+    checkpoint's JSON or its ``info()``) and the bit-exact ``training_dataset_hash``. The
+    reference training grid (``grid_name``) is simulated with this study's vehicle, sensors
+    and the current simulator; the fingerprints are compared with a tolerance
+    (:func:`study.fingerprint.compare_fingerprints`), so the verdict holds across machines
+    whose floating-point results differ in the last digits. Without a fingerprint the hashes
+    are compared (exact: on another machine they may differ with the same data).
+
+    Returns
+    -------
+    dict
+        Empty when no estimator reports its training data; else ``grid``, ``grid_hash`` and,
+        per estimator, ``{"trained_on": hash, "matches": bool, "by": "fingerprint" or
+        "hash", "detail": the largest difference, if any}``.
+    """
+    from study.fingerprint import compare_fingerprints
+
+    learned = {}
+    for name, info in estimator_info.items():
+        prov = info.get("provenance") if isinstance(info, Mapping) else None
+        if not isinstance(prov, Mapping):
+            continue
+        fp = _training_fingerprint(prov)
+        if fp is not None or prov.get("training_dataset_hash"):
+            learned[name] = (str(prov.get("training_dataset_hash") or ""), fp)
+    if not learned:
+        return {}
+    ref = training_grid_reference(study, cache, grid_name, workers=workers)
+    out: dict[str, Any] = {"grid": grid_name, "grid_hash": ref["hash"], "estimators": {}}
+    for name, (h, fp) in learned.items():
+        if fp is not None:
+            ok, detail = compare_fingerprints(fp, ref["fingerprint"])
+            out["estimators"][name] = {"trained_on": h, "matches": ok, "by": "fingerprint",
+                                       "detail": detail}
+        else:
+            out["estimators"][name] = {"trained_on": h, "matches": h == ref["hash"],
+                                       "by": "hash", "detail": ""}
+    return out
