@@ -95,3 +95,27 @@ def test_every_metric_of_score_is_declared():
                   nis=np.ones(4), nis_dof=np.full(4, 3))
     assert set(out) <= set(m.METRIC_INFO)
     assert {"nees_mean", "nis_mean", "rmse_sideslip_deg"} <= set(out)
+
+
+def test_speed_gate_leaves_out_standstill_and_reports_the_drift_there():
+    # 2 s at rest (the estimate drifts to -3 m/s, the sideslip is undefined), then 2 s at
+    # 10 m/s with a constant 0.1 m/s error.
+    t = np.arange(8) * 0.5
+    speed = np.array([0.0, 0.01, -0.01, 1.0, 10.0, 10.0, 10.0, 10.0])  # m/s
+    true_vy = np.array([0.0, 0.0, 0.0, 0.0, 0.2, 0.2, 0.2, 0.2])
+    vy = np.array([-1.0, -2.0, -3.0, -0.5, 0.3, 0.3, 0.3, 0.3])
+    sideslip = np.arctan2(true_vy, np.maximum(np.abs(speed), 1e-9))
+    gated = m.score(t, true_vy, sideslip, vy, speed, speed_m_s=speed, min_speed_m_s=5 / 3.6)
+    assert gated["n_samples"] == 4
+    assert gated["rmse_vy"] == pytest.approx(0.1)
+    assert gated["max_abs_vy_below_gate"] == pytest.approx(3.0)
+    want = np.degrees(np.arctan2(0.3, 10.0) - np.arctan2(0.2, 10.0))
+    assert gated["rmse_sideslip_deg"] == pytest.approx(want)
+    # No gate: every sample, and the standstill error dominates.
+    open_ = m.score(t, true_vy, sideslip, vy, speed)
+    assert open_["n_samples"] == 8 and open_["rmse_vy"] > 1.0
+    assert math.isnan(open_["max_abs_vy_below_gate"])
+    # A record that never moves cannot be scored: a one-line error, not NaN metrics.
+    with pytest.raises(ValueError, match="speed gate of 5 km/h leaves no sample"):
+        m.score(t[:3], true_vy[:3], sideslip[:3], vy[:3], speed[:3], speed_m_s=speed[:3],
+                min_speed_m_s=5 / 3.6)

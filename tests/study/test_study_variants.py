@@ -84,3 +84,11 @@ def test_oracle_and_identified_side_by_side(tmp_path, primed_cache):
     assert ORACLE_NOTE in text
     assert res.provenance["estimators"]["ekf_oracle"]["oracle"] is True
     assert res.provenance["estimators"]["ekf"]["oracle"] is False
+
+
+def test_scoring_table_sets_the_speed_gate(tmp_path):
+    st = _study(tmp_path, STUDY + "[scoring]\nmin_speed_kmh = 10.0\n")
+    assert st.scoring.min_speed_kmh == 10.0 and st.scoring.min_speed_m_s == pytest.approx(10 / 3.6)
+    assert _study(tmp_path).scoring.min_speed_kmh == 5.0  # the default of the field's benchmarks
+    with pytest.raises(ConfigError, match=r"scoring\.min_speed_kmh: expected >= 0"):
+        _study(tmp_path, STUDY + "[scoring]\nmin_speed_kmh = -1.0\n")
