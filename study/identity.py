@@ -6,9 +6,11 @@ hashes what they resolve to:
 
 * an estimator's own ``identity()`` hook, where it has one (a mapping of content hashes of
   everything it reads; the optional hook of :class:`estimators.base.Estimator`);
-* for the study's parameters (:data:`study.tasks.STUDY_DEFAULTS`), the loaded parameter set
-  (``vehicle`` -> :func:`vehicle.params.load_vehicle`, ``sensor_spec`` ->
-  :func:`vehicle.sensors.load_sensor_spec`), so an edited preset or file is a new key;
+* for parameters that name parameter files, the loaded parameter set (``vehicle`` -> the
+  plant's :func:`vehicle.params.load_vehicle` and the estimators' single-track
+  :func:`estimators.params.load_single_track`, ``noise`` -> :func:`estimators.noise.load_noise`,
+  ``sensor_spec`` -> :func:`vehicle.sensors.load_sensor_spec`), so an edited preset or file
+  is a new key and a reformatted one is not;
 * for a ``checkpoint`` parameter, the bytes of the checkpoint's weights and metadata files;
 * for any other string parameter naming an existing file, that file's bytes;
 * the source of the estimator's package and of ``vehicle``'s parameter layer.
@@ -77,9 +79,16 @@ def _checkpoint_contents(value: Any) -> Any:
     return {p.name: file_sha256(p) for p in checkpoint_paths(value) if p.is_file()}
 
 
+def _noise_contents(value: Any) -> Any:
+    from estimators.noise import load_noise
+    from vehicle.config import to_mapping
+
+    return to_mapping(load_noise(value))
+
+
 #: Parameter name -> what its value resolves to.
 RESOLVERS = {"vehicle": _vehicle_contents, "sensor_spec": _sensor_contents,
-             "checkpoint": _checkpoint_contents}
+             "noise": _noise_contents, "checkpoint": _checkpoint_contents}
 
 
 def resolved_contents(params: Mapping[str, Any]) -> dict[str, Any]:

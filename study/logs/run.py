@@ -100,6 +100,35 @@ def log_section(run_imp: LogImport, vehicle: str, estimators: Sequence[str],
     return "\n".join(out) + ("\n" if warnings else "")
 
 
+def _estimators_vehicle(vehicle: str, estimator_vehicle: str | Path | None, vp: Any
+                        ) -> tuple[Any, str, str]:
+    """What the model-based estimators get as ``vehicle``, its label, and a note (or "").
+
+    The estimators read a single-track file (:mod:`estimators.params`), not the plant file
+    the import uses. Given one (``estimator_vehicle``), it is checked here, before any work;
+    without one, ``vehicle`` is used if it is a single-track name or file, else a single-track
+    set is derived from the plant file (:func:`study.oracle.oracle_single_track`: its tyre law
+    at the static axle loads), and the report says so.
+    """
+    from estimators.params import load_single_track
+    from vehicle.config import ConfigError
+
+    if estimator_vehicle is not None:
+        load_single_track(estimator_vehicle)  # a bad file is refused here, before any work
+        return str(estimator_vehicle), str(estimator_vehicle), ""
+    try:
+        load_single_track(vehicle)
+        return vehicle, vehicle, ""
+    except ConfigError:
+        from study.oracle import oracle_single_track
+
+        params = oracle_single_track(vp)
+        label = f"single-track parameters derived from {vehicle}"
+        return params, label, (f"the model-based estimators use {label} (its tyre law at the "
+                               "static axle loads); give --estimator-vehicle with the car's "
+                               "own single-track file")
+
+
 def run_logs(
     logs: Sequence[str | Path],
     channel_map: ChannelMap | str | Path,
@@ -129,7 +158,9 @@ def run_logs(
         unless ``estimator_vehicle`` is given, for the model-based estimators; default
         sedan_d, with a warning in the report.
     estimator_vehicle : str or Path, optional
-        The vehicle file the model-based estimators get (default: ``vehicle``).
+        The single-track vehicle file (:mod:`estimators.params`) the model-based estimators
+        get; default: ``vehicle`` if it is one, else derived from the plant file (noted in
+        the report).
     estimators : sequence of str or EstimatorEntry, optional
         Names (or ready entries) to run; default: every registered one that can run on the
         logs' channels (the others are listed with the channels they lack).
@@ -170,10 +201,10 @@ def run_logs(
                                 f"no vehicle given: the model-based estimators use the "
                                 f"{DEFAULT_VEHICLE} preset, not the logged car (give --vehicle)"))
     vehicle = str(vehicle)
-    est_vehicle = str(estimator_vehicle) if estimator_vehicle is not None else vehicle
     vp = load_vehicle(vehicle)
-    if est_vehicle != vehicle:
-        load_vehicle(est_vehicle)  # a bad file is refused here, before any work
+    est_vehicle, est_label, note = _estimators_vehicle(vehicle, estimator_vehicle, vp)
+    if note:
+        notes.append(LogWarning(cmap.source, "", "", note))
     imp = import_logs(logs, cmap, vp)
     defaults = {"vehicle": est_vehicle}
     entries, skipped = select_estimators(None if estimators is None else list(estimators),
@@ -189,13 +220,13 @@ def run_logs(
         scoring=scoring,
         study_defaults=defaults,
         provenance={"logs": ds.attrs["logs"], "map": ds.attrs["map"], "vehicle": vehicle,
-                    "estimator_vehicle": est_vehicle,
+                    "estimator_vehicle": est_label,
                     "import_warnings": ds.attrs["warnings"]})
     result.skipped.update(skipped)
     report = write_report(result, out, progress=progress, workers=workers)
     runnable = [e.name for e in entries]
     text = report.read_text(encoding="utf-8")
-    section = log_section(imp, est_vehicle, runnable, skipped, warnings)
+    section = log_section(imp, est_label, runnable, skipped, warnings)
     head, sep, tail = text.partition(_ANCHOR)
     text = head + section + "\n" + sep + tail if sep else text + "\n" + section
     write_text_atomic(text, report)

@@ -92,27 +92,40 @@ def _identity(name: str, **params) -> str:
     return digest(estimator_identity(entry, entry.build()))
 
 
-def test_identity_follows_vehicle_and_sensor_files(tmp_path):
-    src = Path(__file__).resolve().parents[2] / "vehicle/data/presets/sedan_d.toml"
+def test_identity_follows_vehicle_and_noise_files(tmp_path):
+    root = Path(__file__).resolve().parents[2]
+    src = root / "estimators/data/vehicles/sedan_d.toml"
     veh = tmp_path / "car.toml"
     veh.write_text(src.read_text())
-    sens_src = Path(__file__).resolve().parents[2] / "vehicle/data/sensors/default.toml"
-    sens = tmp_path / "sensors.toml"
-    sens.write_text(sens_src.read_text())
-    before = _identity("ekf", vehicle=str(veh), sensor_spec=str(sens))
-    assert _identity("ekf", vehicle=str(veh), sensor_spec=str(sens)) == before
+    noise_src = root / "estimators/data/tuning/default.toml"
+    noise = tmp_path / "noise.toml"
+    noise.write_text(noise_src.read_text())
+    before = _identity("ekf", vehicle=str(veh), noise=str(noise))
+    assert _identity("ekf", vehicle=str(veh), noise=str(noise)) == before
     veh.write_text(src.read_text().replace("mass_kg = 1530.0", "mass_kg = 1600.0"))
     assert veh.read_text() != src.read_text()
-    after_vehicle = _identity("ekf", vehicle=str(veh), sensor_spec=str(sens))
+    after_vehicle = _identity("ekf", vehicle=str(veh), noise=str(noise))
     assert after_vehicle != before
-    text = sens_src.read_text()
-    # A comment changes the bytes, not the parsed spec: the estimates stay valid.
-    sens.write_text(text + "\n# reviewed\n")
-    assert _identity("ekf", vehicle=str(veh), sensor_spec=str(sens)) == after_vehicle
-    edited = text.replace("noise_std = 0.0008726646259971648", "noise_std = 0.002", 1)
+    text = noise_src.read_text()
+    # A comment changes the bytes, not the parsed file: the estimates stay valid.
+    noise.write_text(text + "\n# reviewed\n")
+    assert _identity("ekf", vehicle=str(veh), noise=str(noise)) == after_vehicle
+    edited = text.replace("ay_std_m_s2 = 0.28", "ay_std_m_s2 = 3.0", 1)
     assert edited != text
-    sens.write_text(edited)
-    assert _identity("ekf", vehicle=str(veh), sensor_spec=str(sens)) != after_vehicle
+    noise.write_text(edited)
+    assert _identity("ekf", vehicle=str(veh), noise=str(noise)) != after_vehicle
+
+
+def test_identity_follows_a_sensor_spec_file(tmp_path):
+    from study.identity import resolved_contents
+
+    src = Path(__file__).resolve().parents[2] / "vehicle/data/sensors/default.toml"
+    sens = tmp_path / "sensors.toml"
+    sens.write_text(src.read_text())
+    before = resolved_contents({"sensor_spec": str(sens)})
+    text = src.read_text()
+    sens.write_text(text.replace("noise_std = 0.0008726646259971648", "noise_std = 0.002", 1))
+    assert resolved_contents({"sensor_spec": str(sens)}) != before
 
 
 def test_identity_follows_the_checkpoint_json_and_weights(tmp_path):
@@ -168,7 +181,8 @@ def test_editing_the_estimators_vehicle_file_redoes_exactly_its_estimates(primed
                                                                           tmp_path):
     import pandas as pd
 
-    src = Path(__file__).resolve().parents[2] / "vehicle/data/presets/sedan_d.toml"
+    # The estimators' own vehicle file (single-track), copied to be edited.
+    src = Path(__file__).resolve().parents[2] / "estimators/data/vehicles/sedan_d.toml"
     car = tmp_path / "car.toml"
     car.write_text(src.read_text())
     path = tmp_path / "tiny_ev.toml"
@@ -185,6 +199,8 @@ def test_editing_the_estimators_vehicle_file_redoes_exactly_its_estimates(primed
     assert "(2 run, 2 cached, simulation cached)" in _cli_run(*args)
     m2 = pd.read_csv(out / "metrics.csv").set_index(["estimator", "cell", "metric"])["value"]
     assert m1[("kinematic", "v40_mu1", "rmse_vy")] == m2[("kinematic", "v40_mu1", "rmse_vy")]
+    # Both EKF runs give estimates (not two failures, whose NaNs would also "differ").
+    assert np.isfinite([m1[("ekf", "v40_mu1", "rmse_vy")], m2[("ekf", "v40_mu1", "rmse_vy")]]).all()
     assert m1[("ekf", "v40_mu1", "rmse_vy")] != m2[("ekf", "v40_mu1", "rmse_vy")]
 
 

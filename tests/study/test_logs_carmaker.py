@@ -17,6 +17,7 @@ ROOT = Path(__file__).resolve().parents[2]
 LOG = ROOT / "tests/data/carmaker/lc_turning.csv"
 MAP = ROOT / "examples/carmaker/map.toml"
 VEHICLE = ROOT / "examples/carmaker/vehicle.toml"
+ESTIMATOR_VEHICLE = ROOT / "examples/carmaker/estimator_vehicle.toml"
 MODEL_BASED = ("ekf", "ukf", "luenberger", "sliding_mode")
 ALL = ("kinematic", *MODEL_BASED)
 
@@ -45,9 +46,17 @@ def test_vehicle_file_matches_the_logs_parameters():
     assert (vp.mass_kg, vp.yaw_inertia_kgm2, vp.cog_to_front_axle_m, vp.cog_to_rear_axle_m,
             vp.track_front_m, vp.track_rear_m, vp.cog_height_m) == (
         1574.0, 2243.043, 1.024, 1.602, 1.55, 1.521, 0.561)
-    mp = model_params(VEHICLE)
+    # The estimators' own file gives the same car (given figures) and axle stiffnesses; the
+    # plant file's tyre at static load reproduces them (study.oracle).
+    from study.oracle import oracle_single_track
+
+    mp = model_params(ESTIMATOR_VEHICLE)
     assert mp.front.cornering_stiffness_n_rad == pytest.approx(1.8897e5, rel=1e-5)
     assert mp.rear.cornering_stiffness_n_rad == pytest.approx(1.4990e5, rel=1e-5)
+    derived = oracle_single_track(VEHICLE)
+    assert derived.cornering_stiffness_front_n_rad == pytest.approx(1.8897e5, rel=1e-4)
+    assert derived.cornering_stiffness_rear_n_rad == pytest.approx(1.4990e5, rel=1e-4)
+    assert (derived.mass_kg, derived.yaw_inertia_kgm2) == (1574.0, 2243.043)
 
 
 def test_import_of_the_carmaker_log():
@@ -90,8 +99,10 @@ def _check_run(res, out):
 
 
 def test_whole_path_with_the_study_runner(tmp_path):
-    res = run_logs([LOG], MAP, tmp_path, vehicle=VEHICLE, estimators=list(ALL), workers=1)
+    res = run_logs([LOG], MAP, tmp_path, vehicle=VEHICLE, estimator_vehicle=ESTIMATOR_VEHICLE,
+                   estimators=list(ALL), workers=1)
     _check_run(res, tmp_path)
+    assert not any("derived from" in w.problem for w in res.warnings)
     # Log reports are ordinary files, as a study's.
     assert (tmp_path / "report.md").stat().st_mode & 0o777 == 0o666 & ~_umask()
 
@@ -113,6 +124,9 @@ def test_default_selection_skips_what_the_log_cannot_feed(tmp_path):
         run_logs([LOG], MAP, tmp_path / "o", vehicle=VEHICLE, estimators=["kinematic", wheels])
     assert not (tmp_path / "o").exists()
     res = run_logs([LOG], MAP, tmp_path / "all", vehicle=VEHICLE, workers=1)
+    # Without an estimators' file: derived from the plant file, and the report says so.
+    assert any("single-track parameters derived from" in w.problem for w in res.warnings)
+    assert np.isfinite(res.table("rmse_vy").to_numpy()).all()
     # The 12-channel LSTM needs what the CarMaker log lacks; it is named, not run.
     assert "lstm" not in res.estimators and "throttle" in res.skipped["lstm"]
     assert set(ALL) <= set(res.estimators)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from study.config import load_study
@@ -12,7 +13,8 @@ from study.report import ORACLE_NOTE, write_report
 from study.runner import run_study
 from vehicle.config import ConfigError
 
-PRESET = Path(__file__).resolve().parents[2] / "vehicle/data/presets/sedan_d.toml"
+#: The estimators' single-track file of the simulated car (the plant's own parameters).
+ORACLE = Path(__file__).resolve().parents[2] / "estimators/data/vehicles/sedan_d_oracle.toml"
 STUDY = """
 name = "variants"
 estimators = ["kinematic", "ekf", "ekf_oracle"]
@@ -20,7 +22,7 @@ estimator_vehicle = "identified.toml"
 [estimator_variants.ekf_oracle]
 estimator = "ekf"
 oracle = true
-params = { vehicle = "sedan_d" }
+params = { vehicle = "sedan_d_oracle" }
 [grid]
 manoeuvre = "jturn"
 direction = "left"
@@ -34,9 +36,11 @@ exclude_s = 1.0
 
 
 def _study(tmp_path: Path, text: str = STUDY):
-    # The "identified" vehicle: the plant's, with a heavier car (a parameter error).
-    (tmp_path / "identified.toml").write_text(
-        PRESET.read_text().replace("mass_kg = 1530.0", "mass_kg = 1700.0"))
+    # The "identified" vehicle: the oracle's, with a heavier car (a parameter error).
+    oracle = ORACLE.read_text()
+    assert "mass_kg = 1530.0" in oracle
+    (tmp_path / "identified.toml").write_text(oracle.replace("mass_kg = 1530.0",
+                                                             "mass_kg = 1700.0"))
     path = tmp_path / "variants.toml"
     path.write_text(textwrap.dedent(text))
     return load_study(path)
@@ -47,7 +51,7 @@ def test_variants_are_parsed_and_the_estimators_vehicle_is_theirs(tmp_path):
     assert st.vehicle == "sedan_d"  # what is simulated
     assert st.estimator_vehicle == str((tmp_path / "identified.toml").resolve())
     v = st.estimator_variants["ekf_oracle"]
-    assert (v.estimator, v.oracle, v.params) == ("ekf", True, {"vehicle": "sedan_d"})
+    assert (v.estimator, v.oracle, v.params) == ("ekf", True, {"vehicle": "sedan_d_oracle"})
     # Without the key the estimators get the simulated car, as before.
     plain = _study(tmp_path, STUDY.replace('estimator_vehicle = "identified.toml"\n', ""))
     assert plain.estimator_vehicle == "sedan_d"
@@ -55,7 +59,7 @@ def test_variants_are_parsed_and_the_estimators_vehicle_is_theirs(tmp_path):
 
 @pytest.mark.parametrize(("old", "new", "expected"), [
     ('estimator = "ekf"', 'estimator = "ekff"', "estimator_variants.ekf_oracle.estimator"),
-    ('params = { vehicle = "sedan_d" }', 'params = { vehicel = "sedan_d" }',
+    ('params = { vehicle = "sedan_d_oracle" }', 'params = { vehicel = "sedan_d" }',
      "estimator_variants.ekf_oracle.params.vehicel: unknown parameter of estimator 'ekf'"),
     ("[estimator_variants.ekf_oracle]", "[estimator_variants.ukf]",
      "estimator_variants.ukf: the label 'ukf' is a registered estimator's name"),
@@ -73,8 +77,9 @@ def test_oracle_and_identified_side_by_side(tmp_path, primed_cache):
     res = run_study(st, out, cache_dir=primed_cache, workers=1)
     by = {e.name: e for e in res.estimators}
     assert by["ekf"].params["vehicle"] == st.estimator_vehicle and not by["ekf"].oracle
-    assert by["ekf_oracle"].params["vehicle"] == "sedan_d" and by["ekf_oracle"].oracle
+    assert by["ekf_oracle"].params["vehicle"] == "sedan_d_oracle" and by["ekf_oracle"].oracle
     rmse = res.table("rmse_vy")
+    assert np.isfinite(rmse.to_numpy()).all() and len(res.failures) == 0
     # The same filter, with the plant's own parameters, is at least as good in every cell
     # as with a 170 kg mass error (the oracle bound).
     for cell in res.cells["cell"]:
