@@ -194,3 +194,21 @@ def test_cli_run_with_log_options(tmp_path):
     assert res.exit_code == 0, res.output
     assert "lc_turning/turn" in (out / "report.md").read_text()
     assert runner.invoke(app, ["run", "--log", str(LOG)]).exit_code == 2  # no --map
+
+
+def test_workers_reach_every_pool(tmp_path, monkeypatch):
+    # --workers 1 means one process for the estimates and for the figures alike.
+    import study.execute
+
+    seen = []
+    real = study.execute.run_tasks
+
+    def spy(fn, tasks, on_done, *, workers=None, scheduler=None):
+        seen.append((getattr(fn, "__name__", "?"), workers))
+        return real(fn, tasks, on_done, workers=workers, scheduler=scheduler)
+
+    monkeypatch.setattr(study.execute, "run_tasks", spy)
+    run_logs([LOG], MAP, tmp_path, vehicle=VEHICLE, estimator_vehicle=ESTIMATOR_VEHICLE,
+             estimators=["kinematic"], workers=1)
+    assert ("draw", 1) in seen and ("estimate_task", 1) in seen
+    assert all(w == 1 for _, w in seen)

@@ -44,6 +44,13 @@ def test_reference_study_is_the_reference_test_grid():
     assert len({c.name for c in s.cells}) == 12
     assert s.warmup.exclude_s == 2.0
     assert len(s.source_sha256) == 64
+    # Issue 9: every model-based estimator twice, identified (the study's vehicle name, which
+    # for the estimators is the set identified from the training grid) and oracle.
+    assert s.estimator_vehicle == "sedan_d"
+    oracles = {k: v for k, v in s.estimator_variants.items() if v.oracle}
+    assert {v.estimator for v in oracles.values()} == {"ekf", "ukf", "luenberger",
+                                                        "sliding_mode"}
+    assert all(v.params["vehicle"] == "sedan_d_oracle" for v in oracles.values())
 
 
 def test_good_file(tmp_path):
