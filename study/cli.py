@@ -99,8 +99,9 @@ def run_cmd(
     map_file: Path = typer.Option(None, "--map", help="Channel map TOML of the --log files."),
     vehicle: str = typer.Option(None, help="With --log: the logged vehicle, preset or TOML "
                                 "(default sedan_d, with a warning)."),
-    estimator_vehicle: str = typer.Option(None, help="With --log: the vehicle file the "
-                                          "model-based estimators get (default: --vehicle)."),
+    estimator_vehicle: str = typer.Option(None, help="With --log: the single-track vehicle "
+                                          "file the model-based estimators get (default: "
+                                          "derived from --vehicle, with a note)."),
     min_speed_kmh: float = typer.Option(None, help="With --log: samples below this speed are "
                                         "not scored, in km/h (default 5)."),
 ) -> None:
@@ -210,8 +211,9 @@ def run_log(
                              "written by a run before."),
     workers: int = typer.Option(None, help="Worker processes, >= 1 (default: CPU cores)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No summary table."),
-    estimator_vehicle: str = typer.Option(None, help="The vehicle file the model-based "
-                                          "estimators get (default: --vehicle)."),
+    estimator_vehicle: str = typer.Option(None, help="The single-track vehicle file the "
+                                          "model-based estimators get (default: derived "
+                                          "from --vehicle, with a note)."),
     min_speed_kmh: float = typer.Option(None, help="Samples below this speed are not scored, "
                                         "in km/h (default 5)."),
 ) -> None:
