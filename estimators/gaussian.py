@@ -43,18 +43,31 @@ through the model.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
+from collections.abc import Iterable
 from pathlib import Path
-from typing import ClassVar
+from typing import ClassVar, Self
 
 import casadi as ca
 import numpy as np
+import pandas as pd
 
 from estimators.base import Estimator, Tags
 from estimators.codegen import compiled
-from estimators.model import DEFAULT_VEHICLE, N_X, N_Y, Input, Output, State, single_track
-from estimators.noise import FilterNoise, load_noise
+from estimators.model import (
+    DEFAULT_VEHICLE,
+    N_U,
+    N_X,
+    N_Y,
+    Input,
+    Output,
+    SingleTrackModel,
+    State,
+    single_track,
+)
+from estimators.noise import FilterNoise, available_noise, load_noise
 from estimators.params import SingleTrackParams, load_single_track
 from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
 from estimators.validation import AnyOf, Boolean, InstanceOf, Interval, Nullable, PathLike, Tuple
@@ -66,6 +79,7 @@ MAX_STEP_S = 0.02
 NO_GATE = 1e30
 #: Std of vy [m/s] and of the yaw rate [rad/s] at rest (the car is not moving sideways).
 REST_STD = {State.VY: 0.02, State.YAW_RATE: 0.005}
+LOG_2PI = math.log(2.0 * math.pi)
 #: (state, output) pairs: each offset and the channel it shifts.
 BIAS_OF = ((State.YAW_RATE_BIAS, Output.YAW_RATE), (State.AY_BIAS, Output.AY))
 
@@ -93,7 +107,8 @@ def gated_adaptive_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, mask, r_var, 
                           r_lo, r_hi):
     """Gate each channel, update, and adapt R (see the module docstring); symbolic.
 
-    Returns ``x, P, innovation, NIS, accepted, r_var_new``.
+    Returns ``x, P, innovation, NIS, accepted, r_var_new, log_det_s`` (``log det S`` of the
+    accepted channels).
     """
     nu_raw = mask * (z - y_pred)
     s_diag = ca.diag(p_yy) + r_var
@@ -109,7 +124,9 @@ def gated_adaptive_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, mask, r_var, 
     eps2 = ca.if_else(accepted > 0, eps * eps, ca.fmin(nu_raw * nu_raw, gate2 * s_diag))
     matched = (1 - lam) * r_var + lam * (eps2 + post)
     r_new = ca.if_else(mask > 0, ca.fmin(ca.fmax(matched, r_lo), r_hi), r_var)
-    return x, p, nu, nis, accepted, r_new
+    # log det of the accepted channels' S (the others contribute their r_i to det S).
+    log_det = ca.log(ca.det(s)) - ca.sum1((1 - accepted) * ca.log(r_var))
+    return x, p, nu, nis, accepted, r_new, log_det
 
 
 def leading_minors(p) -> ca.SX:
@@ -127,8 +144,10 @@ class GaussianFilter(Estimator):
         (:func:`estimators.params.load_single_track`).
     mu_nominal : float
         Road friction the model assumes [1]; never the true one.
-    noise : str, Path or FilterNoise
-        Noise prior, adaptation bounds and gate (:func:`estimators.noise.load_noise`).
+    noise : str, Path, FilterNoise or None
+        Noise prior, adaptation bounds and gate (:func:`estimators.noise.load_noise`). None:
+        the shipped tuning of this filter (``estimators/data/tuning/<name>.toml``, tuned on the
+        J-turn training grid, :mod:`estimators.tuning`), or the untuned prior ``default``.
     process_noise : tuple of 5 float, optional
         Override of the process-noise spectral densities in :class:`estimators.model.State`
         order [(m/s)^2/s, (m/s)^2/s, (rad/s)^2/s, (rad/s)^2/s, (m/s^2)^2/s]; ``Q = diag(q) dt``.
@@ -152,6 +171,11 @@ class GaussianFilter(Estimator):
         Last normalised innovation squared.
     nis_dof_ : int
         Number of channels accepted at the last step (NIS degrees of freedom).
+    nis_sum_, nis_dof_sum_ : float, int
+        Sums of NIS and of its degrees of freedom over the stream (mean NIS per channel =
+        ratio).
+    nll_ : float
+        Negative log-likelihood of the accepted innovations over the stream (Gaussian).
     r_std_ : ndarray, shape (3,)
         Current (adapted) measurement standard deviations (yaw_rate, ay, vx).
     rejected_ : Counter
@@ -166,10 +190,12 @@ class GaussianFilter(Estimator):
     outputs = ("vy", "vx", "yaw_rate", "vy_var")
     tags = Tags(gives_covariance=True, gives_nis=True)
     _kind: ClassVar[str] = ""
+    #: The step takes the measured vx as an extra input after :class:`Input` (linear KF).
+    _schedules_on_vx: ClassVar[bool] = False
     _parameter_constraints = {
         "vehicle": AnyOf(PathLike(), InstanceOf(SingleTrackParams)),
         "mu_nominal": Interval(0, 1.5, closed="right"),
-        "noise": AnyOf(PathLike(), InstanceOf(FilterNoise)),
+        "noise": Nullable(AnyOf(PathLike(), InstanceOf(FilterNoise))),
         # Spectral densities may be 0 (a state without process noise), never negative.
         "process_noise": Nullable(Tuple(N_X, Interval(0, None, closed="left"))),
         # 0 would make the innovation covariance singular when a channel is missing.
@@ -184,7 +210,7 @@ class GaussianFilter(Estimator):
         self,
         vehicle: str | Path | SingleTrackParams = DEFAULT_VEHICLE,
         mu_nominal: float = 1.0,
-        noise: str | Path | FilterNoise = "default",
+        noise: str | Path | FilterNoise | None = None,
         process_noise: tuple[float, float, float, float, float] | None = None,
         measurement_std: tuple[float, float, float] | None = None,
         initial_std: tuple[float, float, float] = (1.0, 1.0, 0.1),
@@ -211,12 +237,16 @@ class GaussianFilter(Estimator):
         """
         raise NotImplementedError
 
+    def build_step(self, model: SingleTrackModel) -> ca.Function:
+        """The symbolic step on ``model`` (EKF, UKF: its discrete model and output)."""
+        return self.step_function(model.discrete, model.h)
+
     # --- the shared step ---------------------------------------------------------------
     def step_function(self, fd: ca.Function, h: ca.Function) -> ca.Function:
         """The symbolic filter step for discrete model ``fd(x, u, dt)`` and output ``h(x, u)``.
 
         Inputs ``x, P, u_prev, u, dt, z, mask, q, r_var, gate2, lam, r_lo, r_hi``; outputs
-        ``x_new, P_new, innovation, nis, minors, accepted, r_var_new``. ``gate2`` is the
+        ``x_new, P_new, innovation, nis, minors, accepted, r_var_new, log_det_s``. ``gate2`` is the
         squared gate per channel (:data:`NO_GATE` accepts all), ``lam`` the adaptation weight
         per channel (0: R fixed).
         """
@@ -235,16 +265,17 @@ class GaussianFilter(Estimator):
         r_lo = ca.SX.sym("r_lo", n_y)
         r_hi = ca.SX.sym("r_hi", n_y)
         x_pr, p_pr, y_pred, p_yy, p_xy = self.propagate(fd, h, x, p, u_prev, u, dt, q)
-        x_new, p_new, nu, nis, accepted, r_new = gated_adaptive_update(
+        x_new, p_new, nu, nis, accepted, r_new, log_det = gated_adaptive_update(
             x_pr, p_pr, y_pred, p_yy, p_xy, z, mask, r_var, gate2, lam, r_lo, r_hi)
         names_in = ["x", "P", "u_prev", "u", "dt", "z", "mask", "q", "r_var", "gate2", "lam",
                     "r_lo", "r_hi"]
         return ca.Function(
             f"{self._kind}_step",
             [x, p, u_prev, u, dt, z, mask, q, r_var, gate2, lam, r_lo, r_hi],
-            [x_new, p_new, nu, nis, leading_minors(p_new), accepted, r_new],
+            [x_new, p_new, nu, nis, leading_minors(p_new), accepted, r_new, log_det],
             names_in,
-            ["x_new", "P_new", "innovation", "nis", "minors", "accepted", "r_var_new"],
+            ["x_new", "P_new", "innovation", "nis", "minors", "accepted", "r_var_new",
+             "log_det_s"],
         )
 
     def _graph_key(self) -> tuple:
@@ -252,13 +283,53 @@ class GaussianFilter(Estimator):
         return (load_single_track(self.vehicle), float(self.mu_nominal),
                 float(self.low_speed_m_s))
 
+    def resolved_noise(self) -> FilterNoise:
+        """The noise file in use: learnt by :meth:`fit`, else ``noise``, else the shipped one."""
+        fitted = getattr(self, "noise_", None)
+        if fitted is not None:
+            return fitted
+        if self.noise is not None:
+            return load_noise(self.noise)
+        return load_noise(self._kind if self._kind in available_noise() else "default")
+
+    def fit(self, streams: Iterable[pd.DataFrame],
+            truths: Iterable[pd.DataFrame] | None = None) -> Self:
+        """Tune the process noise on ``streams`` by maximum likelihood (:mod:`estimators.tuning`).
+
+        The filter's own shipped tuning (or ``noise``) is the starting point; truths are not
+        needed (and not used). Afterwards ``noise_`` holds the tuned noise file.
+
+        Parameters
+        ----------
+        streams : iterable of DataFrame
+            Sensor streams (``t`` plus :attr:`required_channels`), e.g. a user's own logs.
+        truths : iterable of DataFrame, optional
+            Ignored.
+        """
+        from estimators.tuning import tune_process_noise
+
+        self.validate_params()
+        streams = list(streams)
+        params = self.get_params()
+
+        def make(noise: FilterNoise) -> GaussianFilter:
+            return type(self)(**{**params, "noise": noise})
+
+        self.noise_ = None
+        prior = self.resolved_noise()
+        tuned, self.tuning_ = tune_process_noise(make, prior, streams)
+        self.noise_ = dataclasses.replace(tuned, source=(
+            f"fit: maximum likelihood on {len(streams)} user stream(s) from "
+            f"{prior.source or 'the prior'}; parameters {params!r}"))
+        return self
+
     def _reset(self) -> None:
         params = load_single_track(self.vehicle)
-        noise = load_noise(self.noise)
+        noise = self.resolved_noise()
         model = single_track(params, self.mu_nominal, self.low_speed_m_s)
         key = (type(self), self._graph_key())
         if key not in _STEP_CACHE:
-            _STEP_CACHE[key] = packed(self.step_function(model.discrete, model.h))
+            _STEP_CACHE[key] = packed(self.build_step(model))
         self.fn_ = compiled(_STEP_CACHE[key][0])
         self.layout_ = _STEP_CACHE[key][1]
         lay = self.layout_
@@ -287,6 +358,9 @@ class GaussianFilter(Estimator):
         self.resting_ = False
         self.nis_ = 0.0
         self.nis_dof_ = 0
+        self.nll_ = 0.0
+        self.nis_sum_ = 0.0
+        self.nis_dof_sum_ = 0
         self.rejected_: Counter[str] = self.guard_.rejected
         self.events_: list[tuple[float, str]] = self.guard_.events
         self._gated_run = [False] * N_Y
@@ -333,6 +407,8 @@ class GaussianFilter(Estimator):
             w[lay["u"].start + Input.ROAD_WHEEL_ANGLE] = swa / self.ratio_
         if ax == ax:
             w[lay["u"].start + Input.AX] = ax
+        if self._schedules_on_vx and vx == vx:
+            w[lay["u"].start + N_U] = vx  # the scheduling speed, an extra input
         meas = (yaw_rate, ay, vx)
         motion = self.gate_.update(vx)
         if not self.started_:  # first sample: start from what is measured
@@ -377,6 +453,11 @@ class GaussianFilter(Estimator):
                 else:
                     self._gate_rejected(t, i, meas[i])
         self.nis_dof_ = dof
+        if dof:
+            # Negative log-likelihood of the accepted innovations (the tuning objective).
+            self.nll_ += 0.5 * (dof * LOG_2PI + o[lay["out_log_det_s"].start] + self.nis_)
+            self.nis_sum_ += self.nis_
+            self.nis_dof_sum_ += dof
         mn = lay["out_minors"]
         vy = o[lay["out_state"].start + State.VY]
         if all(o[k] > 0 for k in range(mn.start, mn.stop)) and (

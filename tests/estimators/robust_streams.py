@@ -83,3 +83,32 @@ def rest_then_launch(seed: int = 0, rest_s: float = 60.0, drive_s: float = 15.0,
         "true_vy": truth["vy"],
         "true_yaw_rate": truth["yaw_rate"],
     })
+
+
+def weaving(seed: int = 0, duration_s: float = 30.0, ay_std_m_s2: float = 0.1,
+            ay_offset_m_s2: float = 0.0, yaw_rate_offset_rad_s: float = 0.0,
+            offset_from_s: float = 0.0) -> pd.DataFrame:
+    """A drive from 5 to 20 m/s with two-tone steering (up to ~0.3 m/s of vy).
+
+    ``ay_std_m_s2`` is the accelerometer's white noise; the offsets start at
+    ``offset_from_s``.
+    """
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration_s, DT)
+    n = len(t)
+    target = np.minimum(3.0 * t + 5.0, 20.0)
+    swa = 0.6 * np.sin(2 * np.pi * 0.25 * t) + 0.3 * np.sin(2 * np.pi * 0.6 * t)
+    truth = drive(t, target, swa)
+    on = t >= offset_from_s
+    return pd.DataFrame({
+        "t": t,
+        "steering_wheel_angle": swa + 0.001 * rng.standard_normal(n),
+        "ax": truth["ax"] + 0.05 * rng.standard_normal(n),
+        "ay": truth["ay"] + ay_std_m_s2 * rng.standard_normal(n) + ay_offset_m_s2 * on,
+        "yaw_rate": (truth["yaw_rate"] + 0.003 * rng.standard_normal(n)
+                     + yaw_rate_offset_rad_s * on),
+        "vx": truth["vx"] + 0.02 * rng.standard_normal(n),
+        "true_vx": truth["vx"],
+        "true_vy": truth["vy"],
+        "true_yaw_rate": truth["yaw_rate"],
+    })
