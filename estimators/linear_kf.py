@@ -56,6 +56,14 @@ class LinearKF(GaussianFilter):
     propagate = EKF.propagate  # exact for a model linear in the state
 
     def build_step(self, model: SingleTrackModel) -> ca.Function:
+        return self.step_function(*self.linear_model(model))
+
+    @staticmethod
+    def linear_model(model: SingleTrackModel) -> tuple[ca.Function, ca.Function]:
+        """The discrete linear model ``fd(x, u, dt)`` and output ``h(x, u)``.
+
+        ``u`` = (road-wheel angle [rad], ax [m/s^2], scheduling speed [m/s]).
+        """
         x = ca.SX.sym("x", N_X)
         u = ca.SX.sym("u", N_U + 1)  # road-wheel angle, ax, scheduling speed
         dt = ca.SX.sym("dt")
@@ -79,4 +87,4 @@ class LinearKF(GaussianFilter):
         y = c @ x + d[:, steer] * u[steer]
         fd = ca.Function("lkf_fd", [x, u, dt], [x_next], ["x", "u", "dt"], ["x_next"])
         h = ca.Function("lkf_h", [x, u], [y], ["x", "u"], ["y"])
-        return self.step_function(fd, h)
+        return fd, h

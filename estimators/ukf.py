@@ -60,7 +60,7 @@ class UKF(GaussianFilter):
         self,
         vehicle: str | Path | SingleTrackParams = DEFAULT_VEHICLE,
         mu_nominal: float = 1.0,
-        noise: str | Path | FilterNoise = "default",
+        noise: str | Path | FilterNoise | None = None,
         process_noise: tuple[float, float, float, float, float] | None = None,
         measurement_std: tuple[float, float, float] | None = None,
         initial_std: tuple[float, float, float] = (1.0, 1.0, 0.1),

@@ -4,11 +4,11 @@ A 30 s drive (``robust_streams.weaving``, truth from the estimators' own model) 
 accelerometer noise is 4 m/s^2 while the filter's prior says 0.04 m/s^2. The adaptive filter
 must come within 1.2 x of the RMSE of the same filter handed the true R (adaptation off), and
 recover that noise level; the same filter with the wrong R and no adaptation is the control
-(it is ~8x worse, so the test can fail).
+(it is 1.4-8x worse, so the test can fail).
 
-Measured on this commit (RMSE of vy, m/s; adaptive / true R / wrong R fixed): ekf 0.0223 /
-0.0219 / 0.179, ukf 0.0224 / 0.0220 / 0.179, linear_kf 0.0541 / 0.0537 / 0.160; adapted ay
-std 3.89 m/s^2.
+Measured on this commit with the shipped tunings (RMSE of vy, m/s; adaptive / true R / wrong R
+fixed): ekf 0.0038 / 0.0037 / 0.031, ukf 0.0038 / 0.0037 / 0.031, linear_kf 0.0481 / 0.0481 /
+0.0685; adapted ay std 3.90 m/s^2 (``seed=0`` of the stream; the test uses ``seed=3``).
 """
 
 import numpy as np
@@ -39,7 +39,9 @@ def test_adaptive_r_matches_the_filter_given_the_true_r(noisy, name):
     wrong = estimators.make(name, vehicle=VEHICLE, measurement_std=PRIOR, adaptive=False)
     r_adaptive, r_told, r_wrong = (_rmse(e, noisy) for e in (adaptive, told, wrong))
     assert r_adaptive <= 1.2 * r_told
-    assert r_wrong > 2.0 * r_told  # the prior really is wrong
+    # The prior really is wrong (the linear KF's error is mostly its linear model's, so the
+    # wrong R costs it less than the nonlinear filters).
+    assert r_wrong > 1.3 * r_told
     assert adaptive.r_std_[1] == pytest.approx(4.0, rel=0.15)
 
 
