@@ -1,12 +1,16 @@
-"""Scenario grids: the reference training (J-turn) and test (DLC) grids, and small ones.
+"""Scenario grids: the reference training (J-turn) and test (DLC) grids, the standard
+manoeuvres, and small ones.
 
 Seeds: run ``i`` of a grid gets ``base_seed + i``, so a grid is reproducible from one number.
 """
 
 from __future__ import annotations
 
+import math
+
 from vehicle.config import ConfigError
 from vehicle.manoeuvres import Scenario
+from vehicle.params import VehicleParams
 
 #: Reference training grid (reference 3.4.1): J-turn hold angles, speeds, friction values.
 TRAIN_ANGLES_DEG = (40.0, 60.0, 90.0, 100.0, 120.0)
@@ -50,12 +54,53 @@ def dlc_grid(speeds_kmh=TEST_SPEEDS_KMH, mus=TEST_MU, base_seed: int = 2000) -> 
     return out
 
 
+def standard_grid(vehicle: VehicleParams | str = "sedan_d", mu: float = 1.0,
+                  base_seed: int = 4000) -> list[Scenario]:
+    """Each standard manoeuvre once (issue 10 item 2), sized for the given vehicle.
+
+    Sine with dwell at 80 km/h, amplitude 6.5 times the 0.3 g angle (capped at 270 deg,
+    FMVSS 126); ISO 7401 step steer at 80 km/h, 400 deg/s to the 4 m/s^2 angle; ISO 7975
+    braking at 4 m/s^2 from a 4 m/s^2 steady turn at 80 km/h; a 0.5 Hz slalom at 60 km/h with
+    the 4 m/s^2 angle; random filtered steering (std 30 deg, 0.5 Hz) at 60 km/h; launch to
+    100 km/h; stop-and-go at 50 km/h; a 3-minute everyday drive up to 90 km/h.
+    """
+    from vehicle.params import load_vehicle
+    from vehicle.profiles import steady_state_steering_wheel_angle_rad
+
+    vp = load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle
+
+    def angle_deg(speed_kmh: float, ay: float) -> float:
+        return round(math.degrees(steady_state_steering_wheel_angle_rad(vp, speed_kmh / 3.6,
+                                                                         ay)), 2)
+
+    sine_dwell_amp = min(6.5 * angle_deg(80.0, 0.3 * 9.81), 270.0)
+    step_angle = angle_deg(80.0, 4.0)
+    runs = [
+        dict(manoeuvre="sine_dwell", speed_kmh=80.0, steering_wheel_angle_deg=sine_dwell_amp),
+        dict(manoeuvre="jturn", speed_kmh=80.0, steering_wheel_angle_deg=step_angle,
+             steering_rate_deg_s=400.0, duration_s=8.0),
+        dict(manoeuvre="brake_in_turn", speed_kmh=80.0, steering_wheel_angle_deg=step_angle,
+             deceleration_m_s2=4.0),
+        dict(manoeuvre="slalom", speed_kmh=60.0, steering_wheel_angle_deg=angle_deg(60.0, 4.0),
+             frequency_hz=0.5),
+        dict(manoeuvre="random_steer", speed_kmh=60.0, steering_wheel_angle_deg=30.0,
+             frequency_hz=0.5),
+        dict(manoeuvre="launch", speed_kmh=100.0),
+        dict(manoeuvre="stop_and_go", speed_kmh=50.0),
+        dict(manoeuvre="everyday", speed_kmh=90.0, steering_wheel_angle_deg=90.0),
+    ]
+    return [Scenario(mu=mu, seed=base_seed + i, **r) for i, r in enumerate(runs)]
+
+
 GRIDS = {
     "train": lambda: jturn_grid(),
     "test": lambda: dlc_grid(),
     "train-small": lambda: jturn_grid(angles_deg=(60.0, 120.0), speeds_kmh=(40.0, 80.0),
                                       mus=(0.3, 1.0)),
     "test-small": lambda: dlc_grid(speeds_kmh=(50.0,), mus=(0.5, 1.0)),
+    "standard": lambda: standard_grid(),
+    # Every manoeuvre once: the standard ones and a reference DLC at 70 km/h.
+    "robustness": lambda: standard_grid() + [dlc_scenario(70.0, 1.0, seed=4100)],
     # Two 4-second J-turns: for smoke tests of the tool chain, not for results.
     "smoke": lambda: [
         Scenario(manoeuvre="jturn", speed_kmh=60.0, mu=m, steering_wheel_angle_deg=60.0,
@@ -66,7 +111,8 @@ GRIDS = {
 
 
 def grid(name: str) -> list[Scenario]:
-    """A named grid: ``train`` (440 J-turns), ``test`` (12 DLC cells), or a small one
+    """A named grid: ``train`` (440 J-turns), ``test`` (12 DLC cells), ``standard`` (each
+    standard manoeuvre once), ``robustness`` (those and a DLC), or a small one
     (``train-small``, ``test-small``, ``smoke``)."""
     try:
         return GRIDS[name]()

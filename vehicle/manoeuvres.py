@@ -38,7 +38,15 @@ from vehicle.course import (  # noqa: F401  (CONE_SPACING_M, ISO3888_OFFSET_M re
 from vehicle.params import VehicleParams
 
 RUN_IN_S = 2.0
-KINDS = ("jturn", "sine", "dlc", "launch")
+#: Manoeuvre kinds. ``jturn`` (ISO 7401 step steer when ramped at 200-500 deg/s), ``sine``,
+#: ``dlc``, ``launch`` and the standard manoeuvres of :mod:`vehicle.profiles`.
+KINDS = ("jturn", "sine", "dlc", "launch", "sine_dwell", "slalom", "random_steer",
+         "stop_and_go", "brake_in_turn", "everyday")
+#: Scenario fields every dataset's runs table carries; fields added later appear in a run's
+#: row only when they differ from their default, so the rows (and dataset hashes) of records
+#: that do not use them stay what they were.
+ROW_FIELDS = ("manoeuvre", "speed_kmh", "mu", "direction", "steering_wheel_angle_deg",
+              "steering_rate_deg_s", "frequency_hz", "duration_s", "seed")
 DIRECTIONS = ("left", "right", "left_right")
 
 # Lane-change record layout (m): approach, first DLC, straight between, second DLC, run-out.
@@ -72,9 +80,11 @@ class Scenario:
     duration_s : float, optional
         Record length including the run-in; default depends on the manoeuvre (12 s for a
         J-turn, run-in + 1.5 periods + 4 s for a sine, the course length over the speed for
-        a DLC, 20 s for a launch).
+        a DLC, 20 s for a launch; :func:`vehicle.profiles.default_duration_s` for the others).
     seed : int
-        Seed of every random draw for this run (sensor noise and offsets).
+        Seed of every random draw for this run (sensor noise and offsets, random steering).
+    deceleration_m_s2 : float
+        ``brake_in_turn``: the deceleration the driver brakes at (m/s^2, 0 < d <= 10).
     """
 
     manoeuvre: str
@@ -86,6 +96,7 @@ class Scenario:
     frequency_hz: float = 0.5
     duration_s: float | None = None
     seed: int = 0
+    deceleration_m_s2: float = 3.0
 
     def __post_init__(self) -> None:
         if self.manoeuvre not in KINDS:
@@ -112,6 +123,9 @@ class Scenario:
                               f"{self.duration_s}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed: expected a non-negative integer, got {self.seed!r}")
+        if not (0.0 < self.deceleration_m_s2 <= 10.0):
+            raise ConfigError(f"deceleration_m_s2: expected 0 < d <= 10 [m/s^2], got "
+                              f"{self.deceleration_m_s2}")
 
     @property
     def speed_m_s(self) -> float:
@@ -128,13 +142,22 @@ class Scenario:
             return RUN_IN_S + 1.5 / self.frequency_hz + 4.0
         if self.manoeuvre == "launch":
             return 20.0
+        if self.manoeuvre != "dlc":
+            from vehicle.profiles import default_duration_s
+
+            return default_duration_s(self)
         n_dlc = 2 if self.direction == "left_right" else 1
         length = DLC_APPROACH_M + n_dlc * sum(ISO3888_SECTIONS_M) + DLC_RUNOUT_M
         length += DLC_GAP_M * (n_dlc - 1)
         return round(length / self.speed_m_s, 3)
 
     def as_row(self) -> dict:
-        row = dataclasses.asdict(self)
+        """The run's row of a dataset's runs table (see :data:`ROW_FIELDS`)."""
+        row = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name in ROW_FIELDS or value != f.default:
+                row[f.name] = value
         row["duration_s"] = self.record_duration_s
         return row
 
@@ -144,16 +167,45 @@ def _sign(direction: str) -> float:
 
 
 class OpenLoopProgram:
-    """J-turn, sine steer and launch: steering as a function of time, constant target speed.
+    """Open-loop manoeuvres: steering and target speed as functions of time.
 
-    Runs of these kinds may be mixed in one batch.
+    J-turn, sine steer and launch (constant target speed), and the standard manoeuvres of
+    :mod:`vehicle.profiles`. Runs of these kinds may be mixed in one batch.
     """
 
     def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
+        from vehicle import profiles
+
         kind = np.array([s.manoeuvre for s in scenarios])
-        self.jturn = kind == "jturn"
+        self.jturn = (kind == "jturn") | (kind == "brake_in_turn")
         self.sine = kind == "sine"
         self.launch = kind == "launch"
+        self.sine_dwell = kind == "sine_dwell"
+        self.slalom = kind == "slalom"
+        self.brake_in_turn = kind == "brake_in_turn"
+        self.stop_and_go = kind == "stop_and_go"
+        # Precomputed seeded profiles on a PROFILE_STEP_S grid: (steer rad, target m/s).
+        self.tabled = (kind == "random_steer") | (kind == "everyday")
+        self.table_steer: np.ndarray | None = None
+        self.table_target: np.ndarray | None = None
+        if self.tabled.any():
+            n_tab = int(np.ceil(max(s.record_duration_s for s in scenarios)
+                                / profiles.PROFILE_STEP_S)) + 2
+            self.table_steer = np.zeros((len(scenarios), n_tab))
+            self.table_target = np.zeros((len(scenarios), n_tab))
+            for i, s in enumerate(scenarios):
+                amp = np.radians(s.steering_wheel_angle_deg)
+                if s.manoeuvre == "random_steer":
+                    w = profiles.random_steer_profile(s.seed, s.record_duration_s, amp,
+                                                      s.frequency_hz)
+                    self.table_steer[i, : w.size] = w[:n_tab]
+                    self.table_target[i] = s.speed_m_s
+                elif s.manoeuvre == "everyday":
+                    w, v = profiles.everyday_profiles(s.seed, s.record_duration_s,
+                                                      s.speed_m_s, amp)
+                    self.table_steer[i, : w.size] = w[:n_tab]
+                    self.table_target[i, : v.size] = v[:n_tab]
+        self.decel = np.array([s.deceleration_m_s2 for s in scenarios])
         self.sign = np.array([_sign(s.direction) for s in scenarios])
         self.amp = np.radians([s.steering_wheel_angle_deg for s in scenarios])
         self.rate = np.radians([s.steering_rate_deg_s for s in scenarios])
@@ -162,7 +214,10 @@ class OpenLoopProgram:
         self.n = len(scenarios)
 
     def initial_speed(self) -> np.ndarray:
-        return np.where(self.launch, 0.0, self.target)
+        from_rest = self.launch | self.stop_and_go
+        if self.table_target is not None:
+            from_rest = from_rest | (self.tabled & (self.table_target[:, 0] <= 0))
+        return np.where(from_rest, 0.0, self.target)
 
     def full_throttle(self) -> np.ndarray:
         """Runs whose driver floors the throttle until the target speed (launch)."""
@@ -176,7 +231,36 @@ class OpenLoopProgram:
         if self.sine.any():
             phase = np.minimum(tm * self.freq, 1.0)
             sw = np.where(self.sine, self.amp * np.sin(2 * np.pi * phase), sw)
-        return self.sign * sw, self.target
+        target = self.target
+        if self.sine_dwell.any() or self.slalom.any() or self.stop_and_go.any() or \
+                self.brake_in_turn.any() or self.tabled.any():
+            sw, target = self._standard(t, tm, sw)
+        return self.sign * sw, target
+
+    def _standard(self, t: float, tm: float, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Steering and target speed of the :mod:`vehicle.profiles` manoeuvres."""
+        from vehicle import profiles
+
+        target = self.target
+        if self.sine_dwell.any():
+            sw = np.where(self.sine_dwell, profiles.sine_dwell_steer(tm, self.amp), sw)
+        if self.slalom.any():
+            sw = np.where(self.slalom, self.amp * np.sin(2 * np.pi * self.freq * tm), sw)
+        if self.stop_and_go.any():
+            # From rest: the run-in is spent standing.
+            target = np.where(self.stop_and_go,
+                              profiles.stop_and_go_target(np.full(self.n, t), self.target),
+                              target)
+        if self.brake_in_turn.any():
+            t_brake = self.amp / self.rate + profiles.TURN_SETTLE_S
+            slowed = np.maximum(self.target - self.decel * np.maximum(tm - t_brake, 0.0), 0.0)
+            target = np.where(self.brake_in_turn, slowed, target)
+        if self.tabled.any():
+            assert self.table_steer is not None and self.table_target is not None
+            k = min(int(t / profiles.PROFILE_STEP_S), self.table_steer.shape[1] - 1)
+            sw = np.where(self.tabled, self.table_steer[:, k], sw)
+            target = np.where(self.tabled, self.table_target[:, k], target)
+        return sw, target
 
     def check(self, t: float, state) -> None:  # nothing to check for open-loop runs
         return None
