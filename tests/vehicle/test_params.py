@@ -126,7 +126,7 @@ def test_scenario_rejects_bad_friction(mu):
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"manoeuvre": "slalom"}, "manoeuvre: expected one of"),
+        ({"manoeuvre": "moose"}, "manoeuvre: expected one of"),  # slalom is a kind now
         ({"speed_kmh": -5}, "speed_kmh"),
         ({"direction": "up"}, "direction"),
         ({"direction": "left_right"}, "only applies to manoeuvre 'dlc'"),
