@@ -36,6 +36,7 @@ from vehicle.course import (  # noqa: F401  (CONE_SPACING_M, ISO3888_OFFSET_M re
     plan_dlc_path,
 )
 from vehicle.params import VehicleParams
+from vehicle.road import FLAT_ROAD, Road, road_from_mapping
 
 RUN_IN_S = 2.0
 #: Manoeuvre kinds. ``jturn`` (ISO 7401 step steer when ramped at 200-500 deg/s), ``sine``,
@@ -85,6 +86,8 @@ class Scenario:
         Seed of every random draw for this run (sensor noise and offsets, random steering).
     deceleration_m_s2 : float
         ``brake_in_turn``: the deceleration the driver brakes at (m/s^2, 0 < d <= 10).
+    road : Road
+        Bank, grade and friction changes (:mod:`vehicle.road`); default flat and uniform.
     """
 
     manoeuvre: str
@@ -97,8 +100,10 @@ class Scenario:
     duration_s: float | None = None
     seed: int = 0
     deceleration_m_s2: float = 3.0
+    road: Road = FLAT_ROAD  # vehicle/road.py; a table (e.g. from a study file) is converted
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "road", road_from_mapping(self.road))
         if self.manoeuvre not in KINDS:
             raise ConfigError(f"manoeuvre: expected one of {KINDS}, got {self.manoeuvre!r}")
         if self.direction not in DIRECTIONS:
@@ -159,6 +164,8 @@ class Scenario:
             if f.name in ROW_FIELDS or value != f.default:
                 row[f.name] = value
         row["duration_s"] = self.record_duration_s
+        row.pop("road", None)
+        row.update(self.road.as_row())  # road_* columns, none for the default road
         return row
 
 

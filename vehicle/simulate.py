@@ -20,18 +20,23 @@ import numpy as np
 import pandas as pd
 
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES, WHEEL_SPEED_NAMES
+from vehicle.dataset import Dataset
 from vehicle.driver import SpeedController
 from vehicle.manoeuvres import Scenario, make_program, program_family
 from vehicle.params import VehicleParams, load_vehicle
 from vehicle.plant import TCU_PERIOD_S, Plant
+from vehicle.road import RoadBatch
 from vehicle.sensors import SensorSpec, load_sensor_spec, measure
+
+__all__ = ["DEFAULT_DT_S", "BatchResult", "Dataset", "SimulationError", "simulate",
+           "simulate_batch"]
 
 DEFAULT_DT_S = 0.001
 OUTPUT_RATE_HZ = 200.0
 MAX_BATCH = 512
 
 #: Diagnostics kept at 200 Hz by :func:`simulate_batch` (not part of the dataset contract).
-DIAGNOSTICS = ("x_m", "y_m", "yaw_rad", "ay_m_s2", "ax_m_s2", "roll_rate_rad_s",
+DIAGNOSTICS = ("x_m", "y_m", "yaw_rad", "ay_m_s2", "ay_cog_m_s2", "ax_m_s2", "roll_rate_rad_s",
                "engine_speed_rad_s", "gear", "throttle", "brake", "steering_wheel_angle",
                "wheel_speed_min_rad_s", "fz_min_n")
 
@@ -88,6 +93,10 @@ def simulate_batch(
     plant = Plant(vehicle)
     program = make_program(scenarios, vehicle)
     mu = np.array([s.mu for s in scenarios])
+    road = RoadBatch([s.road for s in scenarios], mu, plant.wheel_x, plant.wheel_y)
+    # The flat, uniform road takes the plant's flat path: the bits of every earlier dataset.
+    gravity = None if road.flat else (road.g_plane_x, road.g_plane_y, road.g_normal)
+    mu_now = mu
     state, throttle0 = plant.cruise_point(program.initial_speed())
     speed_ctl = SpeedController(n, initial_throttle=throttle0)
     launch = program.full_throttle()
@@ -107,7 +116,10 @@ def simulate_batch(
             throttle = np.where(launch & (state.vx_m_s < target), 1.0, throttle)
         # Plant.step rebinds (never mutates) the state arrays: a shallow copy keeps t_k's state.
         s0 = copy.copy(state)
-        out = plant.step(state, sw, throttle, brake, mu, dt, tcu_due=k % tcu_every == 0)
+        if not road.uniform:
+            mu_now = road.wheel_mu(t, state.x_m, state.y_m, state.yaw_rad)
+        out = plant.step(state, sw, throttle, brake, mu_now, dt, tcu_due=k % tcu_every == 0,
+                         gravity=gravity)
         program.check(t, state)
         ideal["steering_wheel_angle"][:, k] = sw
         ideal["throttle"][:, k] = throttle
@@ -126,10 +138,11 @@ def simulate_batch(
             truth["true_yaw_rate"][:, i] = s0.yaw_rate_rad_s
             truth["true_sideslip"][:, i] = np.arctan2(vy_cog, s0.vx_m_s)
             truth["true_roll"][:, i] = s0.roll_rad
-            truth["mu"][:, i] = mu
+            truth["mu"][:, i] = mu if road.uniform else mu_now.mean(axis=1)
             for name, val in (
                 ("x_m", s0.x_m), ("y_m", s0.y_m), ("yaw_rad", s0.yaw_rad),
-                ("ay_m_s2", out.ay_m_s2), ("ax_m_s2", out.ax_m_s2),
+                ("ay_m_s2", out.ay_m_s2), ("ay_cog_m_s2", out.ay_cog_m_s2),
+                ("ax_m_s2", out.ax_m_s2),
                 ("roll_rate_rad_s", s0.roll_rate_rad_s),
                 ("engine_speed_rad_s", s0.engine_speed_rad_s), ("gear", s0.gear),
                 ("throttle", throttle), ("brake", brake), ("steering_wheel_angle", sw),
@@ -152,32 +165,6 @@ def simulate_batch(
         t_ideal=np.arange(n_steps + 1) * dt,
         metadata=program.metadata(),
     )
-
-
-@dataclass
-class Dataset:
-    """A simulated dataset in the data-contract layout.
-
-    Attributes
-    ----------
-    runs : pandas.DataFrame
-        One row per run: ``run_id``, the scenario fields, ``cone_hits`` (-1 when not a DLC).
-    samples : pandas.DataFrame
-        One row per 200 Hz sample: ``run_id``, ``t``, sensor columns, truth columns.
-    attrs : dict
-        Provenance (vehicle preset, sensor spec, integration step, package version).
-    """
-
-    runs: pd.DataFrame
-    samples: pd.DataFrame
-    attrs: dict = field(default_factory=dict)
-
-    def stream(self, run_id: int) -> pd.DataFrame:
-        """The samples of one run (sensor and truth columns), index reset."""
-        s = self.samples[self.samples["run_id"] == run_id]
-        if s.empty:
-            raise KeyError(f"run_id {run_id} not in dataset (0..{len(self.runs) - 1})")
-        return s.reset_index(drop=True)
 
 
 def _n_out(duration_s: float) -> int:
@@ -220,7 +207,7 @@ def _chunks(idx: list[int], max_batch: int, workers: int) -> list[list[int]]:
 
 def simulate(
     scenarios: Sequence[Scenario],
-    vehicle: VehicleParams | str = "sedan_d",
+    vehicle: VehicleParams | str | Sequence[VehicleParams] = "sedan_d",
     sensors: SensorSpec | str = "default",
     dt: float = DEFAULT_DT_S,
     max_batch: int = MAX_BATCH,
@@ -238,8 +225,10 @@ def simulate(
     ----------
     scenarios : sequence of Scenario
         Runs; ``run_id`` is the position in this sequence.
-    vehicle : VehicleParams or str
-        Plant parameters, or a preset name / TOML path.
+    vehicle : VehicleParams, str, or a sequence of VehicleParams
+        Plant parameters, or a preset name / TOML path; or one parameter set per scenario
+        (e.g. :func:`vehicle.perturb.perturb`'s per-run truth vehicles): runs with equal
+        parameters are batched together.
     sensors : SensorSpec or str
         Sensor specification, or a spec name / TOML path.
     dt : float
@@ -255,7 +244,22 @@ def simulate(
     scenarios = list(scenarios)
     if not scenarios:
         raise ValueError("scenarios: expected at least one scenario")
-    vp = load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle
+    if isinstance(vehicle, list | tuple):
+        if len(vehicle) != len(scenarios):
+            raise ValueError(f"vehicle: expected one VehicleParams per scenario "
+                             f"({len(scenarios)}), got {len(vehicle)}")
+        if not all(isinstance(v, VehicleParams) for v in vehicle):
+            raise TypeError("vehicle: a sequence must hold VehicleParams only")
+        per_run = list(vehicle)
+    else:
+        per_run = [load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle]
+    vehicles: list[VehicleParams] = []  # distinct parameter sets, first-seen order
+    index: dict[VehicleParams, int] = {}
+    for v in per_run:
+        index.setdefault(v, len(index))
+        if len(vehicles) < len(index):
+            vehicles.append(v)
+    vehicle_of = [index[v] for v in per_run] if len(per_run) > 1 else [0] * len(scenarios)
     spec = load_sensor_spec(sensors) if isinstance(sensors, str) else sensors
     if workers is None:
         workers = min(os.cpu_count() or 1, 8)
@@ -263,13 +267,17 @@ def simulate(
         raise ValueError(f"workers: expected >= 1, got {workers}")
     if mp.current_process().daemon:  # e.g. inside a Dask or pool worker: no grandchildren
         workers = 1
-    groups: dict[str, list[int]] = {}
+    # One batch holds one program family and one vehicle; runs on the default road are kept
+    # apart from the others so that they always take the plant's flat path.
+    groups: dict[tuple[str, int, bool], list[int]] = {}
     for i, s in enumerate(scenarios):
-        groups.setdefault(program_family(s), []).append(i)
+        key = (program_family(s), vehicle_of[i], s.road.is_default)
+        groups.setdefault(key, []).append(i)
     # Longest records first so the slowest chunks start early.
     for idx in groups.values():
         idx.sort(key=lambda i: -scenarios[i].record_duration_s)
-    tasks = [c for idx in groups.values() for c in _chunks(idx, max_batch, workers)]
+    tasks = [(vehicles[key[1]], c) for key, idx in groups.items()
+             for c in _chunks(idx, max_batch, workers)]
     columns: dict[int, dict[str, np.ndarray]] = {}
     cone_hits = np.full(len(scenarios), -1)
 
@@ -282,19 +290,22 @@ def simulate(
             progress(len(chunk))
 
     if workers == 1 or len(tasks) == 1:
-        for chunk in tasks:
-            collect(chunk, _simulate_chunk([scenarios[i] for i in chunk], vp, spec, dt))
+        for v, chunk in tasks:
+            collect(chunk, _simulate_chunk([scenarios[i] for i in chunk], v, spec, dt))
     else:
         # fork where the platform has it: a user's script then needs no ``__main__`` guard, and
         # the workers run numpy only; elsewhere spawn.
         methods = mp.get_all_start_methods()
         ctx = mp.get_context("fork" if "fork" in methods else "spawn")
         with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as ex:
-            futures = {ex.submit(_simulate_chunk, [scenarios[i] for i in chunk], vp, spec, dt):
-                       chunk for chunk in tasks}
+            futures = {ex.submit(_simulate_chunk, [scenarios[i] for i in chunk], v, spec, dt):
+                       chunk for v, chunk in tasks}
             for fut in as_completed(futures):
                 collect(futures[fut], fut.result())
-    runs = pd.DataFrame([s.as_row() for s in scenarios])
+    rows = [s.as_row() for s in scenarios]
+    if not all(s.road.is_default for s in scenarios):  # every run gets the road columns
+        rows = [dict(r, **s.road.as_row(full=True)) for r, s in zip(rows, scenarios, strict=True)]
+    runs = pd.DataFrame(rows)
     runs.insert(0, "run_id", np.arange(len(scenarios), dtype=np.int64))
     runs["cone_hits"] = cone_hits
     n_rows = [len(columns[i]["t"]) for i in range(len(scenarios))]
@@ -304,6 +315,8 @@ def simulate(
     samples = pd.DataFrame(data)
     from vehicle import __version__
 
-    attrs = {"vehicle": vp.name, "sensors": getattr(spec, "name", str(sensors)),
+    # Per-run truth vehicles (perturbations) keep their nominal car's name.
+    names = ",".join(dict.fromkeys(v.name for v in vehicles))
+    attrs = {"vehicle": names, "sensors": getattr(spec, "name", str(sensors)),
              "dt_s": dt, "version": __version__}
     return Dataset(runs=runs, samples=samples, attrs=attrs)
