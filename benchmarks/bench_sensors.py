@@ -5,7 +5,10 @@ the truth plant's, default sensor spec and the sedan_d preset. Prints the wall t
 ``--repeat`` calls) and the peak memory that one call allocates (tracemalloc, which numpy
 reports its buffers to), next to the size of the inputs.
 
-Run: ``python benchmarks/bench_sensors.py [--runs 440] [--duration 12] [--repeat 3]``
+``--sensors faulty`` times the shipped spec with every fault layer (vehicle/faults.py) on top.
+
+Run: ``python benchmarks/bench_sensors.py [--runs 440] [--duration 12] [--repeat 3]
+[--sensors default]``
 """
 
 from __future__ import annotations
@@ -53,10 +56,11 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=440)
     ap.add_argument("--duration", type=float, default=12.0, help="record length, s")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--sensors", default="default", help="sensor spec name or TOML path")
     args = ap.parse_args()
 
     sig, t, vp = j_turn_signals(args.runs, args.duration)
-    spec = load_sensor_spec()
+    spec = load_sensor_spec(args.sensors)
     seeds = list(range(args.runs))
     in_mb = sum(v.nbytes for v in sig.values()) / 2**20
 
@@ -76,8 +80,9 @@ def main() -> None:
     tracemalloc.stop()
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
-    print(f"measure: {args.runs} runs x {args.duration:g} s at {1 / (t[1] - t[0]):g} Hz, "
-          f"{len(sig)} float32 signals ({in_mb:.0f} MiB in, {out_mb:.0f} MiB out)")
+    print(f"measure ({spec.name}, {len(spec.faults)} fault layers): {args.runs} runs x "
+          f"{args.duration:g} s at {1 / (t[1] - t[0]):g} Hz, {len(sig)} float32 signals "
+          f"({in_mb:.0f} MiB in, {out_mb:.0f} MiB out)")
     print(f"wall time: best {min(times):.3f} s, median {float(np.median(times)):.3f} s "
           f"over {args.repeat} calls")
     print(f"peak memory allocated by one call (tracemalloc): {(peak - base) / 2**20:.0f} MiB; "
