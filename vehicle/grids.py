@@ -58,14 +58,18 @@ def standard_grid(vehicle: VehicleParams | str = "sedan_d", mu: float = 1.0,
                   base_seed: int = 4000) -> list[Scenario]:
     """Each standard manoeuvre once (issue 10 item 2), sized for the given vehicle.
 
-    Sine with dwell at 80 km/h, amplitude 6.5 times the 0.3 g angle (capped at 270 deg,
-    FMVSS 126); ISO 7401 step steer at 80 km/h, 400 deg/s to the 4 m/s^2 angle; ISO 7975
+    Sine with dwell at 80 km/h, amplitude 6.5 times the 0.3 g angle of the plant's slowly
+    increasing steer (capped at 270 deg, FMVSS 126; simulated once per vehicle); ISO 7401
+    step steer at 80 km/h, 400 deg/s to the 4 m/s^2 angle; ISO 7975
     braking at 4 m/s^2 from a 4 m/s^2 steady turn at 80 km/h; a 0.5 Hz slalom at 60 km/h with
     the 4 m/s^2 angle; random filtered steering (std 30 deg, 0.5 Hz) at 60 km/h; launch to
     100 km/h; stop-and-go at 50 km/h; a 3-minute everyday drive up to 90 km/h.
     """
     from vehicle.params import load_vehicle
-    from vehicle.profiles import steady_state_steering_wheel_angle_rad
+    from vehicle.profiles import (
+        slowly_increasing_steer_angle_rad,
+        steady_state_steering_wheel_angle_rad,
+    )
 
     vp = load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle
 
@@ -73,7 +77,8 @@ def standard_grid(vehicle: VehicleParams | str = "sedan_d", mu: float = 1.0,
         return round(math.degrees(steady_state_steering_wheel_angle_rad(vp, speed_kmh / 3.6,
                                                                          ay)), 2)
 
-    sine_dwell_amp = min(6.5 * angle_deg(80.0, 0.3 * 9.81), 270.0)
+    a_03g = math.degrees(slowly_increasing_steer_angle_rad(vp))
+    sine_dwell_amp = round(min(6.5 * a_03g, 270.0), 2)
     step_angle = angle_deg(80.0, 4.0)
     runs = [
         dict(manoeuvre="sine_dwell", speed_kmh=80.0, steering_wheel_angle_deg=sine_dwell_amp),

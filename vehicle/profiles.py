@@ -7,9 +7,10 @@ angle (rad, before the direction's sign) and the target speed of the driver's sp
 * ``sine_dwell`` (FMVSS 126 / UN R140): ``A sin(2 pi 0.7 tm)``; at the second peak (-A, at
   0.75 periods) the wheel is held for :data:`DWELL_S`, then the last quarter period brings it
   back to 0, where it stays. ``A`` is a multiple of the angle that gives 0.3 g in a slowly
-  increasing steer at 80 km/h (:func:`steady_state_steering_wheel_angle_rad`). The standard
-  releases the throttle; here the speed controller holds the target speed (the simulator has
-  no pedal override yet), and the yaw-rate criteria are :func:`sine_dwell_yaw_ratios`.
+  increasing steer at 80 km/h, measured in the plant
+  (:func:`slowly_increasing_steer_angle_rad`). The standard releases the throttle; here the
+  speed controller holds the target speed (the simulator has no pedal override yet). The
+  yaw-rate criteria are :func:`sine_dwell_yaw_ratios`.
 * ``jturn`` ramped at 200-500 deg/s to the angle for 4 m/s^2 steady state is the ISO 7401 step
   steer (:func:`vehicle.grids.standard_grid`).
 * ``slalom``: ``A sin(2 pi f tm)`` for the whole record (a cone slalom driven open loop).
@@ -32,6 +33,7 @@ sensor model's streams, so a run's profile is the same in any batch.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -93,8 +95,10 @@ def steady_state_steering_wheel_angle_rad(vehicle: VehicleParams, speed_m_s: flo
                                           ay_m_s2: float) -> float:
     """Steering-wheel angle (rad) for a steady lateral acceleration ``ay_m_s2`` at
     ``speed_m_s`` on the linear single-track model: ``i_s (L + K v^2) ay / v^2`` (``K`` from
-    :func:`vehicle.driver.understeer_gradient_rad_s2_m`). Below ~0.4 g this is within a few
-    per cent of the plant's slowly increasing steer (tested)."""
+    :func:`vehicle.driver.understeer_gradient_rad_s2_m`, static axle stiffnesses). The plant
+    understeers more (sedan_d at 80 km/h: K 1.25e-3 rad/(m/s^2) at 0.6 m/s^2 against 1.13e-3
+    from the formula, growing with ay), so for the sine with dwell the grid measures the angle
+    in the plant instead (:func:`slowly_increasing_steer_angle_rad`)."""
     from vehicle.driver import understeer_gradient_rad_s2_m
 
     v = float(speed_m_s)
@@ -102,6 +106,36 @@ def steady_state_steering_wheel_angle_rad(vehicle: VehicleParams, speed_m_s: flo
         raise ValueError(f"speed_m_s: expected > 0 [m/s], got {speed_m_s}")
     k = understeer_gradient_rad_s2_m(vehicle)
     return vehicle.steering_ratio * (vehicle.wheelbase_m + k * v * v) * ay_m_s2 / (v * v)
+
+
+#: FMVSS 126 slowly increasing steer: 80 km/h, 13.5 deg/s; the 0.3 g angle comes from a linear
+#: fit of the steering-wheel angle against ay between 0.1 g and 0.375 g.
+SIS_SPEED_KMH = 80.0
+SIS_RATE_DEG_S = 13.5
+SIS_FIT_G = (0.1, 0.375)
+
+
+@lru_cache(maxsize=16)
+def slowly_increasing_steer_angle_rad(vehicle: VehicleParams, ay_g: float = 0.3,
+                                      mu: float = 1.0) -> float:
+    """Steering-wheel angle (rad) that gives ``ay_g`` (in g) in the plant's slowly increasing
+    steer at 80 km/h (FMVSS 126 S6.3: 13.5 deg/s, a linear fit of angle against ay over
+    0.1-0.375 g, evaluated at ``ay_g``). Simulates about 8 s once per vehicle (cached)."""
+    from vehicle.manoeuvres import Scenario
+    from vehicle.simulate import simulate_batch
+
+    s = Scenario(manoeuvre="jturn", speed_kmh=SIS_SPEED_KMH, mu=mu,
+                 steering_wheel_angle_deg=120.0, steering_rate_deg_s=SIS_RATE_DEG_S,
+                 duration_s=RUN_IN_S + 6.0)
+    res = simulate_batch([s], vehicle)
+    sw = res.diagnostics["steering_wheel_angle"][0]
+    ay = res.diagnostics["ay_m_s2"][0] / 9.81
+    band = (ay >= SIS_FIT_G[0]) & (ay <= SIS_FIT_G[1])
+    if band.sum() < 10:
+        raise ValueError(f"vehicle: the slowly increasing steer did not reach "
+                         f"{SIS_FIT_G[1]} g (peak {ay.max():.3f} g)")
+    slope, offset = np.polyfit(ay[band], sw[band], 1)
+    return float(slope * ay_g + offset)
 
 
 def sine_dwell_steer(tm: np.ndarray | float, amplitude: np.ndarray | float) -> np.ndarray:

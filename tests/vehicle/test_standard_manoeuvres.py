@@ -179,3 +179,36 @@ def test_stop_and_go_and_everyday_drive_have_standstills():
     vx = res.truth["true_vx"][0]
     moving = np.flatnonzero(vx > 1.0)
     assert (np.abs(vx[moving[0]:]) < 0.05).any()
+
+
+@pytest.mark.slow
+def test_iso4138_constant_speed_understeer_gradient_and_the_03g_angle():
+    """ISO 4138, constant-speed method: steady turns at 80 km/h with fixed steering angles.
+
+    ``K = delta / ay - L r / (v ay)`` per run (road-wheel delta = swa / i). Physics checks: the
+    sedan understeers (K > 0); in the linear range K is close to the single-track formula from
+    the static axle stiffnesses, a little above it (load transfer lowers the axles' effective
+    stiffness); K grows with ay. The slowly-increasing-steer angle for 0.3 g (the sine with
+    dwell's unit) is the steady-state angle plus the lag of the response behind a 13.5 deg/s
+    ramp: above it, by less than 0.3 s of ramp.
+    """
+    from vehicle.driver import understeer_gradient_rad_s2_m
+    from vehicle.profiles import slowly_increasing_steer_angle_rad
+
+    angles = np.array([4.0, 8.0, 16.0, 24.0])
+    sc = [Scenario(manoeuvre="jturn", speed_kmh=80.0, mu=1.0, steering_wheel_angle_deg=a,
+                   steering_rate_deg_s=100.0, duration_s=6.0) for a in angles]
+    res = simulate_batch(sc, VP)
+    ay = res.diagnostics["ay_m_s2"][:, -100:].mean(axis=1)
+    r = res.truth["true_yaw_rate"][:, -100:].mean(axis=1)
+    v = res.truth["true_vx"][:, -100:].mean(axis=1)
+    delta = np.radians(angles) / VP.steering_ratio
+    k = (delta - VP.wheelbase_m * r / v) / ay
+    k_lin = understeer_gradient_rad_s2_m(VP)
+    assert np.all(k > 0)
+    assert k_lin <= k[0] <= 1.15 * k_lin
+    assert np.all(np.diff(k) > 0)
+    # The 0.3 g angle of the slowly increasing steer against the steady states' angle at 0.3 g.
+    steady = np.interp(0.3 * G, ay, angles)
+    sis = math.degrees(slowly_increasing_steer_angle_rad(VP))
+    assert steady < sis < steady + 13.5 * 0.3
