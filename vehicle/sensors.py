@@ -270,7 +270,8 @@ def measure(
     t_out : ndarray, shape (n_out,)
         Output times, s: ``t[0] + j / output_rate_hz`` up to ``t[-1]``.
     channels : dict of str to ndarray, each shape (n_runs, n_out)
-        The channels of :data:`vehicle.channels.SENSOR_NAMES`, float64, SI units.
+        The channels of :data:`vehicle.channels.SENSOR_NAMES`, float64, SI units. Finite
+        unless the spec lists faults that drop samples (NaN = missing, :mod:`vehicle.faults`).
 
     Raises
     ------
