@@ -66,7 +66,7 @@ def test_good_file(tmp_path):
         ("mu = [0.5, 1.0]", "mu = [0.5, 1.0]\nspeed = 3", "grid.speed"),
         ('vehicle = "sedan_d"', 'vehicle = "sedan_d"\ncolour = "red"', "colour"),
         ("exclude_s = 1.0", "exclude_s = -1.0", "warmup.exclude_s"),
-        ('manoeuvre = "jturn"', 'manoeuvre = "slalom"', "grid.manoeuvre"),
+        ('manoeuvre = "jturn"', 'manoeuvre = "moose"', "grid.manoeuvre"),
     ],
 )
 def test_bad_files_name_the_key(tmp_path, old, new, key):
