@@ -270,11 +270,88 @@ class PreviewPathFollower:
             ahead = x[:, None] + np.abs(vx)[:, None] * self.preview_t[None, :]
             u = -np.einsum("ij,ij->i", self.k, state) - np.einsum(
                 "ij,ij->i", self.kw, self._at(self.curvature, ahead))
-            v = np.maximum(np.abs(vx), 1.0)
-            travel = (vy + self.lf * yaw_rate) / v  # direction of the front axle's velocity
-            u = _clip(u, travel - g.max_front_slip_rad, travel + g.max_front_slip_rad)
-            self.target = _clip(u * self.ratio, -self.max_sw, self.max_sw)
-        rate = _clip((self.target - self.sw) / g.steering_lag_s, -g.max_steering_rate_rad_s,
-                     g.max_steering_rate_rad_s)
-        self.sw = self.sw + dt * rate
+            self.target = _command(u, vx, vy, yaw_rate, self.lf, self.ratio, self.max_sw, g)
+        self.sw = _arm(self.sw, self.target, dt, g)
+        return self.sw
+
+
+def _command(u: np.ndarray, vx: np.ndarray, vy: np.ndarray, yaw_rate: np.ndarray, lf: float,
+             ratio: float, max_sw: float, g: PreviewGains) -> np.ndarray:
+    """Steering-wheel target (rad) for a road-wheel command ``u`` (rad): kept within
+    ``max_front_slip_rad`` of the front axle's direction of travel and the wheel's range."""
+    v = np.maximum(np.abs(vx), 1.0)
+    travel = (vy + lf * yaw_rate) / v  # direction of the front axle's velocity
+    u = _clip(u, travel - g.max_front_slip_rad, travel + g.max_front_slip_rad)
+    return _clip(u * ratio, -max_sw, max_sw)
+
+
+def _arm(sw: np.ndarray, target: np.ndarray, dt: float, g: PreviewGains) -> np.ndarray:
+    """The driver's arm: first-order lag with a rate limit, one step of ``dt`` (s)."""
+    rate = _clip((target - sw) / g.steering_lag_s, -g.max_steering_rate_rad_s,
+                 g.max_steering_rate_rad_s)
+    return sw + dt * rate
+
+
+class CircleFollower:
+    """Holds the car on a circle with the LQ law of :class:`PreviewPathFollower`, for speeds
+    that change slowly (ISO 4138 steady-state circular driving, constant radius).
+
+    The circle of radius ``R`` is centred at ``(0, sign R)`` (``sign`` +1 turns left), tangent
+    to the x axis at the origin, driven counter-clockwise for a left turn. The gains are
+    designed on a 1 m/s grid of speeds and the one nearest the current speed is used; the
+    curvature ahead is the circle's, constant.
+
+    Parameters
+    ----------
+    n : int
+        Batch size.
+    radius_m, sign : ndarray, shape (n,)
+        Radius (m, > 0) and turn direction (+1 left, -1 right) per run.
+    vehicle : VehicleParams
+    max_speed_m_s : float
+        Highest speed the gains are designed for (m/s).
+    gains : PreviewGains, optional
+    """
+
+    def __init__(self, n: int, radius_m: np.ndarray, sign: np.ndarray, vehicle: VehicleParams,
+                 max_speed_m_s: float, gains: PreviewGains | None = None) -> None:
+        self.g = gains or PreviewGains()
+        self.radius = np.asarray(radius_m, dtype=float)
+        self.sign = np.asarray(sign, dtype=float)
+        if self.radius.shape != (n,) or np.any(self.radius <= 0):
+            raise ValueError(f"radius_m: expected {n} values > 0 [m], got {radius_m!r}")
+        self.speeds = np.arange(1.0, max(max_speed_m_s, 1.0) + 2.0, 1.0)
+        designs = [preview_gains(vehicle, v, self.g) for v in self.speeds]
+        self.k = np.stack([d[0] for d in designs])
+        self.kw_sum = np.array([d[1].sum() for d in designs])
+        self.ratio = vehicle.steering_ratio
+        self.lf = vehicle.cog_to_front_axle_m
+        self.max_sw = vehicle.max_steering_wheel_angle_rad
+        self.sw = np.zeros(n)
+        self.target = np.zeros(n)
+        self._next_update = -np.inf
+
+    def errors(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """(lateral error in m, + left of the circle; heading error in rad, wrapped)."""
+        dx, dy = x, y - self.sign * self.radius
+        e = self.sign * (self.radius - np.hypot(dx, dy))
+        psi_ref = np.arctan2(dy, dx) + self.sign * (np.pi / 2)
+        return e, np.angle(np.exp(1j * (yaw - psi_ref)))
+
+    def __call__(self, t: float, x: np.ndarray, y: np.ndarray, yaw: np.ndarray,
+                 vx: np.ndarray, vy: np.ndarray, yaw_rate: np.ndarray, dt: float) -> np.ndarray:
+        """Steering-wheel angle (rad) for this step (arguments as
+        :meth:`PreviewPathFollower.__call__`)."""
+        g = self.g
+        if t >= self._next_update - 1e-9:
+            self._next_update = t + g.control_period_s
+            e, dpsi = self.errors(x, y, yaw)
+            j = np.clip(np.rint(np.abs(vx)) - self.speeds[0], 0, self.speeds.size - 1)
+            j = j.astype(np.intp)
+            state = np.stack([vy, yaw_rate, e, dpsi, self.sw / self.ratio], axis=1)
+            u = -np.einsum("ij,ij->i", self.k[j], state) - self.kw_sum[j] * (self.sign
+                                                                              / self.radius)
+            self.target = _command(u, vx, vy, yaw_rate, self.lf, self.ratio, self.max_sw, g)
+        self.sw = _arm(self.sw, self.target, dt, g)
         return self.sw

@@ -42,7 +42,11 @@ RUN_IN_S = 2.0
 #: Manoeuvre kinds. ``jturn`` (ISO 7401 step steer when ramped at 200-500 deg/s), ``sine``,
 #: ``dlc``, ``launch`` and the standard manoeuvres of :mod:`vehicle.profiles`.
 KINDS = ("jturn", "sine", "dlc", "launch", "sine_dwell", "slalom", "random_steer",
-         "stop_and_go", "brake_in_turn", "everyday")
+         "stop_and_go", "brake_in_turn", "everyday", "circle")
+#: ISO 4138 constant-radius run (``circle``): start speed (m/s) and settling time (s) before
+#: the speed is raised at ``speed_ramp_m_s2`` to ``speed_kmh``.
+CIRCLE_START_M_S = 20.0 / 3.6
+CIRCLE_SETTLE_S = 3.0
 #: Scenario fields every dataset's runs table carries; fields added later appear in a run's
 #: row only when they differ from their default, so the rows (and dataset hashes) of records
 #: that do not use them stay what they were.
@@ -86,6 +90,10 @@ class Scenario:
         Seed of every random draw for this run (sensor noise and offsets, random steering).
     deceleration_m_s2 : float
         ``brake_in_turn``: the deceleration the driver brakes at (m/s^2, 0 < d <= 10).
+    radius_m : float
+        ``circle``: radius of the circle held (m, 5 < R <= 1000).
+    speed_ramp_m_s2 : float
+        ``circle``: rate the speed is raised at (m/s^2, 0 < a <= 2).
     road : Road
         Bank, grade and friction changes (:mod:`vehicle.road`); default flat and uniform.
     """
@@ -100,6 +108,8 @@ class Scenario:
     duration_s: float | None = None
     seed: int = 0
     deceleration_m_s2: float = 3.0
+    radius_m: float = 40.0
+    speed_ramp_m_s2: float = 0.2
     road: Road = FLAT_ROAD  # vehicle/road.py; a table (e.g. from a study file) is converted
 
     def __post_init__(self) -> None:
@@ -128,6 +138,11 @@ class Scenario:
                               f"{self.duration_s}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed: expected a non-negative integer, got {self.seed!r}")
+        if not (5.0 < self.radius_m <= 1000.0):
+            raise ConfigError(f"radius_m: expected 5 < R <= 1000 [m], got {self.radius_m}")
+        if not (0.0 < self.speed_ramp_m_s2 <= 2.0):
+            raise ConfigError(f"speed_ramp_m_s2: expected 0 < a <= 2 [m/s^2], got "
+                              f"{self.speed_ramp_m_s2}")
         if not (0.0 < self.deceleration_m_s2 <= 10.0):
             raise ConfigError(f"deceleration_m_s2: expected 0 < d <= 10 [m/s^2], got "
                               f"{self.deceleration_m_s2}")
@@ -147,6 +162,9 @@ class Scenario:
             return RUN_IN_S + 1.5 / self.frequency_hz + 4.0
         if self.manoeuvre == "launch":
             return 20.0
+        if self.manoeuvre == "circle":
+            ramp = max(self.speed_m_s - CIRCLE_START_M_S, 0.0) / self.speed_ramp_m_s2
+            return round(RUN_IN_S + CIRCLE_SETTLE_S + ramp + 1.0, 3)
         if self.manoeuvre != "dlc":
             from vehicle.profiles import default_duration_s
 
@@ -347,16 +365,63 @@ class LaneChangeProgram:
         return {"cone_hits": self.hit.sum(axis=1)}
 
 
+class CircleProgram:
+    """ISO 4138 steady-state circular driving at constant radius, speed raised slowly.
+
+    The car starts at ``CIRCLE_START_M_S`` on the circle's tangent (the origin, heading +x),
+    the :class:`vehicle.driver.CircleFollower` holds the radius, and after the run-in and
+    :data:`CIRCLE_SETTLE_S` the target speed rises at ``speed_ramp_m_s2`` up to
+    ``speed_kmh``. The understeer gradient is the slope of the road-wheel angle against ay
+    (``delta = L / R + K ay`` at constant R).
+    """
+
+    def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
+        from vehicle.driver import CircleFollower
+
+        self.n = len(scenarios)
+        self.final = np.array([s.speed_m_s for s in scenarios])
+        self.ramp = np.array([s.speed_ramp_m_s2 for s in scenarios])
+        self.start = np.minimum(CIRCLE_START_M_S, self.final)
+        self.driver = CircleFollower(
+            self.n, np.array([s.radius_m for s in scenarios]),
+            np.array([_sign(s.direction) for s in scenarios]), vehicle,
+            float(self.final.max()) * 1.1)
+
+    def initial_speed(self) -> np.ndarray:
+        return self.start.copy()
+
+    def full_throttle(self) -> np.ndarray:
+        return np.zeros(self.n, dtype=bool)
+
+    def controls(self, t: float, state, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        sw = self.driver(t, state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, state.vy_m_s,
+                         state.yaw_rate_rad_s, dt)
+        tr = max(t - RUN_IN_S - CIRCLE_SETTLE_S, 0.0)
+        return sw, np.minimum(self.start + self.ramp * tr, self.final)
+
+    def check(self, t: float, state) -> None:  # nothing to check
+        return None
+
+    def metadata(self) -> dict[str, np.ndarray]:
+        return {"cone_hits": np.full(self.n, -1)}
+
+
 def make_program(scenarios: list[Scenario], vehicle: VehicleParams):
     """Program object for a group of runs of one manoeuvre kind."""
     families = {program_family(s) for s in scenarios}
     if len(families) != 1:
         raise ValueError(f"one program family per batch, got {sorted(families)}")
-    if families.pop() == "closed_loop":
+    family = families.pop()
+    if family == "closed_loop":
         return LaneChangeProgram(scenarios, vehicle)
+    if family == "circle":
+        return CircleProgram(scenarios, vehicle)
     return OpenLoopProgram(scenarios, vehicle)
 
 
 def program_family(s: Scenario) -> str:
-    """Runs of one family can share a batch: ``closed_loop`` (DLC) or ``open_loop``."""
-    return "closed_loop" if s.manoeuvre == "dlc" else "open_loop"
+    """Runs of one family can share a batch: ``closed_loop`` (DLC), ``circle`` (ISO 4138
+    constant radius) or ``open_loop``."""
+    if s.manoeuvre == "dlc":
+        return "closed_loop"
+    return "circle" if s.manoeuvre == "circle" else "open_loop"

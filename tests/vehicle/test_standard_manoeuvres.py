@@ -105,14 +105,14 @@ def test_new_fields_stay_out_of_old_rows_and_are_validated():
         Scenario(manoeuvre="brake_in_turn", speed_kmh=50.0, mu=1.0, deceleration_m_s2=0.0)
     names = {s.manoeuvre for s in grid("robustness")}
     assert names == {"sine_dwell", "jturn", "brake_in_turn", "slalom", "random_steer",
-                     "launch", "stop_and_go", "everyday", "dlc"}
+                     "launch", "stop_and_go", "everyday", "dlc", "circle"}
 
 
 @pytest.fixture(scope="module")
 def standard_runs():
     """The standard grid's short manoeuvres in one batch (random steer shortened to 12 s)."""
     sc = [s for s in standard_grid() if s.manoeuvre not in ("launch", "stop_and_go",
-                                                            "everyday")]
+                                                            "everyday", "circle")]
     sc = [dataclasses.replace(s, duration_s=12.0) if s.manoeuvre == "random_steer" else s
           for s in sc]
     return {s.manoeuvre: i for i, s in enumerate(sc)}, sc, simulate_batch(sc, VP)
@@ -212,3 +212,38 @@ def test_iso4138_constant_speed_understeer_gradient_and_the_03g_angle():
     steady = np.interp(0.3 * G, ay, angles)
     sis = math.degrees(slowly_increasing_steer_angle_rad(VP))
     assert steady < sis < steady + 13.5 * 0.3
+
+
+@pytest.mark.slow
+def test_iso4138_constant_radius_holds_the_circle_and_gives_the_understeer_gradient():
+    """ISO 4138 constant-radius method, R = 40 m, speed raised at 0.5 m/s^2 to 55 km/h.
+
+    At constant R the single-track steady state is ``delta = L / R + K ay``: the fit's
+    intercept is the kinematic (Ackermann) angle L / R, its slope the understeer gradient. The
+    slope sits above the linear formula's K: load transfer, and the drive force the ramp puts
+    on this front-driven car's steered axle (measured: 1.73e-3 rad/(m/s^2) at 0.5 m/s^2 and
+    1.46e-3 at 0.15 m/s^2, against 1.13e-3 from the static stiffnesses). Left and right mirror.
+    """
+    from vehicle.driver import understeer_gradient_rad_s2_m
+    from vehicle.manoeuvres import CircleProgram
+
+    sc = [Scenario(manoeuvre="circle", speed_kmh=55.0, mu=1.0, radius_m=40.0,
+                   speed_ramp_m_s2=0.5, direction=d) for d in ("left", "right")]
+    res = simulate_batch(sc, VP)
+    d = res.diagnostics
+    follower = CircleProgram(sc, VP).driver
+    e, _ = follower.errors(d["x_m"].T, d["y_m"].T, d["yaw_rad"].T)
+    settled = res.t >= RUN_IN_S + 3.0
+    assert np.abs(e[settled]).max() < 0.1  # the radius is held to 10 cm
+    fits = []
+    for i, sign in enumerate((1.0, -1.0)):
+        ay = sign * d["ay_m_s2"][i]
+        delta = sign * d["steering_wheel_angle"][i] / VP.steering_ratio
+        band = settled & (ay > 1.0) & (ay < 3.5)
+        fits.append(np.polyfit(ay[band], delta[band], 1))
+    k_lin = understeer_gradient_rad_s2_m(VP)
+    for slope, intercept in fits:
+        assert intercept == pytest.approx(VP.wheelbase_m / 40.0, rel=0.02)
+        assert k_lin < slope < 1.6 * k_lin
+    assert fits[0][0] == pytest.approx(fits[1][0], rel=0.02)
+    assert res.truth["true_vx"][0][-1] == pytest.approx(55 / 3.6, rel=0.03)
