@@ -1,9 +1,10 @@
-"""The driver: a speed controller on the pedals and path followers on the wheel.
+"""The driver: a speed controller on the pedals and a path follower on the wheel.
 
-:class:`PreviewPathFollower` (curvature feed-forward with preview, lateral-error and course
-feedback) drives the ISO 3888-1 double lane change; :class:`PathFollower` (pure pursuit) is the
-simpler law it replaced, kept for comparison. All are vectorized over a batch of runs and hold
-their own small state arrays.
+:class:`PreviewPathFollower` (a linear-quadratic regulator with preview of the path's
+curvature, on the single-track model) drives the ISO 3888-1 double lane change; it replaced a
+pure-pursuit follower that cut the course (6 cones hit per DLC at 70 km/h on dry road, peak
+|ay| 3.1 m/s^2). Both controllers are vectorized over a batch of runs and hold their own small
+state arrays.
 """
 
 from __future__ import annotations
@@ -72,60 +73,6 @@ class SpeedController:
         throttle = _clip(u, 0.0, 1.0)
         brake = _clip(-u * g.brake_gain, 0.0, 1.0)
         return throttle, brake
-
-
-@dataclass(frozen=True, kw_only=True)
-class PathFollowerGains:
-    """Pure pursuit with a speed-dependent look-ahead and a first-order steering lag."""
-
-    lookahead_min_m: float = 5.0
-    lookahead_time_s: float = 0.9
-    steering_lag_s: float = 0.08
-    max_steering_rate_rad_s: float = 15.0  # ~ 860 deg/s, a quick human driver
-
-
-class PathFollower:
-    """Pure-pursuit driver on a path given as lateral offset over longitudinal distance.
-
-    The path is ``y_ref(x)`` in world coordinates (a lane-change course along the x axis);
-    the look-ahead point is found on it at distance ``L_d = max(lookahead_min, t_la * vx)``
-    ahead, and the road-wheel angle is the bicycle-model pure-pursuit law
-    ``delta = atan(2 l sin(eta) / L_d)`` with ``eta`` the look-ahead bearing in the body frame
-    and ``l`` the wheelbase. The command is then lagged and rate-limited like a human arm.
-    """
-
-    def __init__(self, n: int, path_x: np.ndarray, path_y: np.ndarray, wheelbase_m: float,
-                 steering_ratio: float, max_wheel_angle_rad: float,
-                 gains: PathFollowerGains | None = None) -> None:
-        self.g = gains or PathFollowerGains()
-        self.path_x = np.asarray(path_x, dtype=float)
-        self.path_y = np.asarray(path_y, dtype=float)  # shape (n, len(path_x))
-        self.wheelbase = wheelbase_m
-        self.ratio = steering_ratio
-        self.max_sw = max_wheel_angle_rad
-        self.sw = np.zeros(n)
-
-    def __call__(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, vx: np.ndarray,
-                 dt: float) -> np.ndarray:
-        """Steering-wheel angle (rad) for this step."""
-        g = self.g
-        ld = np.maximum(g.lookahead_min_m, g.lookahead_time_s * np.abs(vx))
-        # Look-ahead point: along the course (x axis) ld ahead, approximately on the path.
-        xt = x + ld * np.cos(yaw)
-        idx = _clip(np.searchsorted(self.path_x, xt), 1, len(self.path_x) - 1)
-        x0, x1 = self.path_x[idx - 1], self.path_x[idx]
-        rows = np.arange(len(x))
-        y0, y1 = self.path_y[rows, idx - 1], self.path_y[rows, idx]
-        yt = y0 + (y1 - y0) * _clip((xt - x0) / (x1 - x0), 0.0, 1.0)
-        dx, dy = xt - x, yt - y
-        eta = np.arctan2(dy, dx) - yaw
-        dist = np.hypot(dx, dy)
-        delta = np.arctan2(2.0 * self.wheelbase * np.sin(eta), dist)
-        target = _clip(delta * self.ratio, -self.max_sw, self.max_sw)
-        rate = _clip((target - self.sw) / g.steering_lag_s, -g.max_steering_rate_rad_s,
-                       g.max_steering_rate_rad_s)
-        self.sw = self.sw + dt * rate
-        return self.sw
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -323,11 +270,88 @@ class PreviewPathFollower:
             ahead = x[:, None] + np.abs(vx)[:, None] * self.preview_t[None, :]
             u = -np.einsum("ij,ij->i", self.k, state) - np.einsum(
                 "ij,ij->i", self.kw, self._at(self.curvature, ahead))
-            v = np.maximum(np.abs(vx), 1.0)
-            travel = (vy + self.lf * yaw_rate) / v  # direction of the front axle's velocity
-            u = _clip(u, travel - g.max_front_slip_rad, travel + g.max_front_slip_rad)
-            self.target = _clip(u * self.ratio, -self.max_sw, self.max_sw)
-        rate = _clip((self.target - self.sw) / g.steering_lag_s, -g.max_steering_rate_rad_s,
-                     g.max_steering_rate_rad_s)
-        self.sw = self.sw + dt * rate
+            self.target = _command(u, vx, vy, yaw_rate, self.lf, self.ratio, self.max_sw, g)
+        self.sw = _arm(self.sw, self.target, dt, g)
+        return self.sw
+
+
+def _command(u: np.ndarray, vx: np.ndarray, vy: np.ndarray, yaw_rate: np.ndarray, lf: float,
+             ratio: float, max_sw: float, g: PreviewGains) -> np.ndarray:
+    """Steering-wheel target (rad) for a road-wheel command ``u`` (rad): kept within
+    ``max_front_slip_rad`` of the front axle's direction of travel and the wheel's range."""
+    v = np.maximum(np.abs(vx), 1.0)
+    travel = (vy + lf * yaw_rate) / v  # direction of the front axle's velocity
+    u = _clip(u, travel - g.max_front_slip_rad, travel + g.max_front_slip_rad)
+    return _clip(u * ratio, -max_sw, max_sw)
+
+
+def _arm(sw: np.ndarray, target: np.ndarray, dt: float, g: PreviewGains) -> np.ndarray:
+    """The driver's arm: first-order lag with a rate limit, one step of ``dt`` (s)."""
+    rate = _clip((target - sw) / g.steering_lag_s, -g.max_steering_rate_rad_s,
+                 g.max_steering_rate_rad_s)
+    return sw + dt * rate
+
+
+class CircleFollower:
+    """Holds the car on a circle with the LQ law of :class:`PreviewPathFollower`, for speeds
+    that change slowly (ISO 4138 steady-state circular driving, constant radius).
+
+    The circle of radius ``R`` is centred at ``(0, sign R)`` (``sign`` +1 turns left), tangent
+    to the x axis at the origin, driven counter-clockwise for a left turn. The gains are
+    designed on a 1 m/s grid of speeds and the one nearest the current speed is used; the
+    curvature ahead is the circle's, constant.
+
+    Parameters
+    ----------
+    n : int
+        Batch size.
+    radius_m, sign : ndarray, shape (n,)
+        Radius (m, > 0) and turn direction (+1 left, -1 right) per run.
+    vehicle : VehicleParams
+    max_speed_m_s : float
+        Highest speed the gains are designed for (m/s).
+    gains : PreviewGains, optional
+    """
+
+    def __init__(self, n: int, radius_m: np.ndarray, sign: np.ndarray, vehicle: VehicleParams,
+                 max_speed_m_s: float, gains: PreviewGains | None = None) -> None:
+        self.g = gains or PreviewGains()
+        self.radius = np.asarray(radius_m, dtype=float)
+        self.sign = np.asarray(sign, dtype=float)
+        if self.radius.shape != (n,) or np.any(self.radius <= 0):
+            raise ValueError(f"radius_m: expected {n} values > 0 [m], got {radius_m!r}")
+        self.speeds = np.arange(1.0, max(max_speed_m_s, 1.0) + 2.0, 1.0)
+        designs = [preview_gains(vehicle, v, self.g) for v in self.speeds]
+        self.k = np.stack([d[0] for d in designs])
+        self.kw_sum = np.array([d[1].sum() for d in designs])
+        self.ratio = vehicle.steering_ratio
+        self.lf = vehicle.cog_to_front_axle_m
+        self.max_sw = vehicle.max_steering_wheel_angle_rad
+        self.sw = np.zeros(n)
+        self.target = np.zeros(n)
+        self._next_update = -np.inf
+
+    def errors(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """(lateral error in m, + left of the circle; heading error in rad, wrapped)."""
+        dx, dy = x, y - self.sign * self.radius
+        e = self.sign * (self.radius - np.hypot(dx, dy))
+        psi_ref = np.arctan2(dy, dx) + self.sign * (np.pi / 2)
+        return e, np.angle(np.exp(1j * (yaw - psi_ref)))
+
+    def __call__(self, t: float, x: np.ndarray, y: np.ndarray, yaw: np.ndarray,
+                 vx: np.ndarray, vy: np.ndarray, yaw_rate: np.ndarray, dt: float) -> np.ndarray:
+        """Steering-wheel angle (rad) for this step (arguments as
+        :meth:`PreviewPathFollower.__call__`)."""
+        g = self.g
+        if t >= self._next_update - 1e-9:
+            self._next_update = t + g.control_period_s
+            e, dpsi = self.errors(x, y, yaw)
+            j = np.clip(np.rint(np.abs(vx)) - self.speeds[0], 0, self.speeds.size - 1)
+            j = j.astype(np.intp)
+            state = np.stack([vy, yaw_rate, e, dpsi, self.sw / self.ratio], axis=1)
+            u = -np.einsum("ij,ij->i", self.k[j], state) - self.kw_sum[j] * (self.sign
+                                                                              / self.radius)
+            self.target = _command(u, vx, vy, yaw_rate, self.lf, self.ratio, self.max_sw, g)
+        self.sw = _arm(self.sw, self.target, dt, g)
         return self.sw
