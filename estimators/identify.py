@@ -108,6 +108,7 @@ def identify_single_track(
     smoothing_window: int = 21,
     linear_fraction: float = 0.3,
     quasi_steady_rad_s2: float = 0.05,
+    max_linear_slip_rad: float = 0.04,
 ) -> IdentificationResult:
     """Fit axle cornering stiffnesses, peak friction and shape to records.
 
@@ -131,6 +132,8 @@ def identify_single_track(
         Linear range for the stiffnesses: ``|ay|`` below this fraction of ``mu p g`` [1].
     quasi_steady_rad_s2 : float
         Quasi-steady samples for the stiffnesses: ``|dr/dt|`` below this [rad/s^2].
+    max_linear_slip_rad : float
+        Linear range: both axles' ``|alpha|`` below this too [rad].
 
     Returns
     -------
@@ -169,8 +172,13 @@ def identify_single_track(
     slip = (alpha_f, alpha_r)
     fz = (fz_f, fz_r)
     steady = np.abs(d["dr"]) < quasi_steady_rad_s2 * 4.0
+    # Samples of a spinning or sliding car (large slip angles at small ay) carry no stiffness
+    # information: the linear range is small slip as well as small ay.
+    small_slip = (np.abs(alpha_f) < max_linear_slip_rad) & (np.abs(alpha_r) < max_linear_slip_rad)
+    sane = (np.abs(alpha_f) < 0.35) & (np.abs(alpha_r) < 0.35)  # 20 deg: past any tyre peak
+    steady &= sane
     lin = ((np.abs(d["ay"]) < linear_fraction * d["mu"] * base.peak_friction * 9.80665)
-           & (np.abs(d["dr"]) < quasi_steady_rad_s2))
+           & (np.abs(d["dr"]) < quasi_steady_rad_s2) & small_slip)
     n_lin = int(lin.sum())
     if n_lin < 20:
         raise IdentificationError(
@@ -205,6 +213,14 @@ def identify_single_track(
                 lambda kk, i=i, pc=pc: (law(kk[0], *pc, i, lin) - f_meas[i][lin]) * weight,
                 [k[i]], bounds=([1.0], [np.inf]), x_scale=[k[i]]).x[0])
     kf, kr = k
+    for name, value, fz_axle in (("front", kf, fz_f), ("rear", kr, fz_r)):
+        # A car's axle stiffness is 5-30 x its load per rad (cornering coefficient 0.09-0.5
+        # per deg); outside 2-60 x the records cannot have shown the linear range.
+        if not 2.0 * fz_axle <= value <= 60.0 * fz_axle:
+            raise IdentificationError(
+                f"cornering_stiffness_{name}_n_rad: identified {value:.4g} N/rad, "
+                f"{value / fz_axle:.3g} x the axle load per rad (expected 2-60 x): the records "
+                "lack a clean linear range")
     ff = law(kf, *pc, 0, np.ones(n, bool)) * cos_d
     fr = law(kr, *pc, 1, np.ones(n, bool))
     x = pc

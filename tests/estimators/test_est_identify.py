@@ -112,10 +112,25 @@ def test_missing_reference_column_is_named():
         identify_single_track([rec], p)
 
 
-def test_shipped_default_is_identified_and_close_to_the_oracle():
-    """The fair default (`sedan_d`) was identified from the training grid, not copied."""
-    ident, oracle = load_single_track("sedan_d"), load_single_track("sedan_d_oracle")
+@pytest.mark.parametrize("name", ["sedan_d", "suv", "hatchback", "city_car", "sports_rwd",
+                                  "bmw_320i"])
+def test_shipped_fleet_files_are_identified_and_close_to_the_oracle(name):
+    """Each car's estimator file was identified from its own J-turn grid, not copied."""
+    ident, oracle = load_single_track(name), load_single_track(f"{name}_oracle")
     assert ident.source.startswith("identified from grid 'train'")
+    assert oracle.source.startswith("oracle:")
     for field in ("cornering_stiffness_front_n_rad", "cornering_stiffness_rear_n_rad"):
         assert getattr(ident, field) == pytest.approx(getattr(oracle, field), rel=0.15)
         assert getattr(ident, field) != getattr(oracle, field)
+
+
+def test_a_spinning_car_is_not_read_as_a_soft_tyre():
+    """Large slip at small ay (a spin) must not enter the linear range."""
+    p = load_single_track("sedan_d_oracle")
+    good = _steady_records(p, speeds=(15.0, 25.0), wheel_angles_rad=np.linspace(-6, 6, 13))
+    n = 400
+    spin = pd.DataFrame({"t": np.arange(n) * 0.005, "steering_wheel_angle": 0.0,
+                         "true_vx": 10.0, "true_vy": 6.0, "true_yaw_rate": 0.0})
+    res = identify_single_track([*good, spin], p)
+    assert res.params.cornering_stiffness_front_n_rad == pytest.approx(
+        p.cornering_stiffness_front_n_rad, rel=0.05)

@@ -1,0 +1,497 @@
+"""Monte Carlo campaigns: many records drawn from seeded distributions, scored per estimator.
+
+A campaign file (``study/studies/montecarlo.toml``, or a user's TOML with a ``[campaign]``
+table) says how many records to draw and from what: vehicles of the fleet, manoeuvres, speed,
+friction, roads (bank, grade, split friction, a friction step), per-run perturbations of the
+truth vehicle (payload, tyre stiffness, wear) and sensor-fault classes. Every draw comes from
+``numpy.random.default_rng([seed, record])``: record ``i`` is the same whatever ``n_records``,
+and :func:`draw_records` with the same file gives the same records on any machine.
+
+The estimators keep their nominal parameters: each record's estimators get the estimator
+vehicle file of the record's *nominal* vehicle (``estimators/data/vehicles/<name>.toml``,
+identified from that car's J-turn grid), never the perturbed truth.
+
+Batching. The plant integrates runs of one vehicle parameter set together; so that a thousand
+records do not become a thousand batches of one, perturbations are drawn per *variant*
+(``variants_per_vehicle`` of them per vehicle, variant 0 nominal) and each record picks one.
+Sensor faults are applied to each record's 200 Hz channels after the simulation
+(:func:`vehicle.faults.apply_faults`, from the record's seed), so they do not split batches
+either.
+
+Execution: simulation and estimation run on a Dask cluster — a ``LocalCluster`` on this
+machine's cores by default, or the scheduler at ``--scheduler``. Every simulated group and
+every estimate is cached under ``OUT/.cache`` by content, so an interrupted campaign resumes.
+
+The report (:mod:`study.campaign_report`) gives error distributions per estimator, the worst
+records with what replays each, failure rates per fault class and the rate of physically
+unreasonable outputs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from vehicle.config import ConfigError, from_mapping, load_toml, param
+from vehicle.perturb import Perturbation, PerturbationSpec, sample_perturbations
+
+#: Manoeuvres a campaign can draw, with how each is built from a speed and an rng.
+MANOEUVRES = ("dlc", "jturn", "sine", "launch")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CampaignSpec:
+    """What a campaign draws from (a ``[campaign]`` table; every field has a default)."""
+
+    n_records: int = param("1", gt=0, le=1_000_000, default=100)
+    seed: int = param("1", ge=0, default=0, doc="campaign seed; record i draws from [seed, i]")
+    vehicles: tuple[str, ...] = param("", default=("sedan_d",),
+                                      doc="plant presets, drawn uniformly")
+    manoeuvres: tuple[str, ...] = param("", default=MANOEUVRES, doc="drawn uniformly")
+    speed_kmh_min: float = param("km/h", gt=0, le=200, default=30.0)
+    speed_kmh_max: float = param("km/h", gt=0, le=200, default=100.0)
+    mu_min: float = param("1", gt=0, le=1.5, default=0.3)
+    mu_max: float = param("1", gt=0, le=1.5, default=1.0)
+    bank_deg_max: float = param("deg", ge=0, le=15, default=3.0, doc="|bank| drawn uniformly")
+    grade_deg_max: float = param("deg", ge=0, le=15, default=4.0)
+    p_split_mu: float = param("1", ge=0, le=1, default=0.1, doc="probability of split friction")
+    p_mu_step: float = param("1", ge=0, le=1, default=0.1,
+                             doc="probability of a friction step within the record")
+    p_fault: float = param("1", ge=0, le=1, default=0.5,
+                           doc="probability that a record carries one sensor-fault class")
+    faults_from: str = param("", default="faulty",
+                             doc="sensor spec whose [[faults]] are the fault classes")
+    sensors: str = param("", default="default", doc="sensor spec of every record")
+    variants_per_vehicle: int = param("1", gt=0, le=64, default=4)
+    perturbation: PerturbationSpec = field(default_factory=PerturbationSpec)
+
+    def validate(self, prefix: str = "") -> None:
+        if self.speed_kmh_min > self.speed_kmh_max:
+            raise ConfigError(f"{prefix}speed_kmh_min: expected <= speed_kmh_max "
+                              f"({self.speed_kmh_max} km/h), got {self.speed_kmh_min}")
+        if self.mu_min > self.mu_max:
+            raise ConfigError(f"{prefix}mu_min: expected <= mu_max ({self.mu_max}), got "
+                              f"{self.mu_min}")
+        bad = [m for m in self.manoeuvres if m not in MANOEUVRES]
+        if bad or not self.manoeuvres:
+            raise ConfigError(f"{prefix}manoeuvres: expected a non-empty list of "
+                              f"{list(MANOEUVRES)}, got {list(self.manoeuvres)}")
+        if not self.vehicles:
+            raise ConfigError(f"{prefix}vehicles: expected at least one preset")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Campaign:
+    """A campaign file: a name, a description, the spec, the estimators, where it came from."""
+
+    name: str
+    description: str
+    spec: CampaignSpec
+    estimators: tuple[str, ...] | None
+    source: str = ""
+
+
+@dataclass(frozen=True)
+class Record:
+    """One drawn record: its scenario, the truth vehicle variant and its fault class."""
+
+    index: int
+    vehicle: str
+    variant: int
+    scenario: Any  # vehicle.manoeuvres.Scenario
+    fault: str  # "" for none, else a class name from fault_classes()
+
+    def as_row(self) -> dict[str, Any]:
+        row = {"record": self.index, "vehicle": self.vehicle, "variant": self.variant,
+               "fault": self.fault or "none"}
+        row.update(self.scenario.as_row())
+        row.update({f"road_{k}": v for k, v in _road_row(self.scenario.road).items()})
+        return row
+
+
+def _road_row(road) -> dict[str, Any]:
+    return {"bank_deg": road.bank_deg, "grade_deg": road.grade_deg,
+            "mu_right": road.mu_right if road.mu_right is not None else math.nan,
+            "mu_step_to": road.mu_step_to if road.mu_step_to is not None else math.nan}
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    """Read and validate a campaign file (errors name the key)."""
+    path = Path(path)
+    data = load_toml(path)
+    unknown = sorted(set(data) - {"name", "description", "campaign", "estimators"})
+    if unknown:
+        raise ConfigError(f"{path}: {unknown[0]}: unknown key; known keys: campaign, "
+                          "description, estimators, name")
+    if "campaign" not in data:
+        raise ConfigError(f"{path}: campaign: missing the [campaign] table")
+    try:
+        spec = from_mapping(CampaignSpec, data["campaign"], _path="campaign")
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    est = data.get("estimators")
+    if est is not None and (not isinstance(est, list) or not all(isinstance(e, str)
+                                                                 for e in est)):
+        raise ConfigError(f"{path}: estimators: expected a list of names, got {est!r}")
+    return Campaign(name=str(data.get("name", path.stem)),
+                    description=str(data.get("description", "")), spec=spec,
+                    estimators=tuple(est) if est is not None else None, source=str(path))
+
+
+def is_campaign_file(path: str | Path) -> bool:
+    """Whether a TOML file is a campaign (has a ``[campaign]`` table)."""
+    try:
+        return "campaign" in load_toml(Path(path))
+    except ConfigError:
+        return False
+
+
+# --- drawing ---------------------------------------------------------------------------------
+def fault_classes(sensors: str = "faulty") -> dict[str, Any]:
+    """Fault classes: ``kind:channel`` -> fault, from a sensor spec's ``[[faults]]``."""
+    from vehicle.faults import fault_kind
+    from vehicle.sensors import load_sensor_spec
+
+    out: dict[str, Any] = {}
+    for f in load_sensor_spec(sensors).faults:
+        name = fault_kind(f)
+        channel = getattr(f, "channel", "")
+        key = f"{name}:{channel}" if channel else name
+        k, i = key, 2
+        while k in out:  # two faults of one kind on one channel: number them
+            k, i = f"{key}#{i}", i + 1
+        out[k] = f
+    return out
+
+
+def _scenario(manoeuvre: str, rng: np.random.Generator, spec: CampaignSpec, seed: int):
+    from vehicle.manoeuvres import Scenario
+    from vehicle.road import Road
+
+    speed = float(rng.uniform(spec.speed_kmh_min, spec.speed_kmh_max))
+    mu = float(rng.uniform(spec.mu_min, spec.mu_max))
+    direction = str(rng.choice(["left", "right"]))
+    road: dict[str, Any] = {
+        "bank_deg": float(rng.uniform(-spec.bank_deg_max, spec.bank_deg_max)),
+        "grade_deg": float(rng.uniform(-spec.grade_deg_max, spec.grade_deg_max)),
+    }
+    # The same number of draws whatever the outcome, so later draws do not shift.
+    split, step = rng.uniform(size=2) < (spec.p_split_mu, spec.p_mu_step)
+    mu_other = float(rng.uniform(spec.mu_min, spec.mu_max))
+    step_at_s = float(rng.uniform(4.0, 10.0))
+    if split:
+        road["mu_right"] = mu_other
+    elif step:
+        road.update(mu_step_to=mu_other, mu_step_at_s=step_at_s)
+    kw: dict[str, Any] = {"speed_kmh": speed, "mu": mu, "seed": seed, "road": Road(**road)}
+    angle = float(rng.uniform(20.0, 120.0))
+    if manoeuvre == "dlc":
+        return Scenario(manoeuvre="dlc", direction=direction, **kw)
+    if manoeuvre == "jturn":
+        return Scenario(manoeuvre="jturn", direction=direction, steering_wheel_angle_deg=angle,
+                        steering_rate_deg_s=float(rng.uniform(200.0, 500.0)), duration_s=12.0,
+                        **kw)
+    if manoeuvre == "sine":
+        return Scenario(manoeuvre="sine", direction=direction, steering_wheel_angle_deg=angle,
+                        frequency_hz=float(rng.uniform(0.3, 1.0)), **kw)
+    return Scenario(manoeuvre="launch", direction=direction, **kw)
+
+
+def draw_records(spec: CampaignSpec) -> list[Record]:
+    """The campaign's records, each from ``default_rng([spec.seed, i])``.
+
+    Record ``i`` draws, in this order: vehicle, variant, manoeuvre, scenario (speed, friction,
+    direction, road, manoeuvre parameters), whether it carries a fault and which class.
+    """
+    classes = sorted(fault_classes(spec.faults_from)) if spec.p_fault > 0 else []
+    out = []
+    for i in range(spec.n_records):
+        rng = np.random.default_rng([spec.seed, i])
+        vehicle = str(spec.vehicles[int(rng.integers(len(spec.vehicles)))])
+        variant = int(rng.integers(spec.variants_per_vehicle))
+        manoeuvre = str(spec.manoeuvres[int(rng.integers(len(spec.manoeuvres)))])
+        scenario = _scenario(manoeuvre, rng, spec, seed=int(spec.seed * 1_000_003 + i) % 2**31)
+        has_fault, pick = rng.uniform(), rng.uniform()
+        fault = classes[int(pick * len(classes))] if classes and has_fault < spec.p_fault else ""
+        out.append(Record(index=i, vehicle=vehicle, variant=variant, scenario=scenario,
+                          fault=fault))
+    return out
+
+
+def variant_perturbations(spec: CampaignSpec, vehicle: str) -> list[Perturbation]:
+    """The truth perturbations of one vehicle's variants; variant 0 is the nominal car."""
+    # Seeded by the campaign seed and the vehicle's name, so adding a vehicle to the fleet
+    # leaves the others' variants as they were.
+    name_seed = int.from_bytes(vehicle.encode()[:8].ljust(8, b"\0"), "little") % 2**31
+    draws = sample_perturbations(spec.variants_per_vehicle, seed=(spec.seed * 7919 + name_seed)
+                                 % 2**31, spec=spec.perturbation)
+    return [Perturbation(), *draws[1:]]
+
+
+# --- simulation ------------------------------------------------------------------------------
+def _group_key(records: Sequence[Record], vp, sensors, faults: Mapping[str, Any]) -> str:
+    from study.cache import dataset_key, digest
+    from vehicle.config import to_mapping
+    from vehicle.simulate import DEFAULT_DT_S
+
+    base = dataset_key([r.scenario for r in records], vp, sensors, DEFAULT_DT_S)
+    return digest({"dataset": base, "faults": [
+        (r.fault, to_mapping(faults[r.fault]) if r.fault else None) for r in records]})
+
+
+def _apply_record_faults(ds, records: Sequence[Record], faults: Mapping[str, Any]) -> None:
+    from vehicle.channels import SENSOR_NAMES
+    from vehicle.faults import apply_faults
+
+    for run_id, rec in enumerate(records):
+        if not rec.fault:
+            continue
+        rows = np.flatnonzero(ds.samples["run_id"].to_numpy() == run_id)
+        t = ds.samples["t"].to_numpy()[rows]
+        channels = {c: ds.samples[c].to_numpy()[rows][None, :] for c in SENSOR_NAMES}
+        out = apply_faults(t, channels, [faults[rec.fault]], [rec.scenario.seed])
+        for c in SENSOR_NAMES:
+            col = ds.samples[c].to_numpy(copy=True)
+            col[rows] = out[c][0]
+            ds.samples[c] = col
+
+
+def simulate_group(records: Sequence[Record], vp, sensors, faults: Mapping[str, Any], cache,
+                   *, scheduler: str | None, workers: int | None):
+    """Simulate one (vehicle, variant) group, apply each record's fault; cached by content."""
+    from study.runner import simulate_distributed
+    from vehicle.simulate import simulate
+
+    key = _group_key(records, vp, sensors, faults)
+    ds = cache.load_dataset(key)
+    if ds is not None:
+        return ds, False
+    scenarios = [r.scenario for r in records]
+    if scheduler is None:
+        ds = simulate(scenarios, vehicle=vp, sensors=sensors, workers=workers)
+    else:
+        ds = simulate_distributed(scenarios, vp, sensors, scheduler)
+    _apply_record_faults(ds, records, faults)
+    cache.save_dataset(key, ds)
+    return ds, True
+
+
+# --- running ---------------------------------------------------------------------------------
+@dataclass
+class CampaignResult:
+    """Per-record metrics of every estimator, and what the report needs besides."""
+
+    campaign: Campaign
+    records: pd.DataFrame  # one row per record: Record.as_row() plus cell name
+    metrics: pd.DataFrame  # estimator, cell, metric, value (tidy, as a study's)
+    unreasonable: pd.DataFrame  # estimator, cell, fraction of samples outside the envelope
+    failures: pd.DataFrame
+    stats: dict[str, Any] = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
+
+
+def cell_name(rec: Record) -> str:
+    """A record's cell name in the metrics: ``r<index>``."""
+    return f"r{rec.index:05d}"
+
+
+#: The envelope of physically reasonable lateral velocity (see :func:`unreasonable_fraction`).
+ENVELOPE_FLOOR_M_S = 0.5
+ENVELOPE_MAX_SIDESLIP_RAD = math.radians(20.0)
+
+
+def unreasonable_fraction(vy: np.ndarray, vx: np.ndarray, ay: np.ndarray, yaw_rate: np.ndarray,
+                          dt: float) -> float:
+    """Fraction of samples whose estimated vy no car could have, given the measured motion.
+
+    Two bounds, both from the sensor channels the estimator saw, either violated counts:
+
+    * geometric: ``|vy| <= 0.5 m/s + tan(20 deg) |vx|`` (a sideslip beyond 20 deg is a spin,
+      not driving; the floor covers parking manoeuvres);
+    * kinematic: vy changes only through ``dvy/dt = ay - r vx``; over the record,
+      ``|vy(t)| <= 0.5 m/s + int_0^t |ay - r vx| dt'`` (measured channels, NaN as 0).
+
+    Parameters
+    ----------
+    vy : ndarray
+        Estimated lateral velocity [m/s].
+    vx, ay, yaw_rate : ndarray
+        Measured speed [m/s], lateral acceleration [m/s^2], yaw rate [rad/s].
+    dt : float
+        Sample interval [s].
+    """
+    excite = np.nan_to_num(np.abs(ay - yaw_rate * vx), nan=0.0)
+    budget = ENVELOPE_FLOOR_M_S + np.cumsum(excite) * dt
+    geometric = ENVELOPE_FLOOR_M_S + math.tan(ENVELOPE_MAX_SIDESLIP_RAD) * np.nan_to_num(
+        np.abs(vx), nan=0.0)
+    bad = (np.abs(vy) > np.minimum(budget, geometric)) | ~np.isfinite(vy)
+    return float(np.mean(bad)) if bad.size else 0.0
+
+
+def _local_cluster(workers: int | None):
+    from distributed import LocalCluster
+
+    n = workers or os.cpu_count() or 1
+    return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                        dashboard_address=None, silence_logs=40)
+
+
+def run_campaign(campaign: Campaign, out_dir: str | Path, *,
+                 estimators: Sequence[str] | None = None, workers: int | None = None,
+                 scheduler: str | None = None, cache_dir: str | Path | None = None,
+                 progress=None) -> CampaignResult:
+    """Draw, simulate, estimate and score a campaign; writes the data outputs and report.
+
+    Parameters
+    ----------
+    campaign : Campaign
+        See :func:`load_campaign`.
+    out_dir : path
+        Output folder (new, empty or one of ours); ``OUT/parts/<vehicle>/`` keeps each
+        vehicle's study outputs, ``OUT/.cache`` the cache.
+    estimators : sequence of str, optional
+        Overrides the campaign's list (None: every registered estimator that can run).
+    workers : int, optional
+        Worker processes of the local Dask cluster (default: CPU cores).
+    scheduler : str, optional
+        Address of an existing Dask scheduler (then no local cluster is started).
+    """
+    from study.atomic import write_text_atomic
+    from study.outdir import MANIFEST, OutDirLock, check_out_dir
+    from study.tasks import check_estimator_names, check_workers
+
+    t0 = time.perf_counter()
+    spec = campaign.spec
+    names = list(estimators) if estimators is not None else (
+        list(campaign.estimators) if campaign.estimators is not None else None)
+    check_workers(workers)
+    check_out_dir(out_dir, "run")
+    if names is not None:
+        check_estimator_names(names)
+    out_dir = Path(out_dir)
+    with OutDirLock(out_dir):
+        # The manifest first: the folder is ours from now on, so an interrupted campaign
+        # resumes into it (the parts and the cache are already there).
+        write_text_atomic(json.dumps({"campaign": campaign.name, "source": campaign.source,
+                                      "n_records": spec.n_records, "seed": spec.seed},
+                                     indent=2, sort_keys=True), out_dir / MANIFEST)
+        return _run(campaign, out_dir, names, workers=workers, scheduler=scheduler,
+                    cache_dir=cache_dir, progress=progress, t0=t0)
+
+
+def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progress, t0):
+    from study import cache as cache_mod
+    from study.runner import NullProgress, run_on_dataset
+    from vehicle.params import load_vehicle
+    from vehicle.perturb import perturb
+    from vehicle.sensors import load_sensor_spec
+
+    spec = campaign.spec
+    cache = cache_mod.StudyCache(cache_dir or out_dir / ".cache")
+    progress = progress or NullProgress()
+    records = draw_records(spec)
+    faults = fault_classes(spec.faults_from) if spec.p_fault > 0 else {}
+    sensors = load_sensor_spec(spec.sensors)
+    cluster = None
+    if scheduler is None:
+        cluster = _local_cluster(workers)
+        address = cluster.scheduler_address
+    else:
+        address = scheduler
+    try:
+        metrics, unreasonable, failures, rows = [], [], [], []
+        simulated = 0
+        progress.start("simulate", len(records))
+        by_vehicle: dict[str, list[Record]] = {}
+        for r in records:
+            by_vehicle.setdefault(r.vehicle, []).append(r)
+        for vehicle, recs in by_vehicle.items():
+            nominal = load_vehicle(vehicle)
+            perts = variant_perturbations(spec, vehicle)
+            parts = []
+            for variant in sorted({r.variant for r in recs}):
+                group = [r for r in recs if r.variant == variant]
+                vp = perturb(nominal, perts[variant])
+                ds, fresh = simulate_group(group, vp, sensors, faults, cache,
+                                           scheduler=address, workers=workers)
+                simulated += len(group) if fresh else 0
+                progress.advance("simulate", len(group))
+                parts.append((group, ds))
+            ds_vehicle = _concat(parts)
+            part = run_on_dataset(
+                ds_vehicle, names, out_dir / "parts" / vehicle,
+                cell_names=[cell_name(r) for g, _ in parts for r in g],
+                cache_dir=cache.root, scheduler=address, workers=workers, progress=progress,
+                study_name=f"{campaign.name}/{vehicle}",
+                study_defaults={"vehicle": vehicle, "sensor_spec": spec.sensors})
+            metrics.append(part.metrics)
+            failures.append(part.failures)
+            unreasonable.append(_unreasonable(part, ds_vehicle))
+            for g, _ in parts:
+                rows.extend(r.as_row() | {"cell": cell_name(r)} for r in g)
+    finally:
+        if cluster is not None:
+            cluster.close()
+    result = CampaignResult(
+        campaign=campaign, records=pd.DataFrame(rows),
+        metrics=pd.concat(metrics, ignore_index=True),
+        unreasonable=pd.concat(unreasonable, ignore_index=True),
+        failures=pd.concat(failures, ignore_index=True) if failures else pd.DataFrame(),
+        stats={"n_records": len(records), "simulated": simulated,
+               "wall_s": time.perf_counter() - t0,
+               "scheduler": scheduler or f"LocalCluster({workers or 'all cores'})"},
+        provenance={"campaign": campaign.source, "seed": spec.seed,
+                    "spec": _spec_row(spec)})
+    from study.campaign_report import write_campaign_outputs
+
+    write_campaign_outputs(result, out_dir)
+    return result
+
+
+def _spec_row(spec: CampaignSpec) -> dict[str, Any]:
+    from vehicle.config import to_mapping
+
+    return to_mapping(spec)
+
+
+def _concat(parts):
+    """One dataset of a vehicle's groups, run ids renumbered in order."""
+    from vehicle.dataset import Dataset
+
+    runs, samples, offset = [], [], 0
+    for group, ds in parts:
+        r = ds.runs.copy()
+        s = ds.samples.copy()
+        r["run_id"] += offset
+        s["run_id"] += offset
+        r["record"] = [g.index for g in group]
+        r["fault"] = [g.fault or "none" for g in group]
+        runs.append(r)
+        samples.append(s)
+        offset += len(group)
+    return Dataset(runs=pd.concat(runs, ignore_index=True),
+                   samples=pd.concat(samples, ignore_index=True), attrs=dict(parts[0][1].attrs))
+
+
+def _unreasonable(part, ds) -> pd.DataFrame:
+    est = part.estimates
+    if est.empty:
+        return pd.DataFrame(columns=["estimator", "cell", "fraction"])
+    cells = part.cells.set_index("cell")["run_id"]
+    rows = []
+    for (name, cell), e in est.groupby(["estimator", "cell"], sort=False):
+        s = ds.samples[ds.samples["run_id"] == cells[cell]]
+        dt = float(np.median(np.diff(s["t"].to_numpy()))) if len(s) > 1 else 0.005
+        rows.append({"estimator": name, "cell": cell, "fraction": unreasonable_fraction(
+            e["vy"].to_numpy(), s["vx"].to_numpy(), s["ay"].to_numpy(),
+            s["yaw_rate"].to_numpy(), dt)})
+    return pd.DataFrame(rows)
