@@ -44,9 +44,13 @@ import pandas as pd
 from vehicle.config import ConfigError, from_mapping, load_toml, param
 from vehicle.perturb import Perturbation, PerturbationSpec, sample_perturbations
 
-#: Manoeuvres a campaign can draw, with how each is built from a speed and an rng.
-MANOEUVRES = ("dlc", "jturn", "sine", "launch")
-
+#: Manoeuvres a campaign can draw (``vehicle.manoeuvres.KINDS``); the default draws the first
+#: nine (``everyday``, 3 min, and the ISO 4138 ``circle``, a slow speed ramp, only on request).
+MANOEUVRES = ("dlc", "jturn", "sine", "launch", "sine_dwell", "slalom", "random_steer",
+              "stop_and_go", "brake_in_turn", "everyday", "circle")
+DEFAULT_MANOEUVRES = MANOEUVRES[:9]
+#: Road features of the ``cover`` design, one record each at least.
+ROAD_FEATURES = ("flat", "bank", "grade", "split_mu", "mu_step")
 
 @dataclass(frozen=True, kw_only=True)
 class CampaignSpec:
@@ -56,7 +60,10 @@ class CampaignSpec:
     seed: int = param("1", ge=0, default=0, doc="campaign seed; record i draws from [seed, i]")
     vehicles: tuple[str, ...] = param("", default=("sedan_d",),
                                       doc="plant presets, drawn uniformly")
-    manoeuvres: tuple[str, ...] = param("", default=MANOEUVRES, doc="drawn uniformly")
+    manoeuvres: tuple[str, ...] = param("", default=DEFAULT_MANOEUVRES, doc="drawn uniformly")
+    design: str = param("", default="random",
+                        doc="random: independent draws; cover: every manoeuvre, vehicle, "
+                            "road feature and fault class at least once, the rest drawn")
     speed_kmh_min: float = param("km/h", gt=0, le=200, default=30.0)
     speed_kmh_max: float = param("km/h", gt=0, le=200, default=100.0)
     mu_min: float = param("1", gt=0, le=1.5, default=0.3)
@@ -87,6 +94,9 @@ class CampaignSpec:
                               f"{list(MANOEUVRES)}, got {list(self.manoeuvres)}")
         if not self.vehicles:
             raise ConfigError(f"{prefix}vehicles: expected at least one preset")
+        if self.design not in ("random", "cover"):
+            raise ConfigError(f"{prefix}design: expected 'random' or 'cover', got "
+                              f"{self.design!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -173,55 +183,91 @@ def fault_classes(sensors: str = "faulty") -> dict[str, Any]:
     return out
 
 
-def _scenario(manoeuvre: str, rng: np.random.Generator, spec: CampaignSpec, seed: int):
+def _road(rng: np.random.Generator, spec: CampaignSpec, feature: str | None) -> dict[str, Any]:
+    """Bank, grade and friction changes; ``feature`` forces one (the ``cover`` design)."""
+    # The same number of draws whatever the outcome, so later draws do not shift.
+    bank, grade = rng.uniform(-1.0, 1.0, size=2)
+    split, step = rng.uniform(size=2) < (spec.p_split_mu, spec.p_mu_step)
+    mu_other = float(rng.uniform(spec.mu_min, spec.mu_max))
+    step_at_s = float(rng.uniform(4.0, 10.0))
+    road: dict[str, Any] = {"bank_deg": float(bank * spec.bank_deg_max),
+                            "grade_deg": float(grade * spec.grade_deg_max)}
+    if feature is not None:
+        road = {"bank_deg": float(np.sign(bank) or 1.0) * max(spec.bank_deg_max, 1.75)
+                if feature == "bank" else 0.0,
+                "grade_deg": float(np.sign(grade) or 1.0) * max(spec.grade_deg_max, 2.0)
+                if feature == "grade" else 0.0}
+        split, step = feature == "split_mu", feature == "mu_step"
+    if split:
+        road["mu_right"] = mu_other
+    elif step:
+        road.update(mu_step_to=mu_other, mu_step_at_s=step_at_s)
+    return road
+
+
+def _scenario(manoeuvre: str, rng: np.random.Generator, spec: CampaignSpec, seed: int,
+              road_feature: str | None = None):
     from vehicle.manoeuvres import Scenario
     from vehicle.road import Road
 
     speed = float(rng.uniform(spec.speed_kmh_min, spec.speed_kmh_max))
     mu = float(rng.uniform(spec.mu_min, spec.mu_max))
     direction = str(rng.choice(["left", "right"]))
-    road: dict[str, Any] = {
-        "bank_deg": float(rng.uniform(-spec.bank_deg_max, spec.bank_deg_max)),
-        "grade_deg": float(rng.uniform(-spec.grade_deg_max, spec.grade_deg_max)),
-    }
-    # The same number of draws whatever the outcome, so later draws do not shift.
-    split, step = rng.uniform(size=2) < (spec.p_split_mu, spec.p_mu_step)
-    mu_other = float(rng.uniform(spec.mu_min, spec.mu_max))
-    step_at_s = float(rng.uniform(4.0, 10.0))
-    if split:
-        road["mu_right"] = mu_other
-    elif step:
-        road.update(mu_step_to=mu_other, mu_step_at_s=step_at_s)
-    kw: dict[str, Any] = {"speed_kmh": speed, "mu": mu, "seed": seed, "road": Road(**road)}
+    road = Road(**_road(rng, spec, road_feature))
     angle = float(rng.uniform(20.0, 120.0))
-    if manoeuvre == "dlc":
-        return Scenario(manoeuvre="dlc", direction=direction, **kw)
-    if manoeuvre == "jturn":
-        return Scenario(manoeuvre="jturn", direction=direction, steering_wheel_angle_deg=angle,
-                        steering_rate_deg_s=float(rng.uniform(200.0, 500.0)), duration_s=12.0,
-                        **kw)
-    if manoeuvre == "sine":
-        return Scenario(manoeuvre="sine", direction=direction, steering_wheel_angle_deg=angle,
-                        frequency_hz=float(rng.uniform(0.3, 1.0)), **kw)
-    return Scenario(manoeuvre="launch", direction=direction, **kw)
+    rate = float(rng.uniform(200.0, 500.0))
+    freq = float(rng.uniform(0.3, 1.0))
+    decel = float(rng.uniform(2.0, 6.0))
+    kw: dict[str, Any] = {"manoeuvre": manoeuvre, "speed_kmh": speed, "mu": mu, "seed": seed,
+                          "road": road, "direction": direction}
+    if manoeuvre in ("jturn", "brake_in_turn"):
+        kw.update(steering_wheel_angle_deg=angle, steering_rate_deg_s=rate)
+        if manoeuvre == "jturn":
+            kw["duration_s"] = 12.0
+        else:
+            kw["deceleration_m_s2"] = decel
+    elif manoeuvre in ("sine", "slalom"):
+        kw.update(steering_wheel_angle_deg=angle, frequency_hz=freq)
+    elif manoeuvre in ("sine_dwell", "random_steer"):
+        kw["steering_wheel_angle_deg"] = angle
+    elif manoeuvre == "circle":
+        kw["radius_m"] = float(rng.uniform(30.0, 100.0))
+    return Scenario(**kw)
 
 
 def draw_records(spec: CampaignSpec) -> list[Record]:
     """The campaign's records, each from ``default_rng([spec.seed, i])``.
 
     Record ``i`` draws, in this order: vehicle, variant, manoeuvre, scenario (speed, friction,
-    direction, road, manoeuvre parameters), whether it carries a fault and which class.
+    direction, road, manoeuvre parameters), whether it carries a fault and which class. With
+    ``design = "cover"`` the vehicle, manoeuvre, road feature and fault class of record ``i``
+    are the ``i``-th of each list, cycled (so ``n_records`` >= the longest list covers every
+    one at least once; the fault list starts with "none"); the rest is drawn.
     """
     classes = sorted(fault_classes(spec.faults_from)) if spec.p_fault > 0 else []
+    cover = spec.design == "cover"
+    need = max(len(spec.vehicles), len(spec.manoeuvres), len(ROAD_FEATURES), len(classes) + 1)
+    if cover and spec.n_records < need:
+        raise ConfigError(f"campaign.n_records: the cover design needs >= {need} records to "
+                          f"cover every vehicle, manoeuvre, road feature and fault class, got "
+                          f"{spec.n_records}")
     out = []
     for i in range(spec.n_records):
         rng = np.random.default_rng([spec.seed, i])
         vehicle = str(spec.vehicles[int(rng.integers(len(spec.vehicles)))])
         variant = int(rng.integers(spec.variants_per_vehicle))
         manoeuvre = str(spec.manoeuvres[int(rng.integers(len(spec.manoeuvres)))])
-        scenario = _scenario(manoeuvre, rng, spec, seed=int(spec.seed * 1_000_003 + i) % 2**31)
+        feature = None
+        if cover:
+            vehicle = spec.vehicles[i % len(spec.vehicles)]
+            manoeuvre = spec.manoeuvres[i % len(spec.manoeuvres)]
+            feature = ROAD_FEATURES[i % len(ROAD_FEATURES)]
+        scenario = _scenario(manoeuvre, rng, spec, seed=int(spec.seed * 1_000_003 + i) % 2**31,
+                             road_feature=feature)
         has_fault, pick = rng.uniform(), rng.uniform()
         fault = classes[int(pick * len(classes))] if classes and has_fault < spec.p_fault else ""
+        if cover:
+            fault = (["", *classes])[i % (len(classes) + 1)]
         out.append(Record(index=i, vehicle=vehicle, variant=variant, scenario=scenario,
                           fault=fault))
     return out

@@ -134,6 +134,16 @@ def run_cmd(
     if study is not None and config is not None:
         raise fail("give --study or --config, not both")
     t0 = time.perf_counter()
+    from study.campaign import is_campaign_file
+    from study.config import study_path
+
+    try:
+        path = Path(config) if config is not None else study_path(study or DEFAULT_STUDY)
+    except ConfigError as exc:
+        raise fail(exc) from None
+    if is_campaign_file(path):
+        _run_campaign_cli(path, names, out, workers, scheduler, cache, quiet)
+        return
     try:
         spec = load_study(config if config is not None else (study or DEFAULT_STUDY))
         folder = out if out is not None else Path("reports") / spec.name
@@ -154,6 +164,30 @@ def run_cmd(
                       f"{time.perf_counter() - t0:.1f} s -> {report}", highlight=False)
         for _, f in result.failures.iterrows():
             _say("failed", f"{f['estimator']} in {f['cell']}: {f['error']}", "yellow")
+
+
+def _run_campaign_cli(path: Path, names, out: Path | None, workers: int | None,
+                      scheduler: str | None, cache: Path | None, quiet: bool) -> None:
+    """``study run`` on a campaign file (a ``[campaign]`` table): :mod:`study.campaign`."""
+    from study.campaign import load_campaign, run_campaign
+    from study.progress import RichProgress
+    from vehicle.config import ConfigError
+
+    t0 = time.perf_counter()
+    try:
+        campaign = load_campaign(path)
+        folder = out if out is not None else Path("reports") / campaign.name
+        with _progress(quiet) as bar:
+            result = run_campaign(campaign, folder, estimators=names, workers=workers,
+                                  scheduler=scheduler, cache_dir=cache,
+                                  progress=RichProgress(bar))
+    except ConfigError as exc:
+        raise fail(exc) from None
+    if not quiet:
+        st = result.stats
+        console.print(f"{st['n_records']} records ({st['simulated']} simulated) in "
+                      f"{time.perf_counter() - t0:.1f} s -> {folder / 'report.md'}",
+                      highlight=False)
 
 
 @app.command("list")
@@ -188,10 +222,18 @@ def list_cmd() -> None:
     s = Table(title="studies")
     for col in ("name", "cells", "description"):
         s.add_column(col)
+    from study.campaign import is_campaign_file, load_campaign
+    from study.config import study_path
+
     for name in available_studies():
+        if is_campaign_file(study_path(name)):
+            camp = load_campaign(study_path(name))
+            s.add_row(name, f"{camp.spec.n_records} records (campaign)", camp.description)
+            continue
         st = load_study(name)
         s.add_row(name, str(len(st.cells)), st.description)
     out.print(s)
+
 
 @app.callback()
 def main() -> None:

@@ -121,3 +121,28 @@ def test_tiny_campaign_end_to_end(tmp_path):
     a, b = accuracy(res.metrics), accuracy(again.metrics)
     assert a.size >= 2 * 3 * 5
     np.testing.assert_array_equal(a, b)
+
+
+def test_cover_design_covers_every_class_once():
+    from importlib import resources
+
+    from study.campaign import ROAD_FEATURES
+
+    camp = load_campaign(resources.files("study.studies") / "robustness.toml")
+    recs = draw_records(camp.spec)
+    spec = camp.spec
+    assert {r.vehicle for r in recs} == set(spec.vehicles)
+    assert {r.scenario.manoeuvre for r in recs} == set(spec.manoeuvres)
+    assert {r.fault for r in recs} == {"", *fault_classes(spec.faults_from)}
+    roads = [r.scenario.road for r in recs]
+    seen = {"flat" if rd.is_default else "bank" if rd.bank_deg else "grade" if rd.grade_deg
+            else "split_mu" if rd.mu_right is not None else "mu_step" for rd in roads}
+    assert seen == set(ROAD_FEATURES)
+    # a bank large enough to matter: >= 1.75 deg adds >= 0.3 m/s^2 to the measured ay
+    assert max(abs(rd.bank_deg) for rd in roads) >= 1.75
+
+
+def test_cover_design_refuses_too_few_records():
+    spec = CampaignSpec(n_records=3, design="cover", vehicles=("sedan_d", "suv"))
+    with pytest.raises(ConfigError, match="n_records"):
+        draw_records(spec)
