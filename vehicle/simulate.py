@@ -10,6 +10,7 @@ are recorded at the 200 Hz output instants directly.
 from __future__ import annotations
 
 import copy
+import math
 import multiprocessing as mp
 import os
 from collections.abc import Callable, Sequence
@@ -168,7 +169,10 @@ def simulate_batch(
 
 
 def _n_out(duration_s: float) -> int:
-    return int(round(duration_s * OUTPUT_RATE_HZ)) + 1
+    # Samples at 0, 5 ms, ... up to the record's end, as the sensor model counts them
+    # (rounding instead of flooring gave one sample more than the sensors' grid for records
+    # whose length is not a multiple of 5 ms, e.g. a 7.459 s lane change).
+    return int(math.floor(duration_s * OUTPUT_RATE_HZ + 1e-9)) + 1
 
 
 def _simulate_chunk(

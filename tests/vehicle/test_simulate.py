@@ -169,3 +169,17 @@ def test_dataset_module_loads_no_plant():
     from vehicle.simulate import Dataset as Reexported
 
     assert Reexported is Dataset
+
+
+def test_record_length_off_the_5ms_grid():
+    """A record whose length is not a multiple of 5 ms (a DLC at a drawn speed: 7.459 s) has
+    truth and sensor channels on the same grid, up to its end."""
+    from vehicle.manoeuvres import Scenario
+    from vehicle.simulate import simulate
+
+    s = Scenario(manoeuvre="jturn", speed_kmh=50.0, mu=1.0, steering_wheel_angle_deg=30.0,
+                 duration_s=3.459, seed=1)
+    ds = simulate([s], vehicle="sedan_d", workers=1)
+    t = ds.samples["t"].to_numpy()
+    assert len(t) == 692  # 0 .. 3.455 s at 200 Hz
+    assert abs(t[-1] - 3.455) < 1e-9
