@@ -7,12 +7,20 @@ import estimators
 from estimators import UnknownEstimatorError, UnknownParameterError
 from estimators.registry import GROUP, LEGACY_GROUP
 
-#: Every estimator this distribution registers (pyproject.toml).
-OURS = {"kinematic", "luenberger", "sliding_mode", "ekf", "ukf", "lstm", "lstm5", "hybrid",
-        "ffn"}
+def _declared() -> set[str]:
+    import tomllib
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "pyproject.toml").read_text()
+    return set(tomllib.loads(text)["project"]["entry-points"]["lateral_velocity.estimators"])
+
+
+#: Every estimator this distribution registers: the entry points pyproject.toml declares.
+OURS = _declared()
 
 
 def test_ours_are_registered_and_recognised_as_ours():
+    assert {"kinematic", "ekf", "ukf", "linear_kf", "lstm"} <= OURS
     assert set(estimators.available()) >= OURS
     assert set(estimators.ours()) == OURS
     assert not set(estimators.plugins()) & OURS
