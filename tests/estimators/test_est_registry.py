@@ -7,6 +7,7 @@ import estimators
 from estimators import UnknownEstimatorError, UnknownParameterError
 from estimators.registry import GROUP, LEGACY_GROUP
 
+
 def _declared() -> set[str]:
     import tomllib
     from pathlib import Path
