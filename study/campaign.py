@@ -388,7 +388,7 @@ def _local_cluster(workers: int | None):
 
     n = workers or os.cpu_count() or 1
     return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                        dashboard_address=None, silence_logs=40)
+                        dashboard_address=":0", silence_logs=40)
 
 
 def run_campaign(campaign: Campaign, out_dir: str | Path, *,
