@@ -7,12 +7,21 @@ import estimators
 from estimators import UnknownEstimatorError, UnknownParameterError
 from estimators.registry import GROUP, LEGACY_GROUP
 
-#: Every estimator this distribution registers (pyproject.toml).
-OURS = {"kinematic", "luenberger", "sliding_mode", "ekf", "ukf", "lstm", "lstm5", "hybrid",
-        "hybrid_ekf", "ffn"}
+
+def _declared() -> set[str]:
+    import tomllib
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "pyproject.toml").read_text()
+    return set(tomllib.loads(text)["project"]["entry-points"]["lateral_velocity.estimators"])
+
+
+#: Every estimator this distribution registers: the entry points pyproject.toml declares.
+OURS = _declared()
 
 
 def test_ours_are_registered_and_recognised_as_ours():
+    assert {"kinematic", "ekf", "ukf", "linear_kf", "lstm"} <= OURS
     assert set(estimators.available()) >= OURS
     assert set(estimators.ours()) == OURS
     assert not set(estimators.plugins()) & OURS
@@ -39,6 +48,12 @@ def test_unknown_keyword_lists_the_known_parameters():
     assert str(info.value) == ("kinematic: unknown parameter(s) vy_init; known parameters: "
                                "vy_initial")
     assert isinstance(info.value, TypeError)
+    from estimators.kinematic import KinematicIntegrator
+    from estimators.registry import check_keywords
+
+    check_keywords(KinematicIntegrator, {"vy_initial": 1.0})
+    with pytest.raises(UnknownParameterError, match="^KinematicIntegrator: unknown parameter"):
+        check_keywords(KinematicIntegrator, {"gain": 1.0})
 
 
 def test_both_groups_are_read_and_the_namespaced_one_wins(monkeypatch):

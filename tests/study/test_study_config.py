@@ -44,6 +44,13 @@ def test_reference_study_is_the_reference_test_grid():
     assert len({c.name for c in s.cells}) == 12
     assert s.warmup.exclude_s == 2.0
     assert len(s.source_sha256) == 64
+    # Issue 9: every model-based estimator twice, identified (the study's vehicle name, which
+    # for the estimators is the set identified from the training grid) and oracle.
+    assert s.estimator_vehicle == "sedan_d"
+    oracles = {k: v for k, v in s.estimator_variants.items() if v.oracle}
+    assert {v.estimator for v in oracles.values()} == {"ekf", "ukf", "luenberger",
+                                                        "sliding_mode"}
+    assert all(v.params["vehicle"] == "sedan_d_oracle" for v in oracles.values())
 
 
 def test_good_file(tmp_path):
@@ -66,7 +73,7 @@ def test_good_file(tmp_path):
         ("mu = [0.5, 1.0]", "mu = [0.5, 1.0]\nspeed = 3", "grid.speed"),
         ('vehicle = "sedan_d"', 'vehicle = "sedan_d"\ncolour = "red"', "colour"),
         ("exclude_s = 1.0", "exclude_s = -1.0", "warmup.exclude_s"),
-        ('manoeuvre = "jturn"', 'manoeuvre = "slalom"', "grid.manoeuvre"),
+        ('manoeuvre = "jturn"', 'manoeuvre = "moose"', "grid.manoeuvre"),
     ],
 )
 def test_bad_files_name_the_key(tmp_path, old, new, key):
