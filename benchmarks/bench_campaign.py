@@ -1,0 +1,53 @@
+"""Cost of a Monte Carlo campaign: records simulated and estimated per second.
+
+``python benchmarks/bench_campaign.py --records 1000`` draws the shipped ``montecarlo``
+campaign's first N records, runs it cold (fresh output folder and cache) with the five
+classical estimators on a local Dask cluster, and prints wall time, records/s, simulated
+driving time and the extrapolation to 10,000 records. Issue 10's target: 10,000 records of
+20 s in <= 30 min on the 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+import time
+from importlib import resources
+from pathlib import Path
+
+CLASSICAL = ("kinematic", "luenberger", "sliding_mode", "ekf", "ukf")
+
+
+def main() -> None:
+    from study.campaign import draw_records, load_campaign, run_campaign
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--records", type=int, default=1000)
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--estimators", default=",".join(CLASSICAL))
+    ap.add_argument("--out", default=None, help="output folder (default: a temporary one)")
+    args = ap.parse_args()
+
+    camp = load_campaign(resources.files("study.studies") / "montecarlo.toml")
+    camp = dataclasses.replace(camp, spec=dataclasses.replace(camp.spec,
+                                                              n_records=args.records))
+    recs = draw_records(camp.spec)
+    driving_s = sum(r.scenario.record_duration_s for r in recs)
+    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_campaign_"))
+    t0 = time.perf_counter()
+    res = run_campaign(camp, out / "run", estimators=args.estimators.split(","),
+                       workers=args.workers)
+    wall = time.perf_counter() - t0
+    n = res.stats["n_records"]
+    print(f"{n} records, {driving_s / 3600:.2f} h of driving ({driving_s / n:.1f} s mean), "
+          f"{len(args.estimators.split(','))} estimators: {wall:.0f} s wall, "
+          f"{n / wall:.2f} records/s, {driving_s / wall:.0f}x real time")
+    per_20s = wall / driving_s * 20.0
+    print(f"extrapolated: 10,000 records of 20 s in {per_20s * 10_000 / 60:.0f} min "
+          "(target <= 30 min)")
+    print(f"report: {out / 'run' / 'report.md'}")
+
+
+if __name__ == "__main__":
+    main()
