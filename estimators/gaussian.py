@@ -190,7 +190,7 @@ class GaussianFilter(Estimator):
     outputs = ("vy", "vx", "yaw_rate", "vy_var")
     tags = Tags(gives_covariance=True, gives_nis=True)
     _kind: ClassVar[str] = ""
-    #: The step takes the measured vx as an extra input after :class:`Input` (linear KF).
+    #: The step takes the estimated vx as an extra input after :class:`Input` (linear KF).
     _schedules_on_vx: ClassVar[bool] = False
     _parameter_constraints = {
         "vehicle": AnyOf(PathLike(), InstanceOf(SingleTrackParams)),
@@ -407,8 +407,10 @@ class GaussianFilter(Estimator):
             w[lay["u"].start + Input.ROAD_WHEEL_ANGLE] = swa / self.ratio_
         if ax == ax:
             w[lay["u"].start + Input.AX] = ax
-        if self._schedules_on_vx and vx == vx:
-            w[lay["u"].start + N_U] = vx  # the scheduling speed, an extra input
+        if self._schedules_on_vx:
+            # The scheduling speed, an extra input: the filtered vx (a gated state), not the raw
+            # reading, so a spike in the speed channel never reaches the matrices.
+            w[lay["u"].start + N_U] = w[lay["x"].start + State.VX]
         meas = (yaw_rate, ay, vx)
         motion = self.gate_.update(vx)
         if not self.started_:  # first sample: start from what is measured

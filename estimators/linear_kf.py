@@ -5,7 +5,7 @@ rate and ay), here with the two IMU-offset states, as the EKF with bias states a
 KF of public benchmarks have them. It is the baseline our nonlinear filters must beat.
 
 Model: the Jacobian of the shared CasADi model (:meth:`estimators.model.SingleTrackModel.linear`)
-at straight running (``vy = r = 0``, no steering) at the *measured* speed, so the tyres are
+at straight running (``vy = r = 0``, no steering) at the *estimated* speed, so the tyres are
 linear (``F = K alpha``, no saturation) and the matrices follow ``vx``. It is discretised over
 each sample interval exactly (matrix exponential of the augmented ``[[A, B], [0, 0]]``, by
 scaling and squaring, in the CasADi graph); the speed state follows ``dvx/dt = ax``. The
@@ -46,7 +46,7 @@ def expm_scaled(m: ca.SX) -> ca.SX:
 
 
 class LinearKF(GaussianFilter):
-    """Linear single-track Kalman filter with IMU-offset states, scheduled on the measured vx.
+    """Linear single-track Kalman filter with IMU-offset states, scheduled on the estimated vx.
 
     Parameters: see :class:`estimators.gaussian.GaussianFilter`.
     """

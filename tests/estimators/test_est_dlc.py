@@ -3,15 +3,19 @@
 The records come from the session fixture ``reference_dlc`` (tests/conftest.py): left then
 right DLC at 30, 50 and 70 km/h, seed 0, default sensors (offsets and noise included).
 
-Measured on this commit (RMSE of vy in m/s; RMS of the true vy in brackets):
+Measured on this commit (RMSE of vy in m/s; RMS of the true vy in brackets; the filters with
+their shipped maximum-likelihood tunings, every model-based estimator on the identified
+``sedan_d``; ``PYTHONPATH=. python benchmarks/robust_table.py`` prints these and the faulted
+cases):
 
 =============  ==============  ==============  ==============
 estimator      30 km/h (0.056) 50 km/h (0.010) 70 km/h (0.119)
 =============  ==============  ==============  ==============
-ekf            0.0052          0.0164          0.0318
-ukf            0.0052          0.0165          0.0319
-luenberger     0.0042          0.0131          0.0224
-sliding_mode   0.0045          0.0135          0.0223
+ekf            0.0032          0.0091          0.0162
+ukf            0.0032          0.0091          0.0163
+linear_kf      0.0031          0.0090          0.0151
+luenberger     0.0034          0.0109          0.0190
+sliding_mode   0.0033          0.0103          0.0180
 kinematic      0.046           0.106           0.139
 =============  ==============  ==============  ==============
 
@@ -20,7 +24,7 @@ At 50 km/h this car is close to its tangent speed (steady-state vy crosses zero 
 the sensors' per-run offsets; the bound there is about 1.5 x the measured RMSE and at least
 4 x better than the drifting kinematic integrator. At 30 and 70 km/h, where there is lateral
 velocity to estimate, each model-based estimator must recover it: normalized RMSE (RMSE / RMS
-of the truth) below 0.35 (measured 0.08-0.09 at 30 km/h, 0.19-0.27 at 70 km/h).
+of the truth) below 0.35 (measured 0.055-0.061 at 30 km/h, 0.13-0.16 at 70 km/h).
 """
 
 import numpy as np
@@ -28,8 +32,9 @@ import pytest
 
 import estimators
 
-MODEL_BASED = ("ekf", "ukf", "luenberger", "sliding_mode")
-RMSE_BOUND_50_M_S = {"ekf": 0.025, "ukf": 0.025, "luenberger": 0.02, "sliding_mode": 0.02}
+MODEL_BASED = ("ekf", "ukf", "linear_kf", "luenberger", "sliding_mode")
+RMSE_BOUND_50_M_S = {"ekf": 0.014, "ukf": 0.014, "linear_kf": 0.014, "luenberger": 0.017,
+                     "sliding_mode": 0.016}
 NRMSE_BOUND = 0.35
 
 
