@@ -81,6 +81,7 @@ class Estimator:
     Optional hooks, with defaults here, that the study runner reads (override as needed):
 
     - :meth:`info` -- provenance (checkpoint hash, training data, ...), a JSON-able dict;
+    - :meth:`identity` -- content hashes of files the estimator reads (cache identity);
     - :meth:`parameter_count` -- number of learned parameters, or ``None``;
     - :meth:`diagnostics` -- per-step diagnostics after the last ``step``; with
       ``tags.gives_nis`` it holds ``nis`` and ``nis_dof``.
@@ -132,6 +133,17 @@ class Estimator:
         dict
             JSON-able; recorded with every estimate and part of its cache identity. Empty by
             default.
+        """
+        return {}
+
+    def identity(self) -> dict[str, Any]:
+        """Content hashes of what the estimator reads beyond its parameters (files it loads by
+        name, e.g. a parameter file), so that editing them invalidates cached estimates.
+
+        Returns
+        -------
+        dict
+            JSON-able; part of each estimate's cache key in the study runner. Empty by default.
         """
         return {}
 
@@ -216,8 +228,14 @@ class Estimator:
         if t != t:
             raise ValueError(f"{type(self).__name__}.step: sample's 't' must be a finite number "
                              f"[s], got {t_raw!r}")
-        z = tuple(_finite_or_nan(get(name, math.nan)) for name in self.required_channels)
-        return dict(zip(self.outputs, self._advance(t, z), strict=True))
+        z = []
+        for name in self.required_channels:  # inlined _finite_or_nan: step is the hot path
+            try:
+                v = float(get(name, math.nan))
+            except (TypeError, ValueError):
+                v = math.nan
+            z.append(v if v - v == 0.0 else math.nan)  # NaN for NaN and +-inf
+        return dict(zip(self.outputs, self._advance(t, tuple(z)), strict=True))
 
     def run(self, stream: pd.DataFrame) -> pd.DataFrame:
         """Reset, then estimate over a whole stream; equal to the :meth:`step` loop.

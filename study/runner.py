@@ -14,205 +14,55 @@ interrupted run resumes with only the missing work. An estimator that raises or 
 non-finite vy is reported in its cells with the error; the rest of the study completes.
 The data outputs (``metrics.csv``, ``metrics.parquet``, ``estimates.parquet``) are written
 by :func:`write_outputs`; the report by :func:`study.report.write_report`.
+
+The parts by role: :mod:`study.result` (result and progress types), :mod:`study.simulation`
+(the dataset, cached, local or Dask), :mod:`study.tasks` (selection and the unit of work),
+:mod:`study.identity` (cache identity), :mod:`study.scoring` (the one scorer),
+:mod:`study.training_check` (learned estimators' training data), :mod:`study.outputs`
+(provenance and writing); this module schedules them.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from study import cache as cache_mod
-from study.config import Study, WarmupPolicy, cell_name
-from study.metrics import METRIC_INFO, METRICS, score
-from study.tasks import EstimatorEntry, estimate_task, select_estimators
+from study.config import ScoringPolicy, Study, WarmupPolicy, cell_name
+from study.identity import estimator_identity
+from study.outdir import check_out_dir
+from study.outputs import run_provenance, write_outputs
+from study.result import (  # noqa: F401  (re-exported: the runner's public types)
+    FAILED_METRICS,
+    METRICS_COLUMNS,
+    NullProgress,
+    ProgressHook,
+    StudyResult,
+)
+from study.scoring import score_all, truth_table
+from study.simulation import (  # noqa: F401  (re-exported)
+    default_cache_dir,
+    simulate_cached,
+    simulate_distributed,
+)
+from study.tasks import (
+    EstimatorEntry,
+    EstimatorVariant,
+    check_estimator_names,
+    check_workers,
+    estimate_task,
+    select_estimators,
+)
+from study.training_check import (  # noqa: F401  (re-exported)
+    check_training_data,
+    training_grid_reference,
+)
 from vehicle.channels import SENSOR_NAMES
-
-#: Metric rows of a failed (estimator, cell): every accuracy metric, NaN.
-FAILED_METRICS = ("rmse_vy", "mae_vy", "max_abs_error_vy", "rmse_sideslip_deg", "nrmse_vy",
-                  "us_per_step")
-METRICS_COLUMNS = ["estimator", "cell", "speed_kmh", "mu", "metric", "unit", "value", "error"]
-
-
-class ProgressHook(Protocol):
-    """What the runner reports progress to (the CLI's rich bars implement it)."""
-
-    def start(self, stage: str, total: int) -> None: ...
-
-    def advance(self, stage: str, n: int = 1) -> None: ...
-
-
-class NullProgress:
-    """A progress hook that shows nothing."""
-
-    def start(self, stage: str, total: int) -> None:
-        pass
-
-    def advance(self, stage: str, n: int = 1) -> None:
-        pass
-
-
-@dataclass
-class StudyResult:
-    """Everything a report needs.
-
-    Attributes
-    ----------
-    name : str
-        Study name.
-    cells : DataFrame
-        One row per cell: ``cell``, ``run_id``, ``speed_kmh``, ``mu`` and the other run fields.
-    estimators : list of EstimatorEntry
-        The estimators run, in report order.
-    skipped : dict
-        Estimators not selected by default, and why.
-    metrics : DataFrame
-        The tidy table (:data:`METRICS_COLUMNS`): one row per estimator, cell and metric.
-    estimates : DataFrame
-        ``estimator``, ``cell``, ``t`` and the estimate columns of every successful task.
-    truth : DataFrame
-        ``cell``, ``t``, ``true_vy``, ``true_sideslip`` (for figures).
-    failures : DataFrame
-        ``estimator``, ``cell``, ``error`` of every failed task.
-    warmup : WarmupPolicy
-        The warm-up policy the metrics used.
-    provenance : dict
-        See :func:`run_on_dataset`.
-    stats : dict
-        ``simulated`` (bool), ``estimated`` (tasks run now), ``cached`` (tasks from cache),
-        ``wall_s`` and per-stage times [s].
-    """
-
-    name: str
-    cells: pd.DataFrame
-    estimators: list[EstimatorEntry]
-    skipped: dict[str, str]
-    metrics: pd.DataFrame
-    estimates: pd.DataFrame
-    truth: pd.DataFrame
-    failures: pd.DataFrame
-    warmup: WarmupPolicy
-    provenance: dict[str, Any] = field(default_factory=dict)
-    stats: dict[str, Any] = field(default_factory=dict)
-
-    def table(self, metric: str) -> pd.DataFrame:
-        """One metric as a wide table: index (estimator, cell), the value."""
-        m = self.metrics[self.metrics["metric"] == metric]
-        return m.set_index(["estimator", "cell"])["value"]
-
-
-def default_cache_dir(out_dir: str | Path) -> Path:
-    """The cache folder of an output folder: ``<out>/.cache``."""
-    return Path(out_dir) / ".cache"
-
-
-# --- simulation --------------------------------------------------------------------------
-def _simulate_part(scenarios: list, vehicle, sensors) -> Any:
-    from vehicle.simulate import simulate
-
-    return simulate(scenarios, vehicle=vehicle, sensors=sensors, workers=1)
-
-
-def simulate_distributed(scenarios: Sequence[Any], vehicle, sensors, scheduler: str, *,
-                         parts: int | None = None, progress=None):
-    """Simulate on a Dask cluster: the scenarios in ``parts`` parts, merged in order.
-
-    The simulator's result does not depend on how runs are batched (each run is integrated
-    independently and its sensor noise depends only on its seed), so the merged dataset is
-    the one :func:`vehicle.simulate.simulate` gives for all scenarios at once.
-
-    Parameters
-    ----------
-    scenarios : sequence of Scenario
-        The runs; ``run_id`` is the position in this sequence.
-    vehicle : VehicleParams
-    sensors : SensorSpec
-    scheduler : str
-        Dask scheduler address.
-    parts : int, optional
-        Number of parts (default: one per worker thread of the cluster, at most one a run).
-    progress : callable, optional
-        Called with the number of runs just finished.
-    """
-    from study.execute import run_tasks
-    from vehicle.simulate import Dataset
-
-    scenarios = list(scenarios)
-    if parts is None:
-        from distributed import Client
-
-        with Client(scheduler, set_as_default=False) as client:
-            parts = max(1, sum(client.nthreads().values()))
-    parts = max(1, min(parts, len(scenarios)))
-    # Interleaved parts: long and short records spread over the workers.
-    index = [list(range(i, len(scenarios), parts)) for i in range(parts)]
-    results: dict[int, Any] = {}
-
-    def on_done(i: int, ds) -> None:
-        results[i] = ds
-        if progress is not None:
-            progress(len(index[i]))
-
-    run_tasks(_simulate_part, [([scenarios[j] for j in idx], vehicle, sensors)
-                               for idx in index], on_done, scheduler=scheduler)
-    runs, samples = [], []
-    for i, idx in enumerate(index):
-        ds = results[i]
-        ids = np.asarray(idx, dtype=np.int64)
-        r = ds.runs.copy()
-        r["run_id"] = ids[r["run_id"].to_numpy()]
-        s_ = ds.samples.copy()
-        s_["run_id"] = ids[s_["run_id"].to_numpy()]
-        runs.append(r)
-        samples.append(s_)
-    run_tab = pd.concat(runs).sort_values("run_id", kind="stable").reset_index(drop=True)
-    sample_tab = (pd.concat(samples).sort_values("run_id", kind="stable")
-                  .reset_index(drop=True))
-    return Dataset(runs=run_tab, samples=sample_tab, attrs=dict(results[0].attrs))
-
-
-def simulate_cached(study: Study, cache: cache_mod.StudyCache, *, workers: int | None = None,
-                    scheduler: str | None = None, progress: ProgressHook | None = None):
-    """The study's dataset: from the cache if present, else simulated and saved.
-
-    Simulation runs on local processes, or on the Dask cluster at ``scheduler``
-    (:func:`simulate_distributed`).
-
-    Returns
-    -------
-    dataset : vehicle.simulate.Dataset
-    key : str
-        The dataset's cache key.
-    simulated : bool
-        Whether it was simulated now.
-    """
-    from vehicle.dataset import load_dataset, save_dataset
-    from vehicle.params import load_vehicle
-    from vehicle.sensors import load_sensor_spec
-    from vehicle.simulate import DEFAULT_DT_S, simulate
-
-    progress = progress or NullProgress()
-    vp = load_vehicle(study.vehicle)
-    spec = load_sensor_spec(study.sensors)
-    key = cache_mod.dataset_key(study.scenarios, vp, spec, DEFAULT_DT_S)
-    progress.start("simulate", len(study.cells))
-    if cache.has_dataset(key):
-        progress.advance("simulate", len(study.cells))
-        return load_dataset(cache.dataset_dir(key)), key, False
-    if scheduler is None:
-        ds = simulate(study.scenarios, vehicle=vp, sensors=spec, workers=workers,
-                      progress=lambda k: progress.advance("simulate", k))
-    else:
-        ds = simulate_distributed(study.scenarios, vp, spec, scheduler,
-                                  progress=lambda k: progress.advance("simulate", k))
-    ds.attrs.update(vehicle_source=study.vehicle, sensors_source=study.sensors)
-    save_dataset(ds, cache.dataset_dir(key))
-    return ds, key, True
 
 
 def run_study(
@@ -224,7 +74,6 @@ def run_study(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: ProgressHook | None = None,
-    classes: Mapping[str, type] | None = None,
 ) -> StudyResult:
     """Run a study: simulate (cached), estimate (cached per estimator and cell), score.
 
@@ -234,9 +83,10 @@ def run_study(
         The study (see :func:`study.config.load_study`).
     out_dir : path
         Output folder (data outputs and report; the cache by default under ``.cache``).
-    estimators : sequence of str, optional
-        Overrides the study's list; None and no list in the study: every registered
-        estimator that can run on the streams.
+    estimators : sequence of str or EstimatorEntry, optional
+        Overrides the study's list (registered names, the study's variant labels, or ready
+        entries); None and no list in the study: every registered estimator that can run on
+        the streams.
     cache_dir : path, optional
         Cache folder (default ``<out_dir>/.cache``).
     workers : int, optional
@@ -245,9 +95,6 @@ def run_study(
         Dask scheduler address; simulation and estimation then run on that cluster.
     progress : ProgressHook, optional
         Progress reporting (stages ``simulate``, ``estimate``).
-    classes : mapping, optional
-        Estimator classes by name, used before the registry (see
-        :func:`study.tasks.select_estimators`).
 
     Returns
     -------
@@ -255,18 +102,26 @@ def run_study(
         Also written to ``out_dir`` by :func:`write_outputs`.
     """
     t0 = time.perf_counter()
+    names = list(estimators) if estimators is not None else (
+        list(study.estimators) if study.estimators is not None else None)
+    # Everything that can be checked is checked before minutes of simulation.
+    check_workers(workers)
+    check_out_dir(out_dir, "run")
+    if names is not None:
+        check_estimator_names([n.name if isinstance(n, EstimatorEntry) else n for n in names],
+                              extra=[*study.estimator_variants,
+                                     *(n.name for n in names if isinstance(n, EstimatorEntry))])
     cache = cache_mod.StudyCache(cache_dir or default_cache_dir(out_dir))
     ds, key, simulated = simulate_cached(study, cache, workers=workers, scheduler=scheduler,
                                          progress=progress)
     t_sim = time.perf_counter() - t0
-    names = list(estimators) if estimators is not None else (
-        list(study.estimators) if study.estimators is not None else None)
     cells = [c.name for c in study.cells]
     result = run_on_dataset(
         ds, names, out_dir, cell_names=cells, params=study.estimator_params,
-        warmup=study.warmup, cache_dir=cache.root, workers=workers, scheduler=scheduler,
-        progress=progress, classes=classes, study_name=study.name,
-        study_defaults={"vehicle": study.vehicle, "sensor_spec": study.sensors},
+        warmup=study.warmup, scoring=study.scoring, cache_dir=cache.root, workers=workers,
+        scheduler=scheduler,
+        progress=progress, study_name=study.name, variants=study.estimator_variants,
+        study_defaults={"vehicle": study.estimator_vehicle, "sensor_spec": study.sensors},
         provenance={"study": study.source, "study_sha256": study.source_sha256,
                     "study_description": study.description, "seeds": study.seeds,
                     "dataset_key": key, "vehicle": study.vehicle, "sensors": study.sensors},
@@ -276,57 +131,9 @@ def run_study(
     if training:
         result.provenance["training_data"] = training
     result.stats.update(simulated=simulated, simulate_s=t_sim,
-                        wall_s=time.perf_counter() - t0)
+                        wall_s=time.perf_counter() - t0,
+                        cache_invalid=[*cache.invalid, *result.stats.get("cache_invalid", [])])
     return result
-
-
-def check_training_data(study: Study, cache: cache_mod.StudyCache,
-                        estimator_info: Mapping[str, Any], *, grid_name: str = "train",
-                        workers: int | None = None) -> dict[str, Any]:
-    """Compare each learned estimator's training-data hash with what this study would train on.
-
-    A learned estimator reports the hash of its training dataset (``training_dataset_hash`` in
-    its ``info()``). The reference training grid (``grid_name``) simulated with this study's
-    vehicle, sensors and the current simulator has a hash too; if they differ, the checkpoint
-    was trained on other data (another simulator version, vehicle or sensor set) and the report
-    flags it. The grid's hash is cached (only the hash, not the data): the first check
-    simulates the grid once.
-
-    Returns
-    -------
-    dict
-        Empty when no estimator reports a training hash; else ``grid``, ``grid_hash`` and,
-        per estimator, ``{"trained_on": hash, "matches": bool}``.
-    """
-    import json
-
-    from vehicle.dataset import dataset_hash
-    from vehicle.grids import grid
-    from vehicle.params import load_vehicle
-    from vehicle.sensors import load_sensor_spec
-    from vehicle.simulate import DEFAULT_DT_S, simulate
-
-    learned = {}
-    for name, info in estimator_info.items():
-        prov = info.get("provenance") if isinstance(info, Mapping) else None
-        if isinstance(prov, Mapping) and prov.get("training_dataset_hash"):
-            learned[name] = str(prov["training_dataset_hash"])
-    if not learned:
-        return {}
-    vp, spec = load_vehicle(study.vehicle), load_sensor_spec(study.sensors)
-    scenarios = grid(grid_name)
-    key = cache_mod.dataset_key(scenarios, vp, spec, DEFAULT_DT_S)
-    path = cache.root / "training-hashes" / f"{key}.json"
-    if path.is_file():
-        grid_hash = json.loads(path.read_text())["hash"]
-    else:
-        grid_hash = dataset_hash(simulate(scenarios, vehicle=vp, sensors=spec, workers=workers))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        cache_mod.write_text_atomic(json.dumps({"grid": grid_name, "hash": grid_hash}), path)
-    out: dict[str, Any] = {"grid": grid_name, "grid_hash": grid_hash, "estimators": {}}
-    for name, h in learned.items():
-        out["estimators"][name] = {"trained_on": h, "matches": h == grid_hash}
-    return out
 
 
 def _cells_table(runs: pd.DataFrame, cell_names: Sequence[str] | None) -> pd.DataFrame:
@@ -360,11 +167,12 @@ def run_on_dataset(
     cell_names: Sequence[str] | None = None,
     params: Mapping[str, Mapping[str, Any]] | None = None,
     warmup: WarmupPolicy | None = None,
+    scoring: ScoringPolicy | None = None,
     cache_dir: str | Path | None = None,
     workers: int | None = None,
     scheduler: str | None = None,
     progress: ProgressHook | None = None,
-    classes: Mapping[str, type] | None = None,
+    variants: Mapping[str, EstimatorVariant] | None = None,
     study_name: str = "dataset",
     study_defaults: Mapping[str, Any] | None = None,
     provenance: Mapping[str, Any] | None = None,
@@ -382,8 +190,9 @@ def run_on_dataset(
         ``runs`` (``run_id``, ``speed_kmh``, ``mu``, ...) and ``samples`` (``run_id``, ``t``,
         sensor and truth channels), as :func:`vehicle.dataset.load_dataset` returns.
     estimators : sequence of str or EstimatorEntry, or None
-        Registered names, ready entries, or None for every registered estimator that can run
-        on the dataset's channels.
+        Registered names, variant labels, ready entries, or None for every registered
+        estimator that can run on the dataset's channels (see
+        :func:`study.tasks.select_estimators`).
     out_dir : path
         Output folder; the data outputs are written there (:func:`write_outputs`).
     cell_names : sequence of str, optional
@@ -392,10 +201,14 @@ def run_on_dataset(
         Estimator name -> constructor keyword arguments (for names given as str).
     warmup : WarmupPolicy, optional
         Initial time left out of every metric (default: none).
+    scoring : ScoringPolicy, optional
+        Speed gate of the metrics (default: 5 km/h).
     cache_dir : path, optional
         Cache folder (default ``<out_dir>/.cache``).
-    workers, scheduler, progress, classes
+    workers, scheduler, progress
         See :func:`run_study`.
+    variants : mapping, optional
+        Label -> :class:`study.tasks.EstimatorVariant`, selectable by label.
     study_name : str
         Name for the report.
     study_defaults : mapping, optional
@@ -411,7 +224,10 @@ def run_on_dataset(
     from vehicle.dataset import dataset_hash
 
     t0 = time.perf_counter()
+    check_workers(workers)
+    check_out_dir(out_dir, "run")
     warmup = warmup or WarmupPolicy()
+    scoring = scoring or ScoringPolicy()
     progress = progress or NullProgress()
     cache = cache_mod.StudyCache(cache_dir or default_cache_dir(out_dir))
     cells = _cells_table(dataset.runs, cell_names)
@@ -420,18 +236,8 @@ def run_on_dataset(
     defaults.setdefault("vehicle", dataset.attrs.get("vehicle"))
     defaults.setdefault("sensor_spec", dataset.attrs.get("sensors"))
     defaults = {k: v for k, v in defaults.items() if v is not None}
-    skipped: dict[str, str] = {}
-    if estimators is None:
-        entries, skipped = select_estimators(None, params, channels=channels,
-                                             study_defaults=defaults, classes=classes)
-    else:
-        named = [e for e in estimators if isinstance(e, str)]
-        resolved, _ = select_estimators(named, params, channels=channels,
-                                        study_defaults=defaults, classes=classes)
-        by_name = {e.name: e for e in resolved}
-        entries = [by_name[e] if isinstance(e, str) else e for e in estimators]
-    if len({e.name for e in entries}) != len(entries):
-        raise ValueError(f"estimators: names must be unique, got {[e.name for e in entries]}")
+    entries, skipped = select_estimators(estimators, params, channels=channels,
+                                         study_defaults=defaults, variants=variants)
     ds_hash = dataset.attrs.get("hash") or dataset_hash(dataset)
 
     groups = dict(tuple(dataset.samples.groupby("run_id", sort=False)))
@@ -439,21 +245,22 @@ def run_on_dataset(
     for cell, run_id in zip(cells["cell"], cells["run_id"], strict=True):
         s = groups[run_id].reset_index(drop=True)
         streams[cell] = s[["t", *channels]]
-        truths[cell] = _truth(s)
+        truths[cell] = truth_table(s)
 
     # Keys and cache look-up; the rest becomes tasks.
     built = {e.name: e.build() for e in entries}  # __init__ only stores: cheap
     keys: dict[tuple[str, str], str] = {}
     for e in entries:
-        ident = _estimator_identity(e, built[e.name])
+        ident = estimator_identity(e, built[e.name])
         for cell, run_id in zip(cells["cell"], cells["run_id"], strict=True):
             keys[(e.name, cell)] = cache_mod.digest(
                 {"estimator": ident, "dataset": ds_hash, "run_id": int(run_id)})
     done: dict[tuple[str, str], dict[str, Any]] = {}
     todo: list[tuple[str, str]] = []
     for pair, key in keys.items():
-        if cache.has_estimate(key):
-            frame, meta = cache.load_estimate(key)
+        entry = cache.load_estimate(key)  # None: absent, or damaged (discarded, reported)
+        if entry is not None:
+            frame, meta = entry
             done[pair] = {"frame": frame, "us_per_step": meta.get("us_per_step", np.nan),
                           "error": None, "provenance": meta.get("provenance", {})}
         else:
@@ -485,116 +292,17 @@ def run_on_dataset(
               workers=workers, scheduler=scheduler)
     t_est = time.perf_counter() - t_est
 
-    metrics, estimates, failures = _score_all(entries, cells, done, truths, warmup)
-    prov = _provenance(entries, built, done, ds_hash, dataset, provenance, workers, scheduler)
+    metrics, estimates, failures = score_all(entries, cells, done, truths, warmup,
+                                             scoring)
+    prov = run_provenance(entries, built, done, ds_hash, dataset, provenance, workers, scheduler)
     result = StudyResult(name=study_name, cells=cells, estimators=entries, skipped=skipped,
                          metrics=metrics, estimates=estimates,
                          truth=pd.concat([t.assign(cell=c) for c, t in truths.items()],
                                          ignore_index=True),
-                         failures=failures, warmup=warmup, provenance=prov,
+                         failures=failures, warmup=warmup, scoring=scoring,
+                         provenance=prov,
                          stats={"simulated": False, "estimated": len(todo), "cached": n_cached,
-                                "estimate_s": t_est, "wall_s": time.perf_counter() - t0})
+                                "estimate_s": t_est, "wall_s": time.perf_counter() - t0,
+                                "cache_invalid": list(cache.invalid)})
     write_outputs(result, out_dir)
     return result
-
-
-def _truth(samples: pd.DataFrame) -> pd.DataFrame:
-    if "true_vy" not in samples.columns:
-        raise ValueError("dataset: samples lack true_vy; the estimators cannot be scored")
-    out = samples[["t", "true_vy"]].copy()
-    if "true_sideslip" in samples.columns:
-        out["true_sideslip"] = samples["true_sideslip"].to_numpy()
-    elif "true_vx" in samples.columns:
-        out["true_sideslip"] = np.arctan2(samples["true_vy"], samples["true_vx"])
-    else:
-        out["true_sideslip"] = np.nan
-    out["vx"] = samples["vx"].to_numpy() if "vx" in samples.columns else np.nan
-    return out
-
-
-def _estimator_identity(entry: EstimatorEntry, est: Any) -> dict[str, Any]:
-    from study.tasks import estimator_provenance
-
-    cls = entry.cls
-    get_params = getattr(est, "get_params", None)
-    return {"name": entry.name, "class": f"{cls.__module__}.{cls.__qualname__}",
-            "params": get_params() if callable(get_params) else entry.params,
-            "source": cache_mod.source_hash(cls.__module__),
-            "provenance": estimator_provenance(est)}
-
-
-def _score_all(entries, cells, done, truths, warmup):
-    rows, frames, failures = [], [], []
-    for e in entries:
-        for cell, speed, mu in zip(cells["cell"], cells["speed_kmh"], cells["mu"],
-                                   strict=True):
-            res = done[(e.name, cell)]
-            base = {"estimator": e.name, "cell": cell, "speed_kmh": float(speed),
-                    "mu": float(mu)}
-            values: dict[str, float] = {}
-            error = res["error"]
-            if error is None:
-                frame, truth = res["frame"], truths[cell]
-                vx = frame["vx"] if "vx" in frame.columns else truth["vx"]
-                try:
-                    values = score(
-                        truth["t"].to_numpy(), truth["true_vy"].to_numpy(),
-                        truth["true_sideslip"].to_numpy(), frame["vy"].to_numpy(),
-                        np.asarray(vx, float),
-                        vy_var=frame["vy_var"].to_numpy() if "vy_var" in frame else None,
-                        nis=frame["nis"].to_numpy() if "nis" in frame else None,
-                        nis_dof=frame["nis_dof"].to_numpy() if "nis_dof" in frame else None,
-                        exclude_s=warmup.exclude_s)
-                    values["us_per_step"] = float(res["us_per_step"])
-                    frames.append(frame.assign(estimator=e.name, cell=cell))
-                except ValueError as exc:
-                    error = f"{type(exc).__name__}: {exc}"
-            if error is not None:
-                failures.append({**base, "error": error})
-                values = dict.fromkeys(FAILED_METRICS, np.nan)
-            for m in METRICS:  # fixed metric order in the tidy table
-                if m.name in values:
-                    rows.append({**base, "metric": m.name, "unit": METRIC_INFO[m.name].unit,
-                                 "value": float(values[m.name]), "error": error or ""})
-    metrics = pd.DataFrame(rows, columns=METRICS_COLUMNS)
-    estimates = (pd.concat(frames, ignore_index=True) if frames else
-                 pd.DataFrame(columns=["estimator", "cell", "t", "vy"]))
-    front = ["estimator", "cell", "t"]
-    estimates = estimates[front + [c for c in estimates.columns if c not in front]]
-    return metrics, estimates, pd.DataFrame(
-        failures, columns=["estimator", "cell", "speed_kmh", "mu", "error"])
-
-
-def _provenance(entries, built, done, ds_hash, dataset, extra, workers, scheduler):
-    from study.execute import default_workers
-    from study.provenance import git_commit, machine, now_utc, package_version
-    from study.tasks import parameter_count
-
-    est_info = {}
-    for e in entries:
-        est = built[e.name]
-        info = {"class": f"{e.cls.__module__}.{e.cls.__qualname__}",
-                "params": est.get_params() if hasattr(est, "get_params") else e.params}
-        runtime = next((r["provenance"] for (n, _), r in done.items()
-                        if n == e.name and r.get("provenance")), {})
-        if runtime:
-            info["provenance"] = runtime
-        n_par = parameter_count(est)
-        if n_par is not None:
-            info["parameter_count"] = n_par
-        est_info[e.name] = info
-    prov = {"package_version": package_version(), "git_commit": git_commit(),
-            "dataset_hash": ds_hash, "dataset_attrs": dict(dataset.attrs),
-            "estimators": est_info, "machine": machine(), "started": now_utc(),
-            "execution": (f"Dask cluster at {scheduler}" if scheduler else
-                          f"{workers or default_workers()} local process(es)")}
-    prov.update(extra or {})
-    return prov
-
-
-def write_outputs(result: StudyResult, out_dir: str | Path) -> list[Path]:
-    """Write ``metrics.csv``, ``metrics.parquet`` and ``estimates.parquet``, each atomically."""
-    out = Path(out_dir)
-    return [cache_mod.write_csv_atomic(result.metrics, out / "metrics.csv"),
-            cache_mod.write_parquet_atomic(result.metrics, out / "metrics.parquet"),
-            cache_mod.write_parquet_atomic(result.estimates, out / "estimates.parquet")]

@@ -26,19 +26,38 @@ from dataclasses import dataclass
 import numpy as np
 
 from vehicle.config import ConfigError
+from vehicle.course import (  # noqa: F401  (CONE_SPACING_M, ISO3888_OFFSET_M re-exported)
+    CONE_SPACING_M,
+    ISO3888_OFFSET_M,
+    ISO3888_SECTIONS_M,
+    PATH_STEP_M,
+    CarOutline,
+    Iso3888Course,
+    plan_dlc_path,
+)
 from vehicle.params import VehicleParams
+from vehicle.road import FLAT_ROAD, Road, road_from_mapping
 
 RUN_IN_S = 2.0
-CONE_SPACING_M = 5.0
-KINDS = ("jturn", "sine", "dlc", "launch")
+#: Manoeuvre kinds. ``jturn`` (ISO 7401 step steer when ramped at 200-500 deg/s), ``sine``,
+#: ``dlc``, ``launch`` and the standard manoeuvres of :mod:`vehicle.profiles`.
+KINDS = ("jturn", "sine", "dlc", "launch", "sine_dwell", "slalom", "random_steer",
+         "stop_and_go", "brake_in_turn", "everyday", "circle")
+#: ISO 4138 constant-radius run (``circle``): start speed (m/s) and settling time (s) before
+#: the speed is raised at ``speed_ramp_m_s2`` to ``speed_kmh``.
+CIRCLE_START_M_S = 20.0 / 3.6
+CIRCLE_SETTLE_S = 3.0
+#: Scenario fields every dataset's runs table carries; fields added later appear in a run's
+#: row only when they differ from their default, so the rows (and dataset hashes) of records
+#: that do not use them stay what they were.
+ROW_FIELDS = ("manoeuvre", "speed_kmh", "mu", "direction", "steering_wheel_angle_deg",
+              "steering_rate_deg_s", "frequency_hz", "duration_s", "seed")
 DIRECTIONS = ("left", "right", "left_right")
 
 # Lane-change record layout (m): approach, first DLC, straight between, second DLC, run-out.
 DLC_APPROACH_M = 60.0
 DLC_GAP_M = 110.0
 DLC_RUNOUT_M = 30.0
-ISO3888_SECTIONS_M = (15.0, 30.0, 25.0, 25.0, 15.0)
-ISO3888_OFFSET_M = 3.5
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -66,9 +85,17 @@ class Scenario:
     duration_s : float, optional
         Record length including the run-in; default depends on the manoeuvre (12 s for a
         J-turn, run-in + 1.5 periods + 4 s for a sine, the course length over the speed for
-        a DLC, 20 s for a launch).
+        a DLC, 20 s for a launch; :func:`vehicle.profiles.default_duration_s` for the others).
     seed : int
-        Seed of every random draw for this run (sensor noise and offsets).
+        Seed of every random draw for this run (sensor noise and offsets, random steering).
+    deceleration_m_s2 : float
+        ``brake_in_turn``: the deceleration the driver brakes at (m/s^2, 0 < d <= 10).
+    radius_m : float
+        ``circle``: radius of the circle held (m, 5 < R <= 1000).
+    speed_ramp_m_s2 : float
+        ``circle``: rate the speed is raised at (m/s^2, 0 < a <= 2).
+    road : Road
+        Bank, grade and friction changes (:mod:`vehicle.road`); default flat and uniform.
     """
 
     manoeuvre: str
@@ -80,8 +107,13 @@ class Scenario:
     frequency_hz: float = 0.5
     duration_s: float | None = None
     seed: int = 0
+    deceleration_m_s2: float = 3.0
+    radius_m: float = 40.0
+    speed_ramp_m_s2: float = 0.2
+    road: Road = FLAT_ROAD  # vehicle/road.py; a table (e.g. from a study file) is converted
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "road", road_from_mapping(self.road))
         if self.manoeuvre not in KINDS:
             raise ConfigError(f"manoeuvre: expected one of {KINDS}, got {self.manoeuvre!r}")
         if self.direction not in DIRECTIONS:
@@ -106,6 +138,14 @@ class Scenario:
                               f"{self.duration_s}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed: expected a non-negative integer, got {self.seed!r}")
+        if not (5.0 < self.radius_m <= 1000.0):
+            raise ConfigError(f"radius_m: expected 5 < R <= 1000 [m], got {self.radius_m}")
+        if not (0.0 < self.speed_ramp_m_s2 <= 2.0):
+            raise ConfigError(f"speed_ramp_m_s2: expected 0 < a <= 2 [m/s^2], got "
+                              f"{self.speed_ramp_m_s2}")
+        if not (0.0 < self.deceleration_m_s2 <= 10.0):
+            raise ConfigError(f"deceleration_m_s2: expected 0 < d <= 10 [m/s^2], got "
+                              f"{self.deceleration_m_s2}")
 
     @property
     def speed_m_s(self) -> float:
@@ -122,14 +162,28 @@ class Scenario:
             return RUN_IN_S + 1.5 / self.frequency_hz + 4.0
         if self.manoeuvre == "launch":
             return 20.0
+        if self.manoeuvre == "circle":
+            ramp = max(self.speed_m_s - CIRCLE_START_M_S, 0.0) / self.speed_ramp_m_s2
+            return round(RUN_IN_S + CIRCLE_SETTLE_S + ramp + 1.0, 3)
+        if self.manoeuvre != "dlc":
+            from vehicle.profiles import default_duration_s
+
+            return default_duration_s(self)
         n_dlc = 2 if self.direction == "left_right" else 1
         length = DLC_APPROACH_M + n_dlc * sum(ISO3888_SECTIONS_M) + DLC_RUNOUT_M
         length += DLC_GAP_M * (n_dlc - 1)
         return round(length / self.speed_m_s, 3)
 
     def as_row(self) -> dict:
-        row = dataclasses.asdict(self)
+        """The run's row of a dataset's runs table (see :data:`ROW_FIELDS`)."""
+        row = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name in ROW_FIELDS or value != f.default:
+                row[f.name] = value
         row["duration_s"] = self.record_duration_s
+        row.pop("road", None)
+        row.update(self.road.as_row())  # road_* columns, none for the default road
         return row
 
 
@@ -138,16 +192,45 @@ def _sign(direction: str) -> float:
 
 
 class OpenLoopProgram:
-    """J-turn, sine steer and launch: steering as a function of time, constant target speed.
+    """Open-loop manoeuvres: steering and target speed as functions of time.
 
-    Runs of these kinds may be mixed in one batch.
+    J-turn, sine steer and launch (constant target speed), and the standard manoeuvres of
+    :mod:`vehicle.profiles`. Runs of these kinds may be mixed in one batch.
     """
 
     def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
+        from vehicle import profiles
+
         kind = np.array([s.manoeuvre for s in scenarios])
-        self.jturn = kind == "jturn"
+        self.jturn = (kind == "jturn") | (kind == "brake_in_turn")
         self.sine = kind == "sine"
         self.launch = kind == "launch"
+        self.sine_dwell = kind == "sine_dwell"
+        self.slalom = kind == "slalom"
+        self.brake_in_turn = kind == "brake_in_turn"
+        self.stop_and_go = kind == "stop_and_go"
+        # Precomputed seeded profiles on a PROFILE_STEP_S grid: (steer rad, target m/s).
+        self.tabled = (kind == "random_steer") | (kind == "everyday")
+        self.table_steer: np.ndarray | None = None
+        self.table_target: np.ndarray | None = None
+        if self.tabled.any():
+            n_tab = int(np.ceil(max(s.record_duration_s for s in scenarios)
+                                / profiles.PROFILE_STEP_S)) + 2
+            self.table_steer = np.zeros((len(scenarios), n_tab))
+            self.table_target = np.zeros((len(scenarios), n_tab))
+            for i, s in enumerate(scenarios):
+                amp = np.radians(s.steering_wheel_angle_deg)
+                if s.manoeuvre == "random_steer":
+                    w = profiles.random_steer_profile(s.seed, s.record_duration_s, amp,
+                                                      s.frequency_hz)
+                    self.table_steer[i, : w.size] = w[:n_tab]
+                    self.table_target[i] = s.speed_m_s
+                elif s.manoeuvre == "everyday":
+                    w, v = profiles.everyday_profiles(s.seed, s.record_duration_s,
+                                                      s.speed_m_s, amp)
+                    self.table_steer[i, : w.size] = w[:n_tab]
+                    self.table_target[i, : v.size] = v[:n_tab]
+        self.decel = np.array([s.deceleration_m_s2 for s in scenarios])
         self.sign = np.array([_sign(s.direction) for s in scenarios])
         self.amp = np.radians([s.steering_wheel_angle_deg for s in scenarios])
         self.rate = np.radians([s.steering_rate_deg_s for s in scenarios])
@@ -156,7 +239,10 @@ class OpenLoopProgram:
         self.n = len(scenarios)
 
     def initial_speed(self) -> np.ndarray:
-        return np.where(self.launch, 0.0, self.target)
+        from_rest = self.launch | self.stop_and_go
+        if self.table_target is not None:
+            from_rest = from_rest | (self.tabled & (self.table_target[:, 0] <= 0))
+        return np.where(from_rest, 0.0, self.target)
 
     def full_throttle(self) -> np.ndarray:
         """Runs whose driver floors the throttle until the target speed (launch)."""
@@ -170,7 +256,36 @@ class OpenLoopProgram:
         if self.sine.any():
             phase = np.minimum(tm * self.freq, 1.0)
             sw = np.where(self.sine, self.amp * np.sin(2 * np.pi * phase), sw)
-        return self.sign * sw, self.target
+        target = self.target
+        if self.sine_dwell.any() or self.slalom.any() or self.stop_and_go.any() or \
+                self.brake_in_turn.any() or self.tabled.any():
+            sw, target = self._standard(t, tm, sw)
+        return self.sign * sw, target
+
+    def _standard(self, t: float, tm: float, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Steering and target speed of the :mod:`vehicle.profiles` manoeuvres."""
+        from vehicle import profiles
+
+        target = self.target
+        if self.sine_dwell.any():
+            sw = np.where(self.sine_dwell, profiles.sine_dwell_steer(tm, self.amp), sw)
+        if self.slalom.any():
+            sw = np.where(self.slalom, self.amp * np.sin(2 * np.pi * self.freq * tm), sw)
+        if self.stop_and_go.any():
+            # From rest: the run-in is spent standing.
+            target = np.where(self.stop_and_go,
+                              profiles.stop_and_go_target(np.full(self.n, t), self.target),
+                              target)
+        if self.brake_in_turn.any():
+            t_brake = self.amp / self.rate + profiles.TURN_SETTLE_S
+            slowed = np.maximum(self.target - self.decel * np.maximum(tm - t_brake, 0.0), 0.0)
+            target = np.where(self.brake_in_turn, slowed, target)
+        if self.tabled.any():
+            assert self.table_steer is not None and self.table_target is not None
+            k = min(int(t / profiles.PROFILE_STEP_S), self.table_steer.shape[1] - 1)
+            sw = np.where(self.tabled, self.table_steer[:, k], sw)
+            target = np.where(self.tabled, self.table_target[:, k], target)
+        return sw, target
 
     def check(self, t: float, state) -> None:  # nothing to check for open-loop runs
         return None
@@ -179,60 +294,18 @@ class OpenLoopProgram:
         return {"cone_hits": np.full(self.n, -1)}
 
 
-@dataclass(frozen=True)
-class Iso3888Course:
-    """Geometry of one ISO 3888-1 double lane change for a vehicle width (m)."""
-
-    vehicle_width_m: float
-
-    @property
-    def lane_widths_m(self) -> tuple[float, float, float]:
-        w = self.vehicle_width_m
-        return (1.1 * w + 0.25, 1.2 * w + 0.25, 1.3 * w + 0.25)
-
-    def lane_centres_m(self) -> tuple[float, float, float]:
-        """Lateral centre of sections 1, 3 and 5 for a change to the left (+y)."""
-        w1, w3, w5 = self.lane_widths_m
-        outer = -w1 / 2
-        return 0.0, outer + ISO3888_OFFSET_M + w3 / 2, outer + w5 / 2
-
-    def gated_sections(self, x_start: float, sign: float) -> list[tuple[float, float, float,
-                                                                          float]]:
-        """(x_from, x_to, y_centre, width) of sections 1, 3, 5."""
-        s = np.cumsum((0.0,) + ISO3888_SECTIONS_M) + x_start
-        c1, c3, c5 = self.lane_centres_m()
-        w1, w3, w5 = self.lane_widths_m
-        return [(s[0], s[1], sign * c1, w1), (s[2], s[3], sign * c3, w3),
-                (s[4], s[5], sign * c5, w5)]
-
-    def cones(self, x_start: float, sign: float) -> np.ndarray:
-        """Cone positions (m), shape (k, 2)."""
-        pts = []
-        for x0, x1, yc, width in self.gated_sections(x_start, sign):
-            n = int(round((x1 - x0) / CONE_SPACING_M)) + 1
-            xs = np.linspace(x0, x1, n)
-            for edge in (-1.0, 1.0):
-                pts.extend((x, yc + edge * width / 2) for x in xs)
-        return np.array(pts)
-
-
-def _smoothstep(u: np.ndarray) -> np.ndarray:
-    """Half-cosine blend 0 -> 1 over u in [0, 1]: the lowest peak curvature of the usual
-    smooth blends (pi^2/2 vs 5.77 for the quintic), so the lowest peak lateral acceleration."""
-    u = np.clip(u, 0.0, 1.0)
-    return 0.5 - 0.5 * np.cos(np.pi * u)
-
-
 class LaneChangeProgram:
-    """ISO 3888-1 double lane change(s) with the pure-pursuit driver at constant target speed.
+    """ISO 3888-1 double lane change(s) with the preview driver at constant target speed.
 
-    The reference path runs through the centres of the gated sections and blends between them
-    over the free sections with a half-cosine. Pure pursuit cuts corners, so at 70 km/h the car
-    clips a few cones (6 of the 28 of one DLC on dry road); at 30 and 50 km/h it passes clean.
+    The reference path is :func:`vehicle.course.plan_dlc_path`'s: the lowest-peak-curvature
+    path that keeps the car inside the lane boundaries (with a margin) and lined up with each
+    gated lane, so the lane changes happen in the free sections as a test driver makes them.
+    The :class:`vehicle.driver.PreviewPathFollower` follows it; on dry road the car passes every
+    gate from 30 to 80 km/h. Cone hits are counted per run (``cone_hits`` in the metadata).
     """
 
     def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
-        from vehicle.driver import PathFollower
+        from vehicle.driver import PreviewPathFollower
 
         self.n = len(scenarios)
         self.target = np.array([s.speed_m_s for s in scenarios])
@@ -240,8 +313,11 @@ class LaneChangeProgram:
         self.half_len = vehicle.length_m / 2
         self.half_w = vehicle.width_m / 2
         self.centre_offset = (vehicle.cog_to_front_axle_m - vehicle.cog_to_rear_axle_m) / 2
+        car = CarOutline(length_m=vehicle.length_m, width_m=vehicle.width_m,
+                         centre_ahead_of_cog_m=self.centre_offset)
+        px, py = plan_dlc_path(car)
         length = max(s.record_duration_s * s.speed_m_s for s in scenarios) + 50.0
-        x = np.arange(-20.0, length, 0.25)
+        x = np.arange(-20.0, length, PATH_STEP_M)
         ys = np.zeros((self.n, x.size))
         cones = []
         for i, s in enumerate(scenarios):
@@ -249,7 +325,7 @@ class LaneChangeProgram:
             run_cones = []
             for k, sign in enumerate(signs):
                 x0 = DLC_APPROACH_M + k * (sum(ISO3888_SECTIONS_M) + DLC_GAP_M)
-                ys[i] += self._path(x, x0, sign)
+                ys[i] += sign * np.interp(x, px + x0, py, left=0.0, right=0.0)
                 run_cones.append(self.course.cones(x0, sign))
             cones.append(np.concatenate(run_cones))
         n_cones = max(len(c) for c in cones)
@@ -258,22 +334,8 @@ class LaneChangeProgram:
             self.cones[i, : len(c)] = c
         self.hit = np.zeros((self.n, n_cones), dtype=bool)
         self.path_x, self.path_y = x, ys
-        self.driver = PathFollower(
-            self.n, x, ys, vehicle.wheelbase_m, vehicle.steering_ratio,
-            vehicle.max_steering_wheel_angle_rad,
-        )
+        self.driver = PreviewPathFollower(self.n, x, ys, vehicle, self.target)
         self._last_check = -np.inf
-
-    def _path(self, x: np.ndarray, x0: float, sign: float) -> np.ndarray:
-        """Reference lateral offset (m) for one DLC starting at ``x0``; 0 outside it."""
-        (a0, a1, c1, _), (b0, b1, c3, _), (d0, d1, c5, _) = self.course.gated_sections(x0, sign)
-        y = np.where(x < a1, c1, 0.0)
-        y = np.where((x >= a1) & (x < b0), c1 + (c3 - c1) * _smoothstep((x - a1) / (b0 - a1)), y)
-        y = np.where((x >= b0) & (x <= b1), c3, y)
-        y = np.where((x > b1) & (x < d0), c3 + (c5 - c3) * _smoothstep((x - b1) / (d0 - b1)), y)
-        # After the exit lane, drift back onto the original line over 20 m.
-        y = np.where(x >= d0, c5 * (1 - _smoothstep((x - d1) / 20.0)), y)
-        return np.where(x < a0, 0.0, y)
 
     def initial_speed(self) -> np.ndarray:
         return self.target.copy()
@@ -282,7 +344,8 @@ class LaneChangeProgram:
         return np.zeros(self.n, dtype=bool)
 
     def controls(self, t: float, state, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        sw = self.driver(state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, dt)
+        sw = self.driver(t, state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, state.vy_m_s,
+                         state.yaw_rate_rad_s, dt)
         return sw, self.target
 
     def check(self, t: float, state) -> None:
@@ -302,16 +365,63 @@ class LaneChangeProgram:
         return {"cone_hits": self.hit.sum(axis=1)}
 
 
+class CircleProgram:
+    """ISO 4138 steady-state circular driving at constant radius, speed raised slowly.
+
+    The car starts at ``CIRCLE_START_M_S`` on the circle's tangent (the origin, heading +x),
+    the :class:`vehicle.driver.CircleFollower` holds the radius, and after the run-in and
+    :data:`CIRCLE_SETTLE_S` the target speed rises at ``speed_ramp_m_s2`` up to
+    ``speed_kmh``. The understeer gradient is the slope of the road-wheel angle against ay
+    (``delta = L / R + K ay`` at constant R).
+    """
+
+    def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
+        from vehicle.driver import CircleFollower
+
+        self.n = len(scenarios)
+        self.final = np.array([s.speed_m_s for s in scenarios])
+        self.ramp = np.array([s.speed_ramp_m_s2 for s in scenarios])
+        self.start = np.minimum(CIRCLE_START_M_S, self.final)
+        self.driver = CircleFollower(
+            self.n, np.array([s.radius_m for s in scenarios]),
+            np.array([_sign(s.direction) for s in scenarios]), vehicle,
+            float(self.final.max()) * 1.1)
+
+    def initial_speed(self) -> np.ndarray:
+        return self.start.copy()
+
+    def full_throttle(self) -> np.ndarray:
+        return np.zeros(self.n, dtype=bool)
+
+    def controls(self, t: float, state, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        sw = self.driver(t, state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, state.vy_m_s,
+                         state.yaw_rate_rad_s, dt)
+        tr = max(t - RUN_IN_S - CIRCLE_SETTLE_S, 0.0)
+        return sw, np.minimum(self.start + self.ramp * tr, self.final)
+
+    def check(self, t: float, state) -> None:  # nothing to check
+        return None
+
+    def metadata(self) -> dict[str, np.ndarray]:
+        return {"cone_hits": np.full(self.n, -1)}
+
+
 def make_program(scenarios: list[Scenario], vehicle: VehicleParams):
     """Program object for a group of runs of one manoeuvre kind."""
     families = {program_family(s) for s in scenarios}
     if len(families) != 1:
         raise ValueError(f"one program family per batch, got {sorted(families)}")
-    if families.pop() == "closed_loop":
+    family = families.pop()
+    if family == "closed_loop":
         return LaneChangeProgram(scenarios, vehicle)
+    if family == "circle":
+        return CircleProgram(scenarios, vehicle)
     return OpenLoopProgram(scenarios, vehicle)
 
 
 def program_family(s: Scenario) -> str:
-    """Runs of one family can share a batch: ``closed_loop`` (DLC) or ``open_loop``."""
-    return "closed_loop" if s.manoeuvre == "dlc" else "open_loop"
+    """Runs of one family can share a batch: ``closed_loop`` (DLC), ``circle`` (ISO 4138
+    constant radius) or ``open_loop``."""
+    if s.manoeuvre == "dlc":
+        return "closed_loop"
+    return "circle" if s.manoeuvre == "circle" else "open_loop"

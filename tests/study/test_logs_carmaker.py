@@ -11,11 +11,13 @@ import pytest
 from estimators.base import Estimator
 from study.logs import LogError, import_logs, load_map
 from study.logs.run import run_logs
+from vehicle.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
 LOG = ROOT / "tests/data/carmaker/lc_turning.csv"
 MAP = ROOT / "examples/carmaker/map.toml"
 VEHICLE = ROOT / "examples/carmaker/vehicle.toml"
+ESTIMATOR_VEHICLE = ROOT / "examples/carmaker/estimator_vehicle.toml"
 MODEL_BASED = ("ekf", "ukf", "luenberger", "sliding_mode")
 ALL = ("kinematic", *MODEL_BASED)
 
@@ -44,9 +46,17 @@ def test_vehicle_file_matches_the_logs_parameters():
     assert (vp.mass_kg, vp.yaw_inertia_kgm2, vp.cog_to_front_axle_m, vp.cog_to_rear_axle_m,
             vp.track_front_m, vp.track_rear_m, vp.cog_height_m) == (
         1574.0, 2243.043, 1.024, 1.602, 1.55, 1.521, 0.561)
-    mp = model_params(VEHICLE)
+    # The estimators' own file gives the same car (given figures) and axle stiffnesses; the
+    # plant file's tyre at static load reproduces them (study.oracle).
+    from study.oracle import oracle_single_track
+
+    mp = model_params(ESTIMATOR_VEHICLE)
     assert mp.front.cornering_stiffness_n_rad == pytest.approx(1.8897e5, rel=1e-5)
     assert mp.rear.cornering_stiffness_n_rad == pytest.approx(1.4990e5, rel=1e-5)
+    derived = oracle_single_track(VEHICLE)
+    assert derived.cornering_stiffness_front_n_rad == pytest.approx(1.8897e5, rel=1e-4)
+    assert derived.cornering_stiffness_rear_n_rad == pytest.approx(1.4990e5, rel=1e-4)
+    assert (derived.mass_kg, derived.yaw_inertia_kgm2) == (1574.0, 2243.043)
 
 
 def test_import_of_the_carmaker_log():
@@ -70,9 +80,10 @@ def test_import_of_the_carmaker_log():
 
 def _check_run(res, out):
     assert set(res.estimators) == set(ALL)
-    assert res.skipped["wheels"] == "needs wheel_speed_fl, wheel_speed_rr, which the logs lack"
     rmse = res.table("rmse_vy")
-    assert set(rmse.index) == set(ALL)
+    # One row per log segment, in log order; the estimators are the columns.
+    assert list(rmse.index) == ["lc_turning/lane change", "lc_turning/turn"]
+    assert list(rmse.columns) == list(ALL)
     assert np.isfinite(rmse.to_numpy()).all() and (rmse.to_numpy() > 0).all()
     # Every estimator follows the truth (peak |vy| 0.62 m/s) within a few cm/s.
     assert (rmse.to_numpy() < 0.05).all()
@@ -83,25 +94,44 @@ def _check_run(res, out):
     assert set(est["estimator"]) == set(ALL) and np.isfinite(est["vy"]).all()
     text = (out / "report.md").read_text()
     assert "## Logs" in text and "lc_turning/turn" in text
-    assert "**wheels**: needs wheel_speed_fl, wheel_speed_rr, which the logs lack" in text
     assert "Truth: lateral velocity from the logs" in text
     return rmse
 
 
-def test_whole_path_minimal_scorer(tmp_path):
-    res = run_logs([LOG], MAP, tmp_path, vehicle=VEHICLE, estimators=[*ALL, "wheels"],
-                   classes={"wheels": WheelSpeedEstimator}, use_runner=False)
-    assert not res.runner
-    _check_run(res, tmp_path)
-
-
 def test_whole_path_with_the_study_runner(tmp_path):
-    pytest.importorskip("study.runner")
-    pytest.importorskip("study.report")
-    res = run_logs([LOG], MAP, tmp_path, vehicle=VEHICLE, estimators=[*ALL, "wheels"],
-                   classes={"wheels": WheelSpeedEstimator}, use_runner=True, workers=1)
-    assert res.runner
+    res = run_logs([LOG], MAP, tmp_path, vehicle=VEHICLE, estimator_vehicle=ESTIMATOR_VEHICLE,
+                   estimators=list(ALL), workers=1)
     _check_run(res, tmp_path)
+    assert not any("derived from" in w.problem for w in res.warnings)
+    # Log reports are ordinary files, as a study's.
+    assert (tmp_path / "report.md").stat().st_mode & 0o777 == 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def test_default_selection_skips_what_the_log_cannot_feed(tmp_path):
+    from study.tasks import EstimatorEntry
+
+    wheels = EstimatorEntry("wheels", WheelSpeedEstimator)
+    with pytest.raises(ConfigError, match="'wheels' needs channel.s. wheel_speed_fl, "
+                       "wheel_speed_rr, which the streams lack"):
+        run_logs([LOG], MAP, tmp_path / "o", vehicle=VEHICLE, estimators=["kinematic", wheels])
+    assert not (tmp_path / "o").exists()
+    res = run_logs([LOG], MAP, tmp_path / "all", vehicle=VEHICLE, workers=1)
+    # Without an estimators' file: derived from the plant file, and the report says so.
+    assert any("single-track parameters derived from" in w.problem for w in res.warnings)
+    assert np.isfinite(res.table("rmse_vy").to_numpy()).all()
+    # The 12-channel LSTM needs what the CarMaker log lacks; it is named, not run.
+    assert "lstm" not in res.estimators and "throttle" in res.skipped["lstm"]
+    assert set(ALL) <= set(res.estimators)
+    text = (tmp_path / "all/report.md").read_text()
+    assert f"**lstm**: {res.skipped['lstm']}" in text
 
 
 def test_no_truth_gives_estimates_without_errors(tmp_path):
@@ -111,7 +141,7 @@ def test_no_truth_gives_estimates_without_errors(tmp_path):
     bare.write_text(text[:text.index("[truth.true_vy]")] + text[text.index("[run]"):])
     assert not load_map(bare).truth and cmap.truth
     res = run_logs([LOG], bare, tmp_path / "out", vehicle=VEHICLE, estimators=["kinematic"],
-                   use_runner=False)
+                   workers=1)
     assert np.isnan(res.table("rmse_vy").to_numpy()).all()
     assert any("no error metrics" in w.problem for w in res.warnings)
     report = (tmp_path / "out/report.md").read_text()
@@ -121,13 +151,12 @@ def test_no_truth_gives_estimates_without_errors(tmp_path):
 
 def test_nothing_is_written_on_bad_input(tmp_path):
     out = tmp_path / "out"
-    with pytest.raises(LogError, match="no estimator can run"):
-        run_logs([LOG], MAP, out, vehicle=VEHICLE, estimators=["wheels"],
-                 classes={"wheels": WheelSpeedEstimator}, use_runner=False)
     empty = tmp_path / "empty.csv"
     empty.write_text("")
     with pytest.raises(LogError, match="empty.csv: empty file"):
-        run_logs([LOG, empty], MAP, out, vehicle=VEHICLE, use_runner=False)
+        run_logs([LOG, empty], MAP, out, vehicle=VEHICLE)
+    with pytest.raises(ConfigError, match="unknown estimator 'nope'"):
+        run_logs([LOG], MAP, out, vehicle=VEHICLE, estimators=["nope"])
     assert not out.exists()
 
 
@@ -165,3 +194,21 @@ def test_cli_run_with_log_options(tmp_path):
     assert res.exit_code == 0, res.output
     assert "lc_turning/turn" in (out / "report.md").read_text()
     assert runner.invoke(app, ["run", "--log", str(LOG)]).exit_code == 2  # no --map
+
+
+def test_workers_reach_every_pool(tmp_path, monkeypatch):
+    # --workers 1 means one process for the estimates and for the figures alike.
+    import study.execute
+
+    seen = []
+    real = study.execute.run_tasks
+
+    def spy(fn, tasks, on_done, *, workers=None, scheduler=None):
+        seen.append((getattr(fn, "__name__", "?"), workers))
+        return real(fn, tasks, on_done, workers=workers, scheduler=scheduler)
+
+    monkeypatch.setattr(study.execute, "run_tasks", spy)
+    run_logs([LOG], MAP, tmp_path, vehicle=VEHICLE, estimator_vehicle=ESTIMATOR_VEHICLE,
+             estimators=["kinematic"], workers=1)
+    assert ("draw", 1) in seen and ("estimate_task", 1) in seen
+    assert all(w == 1 for _, w in seen)

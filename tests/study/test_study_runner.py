@@ -163,8 +163,11 @@ class NaNs(Estimator):
 def test_failing_estimators_are_reported_and_the_rest_completes(tiny_run, tiny_study,
                                                                 primed_cache, tmp_path):
     out = tmp_path / "out"
-    res = run_study(tiny_study, out, estimators=["kinematic", "boom", "nan"],
-                    cache_dir=primed_cache, workers=1, classes={"boom": Boom, "nan": NaNs})
+    from study.tasks import EstimatorEntry
+
+    res = run_study(tiny_study, out, estimators=["kinematic", EstimatorEntry("boom", Boom),
+                                                 EstimatorEntry("nan", NaNs)],
+                    cache_dir=primed_cache, workers=1)
     report = write_report(res, out).read_text()
     f = res.failures.set_index(["estimator", "cell"])["error"]
     cells = list(res.cells["cell"])
@@ -186,7 +189,7 @@ def test_run_on_dataset_takes_a_built_dataset(tiny_run, tmp_path):
     from vehicle.dataset import load_dataset
 
     full, _, cache = tiny_run
-    folder = next((cache / "datasets").iterdir())
+    folder = next(p for p in (cache / "datasets").iterdir() if p.is_dir())
     ds = load_dataset(folder)
     res = run_on_dataset(ds, ["ekf"], tmp_path / "logs", workers=1)
     assert list(res.cells["cell"]) == ["v40_mu0.5", "v40_mu1"]  # derived from the runs
@@ -229,7 +232,7 @@ def test_dask_simulation_equals_the_local_one(tiny_run, tiny_study):
     from vehicle.sensors import load_sensor_spec
 
     _, _, cache = tiny_run
-    local = load_dataset(next((cache / "datasets").iterdir()))
+    local = load_dataset(next(p for p in (cache / "datasets").iterdir() if p.is_dir()))
     done = []
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                       dashboard_address=None) as cluster:
