@@ -8,8 +8,8 @@ from estimators import UnknownEstimatorError, UnknownParameterError
 from estimators.registry import GROUP, LEGACY_GROUP
 
 #: Every estimator this distribution registers (pyproject.toml).
-OURS = {"kinematic", "luenberger", "sliding_mode", "ekf", "ukf", "lstm", "lstm5", "hybrid",
-        "ffn"}
+OURS = {"kinematic", "luenberger", "sliding_mode", "ekf", "ukf", "linear_kf", "lstm", "lstm5",
+        "hybrid", "ffn"}
 
 
 def test_ours_are_registered_and_recognised_as_ours():
