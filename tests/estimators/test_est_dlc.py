@@ -9,22 +9,25 @@ their shipped maximum-likelihood tunings, every model-based estimator on the ide
 cases):
 
 =============  ==============  ==============  ==============
-estimator      30 km/h (0.056) 50 km/h (0.010) 70 km/h (0.119)
+estimator      30 km/h (0.054) 50 km/h (0.015) 70 km/h (0.237)
 =============  ==============  ==============  ==============
-ekf            0.0032          0.0091          0.0162
-ukf            0.0032          0.0091          0.0163
-linear_kf      0.0031          0.0090          0.0151
-luenberger     0.0034          0.0109          0.0190
-sliding_mode   0.0033          0.0103          0.0180
-kinematic      0.046           0.106           0.139
+ekf            0.0034          0.0145          0.0559
+ukf            0.0034          0.0145          0.0559
+linear_kf      0.0033          0.0150          0.0555
+luenberger     0.0037          0.0180          0.0657
+sliding_mode   0.0036          0.0174          0.0652
+kinematic      0.042           0.104           0.135
 =============  ==============  ==============  ==============
+
+(Before issue 9's work, same records: ekf 0.0055 / 0.0246 / 0.0788, luenberger 0.0045 /
+0.0201 / 0.0692, sliding_mode 0.0047 / 0.0204 / 0.0692.)
 
 At 50 km/h this car is close to its tangent speed (steady-state vy crosses zero at about
 51 km/h, see tests/vehicle/test_plant.py), so the true vy is tiny and the error is dominated by
 the sensors' per-run offsets; the bound there is about 1.5 x the measured RMSE and at least
 4 x better than the drifting kinematic integrator. At 30 and 70 km/h, where there is lateral
 velocity to estimate, each model-based estimator must recover it: normalized RMSE (RMSE / RMS
-of the truth) below 0.35 (measured 0.055-0.061 at 30 km/h, 0.13-0.16 at 70 km/h).
+of the truth) below 0.35 (measured 0.061-0.069 at 30 km/h, 0.23-0.28 at 70 km/h).
 """
 
 import numpy as np
@@ -33,8 +36,8 @@ import pytest
 import estimators
 
 MODEL_BASED = ("ekf", "ukf", "linear_kf", "luenberger", "sliding_mode")
-RMSE_BOUND_50_M_S = {"ekf": 0.014, "ukf": 0.014, "linear_kf": 0.014, "luenberger": 0.017,
-                     "sliding_mode": 0.016}
+RMSE_BOUND_50_M_S = {"ekf": 0.022, "ukf": 0.022, "linear_kf": 0.022, "luenberger": 0.027,
+                     "sliding_mode": 0.026}
 NRMSE_BOUND = 0.35
 
 

@@ -11,10 +11,11 @@ keep its RMSE (over the record) within 1.5 x its clean RMSE + 0.02 m/s on every 
 done-when of issue 9 for the steering glitches, applied to all faults.
 
 Measured on this commit (RMSE m/s; clean / glitches / spikes / dropouts / stuck / nan / bias
-step / rest): ekf 0.0294 / 0.0294 / 0.0295 / 0.0292 / 0.0293 / 0.0294 / 0.0392 / 0.0318;
-luenberger 0.0190 / 0.0190 / 0.0191 / 0.0194 / 0.0222 / 0.0190 / 0.0198 / 0.0190;
-sliding_mode 0.0180 / 0.0180 / 0.0180 / 0.0182 / 0.0233 / 0.0179 / 0.0177 / 0.0185
-(before this work the glitches alone took both observers to ~2 m/s).
+step / rest): ekf 0.0559 / 0.0559 / 0.0560 / 0.0557 / 0.0564 / 0.0558 / 0.0541 / 0.0559;
+linear_kf 0.0555 / 0.0555 / 0.0555 / 0.0554 / 0.0560 / 0.0555 / 0.0543 / 0.0555; luenberger
+0.0657 / 0.0657 / 0.0656 / 0.0656 / 0.0668 / 0.0656 / 0.0640 / 0.0657; sliding_mode 0.0652 /
+0.0652 / 0.0651 / 0.0653 / 0.0672 / 0.0651 / 0.0634 / 0.0652 (before this work the glitches
+alone took the observers from 0.069 to 2.07 and 1.75 m/s).
 """
 
 import numpy as np

@@ -97,11 +97,11 @@ def _rmse(stream, name):
 def test_nonlinear_filters_at_least_as_accurate_as_linear_kf_at_70kmh(dlc_70kmh, name):
     """Mean RMSE over mu 0.3 / 0.5 / 0.85 / 1.0 at 70 km/h, each filter with its shipped tuning.
 
-    Measured on this commit (m/s): ekf 0.0539 / 0.0188 / 0.0160 / 0.0162 (mean 0.0262),
-    linear_kf 0.0606 / 0.0205 / 0.0152 / 0.0150 (mean 0.0278): the nonlinear tyre wins where
-    the tyres saturate (low friction) and loses by up to 8 % on high friction, where the
-    simplified axle law bends earlier than the plant's tyres. Over the whole 12-cell reference
-    grid: ekf 0.0133, linear_kf 0.0139 (``benchmarks/robust_table.py`` for mu 1).
+    Measured on this commit (m/s): ekf 1.078 / 0.836 / 0.061 / 0.056 (mean 0.508),
+    linear_kf 1.049 / 1.035 / 0.067 / 0.056 (mean 0.551). On mu 0.3 and 0.5 the DLC at 70 km/h
+    is beyond the car's grip and every estimator is far off; the nonlinear tyre wins clearly on
+    mu 0.5 and loses by 3 % on mu 0.3. Over the whole 12-cell reference grid: ekf 0.183,
+    linear_kf 0.199 m/s.
     """
     ours = np.mean([_rmse(st, name) for st in dlc_70kmh])
     base = np.mean([_rmse(st, "linear_kf") for st in dlc_70kmh])

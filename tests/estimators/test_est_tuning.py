@@ -80,7 +80,8 @@ def test_tuned_filters_are_consistent_on_the_reference_dlc(reference_dlc, name):
     """Mean NIS per channel within 0.5-2 (chi-square consistency) in each mu 1 DLC cell.
 
     Measured on this commit over the 12 reference cells (``mu`` 0.3-1, 30-70 km/h): ekf
-    0.55-0.60, ukf 0.54-0.59, linear_kf 0.52-0.54 (the untuned prior: 0.14-0.18).
+    0.55-1.21, ukf 0.54-1.22, linear_kf 0.53-1.57 (the untuned prior: 0.14-0.18, measured on
+    the records before the DLC course was revised).
     """
     for run_id in range(3):
         est = estimators.make(name)
