@@ -3,24 +3,31 @@
 The records come from the session fixture ``reference_dlc`` (tests/conftest.py): left then
 right DLC at 30, 50 and 70 km/h, seed 0, default sensors (offsets and noise included).
 
-Measured on this commit (RMSE of vy in m/s; RMS of the true vy in brackets):
+Measured on this commit (RMSE of vy in m/s; RMS of the true vy in brackets; the filters with
+their shipped maximum-likelihood tunings, every model-based estimator on the identified
+``sedan_d``; ``PYTHONPATH=. python benchmarks/robust_table.py`` prints these and the faulted
+cases):
 
 =============  ==============  ==============  ==============
-estimator      30 km/h (0.056) 50 km/h (0.010) 70 km/h (0.119)
+estimator      30 km/h (0.054) 50 km/h (0.015) 70 km/h (0.237)
 =============  ==============  ==============  ==============
-ekf            0.0052          0.0164          0.0318
-ukf            0.0052          0.0165          0.0319
-luenberger     0.0042          0.0131          0.0224
-sliding_mode   0.0045          0.0135          0.0223
-kinematic      0.046           0.106           0.139
+ekf            0.0034          0.0145          0.0559
+ukf            0.0034          0.0145          0.0559
+linear_kf      0.0033          0.0150          0.0555
+luenberger     0.0037          0.0180          0.0657
+sliding_mode   0.0036          0.0174          0.0652
+kinematic      0.042           0.104           0.135
 =============  ==============  ==============  ==============
+
+(Before issue 9's work, same records: ekf 0.0055 / 0.0246 / 0.0788, luenberger 0.0045 /
+0.0201 / 0.0692, sliding_mode 0.0047 / 0.0204 / 0.0692.)
 
 At 50 km/h this car is close to its tangent speed (steady-state vy crosses zero at about
 51 km/h, see tests/vehicle/test_plant.py), so the true vy is tiny and the error is dominated by
 the sensors' per-run offsets; the bound there is about 1.5 x the measured RMSE and at least
 4 x better than the drifting kinematic integrator. At 30 and 70 km/h, where there is lateral
 velocity to estimate, each model-based estimator must recover it: normalized RMSE (RMSE / RMS
-of the truth) below 0.35 (measured 0.08-0.09 at 30 km/h, 0.19-0.27 at 70 km/h).
+of the truth) below 0.35 (measured 0.061-0.069 at 30 km/h, 0.23-0.28 at 70 km/h).
 """
 
 import numpy as np
@@ -28,8 +35,9 @@ import pytest
 
 import estimators
 
-MODEL_BASED = ("ekf", "ukf", "luenberger", "sliding_mode")
-RMSE_BOUND_50_M_S = {"ekf": 0.025, "ukf": 0.025, "luenberger": 0.02, "sliding_mode": 0.02}
+MODEL_BASED = ("ekf", "ukf", "linear_kf", "luenberger", "sliding_mode")
+RMSE_BOUND_50_M_S = {"ekf": 0.022, "ukf": 0.022, "linear_kf": 0.022, "luenberger": 0.027,
+                     "sliding_mode": 0.026}
 NRMSE_BOUND = 0.35
 
 
