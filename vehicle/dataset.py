@@ -15,6 +15,7 @@ import json
 import os
 import shutil
 import tempfile
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -66,12 +67,27 @@ def dataset_hash(ds: Dataset) -> str:
 def save_dataset(ds: Dataset, folder: str | Path) -> Path:
     """Write ``ds`` to ``folder`` atomically (replacing an existing dataset there).
 
+    Only a new folder, an empty one or a dataset folder (one with ``dataset.json``) is
+    written; anything else is refused before any work, and nothing of the user's is moved or
+    deleted.
+
     Returns
     -------
     Path
         The dataset folder.
+
+    Raises
+    ------
+    FileExistsError
+        ``folder`` is a file, or a non-empty folder that is not a dataset.
     """
     folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise FileExistsError(f"{folder}: is a file; expected a new folder, an empty one or a "
+                              "dataset folder")
+    if folder.is_dir() and any(folder.iterdir()) and not (folder / META_FILE).is_file():
+        raise FileExistsError(f"{folder}: is not empty and is not a dataset folder (no "
+                              f"{META_FILE}); refusing to replace it")
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
     try:
@@ -80,10 +96,9 @@ def save_dataset(ds: Dataset, folder: str | Path) -> Path:
         meta = dict(ds.attrs, hash=dataset_hash(ds), n_runs=len(ds.runs),
                     n_samples=len(ds.samples))
         (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True))
-        if folder.exists():
-            old = folder.with_name(f".{folder.name}.old")
-            if old.exists():
-                shutil.rmtree(old)
+        if folder.exists() and any(folder.iterdir()):
+            # A name of our own for the old dataset: never one a user may have.
+            old = folder.with_name(f".{folder.name}.old-{uuid.uuid4().hex}")
             os.replace(folder, old)
             os.replace(tmp, folder)
             shutil.rmtree(old)

@@ -183,3 +183,36 @@ def test_record_length_off_the_5ms_grid():
     t = ds.samples["t"].to_numpy()
     assert len(t) == 692  # 0 .. 3.455 s at 200 Hz
     assert abs(t[-1] - 3.455) < 1e-9
+
+
+def test_save_dataset_never_replaces_what_is_not_a_dataset(tmp_path):
+    """Issue 12: save_dataset deleted a non-dataset folder's contents and moved a file aside."""
+    from vehicle.dataset import load_dataset, save_dataset
+    from vehicle.grids import grid
+    from vehicle.simulate import simulate
+
+    ds = simulate(grid("smoke")[:1], vehicle="sedan_d", workers=1)
+    user = tmp_path / "thesis"
+    (user / "sub").mkdir(parents=True)
+    (user / "thesis.txt").write_text("mine")
+    (user / "sub" / "data.csv").write_text("1,2")
+    with pytest.raises(FileExistsError, match="not a dataset folder"):
+        save_dataset(ds, user)
+    assert (user / "thesis.txt").read_text() == "mine"
+    assert (user / "sub" / "data.csv").read_text() == "1,2"
+    a_file = tmp_path / "notes.txt"
+    a_file.write_text("keep")
+    with pytest.raises(FileExistsError, match="is a file"):
+        save_dataset(ds, a_file)
+    assert a_file.read_text() == "keep" and not (tmp_path / ".notes.txt.old").exists()
+    # A dataset folder is replaced; a user's folder of the old backup name is left alone.
+    target = tmp_path / "ds"
+    backup = tmp_path / ".ds.old"
+    backup.mkdir()
+    (backup / "x").write_text("user's")
+    save_dataset(ds, target)
+    save_dataset(ds, target)
+    assert (backup / "x").read_text() == "user's"
+    assert len(load_dataset(target).runs) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".ds.old", "ds", "notes.txt",
+                                                          "thesis"]
