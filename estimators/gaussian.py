@@ -48,7 +48,7 @@ import math
 from collections import Counter
 from collections.abc import Iterable
 from pathlib import Path
-from typing import ClassVar, Self
+from typing import Any, ClassVar, Self
 
 import casadi as ca
 import numpy as np
@@ -282,6 +282,15 @@ class GaussianFilter(Estimator):
         """The parameters the symbolic step depends on (the cache key of its graph)."""
         return (load_single_track(self.vehicle), float(self.mu_nominal),
                 float(self.low_speed_m_s))
+
+    def identity(self) -> dict[str, Any]:
+        """What the filter reads beyond its parameters, resolved: the noise file in use (the
+        shipped tuning when ``noise`` is None) and the single-track parameters, so that
+        editing either invalidates cached estimates."""
+        from vehicle.config import to_mapping
+
+        return {"noise": to_mapping(self.resolved_noise()),
+                "vehicle": to_mapping(load_single_track(self.vehicle))}
 
     def resolved_noise(self) -> FilterNoise:
         """The noise file in use: learnt by :meth:`fit`, else ``noise``, else the shipped one."""

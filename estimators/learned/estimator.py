@@ -160,6 +160,19 @@ class WindowNetEstimator(Estimator):
         """Learned parameters of the network (the physics estimator's are not counted)."""
         return int(self._model().metadata["parameter_count"])
 
+    def identity(self) -> dict[str, Any]:
+        """Hashes of the checkpoint's files and the physics estimator's own identity (a hybrid's
+        output follows the EKF's shipped tuning too), for the study's cache key."""
+        import hashlib
+
+        out: dict[str, Any] = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+                               for p in paths(self.checkpoint) if p.is_file()}
+        phys = self._physics(self._model())
+        if phys is not None:
+            out["physics"] = {"estimator": type(phys).__name__, "params": repr(phys.get_params()),
+                              "identity": phys.identity()}
+        return out
+
     def _physics(self, model: _Model) -> Estimator | None:
         if model.features.physics is None:
             return None
