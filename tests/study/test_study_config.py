@@ -48,7 +48,7 @@ def test_reference_study_is_the_reference_test_grid():
     # for the estimators is the set identified from the training grid) and oracle.
     assert s.estimator_vehicle == "sedan_d"
     oracles = {k: v for k, v in s.estimator_variants.items() if v.oracle}
-    assert {v.estimator for v in oracles.values()} == {"ekf", "ukf", "luenberger",
+    assert {v.estimator for v in oracles.values()} == {"ekf", "ukf", "linear_kf", "luenberger",
                                                         "sliding_mode"}
     assert all(v.params["vehicle"] == "sedan_d_oracle" for v in oracles.values())
 
