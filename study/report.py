@@ -279,6 +279,42 @@ def provenance_section(result: StudyResult, report_s: float) -> str:
 
 
 # --- the document -------------------------------------------------------------------------
+#: Single-track fields shown in the report's parameter table (SI units, as in the files).
+_VEHICLE_FIELDS = ("mass_kg", "yaw_inertia_kgm2", "cog_to_front_axle_m", "cog_to_rear_axle_m",
+                   "steering_ratio", "cornering_stiffness_front_n_rad",
+                   "cornering_stiffness_rear_n_rad", "peak_friction", "tyre_shape")
+
+
+def estimator_vehicle_table(result: StudyResult) -> str | None:
+    """One column per single-track set the estimators were given, one row per field."""
+    from estimators.params import load_single_track
+
+    sets: dict[str, Any] = {}
+    users: dict[str, list[str]] = {}
+    for e in result.estimators:
+        ref = (e.params or {}).get("vehicle")
+        if ref is None:
+            continue
+        try:
+            p = load_single_track(ref)
+        except Exception:  # noqa: BLE001 - a plant file or a broken one: the cells say why
+            continue
+        key = str(ref)
+        sets[key] = p
+        users.setdefault(key, []).append(e.name)
+    if not sets:
+        return None
+    keys = list(sets)
+    lines = ["| field | " + " | ".join(f"`{Path(k).name}`" for k in keys) + " |",
+             "|---|" + "---:|" * len(keys)]
+    for f in _VEHICLE_FIELDS:
+        lines.append(f"| {f} | " + " | ".join(f"{getattr(sets[k], f):.6g}" for k in keys) + " |")
+    lines.append("| used by | " + " | ".join(", ".join(users[k]) for k in keys) + " |")
+    lines.append("| source | " + " | ".join(sets[k].source or "(not stated)" for k in keys)
+                 + " |")
+    return "\n".join(lines)
+
+
 def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 0.0) -> str:
     """The markdown text of the report."""
     cells = result.cells
@@ -320,6 +356,12 @@ def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 
         out += [f"### {info.label} [{info.unit}]", "", metric_table(result, metric), ""]
     if any(getattr(e, "oracle", False) for e in result.estimators):
         out += [ORACLE_NOTE, ""]
+    vehicles = estimator_vehicle_table(result)
+    if vehicles:
+        out += ["### The model-based estimators' vehicle parameters", "",
+                "Each single-track set given to an estimator (`vehicle`), with its source: "
+                "identified from data, or the oracle derived from the truth plant.", "",
+                vehicles, ""]
     cons = consistency_table(result)
     if cons:
         out += ["### Consistency (estimators with a covariance)", "",

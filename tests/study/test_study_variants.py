@@ -88,6 +88,10 @@ def test_oracle_and_identified_side_by_side(tmp_path, primed_cache):
     text = write_report(res, out, workers=1).read_text()
     assert "| ekf_oracle † |" in text or "ekf_oracle †" in text
     assert ORACLE_NOTE in text
+    # Both parameter sets are shown, each with its numbers and its source.
+    table = text.split("vehicle parameters", 1)[1]
+    assert "`sedan_d_oracle`" in table and "cornering_stiffness_front_n_rad" in table
+    assert "oracle: derived from the truth plant" in table
     assert res.provenance["estimators"]["ekf_oracle"]["oracle"] is True
     assert res.provenance["estimators"]["ekf"]["oracle"] is False
 
