@@ -7,11 +7,8 @@ import textwrap
 
 import pytest
 
-TINY = """
-name = "tiny"
-description = "two short J-turn cells"
-estimators = ["kinematic", "ekf"]
-[grid]
+#: The cells and warm-up of every tiny study in these tests: two 4 s J-turns (mu 0.5 and 1).
+TINY_CELLS = """[grid]
 manoeuvre = "jturn"
 direction = "left"
 speeds_kmh = [40.0]
@@ -21,6 +18,12 @@ duration_s = 4.0
 [warmup]
 exclude_s = 1.0
 """
+
+TINY = """
+name = "tiny"
+description = "two short J-turn cells"
+estimators = ["kinematic", "ekf"]
+""" + TINY_CELLS
 
 
 @pytest.fixture(scope="session")

@@ -16,6 +16,7 @@ from study.config import load_study
 from study.identity import estimator_identity
 from study.runner import run_study
 from study.tasks import EstimatorEntry
+from tests.study.conftest import TINY_CELLS
 
 ACCURACY = ["rmse_vy", "mae_vy", "max_abs_error_vy", "rmse_sideslip_deg", "nrmse_vy"]
 
@@ -153,16 +154,7 @@ ESTIMATOR_VEHICLE_STUDY = """
 name = "tiny_ev"
 estimators = ["kinematic", "ekf"]
 estimator_vehicle = "car.toml"
-[grid]
-manoeuvre = "jturn"
-direction = "left"
-speeds_kmh = [40.0]
-mu = [0.5, 1.0]
-steering_wheel_angle_deg = 60.0
-duration_s = 4.0
-[warmup]
-exclude_s = 1.0
-"""
+""" + TINY_CELLS
 
 
 def _cli_run(*args: str) -> str:

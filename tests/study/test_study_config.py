@@ -7,6 +7,7 @@ import textwrap
 import pytest
 
 from study.config import available_studies, load_study
+from tests.study.conftest import TINY_CELLS
 from vehicle.config import ConfigError
 from vehicle.grids import grid
 
@@ -14,16 +15,7 @@ GOOD = """
 name = "tiny"
 vehicle = "sedan_d"
 estimators = ["kinematic", "ekf"]
-[grid]
-manoeuvre = "jturn"
-direction = "left"
-speeds_kmh = [40.0]
-mu = [0.5, 1.0]
-steering_wheel_angle_deg = 60.0
-duration_s = 4.0
-[warmup]
-exclude_s = 1.0
-[estimator_params.ekf]
+""" + TINY_CELLS + """[estimator_params.ekf]
 mu_nominal = 0.8
 process_noise = [0.02, 0.05, 0.02]
 """

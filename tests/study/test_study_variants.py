@@ -11,6 +11,7 @@ import pytest
 from study.config import load_study
 from study.report import ORACLE_NOTE, write_report
 from study.runner import run_study
+from tests.study.conftest import TINY_CELLS
 from vehicle.config import ConfigError
 
 #: The estimators' single-track file of the simulated car (the plant's own parameters).
@@ -23,16 +24,7 @@ estimator_vehicle = "identified.toml"
 estimator = "ekf"
 oracle = true
 params = { vehicle = "sedan_d_oracle" }
-[grid]
-manoeuvre = "jturn"
-direction = "left"
-speeds_kmh = [40.0]
-mu = [0.5, 1.0]
-steering_wheel_angle_deg = 60.0
-duration_s = 4.0
-[warmup]
-exclude_s = 1.0
-"""
+""" + TINY_CELLS
 
 
 def _study(tmp_path: Path, text: str = STUDY):
