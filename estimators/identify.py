@@ -37,7 +37,7 @@ import pandas as pd
 from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 
-from estimators.params import SingleTrackParams
+from estimators.params import G_M_S2, SingleTrackParams
 
 #: Columns a record must carry: the steering sensor and the lateral-velocity reference.
 REQUIRED = ("t", "steering_wheel_angle", "true_vx", "true_vy", "true_yaw_rate")
@@ -177,7 +177,7 @@ def identify_single_track(
     small_slip = (np.abs(alpha_f) < max_linear_slip_rad) & (np.abs(alpha_r) < max_linear_slip_rad)
     sane = (np.abs(alpha_f) < 0.35) & (np.abs(alpha_r) < 0.35)  # 20 deg: past any tyre peak
     steady &= sane
-    lin = ((np.abs(d["ay"]) < linear_fraction * d["mu"] * base.peak_friction * 9.80665)
+    lin = ((np.abs(d["ay"]) < linear_fraction * d["mu"] * base.peak_friction * G_M_S2)
            & (np.abs(d["dr"]) < quasi_steady_rad_s2) & small_slip)
     n_lin = int(lin.sum())
     if n_lin < 20:
@@ -185,7 +185,7 @@ def identify_single_track(
             f"only {n_lin} quasi-steady samples in the linear range (|ay| < "
             f"{linear_fraction:.0%} of mu g, |dr/dt| < {quasi_steady_rad_s2} rad/s^2); "
             "add mild steady cornering to the records")
-    weight = 1.0 / (m * 9.80665)
+    weight = 1.0 / (m * G_M_S2)
 
     def law(k: float, p: float, c: float, axle: int, sel: np.ndarray) -> np.ndarray:
         dd = d["mu"][sel] * p * fz[axle]

@@ -50,6 +50,7 @@ from study.campaign_draw import (  # noqa: F401 - the campaign API in one place
     load_campaign,
     variant_perturbations,
 )
+from vehicle.config import to_mapping
 
 
 # --- simulation ------------------------------------------------------------------------------
@@ -265,17 +266,11 @@ def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progr
                "wall_s": time.perf_counter() - t0,
                "scheduler": scheduler or f"LocalCluster({workers or 'all cores'})"},
         provenance={"campaign": campaign.source, "seed": spec.seed,
-                    "spec": _spec_row(spec)})
+                    "spec": to_mapping(spec)})
     from study.campaign_report import write_campaign_outputs
 
     write_campaign_outputs(result, out_dir)
     return result
-
-
-def _spec_row(spec: CampaignSpec) -> dict[str, Any]:
-    from vehicle.config import to_mapping
-
-    return to_mapping(spec)
 
 
 def _concat(parts):
@@ -301,10 +296,12 @@ def _unreasonable(part, ds) -> pd.DataFrame:
     est = part.estimates
     if est.empty:
         return pd.DataFrame(columns=["estimator", "cell", "fraction"])
-    cells = part.cells.set_index("cell")["run_id"]
+    run_of = part.cells.set_index("cell")["run_id"]
+    # Each record's measured channels once, for all its estimators.
+    samples = {rid: s for rid, s in ds.samples.groupby("run_id", sort=False)}
     rows = []
     for (name, cell), e in est.groupby(["estimator", "cell"], sort=False):
-        s = ds.samples[ds.samples["run_id"] == cells[cell]]
+        s = samples[run_of[cell]]
         dt = float(np.median(np.diff(s["t"].to_numpy()))) if len(s) > 1 else 0.005
         rows.append({"estimator": name, "cell": cell, "fraction": unreasonable_fraction(
             e["vy"].to_numpy(), s["vx"].to_numpy(), s["ay"].to_numpy(),

@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     if out is None:
         print(text, end="")
     else:
-        from study.cache import write_text_atomic
+        from study.atomic import write_text_atomic
 
         write_text_atomic(text, out)
         print(f"wrote {out}")
