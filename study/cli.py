@@ -305,8 +305,19 @@ def run_logs_cli(log: list[Path], map_file: Path | None, vehicle: str | None,
 
 @app.command()
 def train(
-    data: Path = typer.Option(..., help="Training dataset folder (from `study simulate`)."),
+    data: list[Path] = typer.Option(..., help="Training dataset folder (from `study simulate` "
+                                    "or `python -m study.training_data`); repeat --data to "
+                                    "join several (learned window estimators only)."),
     out: Path = typer.Option(..., help="Checkpoint to write: OUT.safetensors + OUT.json."),
+    learned: str = typer.Option(None, "--learned", help="Train a learned window estimator "
+                                "instead of the LSTM: a configuration name of "
+                                "estimators/learned/data/configs (hybrid, hybrid_ekf, ffn, "
+                                "portable, gru, tcn, tdnn) or a TOML file. The LSTM options "
+                                "below are then not used."),
+    budget_s: float = typer.Option(None, help="--learned: training-time cap per member [s] "
+                                   "(default: the configuration's)."),
+    members: int = typer.Option(None, help="--learned: ensemble members (default: the "
+                                "configuration's)."),
     channels: str = typer.Option("reference", help="reference (12), basic (5) or a comma list."),
     seq_len: int = typer.Option(5, help="Window length [samples at 200 Hz]."),
     hidden_size: int = typer.Option(128, help="LSTM units."),
@@ -322,8 +333,18 @@ def train(
     work_dir: Path = typer.Option(None, help="Per-epoch state for resuming [default OUT.work]."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
-    """Train an LSTM estimator by the reference protocol; resumes from WORK_DIR if present."""
+    """Train an LSTM estimator by the reference protocol, or with --learned a learned window
+    estimator by the run-level protocol; resumes from WORK_DIR if present."""
     import shlex
+
+    if learned is not None:
+        _train_learned(data, out, learned, budget_s=budget_s, members=members,
+                       max_epochs=None if max_epochs == 100 else max_epochs, seed=seed,
+                       threads=threads, work_dir=work_dir, quiet=quiet)
+        return
+    if len(data) != 1:
+        raise fail(f"data: the LSTM trains on one dataset folder, got {len(data)}")
+    data = data[0]
 
     from rich.progress import TimeRemainingColumn
 
@@ -384,6 +405,45 @@ def train(
     console.print(f"{path}: train {losses['train']:.4g}, validation {losses['validation']:.4g}, "
                   f"test {losses['test']:.4g} (m/s)^2; test RMSE {meta['test_rmse_m_s']:.4f} m/s; "
                   f"epochs {meta['epochs']}", highlight=False)
+
+
+def _train_learned(data: list[Path], out: Path, learned: str, *, budget_s: float | None,
+                   members: int | None, max_epochs: int | None, seed: int, threads: int,
+                   work_dir: Path | None, quiet: bool) -> None:
+    """``study train --learned NAME``: one learned window estimator, one torch thread unless
+    told otherwise."""
+    import shlex
+
+    from study.training import train_learned_checkpoint
+    from vehicle.config import ConfigError
+
+    try:
+        import torch
+    except ImportError:
+        raise fail("training needs the torch extra "
+                   "(pip install 'lateral-velocity-toolkit[torch]')") from None
+    torch.set_num_threads(threads if threads > 0 else 1)
+    overrides = {"budget_s": budget_s, "members": members, "max_epochs": max_epochs,
+                 "seed": seed}
+    # The command that reproduces this run, from the values actually used.
+    parts = ["study train", "--learned", shlex.quote(learned),
+             *(f"--data {shlex.quote(str(d))}" for d in data), f"--out {shlex.quote(str(out))}",
+             f"--seed {seed}"]
+    parts += [f"--budget-s {budget_s:g}"] if budget_s is not None else []
+    parts += [f"--members {members}"] if members is not None else []
+    parts += [f"--max-epochs {max_epochs}"] if max_epochs is not None else []
+    command = " ".join(parts)
+    log = None if quiet else (lambda m: console.print(m, highlight=False, markup=False))
+    try:
+        path, meta = train_learned_checkpoint(data, out, learned, command=command,
+                                              work_dir=work_dir, overrides=overrides, log=log)
+    except (ConfigError, ValueError, FileNotFoundError) as exc:
+        raise fail(exc) from None
+    t = meta["test"]
+    console.print(f"{path}: epochs {meta['epochs']['run']} (stopped by "
+                  f"{meta['epochs']['stopped_by']}), held-out runs: vy RMSE "
+                  f"{t['rmse_m_s']:.4f} m/s, NEES {t['nees']:.2f}", highlight=False,
+                  markup=False)
 
 
 @app.command()

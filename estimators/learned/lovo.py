@@ -119,26 +119,50 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m estimators.learned.lovo",
                                 description="Leave-one-vehicle-out evaluation.")
-    p.add_argument("datasets", nargs="+", help="NAME=FOLDER, one per vehicle")
+    p.add_argument("datasets", nargs="*", help="NAME=FOLDER, one per vehicle")
+    p.add_argument("--fleet", default=None, help="parent folder of per-vehicle datasets "
+                   "(python -m study.training_data fleet_train --out DIR): every subfolder "
+                   "holding a dataset.json is one vehicle, named by the subfolder")
     p.add_argument("--config", default="ffn", help="training configuration (name or TOML)")
     p.add_argument("--budget-s", type=float, default=None, help="override budget_s per model")
-    p.add_argument("--out", default=None, help="CSV file for the table")
+    p.add_argument("--out", default=None, help="CSV file for the table (JSON of the provenance "
+                   "beside it)")
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
+    import json
+    import shlex
+    import sys
+    from pathlib import Path
+
     import torch
 
     torch.set_num_threads(args.threads)
-    fleet = {}
-    for item in args.datasets:
+    items = list(args.datasets)
+    if args.fleet:
+        items += [f"{d.name}={d}" for d in sorted(Path(args.fleet).iterdir())
+                  if (d / "dataset.json").is_file()]
+    fleet, hashes = {}, {}
+    for item in items:
         name, sep, folder = item.partition("=")
         if not sep:
             p.error(f"dataset {item!r}: expected NAME=FOLDER")
-        fleet[name] = load_samples(folder)[0]
+        fleet[name], hashes[name] = load_samples(folder)
     config = load_config(args.config, budget_s=args.budget_s)
-    table, _ = leave_one_vehicle_out(fleet, config, log=print)
+    table, details = leave_one_vehicle_out(fleet, config, log=print)
     print(table.to_markdown(index=False, floatfmt=".4f") if _has_tabulate() else table)
     if args.out:
-        table.to_csv(args.out, index=False)
+        table.to_csv(args.out, index=False, float_format="%.6g")
+        command = "python -m estimators.learned.lovo " + " ".join(
+            shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+        meta = {"command": command, "config": config.to_json(), "dataset_hashes": hashes,
+                "torch_threads": torch.get_num_threads(), "torch_version": torch.__version__,
+                "models": {v: {k: {"epochs": d[k]["epochs"],
+                                   "training_seconds": d[k]["training_seconds"],
+                                   "n_train_used": d[k]["dataset"]["n_train_used"],
+                                   "n_val_used": d[k]["dataset"]["n_val_used"]}
+                               for k in ("same", "cross")} | {"test_runs": d["test_runs"]}
+                           for v, d in details.items()}}
+        Path(args.out).with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
     return 0
 
 

@@ -192,6 +192,23 @@ def physics_estimate(samples: pd.DataFrame, spec: FeatureSpec) -> np.ndarray:
     return np.concatenate(out)
 
 
+def held_readings(samples: pd.DataFrame, channels: tuple[str, ...]) -> np.ndarray:
+    """Channel readings (n, C) in ``samples``' order with the estimator's *no measurement* rule
+    applied per run: a NaN or infinite reading (a logger dropout, a fault layer) holds the
+    run's last valid one; before the first valid one, the first valid one. A channel with no
+    valid reading in a run raises (nothing to learn from)."""
+    z = samples.loc[:, list(channels)].astype(np.float64)
+    z = z.where(np.isfinite(z.to_numpy()))
+    runs = samples["run_id"].to_numpy()
+    held = z.groupby(runs, sort=False).ffill()
+    held = held.fillna(z.groupby(runs, sort=False).bfill())
+    if held.isna().to_numpy().any():
+        bad = held.columns[held.isna().any()].tolist()
+        run = runs[held.isna().any(axis=1).to_numpy()][0]
+        raise ValueError(f"samples: channel(s) {bad} have no finite reading in run {run}")
+    return held.to_numpy()
+
+
 def windows(samples: pd.DataFrame, config: LearnedTrainConfig, base: np.ndarray | None = None
             ) -> tuple[Any, np.ndarray, np.ndarray]:
     """Features and residual targets cut into windows.
@@ -209,7 +226,7 @@ def windows(samples: pd.DataFrame, config: LearnedTrainConfig, base: np.ndarray 
     s = samples.sort_values(["run_id", "t"], kind="stable")
     phys = physics_estimate(s, spec) if base is None else base
     base = phys[:, 0]
-    z = s.loc[:, list(spec.channels)].to_numpy(dtype=np.float64)
+    z = held_readings(s, spec.channels)
     x = feature_rows(spec, z, phys if spec.physics is not None else None)
     truth = s[TARGET].to_numpy(dtype=np.float64)
     frame = pd.DataFrame(x, columns=list(spec.names))
@@ -515,6 +532,72 @@ def load_samples(folder: str | os.PathLike) -> tuple[pd.DataFrame, str]:
     return samples, str(pd.util.hash_pandas_object(samples, index=False).sum())
 
 
+def fit_checkpoint(samples: pd.DataFrame, digest: str, config: LearnedTrainConfig,
+                   out: str | os.PathLike, *, work_dir: str | os.PathLike, command: str,
+                   extra: Mapping[str, Any] | None = None, log: Any = None
+                   ) -> tuple[Path, dict[str, Any]]:
+    """Train every member of ``config`` on ``samples`` and write ``OUT.safetensors/.json``.
+
+    Parameters
+    ----------
+    samples : DataFrame
+        Training dataset's samples (``run_id`` unique per run).
+    digest : str
+        The dataset's identity (a resumed run must match it).
+    config : LearnedTrainConfig
+    out : path-like
+        Checkpoint stem.
+    work_dir : path-like
+        Resumable state (member ``k > 0`` in ``WORK/mK``) and the physics-pass cache.
+    command : str
+        The command that reproduces the checkpoint (recorded).
+    extra : mapping, optional
+        More provenance (package version, commit, dataset attributes), merged in.
+    log : callable, optional
+        ``log(str)`` per epoch.
+
+    Returns
+    -------
+    path : Path
+        The checkpoint written.
+    provenance : dict
+        Its training metadata.
+    """
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    spec = config.features()
+    say = log or (lambda _m: None)
+    base = None
+    if spec.physics is not None:  # the physics pass is slow: cache it beside the state
+        tag = json.dumps(["vy,yaw_rate", digest, spec.physics, spec.physics_params],
+                         sort_keys=True)
+        cache = work / f"physics-{hashlib.sha256(tag.encode()).hexdigest()[:16]}.npy"
+        cache_meta = cache.with_suffix(".json")
+        if cache.is_file() and cache_meta.is_file() and cache_meta.read_text() == tag:
+            base = np.load(cache)
+        else:
+            t0 = time.perf_counter()
+            base = physics_estimate(samples, spec)
+            np.save(cache, base)
+            cache_meta.write_text(tag)
+            say(f"physics estimate ({spec.physics}) in {time.perf_counter() - t0:.0f} s")
+    members, provs = [], []
+    for k in range(config.members):
+        if config.members > 1:
+            say(f"member {k + 1} of {config.members}")
+        w, prov, prep = train(samples, config, dataset_hash=digest,
+                              work_dir=work if k == 0 else work / f"m{k}", base=base,
+                              command=command, log=log, member=k)
+        members.append(w)
+        provs.append(prov)
+    if config.members > 1:
+        prov = ensemble_provenance(provs, prep, config, members)
+    prov = {**prov, **(extra or {})}
+    path = ckpt_mod.save(out, config.arch(), spec, prep.norm, prep.target_scale_m_s,
+                         members if config.members > 1 else members[0], prov)
+    return Path(path), prov
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m estimators.learned.train``: train one configuration, write a checkpoint."""
     p = argparse.ArgumentParser(prog="python -m estimators.learned.train",
@@ -536,38 +619,11 @@ def main(argv: list[str] | None = None) -> int:
     config = load_config(args.config, budget_s=args.budget_s, max_epochs=args.max_epochs,
                          seed=args.seed)
     samples, digest = load_samples(args.data)
-    work = Path(args.work_dir or f"{args.out}.work")
-    work.mkdir(parents=True, exist_ok=True)
-    spec = config.features()
-    base = None
-    if spec.physics is not None:  # the physics pass is slow: cache it beside the state
-        tag = json.dumps(["vy,yaw_rate", digest, spec.physics, spec.physics_params],
-                         sort_keys=True)
-        cache = work / f"physics-{hashlib.sha256(tag.encode()).hexdigest()[:16]}.npy"
-        cache_meta = cache.with_suffix(".json")
-        if cache.is_file() and cache_meta.is_file() and cache_meta.read_text() == tag:
-            base = np.load(cache)
-        else:
-            t0 = time.perf_counter()
-            base = physics_estimate(samples, spec)
-            np.save(cache, base)
-            cache_meta.write_text(tag)
-            print(f"physics estimate ({spec.physics}) in {time.perf_counter() - t0:.0f} s")
     command = "python -m estimators.learned.train " + " ".join(shlex.quote(a) for a in
                                                                (argv or sys.argv[1:]))
-    members, provs = [], []
-    for k in range(config.members):
-        if config.members > 1:
-            print(f"member {k + 1} of {config.members}")
-        w, prov, prep = train(samples, config, dataset_hash=digest,
-                              work_dir=work if k == 0 else work / f"m{k}", base=base,
-                              command=command, log=print, member=k)
-        members.append(w)
-        provs.append(prov)
-    if config.members > 1:
-        prov = ensemble_provenance(provs, prep, config, members)
-    out = ckpt_mod.save(args.out, config.arch(), spec, prep.norm, prep.target_scale_m_s,
-                        members if config.members > 1 else members[0], prov)
+    work = Path(args.work_dir or f"{args.out}.work")
+    out, prov = fit_checkpoint(samples, digest, config, args.out, work_dir=work,
+                               command=command, log=print)
     t = prov["test"]
     print(f"{out}: {parameter_count(config.arch()) * config.members} parameters, epochs "
           f"{prov['epochs']}, test "
