@@ -315,6 +315,44 @@ def estimator_vehicle_table(result: StudyResult) -> str | None:
     return "\n".join(lines)
 
 
+#: Learned estimators whose leave-one-vehicle-out table the report shows (when one runs).
+LOVO_ESTIMATORS = ("portable",)
+
+
+def lovo_table(csv: str | Path | None = None) -> str | None:
+    """The committed leave-one-vehicle-out table of the portable estimator (issue 11 item 3).
+
+    It is read from ``estimators/learned/data/lovo.csv`` (written by
+    ``python -m estimators.learned.lovo ... --out``, provenance in ``lovo.json`` beside it),
+    not computed by the study: the twelve trainings take minutes of CPU. ``None`` when the
+    file is missing.
+    """
+    if csv is None:
+        from estimators.learned.checkpoint import data_dir
+
+        csv = data_dir() / "lovo.csv"
+    csv = Path(csv)
+    if not csv.is_file():
+        return None
+    t = pd.read_csv(csv)
+    meta_path = csv.with_suffix(".json")
+    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    lines = ["| held-out vehicle | test runs | same-vehicle RMSE [m/s] | other vehicles' model "
+             "RMSE [m/s] | ratio | within 1.5x |", "|---|---|---|---|---|---|"]
+    for r in t.itertuples():
+        lines.append(f"| {r.vehicle} | {r.n_test_runs} | {r.rmse_same_m_s:.4f} | "
+                     f"{r.rmse_cross_m_s:.4f} | {r.ratio:.2f} | "
+                     f"{'yes' if r.ratio <= 1.5 else 'no'} |")
+    ok = int((t["ratio"] <= 1.5).sum())
+    head = (f"Each row: the held-out car's test runs (whole runs of its training data, never "
+            f"seen by either model), scored with a model trained on that car's other runs "
+            f"(same-vehicle) and one trained on the other {len(t) - 1} cars only. "
+            f"{ok} of {len(t)} cars within 1.5x; median ratio {t['ratio'].median():.2f}.")
+    if meta.get("command"):
+        head += f" From `{meta['command']}`."
+    return head + "\n\n" + "\n".join(lines)
+
+
 def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 0.0) -> str:
     """The markdown text of the report."""
     cells = result.cells
@@ -371,6 +409,11 @@ def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 
                 "successive samples are correlated, so they are narrow: read them with the "
                 "fraction of samples above the per-sample 95 % point (consistent: about 0.05).",
                 "", cons, ""]
+    if any(n in LOVO_ESTIMATORS for n in names):
+        lovo = lovo_table()
+        if lovo:
+            out += ["### Cross-vehicle evaluation of `portable` (leave one vehicle out)", "",
+                    lovo, ""]
     out += ["## Figures", ""]
     for title, path in figure_files.get("vy", []):
         out += [f"![{title}]({path})", ""]

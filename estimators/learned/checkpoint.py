@@ -28,7 +28,7 @@ from estimators.lstm.windows import Normalization
 FORMAT = "lateral-velocity-toolkit/learned-checkpoint"
 FORMAT_VERSION = 1
 #: Checkpoints shipped as package data (``estimators/learned/data``).
-SHIPPED = ("hybrid", "hybrid_ekf", "ffn", "tdnn", "gru", "tcn")
+SHIPPED = ("hybrid", "hybrid_ekf", "ffn", "portable", "tdnn", "gru", "tcn")
 
 
 class LearnedCheckpointError(ValueError):

@@ -277,6 +277,16 @@ class FFNEstimator(WindowNetEstimator):
         super().__init__(checkpoint)
 
 
+class PortableEstimator(WindowNetEstimator):
+    """The recommended learned estimator for real logs (shipped ``portable``): a feed-forward
+    network on channels real logs carry, trained on the whole fleet with domain randomization
+    (truth variants, library manoeuvres, roads, sensor faults), no vehicle-specific physics;
+    see ``data/README.md`` for its selection and the leave-one-vehicle-out table."""
+
+    def __init__(self, checkpoint: str | os.PathLike = "portable") -> None:
+        super().__init__(checkpoint)
+
+
 class GRUEstimator(WindowNetEstimator):
     """GRU over a decimated 400 ms window of portable inputs (shipped ``gru``)."""
 
@@ -298,6 +308,7 @@ class TDNNEstimator(WindowNetEstimator):
         super().__init__(checkpoint)
 
 
-__all__ = ["FFNEstimator", "GRUEstimator", "HybridEKFEstimator", "HybridEstimator", "TCNEstimator",
+__all__ = ["FFNEstimator", "GRUEstimator", "HybridEKFEstimator", "HybridEstimator",
+           "PortableEstimator", "TCNEstimator",
            "TDNNEstimator",
            "WindowNetEstimator", "load_model", "symmetric_head"]

@@ -187,7 +187,8 @@ def test_config_errors_name_the_field():
         load_config("no_such_config")
 
 
-@pytest.mark.parametrize("name", ["hybrid", "ffn", "gru", "tcn", "tdnn"])
+@pytest.mark.parametrize("name", ["hybrid", "hybrid_ekf", "hybrid_lib", "hybrid_ekf_lib", "ffn",
+                                  "portable_steer", "portable_kin", "gru", "tcn", "tdnn"])
 def test_shipped_configs_load(name):
     cfg = load_config(name)
     assert cfg.arch().n_taps == len(cfg.taps)
@@ -354,7 +355,8 @@ def test_shipped_checkpoint_provenance(name):
     # the budget holds per member and is checked between epochs
     assert meta["training_seconds"] <= n * (meta["epochs"]["budget_s"] + max(
         h["seconds"] for h in meta["history"]))
-    assert meta["command"].startswith("python -m estimators.learned.train")
+    assert meta["command"].startswith(("python -m estimators.learned.train",
+                                       "study train --learned "))
     assert len(meta["dataset"]["hash"]) == 64
     assert ckpt_mod.paths(name)[0].stat().st_size < 1_000_000
     assert 0 < meta["test"]["rmse_m_s"] < meta["test"]["physics_rmse_m_s"] or \
