@@ -328,6 +328,8 @@ def train(
     split: str = typer.Option("random", help="random (reference) or run (whole runs held out)."),
     retrain: bool = typer.Option(True, help="Retrain on training + validation afterwards."),
     seed: int = typer.Option(0, help="Seed of initialisation, split and shuffles."),
+    stride: int = typer.Option(1, help="Use every STRIDE-th training/validation window "
+                               "(1: all, the reference)."),
     device: str = typer.Option("auto", help="auto (CUDA when present), cpu, cuda, ..."),
     threads: int = typer.Option(0, help="torch CPU threads (0: torch's default)."),
     work_dir: Path = typer.Option(None, help="Per-epoch state for resuming [default OUT.work]."),
@@ -362,7 +364,8 @@ def train(
     try:
         config = TrainConfig(channels=channels, seq_len=seq_len, hidden_size=hidden_size,
                              dense_size=dense_size, batch_size=batch_size, patience=patience,
-                             max_epochs=max_epochs, split=split, retrain=retrain, seed=seed)
+                             max_epochs=max_epochs, split=split, retrain=retrain, seed=seed,
+                             stride=stride)
     except ValueError as exc:
         raise fail(exc) from None
     # The command that reproduces this run, from the values actually used.
@@ -371,7 +374,8 @@ def train(
             ("data", data), ("out", out), ("channels", channels), ("seq_len", seq_len),
             ("hidden_size", hidden_size), ("dense_size", dense_size),
             ("batch_size", batch_size), ("patience", patience), ("max_epochs", max_epochs),
-            ("split", split), ("seed", seed), ("device", device), ("threads", threads))),
+            ("split", split), ("seed", seed), ("stride", stride), ("device", device),
+            ("threads", threads))),
         "--retrain" if retrain else "--no-retrain"])
     bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                    TextColumn("{task.fields[losses]}"), TimeElapsedColumn(),

@@ -75,6 +75,10 @@ class TrainConfig:
         the best epoch count (the reference protocol). ``False`` keeps the early-stopped model.
     seed : int
         Seeds the initialisation, the split and every epoch's shuffle.
+    stride : int
+        Use every ``stride``-th training and validation window (neighbouring 200 Hz windows
+        are near copies; a stride trades nothing but redundancy for epoch time). Test windows
+        are all scored. 1 (every window) is the reference.
     """
 
     channels: tuple[str, ...] = SENSOR_NAMES
@@ -92,11 +96,13 @@ class TrainConfig:
     val_fraction: float = 0.1
     retrain: bool = True
     seed: int = 0
+    stride: int = 1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "channels", resolve_channels(self.channels))
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
-        for name in ("seq_len", "hidden_size", "dense_size", "batch_size", "max_epochs"):
+        for name in ("seq_len", "hidden_size", "dense_size", "batch_size", "max_epochs",
+                     "stride"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
         if self.patience < 1:

@@ -251,11 +251,12 @@ def train(
     net = opt = None
     best: dict | None = None
     for phase in phases[phases.index(progress["phase"]):]:
+        train_ends, val_ends = split.train[::config.stride], split.val[::config.stride]
         if phase == "search":
-            fit_ends, eval_ends, n_max = split.train, split.val, config.max_epochs
+            fit_ends, eval_ends, n_max = train_ends, val_ends, config.max_epochs
         else:
-            fit_ends = np.sort(np.concatenate([split.train, split.val]))
-            eval_ends, n_max = split.val, progress["best_epoch"]
+            fit_ends = np.sort(np.concatenate([train_ends, val_ends]))
+            eval_ends, n_max = val_ends, progress["best_epoch"]
         norm = fit_normalization(data, fit_ends)
         tensors = _Tensors(data, norm, dev)
         _seed_everything(config.seed, dev)
@@ -316,7 +317,10 @@ def train(
                                     else "training windows"),
         "train_config": config.to_json(),
         "dataset": {"hash": dataset_hash, "n_runs": int(len(np.unique(data.run_of))),
-                    "n_samples": int(len(data.x)), "n_windows": int(len(data.ends))},
+                    "n_samples": int(len(data.x)), "n_windows": int(len(data.ends)),
+                    "stride": config.stride,
+                    "n_train_used": int(len(split.train[::config.stride])),
+                    "n_val_used": int(len(split.val[::config.stride]))},
         "split": split.summary(),
         "epochs": {
             "search": len(search), "best_epoch": progress["best_epoch"],

@@ -194,3 +194,22 @@ def test_data_campaign_writes_one_dataset_per_vehicle(tmp_path):
         assert ds.attrs["vehicle"] == vehicle and ds.attrs["data_campaign"] == "c"
         assert np.all(np.isfinite(ds.samples["true_vy"]))
     assert sorted(written) == sorted({r.vehicle for r in recs})
+
+
+# --- report -------------------------------------------------------------------------------------
+def test_lovo_table_flags_the_criterion(tmp_path):
+    """The report's LOVO table shows each held-out car with its ratio and whether it is within
+    issue 11's 1.5x; the counts in its sentence follow the rows."""
+    from study.report import lovo_table
+
+    csv = tmp_path / "lovo.csv"
+    pd.DataFrame({"vehicle": ["a", "b", "c"], "n_test_runs": [5, 6, 7],
+                  "rmse_same_m_s": [0.1, 0.2, 0.1], "rmse_cross_m_s": [0.12, 0.4, 0.15],
+                  "ratio": [1.2, 2.0, 1.5], "trained_on": ["b,c", "a,c", "a,b"]}).to_csv(
+        csv, index=False)
+    text = lovo_table(csv)
+    rows = [line for line in text.splitlines() if line.startswith("| a ") or
+            line.startswith("| b ") or line.startswith("| c ")]
+    assert [r.rstrip(" |").split("| ")[-1] for r in rows] == ["yes", "no", "yes"]
+    assert "2 of 3 cars within 1.5x" in text and "median ratio 1.50" in text
+    assert lovo_table(tmp_path / "missing.csv") is None
