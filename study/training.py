@@ -176,10 +176,13 @@ def train_learned_checkpoint(data: list[str | Path], out: str | Path, config_ref
 # --- selection on a validation set (never the test manoeuvres) ---------------------------------
 #: Samples slower than this are not scored (the study's default speed gate) [m/s].
 SELECTION_MIN_SPEED_M_S = 5.0 / 3.6
+#: The first seconds of every record are not scored (the reference study's warm-up: the
+#: records' straight run-in) [s].
+SELECTION_WARMUP_S = 2.0
 
 
-def validation_scores(candidates: dict[str, str], data: list[str | Path]
-                      ) -> tuple[Any, Any]:
+def validation_scores(candidates: dict[str, str], data: list[str | Path], *,
+                      warmup_s: float = SELECTION_WARMUP_S) -> tuple[Any, Any]:
     """Score candidate estimators on validation datasets, run by run, as ``run`` gives them.
 
     Parameters
@@ -189,13 +192,15 @@ def validation_scores(candidates: dict[str, str], data: list[str | Path]
         (any :class:`estimators.learned.estimator.WindowNetEstimator` file).
     data : list of path
         Validation dataset folders (``python -m study.training_data sedan_val ...``).
+    warmup_s : float
+        Initial time of each record left out of the score [s].
 
     Returns
     -------
     per_run : DataFrame
         ``label``, ``source``, ``run_id``, ``manoeuvre``, ``speed_kmh``, ``mu``,
         ``rmse_m_s`` (vy against ``true_vy`` over the samples at ``true_vx`` >=
-        :data:`SELECTION_MIN_SPEED_M_S`).
+        :data:`SELECTION_MIN_SPEED_M_S`, after the first ``warmup_s`` of the record).
     summary : DataFrame
         Per label: ``mean_rmse_m_s`` (mean over runs: the selection score), ``pooled_rmse_m_s``
         and the mean per manoeuvre, sorted by the score.
@@ -217,7 +222,9 @@ def validation_scores(candidates: dict[str, str], data: list[str | Path]
             cols = ["t", *est.required_channels]
             for run_id, g in ds.samples.groupby("run_id", sort=True):
                 vy = est.run(g.loc[:, cols])["vy"].to_numpy()
-                keep = g["true_vx"].to_numpy() >= SELECTION_MIN_SPEED_M_S
+                t = g["t"].to_numpy()
+                keep = (g["true_vx"].to_numpy() >= SELECTION_MIN_SPEED_M_S) & (
+                    t >= t[0] + warmup_s)
                 err = vy[keep] - g["true_vy"].to_numpy()[keep]
                 if not np.all(np.isfinite(err)):
                     raise ValueError(f"{label}: non-finite vy on run {run_id} of {folder}")

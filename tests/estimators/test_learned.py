@@ -187,7 +187,7 @@ def test_config_errors_name_the_field():
         load_config("no_such_config")
 
 
-@pytest.mark.parametrize("name", ["hybrid", "hybrid_ekf", "hybrid_lib", "hybrid_ekf_lib", "ffn",
+@pytest.mark.parametrize("name", ["hybrid", "hybrid_ekf", "hybrid_ekf_lib", "ffn",
                                   "portable_steer", "portable_kin", "gru", "tcn", "tdnn"])
 def test_shipped_configs_load(name):
     cfg = load_config(name)

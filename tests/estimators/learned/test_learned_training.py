@@ -137,18 +137,21 @@ def test_cli_train_lstm_takes_one_dataset(tmp_path):
 # --- selection ----------------------------------------------------------------------------------
 def test_validation_scores_are_per_run_rmse(tmp_path):
     """The selection score is the mean over runs of each run's vy RMSE against the truth (on
-    the samples at >= 5 km/h), recomputed here by hand for the open-loop integrator."""
+    the samples at >= 5 km/h after the warm-up), recomputed here by hand for the open-loop
+    integrator."""
     from estimators.registry import make
     from study.training import validation_scores
 
     a = _synthetic_dataset(tmp_path / "a", 3, seed=4)
-    per_run, summary = validation_scores({"kin": "kinematic"}, [a])
+    per_run, summary = validation_scores({"kin": "kinematic"}, [a], warmup_s=0.5)
     samples = pd.read_parquet(a / "samples.parquet")
     est = make("kinematic")
     expected = []
     for _, g in samples.groupby("run_id"):
         vy = est.run(g.loc[:, ["t", *est.required_channels]])["vy"].to_numpy()
-        keep = g["true_vx"].to_numpy() >= 5.0 / 3.6
+        t = g["t"].to_numpy()
+        keep = (g["true_vx"].to_numpy() >= 5.0 / 3.6) & (t >= t[0] + 0.5)
+        assert 0 < keep.sum() < len(keep)
         expected.append(np.sqrt(np.mean((vy[keep] - g["true_vy"].to_numpy()[keep]) ** 2)))
     np.testing.assert_allclose(per_run["rmse_m_s"], expected, rtol=1e-12)
     assert summary.loc["kin", "mean_rmse_m_s"] == pytest.approx(np.mean(expected), rel=1e-12)
