@@ -262,9 +262,10 @@ def provenance_section(result: StudyResult, report_s: float) -> str:
                   f"(hash `{training['grid_hash'][:16]}…`):", ""]
         for name, t in sorted(training["estimators"].items()):
             by = t.get("by", "hash")
-            how = ("training-data fingerprint within tolerance" if by == "fingerprint" else
-                   "bit-exact hash")
-            verdict = (f"matches ({how})" if t["matches"] else
+            how = {"fingerprint": "training-data fingerprint within tolerance",
+                   "source hash": "bit-exact hash of one source"}.get(by, "bit-exact hash")
+            verdict = (f"matches ({how}{'; ' + t['detail'] if t.get('detail') else ''})"
+                       if t["matches"] else
                        "**DIFFERS: the checkpoint was trained on other data (another simulator "
                        "version, vehicle or sensor set)**"
                        + (f": {t['detail']}" if t.get("detail") else ""))

@@ -106,6 +106,17 @@ def check_training_data(study: Study, cache: cache_mod.StudyCache,
     ref = training_grid_reference(study, cache, grid_name, workers=workers)
     out: dict[str, Any] = {"grid": grid_name, "grid_hash": ref["hash"], "estimators": {}}
     for name, (h, fp) in learned.items():
+        sources = (estimator_info[name].get("provenance") or {}).get("training_sources") or []
+        if len(sources) > 1:  # trained on several datasets joined: is the grid one of them?
+            hit = [s for s in sources if s.get("hash") == ref["hash"]]
+            others = ", ".join(f"{s.get('what')} ({s.get('n_runs')} runs)" for s in sources
+                               if s not in hit)
+            out["estimators"][name] = {
+                "trained_on": h, "matches": bool(hit), "by": "source hash",
+                "detail": (f"the grid is one of its {len(sources)} joined training datasets; "
+                           f"also {others}") if hit else
+                          f"none of its {len(sources)} training datasets is the grid"}
+            continue
         if fp is not None:
             ok, detail = compare_fingerprints(fp, ref["fingerprint"])
             out["estimators"][name] = {"trained_on": h, "matches": ok, "by": "fingerprint",

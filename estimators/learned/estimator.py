@@ -154,7 +154,12 @@ class WindowNetEstimator(Estimator):
                 "arch": m.get("arch"), "features": m.get("features"),
                 "training_dataset_hash": m.get("dataset", {}).get("hash"),
                 "split": m.get("split", {}).get("kind"), "epochs": m.get("epochs"),
-                "losses": m.get("losses"), "parameter_count": m.get("parameter_count")}
+                "losses": m.get("losses"), "parameter_count": m.get("parameter_count"),
+                "training_sources": [
+                    {"hash": src.get("hash"), "n_runs": src.get("n_runs"),
+                     "what": (src.get("attrs") or {}).get("data_campaign")
+                     or (src.get("attrs") or {}).get("grid") or src.get("path")}
+                    for src in m.get("data_sources") or []]}
 
     def parameter_count(self) -> int | None:
         """Learned parameters of the network (the physics estimator's are not counted)."""

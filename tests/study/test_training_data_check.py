@@ -106,3 +106,23 @@ def test_report_shows_the_verdict():
     assert ("- lstm: trained on `aaaaaaaaaaaaaaaa…`, matches (training-data fingerprint within "
             "tolerance)") in text
     assert "- lstm5: trained on `bbbbbbbbbbbbbbbb…`, **DIFFERS" in text
+
+
+def test_joined_training_sources_match_when_the_grid_is_one_of_them(tiny_study, tmp_path):
+    """A checkpoint trained on the grid joined with other data (e.g. `study train --learned
+    hybrid_ekf_lib --data jturn --data sedan_train`) matches through its source's hash and says
+    what else it learned from; one trained on other datasets only does not match."""
+    cache = cache_mod.StudyCache(tmp_path / "cache")
+    ds = simulate(grid("smoke"), vehicle=tiny_study.vehicle, sensors=tiny_study.sensors,
+                  workers=1)
+    grid_hash = dataset_hash(ds)
+    joined = [{"hash": grid_hash, "n_runs": 2, "what": "smoke"},
+              {"hash": "2" * 64, "n_runs": 200, "what": "sedan_train"}]
+    info = {"joined": {"provenance": {"training_dataset_hash": "3" * 64,
+                                      "training_sources": joined}},
+            "fleet": {"provenance": {"training_dataset_hash": "4" * 64,
+                                     "training_sources": joined[1:] * 2}}}
+    out = check_training_data(tiny_study, cache, info, grid_name="smoke", workers=1)
+    j, f = out["estimators"]["joined"], out["estimators"]["fleet"]
+    assert j["matches"] and j["by"] == "source hash" and "sedan_train (200 runs)" in j["detail"]
+    assert not f["matches"] and "none of its 2 training datasets" in f["detail"]
