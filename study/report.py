@@ -349,6 +349,13 @@ def lovo_table(csv: str | Path | None = None) -> str | None:
             f"seen by either model), scored with a model trained on that car's other runs "
             f"(same-vehicle) and one trained on the other {len(t) - 1} cars only. "
             f"{ok} of {len(t)} cars within 1.5x; median ratio {t['ratio'].median():.2f}.")
+    models = meta.get("models") or {}
+    if models:
+        same = [m["same"]["n_train_used"] for m in models.values()]
+        cross = [m["cross"]["n_train_used"] for m in models.values()]
+        head += (f" The same-vehicle models learn from {min(same):,}-{max(same):,} training "
+                 f"windows, the other-cars models from {min(cross):,}-{max(cross):,}, so a "
+                 "ratio below 1 means more data from other cars beat less from the same car.")
     if meta.get("command"):
         head += f" From `{meta['command']}`."
     return head + "\n\n" + "\n".join(lines)
