@@ -77,13 +77,16 @@ def test_shipped_checkpoints_match_the_training_grid_simulated_here():
     from study.fingerprint import CHECKPOINT_KEY, compare_fingerprints, data_fingerprint
 
     shipped = {n: read_metadata(n)[CHECKPOINT_KEY] for n in ("lstm", "lstm5")}
-    assert shipped["lstm"] == shipped["lstm5"]  # one training grid
-    ds = simulate(grid(shipped["lstm"]["generator"]["grid"]),
-                  vehicle=shipped["lstm"]["generator"]["vehicle"],
-                  sensors=shipped["lstm"]["generator"]["sensors"])
-    ok, detail = compare_fingerprints(shipped["lstm"], data_fingerprint(ds.samples,
-                                                                        n_runs=len(ds.runs)))
-    assert ok, detail
+    # Both were trained on the reference grid (possibly retrained at different times): each
+    # must match that grid simulated here.
+    gens = {(g["grid"], g["vehicle"], g["sensors"]) for g in
+            (fp["generator"] for fp in shipped.values())}
+    assert gens == {("train", "sedan_d", "default")}
+    ds = simulate(grid("train"), vehicle="sedan_d", sensors="default")
+    now = data_fingerprint(ds.samples, n_runs=len(ds.runs))
+    for name, fp in shipped.items():
+        ok, detail = compare_fingerprints(fp, now)
+        assert ok, f"{name}: {detail}"
 
 
 def test_no_learned_estimator_no_check(tiny_study, tmp_path):
