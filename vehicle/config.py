@@ -156,7 +156,16 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], *, _path: str = "") -> T
                 raise ConfigError(f"{path}: missing required key{extra}")
             continue
         kwargs[name] = _convert(path, hints[name], data[name], f.metadata)
-    obj = cls(**kwargs)
+    try:
+        obj = cls(**kwargs)
+    except ConfigError as exc:
+        # A type that checks itself (e.g. vehicle.road.Road: "road.mu_step_to: ...") names
+        # its fields from its own key; nested in a file, name them from the file's root.
+        own = _path.rsplit(".", 1)[-1].split("[", 1)[0]
+        msg = str(exc)
+        if own and _path != own and msg.startswith(own + "."):
+            raise ConfigError(f"{_path}.{msg[len(own) + 1:]}") from None
+        raise
     post = getattr(obj, "validate", None)
     if callable(post):
         post(prefix)

@@ -35,6 +35,13 @@ class SpeedControllerGains:
     ki_per_m: float = 0.08
     brake_gain: float = 0.5
     integrator_limit: float = 1.0
+    #: Firm standstill hold (runs that ask for it, see :meth:`SpeedController.__call__`): the
+    #: brake pedal (0..1) a driver stands on while the target says "stand", and the speed
+    #: (m/s) below which the car counts as stopping. 0.4 of the presets' 5.5-16 kN m of
+    #: brake torque holds the sedan still against its idle creep in reverse on an 8 deg grade
+    #: either way (tests/vehicle/test_reverse.py checks 4 deg).
+    hold_brake: float = 0.4
+    hold_speed_m_s: float = 0.3
 
 
 class SpeedController:
@@ -56,11 +63,35 @@ class SpeedController:
         self.integral = (np.zeros(n) if initial_throttle is None
                          else np.asarray(initial_throttle, dtype=float).copy())
 
-    def __call__(self, target_m_s: np.ndarray, speed_m_s: np.ndarray,
-                 dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """Pedal commands ``(throttle, brake)`` in 0..1 for this step."""
+    def __call__(self, target_m_s: np.ndarray, speed_m_s: np.ndarray, dt: float,
+                 direction: np.ndarray | None = None, firm_hold: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Pedal commands ``(throttle, brake)`` in 0..1 for this step.
+
+        Parameters
+        ----------
+        target_m_s, speed_m_s : array (n,)
+            Target and actual longitudinal speed, m/s (negative backwards).
+        dt : float
+            Step, s.
+        direction : array (n,), optional
+            +1 where the engaged gear drives the car forwards, -1 in reverse (default: +1
+            everywhere). The throttle pushes the car the gear's way, so the error is taken
+            along it: in reverse, a target of -1.5 m/s at -1 m/s asks for throttle, and the
+            standstill target (:data:`vehicle.profiles.STANDSTILL_TARGET_M_S`, slightly "against
+            the gear") times the direction asks for the brake either way.
+        firm_hold : bool array (n,), optional
+            Runs whose driver, asked to stand (a target at or "behind" zero along the
+            direction) and slower than ``hold_speed_m_s``, closes the throttle and stands on
+            the brake (``hold_brake``) instead of following the PI law, whose integral is
+            reset: the car then stays put on a grade either way and against the idle creep,
+            and moves off from a clean integrator. (Off by default: the records of the
+            forward manoeuvres were made without it.)
+        """
         g = self.g
         err = target_m_s - speed_m_s
+        if direction is not None:
+            err = direction * err
         u_p = g.kp_per_m_s * err
         u = u_p + self.integral
         saturated = ((u >= 1.0) & (err > 0)) | ((u <= -1.0) & (err < 0))
@@ -72,6 +103,12 @@ class SpeedController:
         u = _clip(u_p + self.integral, -1.0, 1.0)
         throttle = _clip(u, 0.0, 1.0)
         brake = _clip(-u * g.brake_gain, 0.0, 1.0)
+        if firm_hold is not None and firm_hold.any():
+            ahead = target_m_s if direction is None else direction * target_m_s
+            standing = firm_hold & (ahead <= 0.0) & (np.abs(speed_m_s) < g.hold_speed_m_s)
+            throttle = np.where(standing, 0.0, throttle)
+            brake = np.where(standing, np.maximum(brake, g.hold_brake), brake)
+            self.integral = np.where(standing, 0.0, self.integral)
         return throttle, brake
 
 

@@ -65,7 +65,7 @@ def standard_grid(vehicle: VehicleParams | str = "sedan_d", mu: float = 1.0,
     the 4 m/s^2 angle; random filtered steering (std 30 deg, 0.5 Hz) at 60 km/h; launch to
     100 km/h; stop-and-go at 50 km/h; a 3-minute everyday drive up to 90 km/h; ISO 4138
     steady-state circular driving on 40 m, speed raised at 0.2 m/s^2 from 20 to 65 km/h
-    (8.1 m/s^2).
+    (8.1 m/s^2); reversing at 1.5 m/s (5.4 km/h) with the wheel turned 360 deg at 200 deg/s.
     """
     from vehicle.params import load_vehicle
     from vehicle.profiles import (
@@ -96,6 +96,8 @@ def standard_grid(vehicle: VehicleParams | str = "sedan_d", mu: float = 1.0,
         dict(manoeuvre="stop_and_go", speed_kmh=50.0),
         dict(manoeuvre="everyday", speed_kmh=90.0, steering_wheel_angle_deg=90.0),
         dict(manoeuvre="circle", speed_kmh=65.0, radius_m=40.0, speed_ramp_m_s2=0.2),
+        dict(manoeuvre="reverse", speed_kmh=5.4, steering_wheel_angle_deg=360.0,
+             steering_rate_deg_s=200.0),
     ]
     return [Scenario(mu=mu, seed=base_seed + i, **r) for i, r in enumerate(runs)]
 

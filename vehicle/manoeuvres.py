@@ -42,7 +42,7 @@ RUN_IN_S = 2.0
 #: Manoeuvre kinds. ``jturn`` (ISO 7401 step steer when ramped at 200-500 deg/s), ``sine``,
 #: ``dlc``, ``launch`` and the standard manoeuvres of :mod:`vehicle.profiles`.
 KINDS = ("jturn", "sine", "dlc", "launch", "sine_dwell", "slalom", "random_steer",
-         "stop_and_go", "brake_in_turn", "everyday", "circle")
+         "stop_and_go", "brake_in_turn", "everyday", "circle", "reverse")
 #: ISO 4138 constant-radius run (``circle``): start speed (m/s) and settling time (s) before
 #: the speed is raised at ``speed_ramp_m_s2`` to ``speed_kmh``.
 CIRCLE_START_M_S = 20.0 / 3.6
@@ -68,9 +68,11 @@ class Scenario:
     ----------
     manoeuvre : str
         ``jturn``, ``sine``, ``dlc`` or ``launch`` (start from rest and accelerate to the
-        target speed with full throttle, straight).
+        target speed with full throttle, straight), or one of :mod:`vehicle.profiles`
+        (``reverse``: parking-speed reversing in reverse gear).
     speed_kmh : float
-        Target speed, km/h (0 < speed <= 200).
+        Target speed, km/h (0 < speed <= 200); for ``reverse`` the reversing speed (a
+        magnitude, at most :data:`vehicle.profiles.REVERSE_MAX_KMH`).
     mu : float
         Road friction coefficient (0 < mu <= 1.5).
     direction : str
@@ -122,6 +124,12 @@ class Scenario:
             raise ConfigError("direction: 'left_right' only applies to manoeuvre 'dlc'")
         if not (0.0 < self.speed_kmh <= 200.0):
             raise ConfigError(f"speed_kmh: expected 0 < speed <= 200 [km/h], got {self.speed_kmh}")
+        if self.manoeuvre == "reverse":
+            from vehicle.profiles import REVERSE_MAX_KMH
+
+            if self.speed_kmh > REVERSE_MAX_KMH:
+                raise ConfigError(f"speed_kmh: expected 0 < speed <= {REVERSE_MAX_KMH:g} [km/h] "
+                                  f"for 'reverse' (parking speed), got {self.speed_kmh}")
         if not (0.0 < self.mu <= 1.5):
             raise ConfigError(f"mu: expected 0 < mu <= 1.5 [1], got {self.mu}")
         for name in ("steering_wheel_angle_deg",):
@@ -209,6 +217,8 @@ class OpenLoopProgram:
         self.slalom = kind == "slalom"
         self.brake_in_turn = kind == "brake_in_turn"
         self.stop_and_go = kind == "stop_and_go"
+        self.reverse = kind == "reverse"
+        self.release = np.array([profiles.throttle_release_s(s.manoeuvre) for s in scenarios])
         # Precomputed seeded profiles on a PROFILE_STEP_S grid: (steer rad, target m/s).
         self.tabled = (kind == "random_steer") | (kind == "everyday")
         self.table_steer: np.ndarray | None = None
@@ -239,7 +249,7 @@ class OpenLoopProgram:
         self.n = len(scenarios)
 
     def initial_speed(self) -> np.ndarray:
-        from_rest = self.launch | self.stop_and_go
+        from_rest = self.launch | self.stop_and_go | self.reverse
         if self.table_target is not None:
             from_rest = from_rest | (self.tabled & (self.table_target[:, 0] <= 0))
         return np.where(from_rest, 0.0, self.target)
@@ -247,6 +257,14 @@ class OpenLoopProgram:
     def full_throttle(self) -> np.ndarray:
         """Runs whose driver floors the throttle until the target speed (launch)."""
         return self.launch
+
+    def reverse_gear(self) -> np.ndarray:
+        """Runs driven in reverse gear throughout (``reverse``)."""
+        return self.reverse
+
+    def throttle_release_s(self) -> np.ndarray:
+        """Per run, the time (s) from which the throttle stays closed (inf: never)."""
+        return self.release
 
     def controls(self, t: float, state, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(steering-wheel angle in rad, target speed in m/s) at time ``t`` (s); ``dt`` (s)
@@ -258,7 +276,7 @@ class OpenLoopProgram:
             sw = np.where(self.sine, self.amp * np.sin(2 * np.pi * phase), sw)
         target = self.target
         if self.sine_dwell.any() or self.slalom.any() or self.stop_and_go.any() or \
-                self.brake_in_turn.any() or self.tabled.any():
+                self.brake_in_turn.any() or self.tabled.any() or self.reverse.any():
             sw, target = self._standard(t, tm, sw)
         return self.sign * sw, target
 
@@ -280,6 +298,12 @@ class OpenLoopProgram:
             t_brake = self.amp / self.rate + profiles.TURN_SETTLE_S
             slowed = np.maximum(self.target - self.decel * np.maximum(tm - t_brake, 0.0), 0.0)
             target = np.where(self.brake_in_turn, slowed, target)
+        if self.reverse.any():
+            sw = np.where(self.reverse,
+                          profiles.reverse_steer(tm, self.amp, self.rate, self.target), sw)
+            target = np.where(self.reverse,
+                              profiles.reverse_target(tm, self.amp, self.rate, self.target),
+                              target)
         if self.tabled.any():
             assert self.table_steer is not None and self.table_target is not None
             k = min(int(t / profiles.PROFILE_STEP_S), self.table_steer.shape[1] - 1)
@@ -343,6 +367,12 @@ class LaneChangeProgram:
     def full_throttle(self) -> np.ndarray:
         return np.zeros(self.n, dtype=bool)
 
+    def reverse_gear(self) -> np.ndarray:
+        return np.zeros(self.n, dtype=bool)
+
+    def throttle_release_s(self) -> np.ndarray:
+        return np.full(self.n, np.inf)
+
     def controls(self, t: float, state, dt: float) -> tuple[np.ndarray, np.ndarray]:
         sw = self.driver(t, state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, state.vy_m_s,
                          state.yaw_rate_rad_s, dt)
@@ -392,6 +422,12 @@ class CircleProgram:
 
     def full_throttle(self) -> np.ndarray:
         return np.zeros(self.n, dtype=bool)
+
+    def reverse_gear(self) -> np.ndarray:
+        return np.zeros(self.n, dtype=bool)
+
+    def throttle_release_s(self) -> np.ndarray:
+        return np.full(self.n, np.inf)
 
     def controls(self, t: float, state, dt: float) -> tuple[np.ndarray, np.ndarray]:
         sw = self.driver(t, state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, state.vy_m_s,

@@ -109,6 +109,10 @@ class PowertrainParams:
     converter_torque_ratio: tuple[float, ...] = param("1", ge=1)
     gear_ratios: tuple[float, ...] = param("1", gt=0)
     final_drive_ratio: float = param("1", gt=0)
+    #: the default (files that leave it out) is about a five-speed automatic's first gear.
+    reverse_gear_ratio: float = param("1", lt=0, default=-3.2,
+                                      doc="gearbox ratio in reverse (negative: the output "
+                                          "turns backwards); the final drive multiplies it")
     driveline_efficiency: float = param("1", gt=0, le=1)
     driveline_inertia_kgm2: float = param("kg m^2", ge=0, doc="turbine+gearbox at the wheels")
     driven_axle: str = param("", doc="'front' or 'rear'")

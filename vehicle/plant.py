@@ -4,7 +4,8 @@ Degrees of freedom (per run, vectorized over a batch): planar position and headi
 longitudinal, lateral and yaw velocity; sprung-mass roll angle and rate (about a roll axis
 through the front and rear roll centres, coupled to the lateral motion); four wheel spin
 speeds; per-wheel transient longitudinal and lateral slip (first-order relaxation lengths);
-engine speed (torque converter, automatic gearbox with a shift schedule, open differential);
+engine speed (torque converter, automatic gearbox with a shift schedule and a reverse gear
+(:data:`vehicle.powertrain.REVERSE_GEAR`, a negative ratio), open differential);
 two first-order filtered accelerations that drive the quasi-static load transfer (a stand-in
 for pitch and suspension lag, time constant :data:`LOAD_TRANSFER_TAU_S`).
 
@@ -17,7 +18,8 @@ current state; velocities and wheel speeds are advanced first, and the slip stat
 advanced with the new velocities. This symplectic ordering keeps the stiff tyre-spring and
 wheel-spin oscillations stable at 1 ms. Brake and rolling-resistance torques act as Coulomb
 friction on the wheel (they can stop a wheel but never reverse it), so braking at a standstill
-cannot produce a negative wheel speed; a braked car that has come to rest is held still.
+cannot produce a wheel speed of the other sign; a braked car that has come to rest is held
+still, whichever way it was rolling (the hold is symmetric in the direction of travel).
 """
 
 from __future__ import annotations
@@ -256,7 +258,7 @@ class Plant:
             kappa = kappa - (f0 - fx) / ((f1 - f0) / 1e-6)
         kappa = np.where(moving[:, None], kappa, 0.0)
         omega = v[:, None] * (1.0 + kappa) / R
-        ratio = pt.ratios[gear]
+        ratio = pt.ratio(gear)
         wd = omega[:, self.driven_idx].mean(axis=1)
         t_axle = ((fx + np.where(moving[:, None], t_roll / R, 0.0)) * R)[:, self.driven_idx].sum(
             axis=1)
@@ -429,7 +431,7 @@ class Plant:
         ax_spec, ay_spec = (ax, ay) if gravity is None else (ax - g_x, ay - g_y)
 
         # Powertrain: engine -> converter -> gearbox -> open differential.
-        ratio = self.pt.ratios[s.gear]
+        ratio = self.pt.ratio(s.gear)
         wd = s.wheel_speed_rad_s[:, self.driven_idx]
         w_driven = 0.5 * (wd[:, 0] + wd[:, 1])
         turbine = ratio * w_driven

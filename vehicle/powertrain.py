@@ -16,6 +16,9 @@ import numpy as np
 from vehicle.params import PowertrainParams
 
 KMH_PER_M_S = 3.6
+#: The engaged-gear value of reverse (``gear`` channel and :attr:`PlantState.gear`); 0 is
+#: neutral, 1..n the forward gears.
+REVERSE_GEAR = -1
 
 
 @dataclass(frozen=True)
@@ -52,6 +55,18 @@ class Powertrain:
     def ratios(self) -> np.ndarray:
         """Overall ratio (gearbox x final drive) per gear, index 0 = neutral (ratio 0)."""
         return np.concatenate(([0.0], np.asarray(self.p.gear_ratios) * self.p.final_drive_ratio))
+
+    @cached_property
+    def _ratio_table(self) -> np.ndarray:
+        """Overall ratio by ``gear + 1``: reverse (negative), neutral (0), the forward gears."""
+        reverse = self.p.reverse_gear_ratio * self.p.final_drive_ratio
+        return np.concatenate(([reverse], self.ratios))
+
+    def ratio(self, gear: np.ndarray) -> np.ndarray:
+        """Overall ratio (gearbox x final drive, 1) of the engaged ``gear`` (integer array:
+        :data:`REVERSE_GEAR`, 0 neutral, 1..n): negative in reverse, so that the turbine turns
+        forwards while the wheels roll backwards."""
+        return self._ratio_table[np.asarray(gear) + 1]
 
     @property
     def n_gears(self) -> int:
@@ -98,6 +113,12 @@ class Powertrain:
         pump torque. When the turbine overruns the pump (coasting) the flow
         reverses: the same law is applied with the roles of pump and turbine swapped and a
         torque ratio of 1, so the converter transmits engine braking.
+
+        The turbine's speed is that of the gearbox input, positive whenever the car rolls the
+        way the engaged gear drives it (forwards in a forward gear, backwards in reverse,
+        :meth:`ratio`), so the same law serves both directions. A turbine turned backwards
+        against the pump (the car rolling against its gear, e.g. backwards in first) is
+        treated as held: it takes the stall torque, which brakes that motion.
         """
         sr_bp = np.asarray(self.p.converter_speed_ratio_breakpoints)
         cap_tab = np.asarray(self.p.converter_capacity_nm_s2_rad2)
@@ -125,7 +146,8 @@ class Powertrain:
         Upshift from gear g when the vehicle speed exceeds the schedule's speed for g, which is
         interpolated between the zero- and full-throttle curves; downshift when it falls below
         the previous upshift speed minus the hysteresis. No shift within
-        ``min_shift_interval_s`` of the last one.
+        ``min_shift_interval_s`` of the last one. Reverse (:data:`REVERSE_GEAR`, selected by
+        the driver) is kept: the schedule shifts the forward gears only.
         """
         up0 = np.asarray(self.p.upshift_speed_zero_throttle_kmh)
         up1 = np.asarray(self.p.upshift_speed_full_throttle_kmh)
@@ -140,7 +162,8 @@ class Powertrain:
         ready = time_since_shift_s >= self.p.min_shift_interval_s
         up = can_up & (v_kmh > v_up) & ready
         down = (g > 1) & (v_kmh < v_dn) & ready
-        return g + up.astype(int) - down.astype(int)
+        scheduled = g + up.astype(int) - down.astype(int)
+        return np.where(np.asarray(gear) == REVERSE_GEAR, gear, scheduled)
 
     def gear_for_speed(self, speed_m_s: np.ndarray, throttle: np.ndarray | float = 0.2
                        ) -> np.ndarray:

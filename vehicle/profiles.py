@@ -8,9 +8,11 @@ angle (rad, before the direction's sign) and the target speed of the driver's sp
   0.75 periods) the wheel is held for :data:`DWELL_S`, then the last quarter period brings it
   back to 0, where it stays. ``A`` is a multiple of the angle that gives 0.3 g in a slowly
   increasing steer at 80 km/h, measured in the plant
-  (:func:`slowly_increasing_steer_angle_rad`). The standard releases the throttle; here the
-  speed controller holds the target speed (the simulator has no pedal override yet). The
-  yaw-rate criteria are :func:`sine_dwell_yaw_ratios`.
+  (:func:`slowly_increasing_steer_angle_rad`). As the standard asks (FMVSS 126 S7.9, UN R140),
+  the driver releases the throttle when the steering starts (:func:`throttle_release_s`): the
+  speed controller's throttle is replaced by 0 from then on and no brake is applied, so the
+  car coasts in gear through the manoeuvre. The yaw-rate criteria are
+  :func:`sine_dwell_yaw_ratios`.
 * ``jturn`` ramped at 200-500 deg/s to the angle for 4 m/s^2 steady state is the ISO 7401 step
   steer (:func:`vehicle.grids.standard_grid`).
 * ``slalom``: ``A sin(2 pi f tm)`` for the whole record (a cone slalom driven open loop).
@@ -22,6 +24,13 @@ angle (rad, before the direction's sign) and the target speed of the driver's sp
 * ``brake_in_turn`` (ISO 7975): ramp to the hold angle ``A`` at ``steering_rate_deg_s``, hold
   for :data:`TURN_SETTLE_S` (steady-state circular driving), then the target speed falls at
   ``deceleration_m_s2`` to rest, the wheel held.
+* ``reverse`` (parking): from rest in reverse gear, the target speed falls at
+  :data:`REVERSE_ACCEL_M_S2` to ``-speed_kmh`` (at most :data:`REVERSE_MAX_KMH`), runs straight
+  for :data:`REVERSE_STRAIGHT_S`, the wheel is turned to ``A`` at ``steering_rate_deg_s`` and
+  held for :data:`REVERSE_HOLD_S` (a reversing arc), turned back to 0, straight again for
+  :data:`REVERSE_STRAIGHT_S`, braked at :data:`REVERSE_DECEL_M_S2` to rest and held there
+  (:data:`STAND_S`). ``direction`` is the steering wheel's side: ``left`` (+) turns the
+  front wheels left, so going backwards the car yaws clockwise (r = vx delta / L < 0).
 * ``everyday``: minutes of driving from rest: seeded target speeds between 30 % and 100 % of
   ``speed_kmh`` held for 10-30 s, a stop every few segments, and seeded filtered steering
   whose size shrinks with speed (turns at town speed, lane corrections at motorway speed).
@@ -60,6 +69,13 @@ RUN_IN_S = 2.0  # same as vehicle.manoeuvres.RUN_IN_S (kept here to avoid an imp
 #: negative so the controller presses the brake firmly enough to hold the car against the
 #: drivetrain's idle creep (the throttle is 0 for any negative error; brakes cannot reverse).
 STANDSTILL_TARGET_M_S = -0.5
+#: ``reverse``: highest reversing speed (km/h) a scenario may ask for (parking speed), and the
+#: profile's ramps and phases (see the module docstring).
+REVERSE_MAX_KMH = 10.0
+REVERSE_ACCEL_M_S2 = 0.5
+REVERSE_DECEL_M_S2 = 1.0
+REVERSE_STRAIGHT_S = 1.0
+REVERSE_HOLD_S = 6.0
 
 
 def sine_dwell_period_s() -> float:
@@ -70,6 +86,51 @@ def sine_dwell_period_s() -> float:
 def stop_and_go_cycle_s(speed_m_s: float) -> float:
     """One stop-and-go cycle: stand, accelerate, cruise, brake (s)."""
     return STAND_S + speed_m_s / ACCEL_M_S2 + CRUISE_S + speed_m_s / DECEL_M_S2
+
+
+def reverse_phases_s(speed_m_s: float | np.ndarray, amplitude_rad: float | np.ndarray,
+                     rate_rad_s: float | np.ndarray) -> tuple:
+    """Ends of the ``reverse`` profile's phases, s after the run-in: (at speed, steering
+    starts, steering held, steering back, steering at 0, braking starts, at rest)."""
+    at_speed = np.asarray(speed_m_s) / REVERSE_ACCEL_M_S2
+    steer = at_speed + REVERSE_STRAIGHT_S
+    ramp = np.asarray(amplitude_rad) / np.asarray(rate_rad_s)
+    held = steer + ramp
+    back = held + REVERSE_HOLD_S
+    straight = back + ramp
+    brake = straight + REVERSE_STRAIGHT_S
+    rest = brake + np.asarray(speed_m_s) / REVERSE_DECEL_M_S2
+    return at_speed, steer, held, back, straight, brake, rest
+
+
+def reverse_steer(tm: float, amplitude_rad: np.ndarray, rate_rad_s: np.ndarray,
+                  speed_m_s: np.ndarray) -> np.ndarray:
+    """``reverse``: steering-wheel angle (rad, before the direction's sign) at ``tm`` s after
+    the run-in, for reversing at ``speed_m_s`` (m/s, > 0) with the wheel turned to
+    ``amplitude_rad`` at ``rate_rad_s``."""
+    _, steer, held, back, straight, _, _ = reverse_phases_s(speed_m_s, amplitude_rad,
+                                                            rate_rad_s)
+    up = np.minimum(rate_rad_s * np.maximum(tm - steer, 0.0), amplitude_rad)
+    down = np.maximum(amplitude_rad - rate_rad_s * np.maximum(tm - back, 0.0), 0.0)
+    return np.where(tm < back, up, np.where(tm < straight, down, 0.0))
+
+
+def reverse_target(tm: float, amplitude_rad: np.ndarray, rate_rad_s: np.ndarray,
+                   speed_m_s: np.ndarray) -> np.ndarray:
+    """``reverse``: the speed controller's target (m/s, signed: negative backwards) at ``tm``
+    s after the run-in; at rest (before the start and after the stop) the standstill target
+    against the reverse gear, ``-STANDSTILL_TARGET_M_S``, which holds the car on the brake."""
+    _, _, _, _, _, brake, _ = reverse_phases_s(speed_m_s, amplitude_rad, rate_rad_s)
+    speed = np.where(tm < brake, np.minimum(REVERSE_ACCEL_M_S2 * tm, speed_m_s),
+                     speed_m_s - REVERSE_DECEL_M_S2 * (tm - brake))
+    return np.where(speed > 0, -speed, -STANDSTILL_TARGET_M_S)
+
+
+def throttle_release_s(manoeuvre: str) -> float:
+    """Time (s, from the record's start) from which the driver keeps the throttle closed:
+    the steering start of a sine with dwell (FMVSS 126 S7.9, UN R140); never (inf) for the
+    other manoeuvres, whose speed controller works throughout."""
+    return RUN_IN_S if manoeuvre == "sine_dwell" else math.inf
 
 
 def default_duration_s(s: Scenario) -> float:
@@ -88,6 +149,10 @@ def default_duration_s(s: Scenario) -> float:
         return round(RUN_IN_S + ramp + TURN_SETTLE_S + v / s.deceleration_m_s2 + 2.0, 3)
     if s.manoeuvre == "everyday":
         return 180.0
+    if s.manoeuvre == "reverse":
+        rest = reverse_phases_s(v, math.radians(s.steering_wheel_angle_deg),
+                                math.radians(s.steering_rate_deg_s))[-1]
+        return round(RUN_IN_S + float(rest) + STAND_S, 3)
     raise ValueError(f"manoeuvre: no default duration for {s.manoeuvre!r}")
 
 

@@ -26,6 +26,7 @@ from vehicle.driver import SpeedController
 from vehicle.manoeuvres import Scenario, make_program, program_family
 from vehicle.params import VehicleParams, load_vehicle
 from vehicle.plant import TCU_PERIOD_S, Plant
+from vehicle.powertrain import REVERSE_GEAR
 from vehicle.road import RoadBatch
 from vehicle.sensors import SensorSpec, load_sensor_spec, measure
 
@@ -101,6 +102,19 @@ def simulate_batch(
     state, throttle0 = plant.cruise_point(program.initial_speed(), gravity)
     speed_ctl = SpeedController(n, initial_throttle=throttle0)
     launch = program.full_throttle()
+    # Reversing runs stand in reverse gear from the start (the driver selected it at rest);
+    # their speed controller works along the gear's direction, and holds the car firmly on
+    # the brake while it should stand (before moving off and after the stop).
+    reverse = program.reverse_gear()
+    direction = firm_hold = None
+    if reverse.any():
+        state.gear = np.where(reverse, REVERSE_GEAR, state.gear)
+        direction = np.where(reverse, -1.0, 1.0)
+        firm_hold = reverse
+    # Pedal override: from its release time on a run coasts, both pedals released (the sine
+    # with dwell; the speed controller is ignored, so even downhill it does not brake).
+    release = program.throttle_release_s()
+    released = bool(np.isfinite(release).any())
 
     n_out = n_steps // every + 1
     tcu_every = max(1, round(TCU_PERIOD_S / dt))
@@ -112,9 +126,13 @@ def simulate_batch(
     for k in range(n_steps + 1):
         t = k * dt
         sw, target = program.controls(t, state, dt)
-        throttle, brake = speed_ctl(target, state.vx_m_s, dt)
+        throttle, brake = speed_ctl(target, state.vx_m_s, dt, direction, firm_hold)
         if launch.any():
             throttle = np.where(launch & (state.vx_m_s < target), 1.0, throttle)
+        if released:
+            coast = t >= release
+            throttle = np.where(coast, 0.0, throttle)
+            brake = np.where(coast, 0.0, brake)
         # Plant.step rebinds (never mutates) the state arrays: a shallow copy keeps t_k's state.
         s0 = copy.copy(state)
         if not road.uniform:

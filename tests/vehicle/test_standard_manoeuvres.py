@@ -105,14 +105,14 @@ def test_new_fields_stay_out_of_old_rows_and_are_validated():
         Scenario(manoeuvre="brake_in_turn", speed_kmh=50.0, mu=1.0, deceleration_m_s2=0.0)
     names = {s.manoeuvre for s in grid("robustness")}
     assert names == {"sine_dwell", "jturn", "brake_in_turn", "slalom", "random_steer",
-                     "launch", "stop_and_go", "everyday", "dlc", "circle"}
+                     "launch", "stop_and_go", "everyday", "dlc", "circle", "reverse"}
 
 
 @pytest.fixture(scope="module")
 def standard_runs():
     """The standard grid's short manoeuvres in one batch (random steer shortened to 12 s)."""
     sc = [s for s in standard_grid() if s.manoeuvre not in ("launch", "stop_and_go",
-                                                            "everyday", "circle")]
+                                                            "everyday", "circle", "reverse")]
     sc = [dataclasses.replace(s, duration_s=12.0) if s.manoeuvre == "random_steer" else s
           for s in sc]
     return {s.manoeuvre: i for i, s in enumerate(sc)}, sc, simulate_batch(sc, VP)
@@ -127,8 +127,11 @@ def _trace(res, sc, i, key, table="truth"):
 def test_standard_manoeuvres_in_the_plant(standard_runs):
     idx, sc, res = standard_runs
     t = res.t
-    # Sine with dwell: the steering follows the definition; the sedan is laterally stable
-    # (FMVSS 126: <= 35 % at 1.0 s, <= 20 % at 1.75 s) at 6.5 x the 0.3 g angle.
+    # Sine with dwell: the steering follows the definition. With the throttle released at the
+    # steering start, as the standard asks, the sedan (the plant has no ESC) is not laterally
+    # stable at 6.5 x the 0.3 g angle: the yaw rate 1.0 s after the steer is above 35 % of
+    # its peak (lift-off oversteer; measured 0.46, sideslip 23 deg). It does meet both
+    # criteria at 5 x (tests/vehicle/test_sine_dwell_release.py).
     i = idx["sine_dwell"]
     sw = _trace(res, sc, i, "steering_wheel_angle", "diagnostics")
     tt = t[: sw.size]
@@ -136,7 +139,7 @@ def test_standard_manoeuvres_in_the_plant(standard_runs):
         sc[i].steering_wheel_angle_deg))
     assert np.abs(sw - expected).max() < 1e-9
     r1, r175 = sine_dwell_yaw_ratios(tt, _trace(res, sc, i, "true_yaw_rate"), RUN_IN_S)
-    assert r1 <= 0.35 and r175 <= 0.20
+    assert r1 > 0.35
     # Step steer (ISO 7401): 400 deg/s ramp, steady ay near the 4 m/s^2 it was sized for.
     i = idx["jturn"]
     sw = _trace(res, sc, i, "steering_wheel_angle", "diagnostics")
