@@ -21,10 +21,17 @@ from vehicle.config import ConfigError, from_mapping, load_toml, param
 from vehicle.perturb import Perturbation, PerturbationSpec, sample_perturbations
 
 #: Manoeuvres a campaign can draw (``vehicle.manoeuvres.KINDS``); the default draws the first
-#: nine (``everyday``, 3 min, and the ISO 4138 ``circle``, a slow speed ramp, only on request).
+#: nine. On request only: ``everyday`` (3 min), the ISO 4138 ``circle`` (a slow speed ramp) and
+#: ``reverse``, whose speed is not from the campaign's speed range (see below); the shipped
+#: ``montecarlo`` and ``robustness`` campaigns ask for it.
 MANOEUVRES = ("dlc", "jturn", "sine", "launch", "sine_dwell", "slalom", "random_steer",
-              "stop_and_go", "brake_in_turn", "everyday", "circle")
+              "stop_and_go", "brake_in_turn", "everyday", "circle", "reverse")
 DEFAULT_MANOEUVRES = MANOEUVRES[:9]
+#: ``reverse`` is driven at parking speed: its speed is the drawn speed's position in
+#: [speed_kmh_min, speed_kmh_max] mapped onto this range (km/h; 1 to 2 m/s), and its steering
+#: angle the drawn angle times REVERSE_STEER_SCALE (60 to 360 deg: parking turns the wheel far).
+REVERSE_SPEED_KMH = (3.6, 7.2)
+REVERSE_STEER_SCALE = 3.0
 #: Road features of the ``cover`` design, one record each at least.
 ROAD_FEATURES = ("flat", "bank", "grade", "split_mu", "mu_step")
 
@@ -208,6 +215,14 @@ def _scenario(manoeuvre: str, rng: np.random.Generator, spec: CampaignSpec, seed
         kw["steering_wheel_angle_deg"] = angle
     elif manoeuvre == "circle":
         kw["radius_m"] = float(rng.uniform(30.0, 100.0))
+    elif manoeuvre == "reverse":
+        # No extra draws (the record's later draws stay where they were): the drawn speed and
+        # angle are rescaled to parking values.
+        span = spec.speed_kmh_max - spec.speed_kmh_min
+        u = (speed - spec.speed_kmh_min) / span if span > 0 else 0.5
+        lo, hi = REVERSE_SPEED_KMH
+        kw.update(speed_kmh=lo + u * (hi - lo), steering_rate_deg_s=rate,
+                  steering_wheel_angle_deg=REVERSE_STEER_SCALE * angle)
     return Scenario(**kw)
 
 

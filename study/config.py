@@ -24,6 +24,18 @@ Instead of ``[grid]`` a study may list ``[[scenario]]`` tables (the fields of
 :class:`vehicle.manoeuvres.Scenario` plus an optional ``name``). Unknown keys, an unknown
 estimator or parameter, and out-of-range values raise :class:`vehicle.config.ConfigError` with
 the dotted key in the message.
+
+A cell's road (bank, grade, split friction, a friction step: :class:`vehicle.road.Road`, the
+type the Monte Carlo campaign draws) is a ``road`` table of the ``[[scenario]]``, or of the
+``[grid]`` for all its cells; it is part of each run's row, so of the dataset's cache key::
+
+    [[scenario]]
+    name = "bank3"
+    manoeuvre = "jturn"
+    speed_kmh = 60
+    mu = 1.0
+    steering_wheel_angle_deg = 40
+    road = { bank_deg = 3.0, grade_deg = -2.0 }   # or a [scenario.road] table
 """
 
 from __future__ import annotations
@@ -37,6 +49,7 @@ from typing import Any
 
 from vehicle.config import ConfigError, from_mapping, load_toml, param
 from vehicle.manoeuvres import DIRECTIONS, KINDS, Scenario
+from vehicle.road import FLAT_ROAD, Road
 
 STUDIES_PACKAGE = "study.studies"
 DEFAULT_STUDY = "reference"
@@ -59,6 +72,7 @@ class GridSpec:
     frequency_hz: float = param("Hz", gt=0, le=5, default=0.5)
     duration_s: float | None = param("s", gt=2.0, le=600, default=None)
     base_seed: int = param("1", ge=0, default=2000)
+    road: Road = param("", default=FLAT_ROAD, doc="the road of every cell (vehicle.road.Road)")
 
     def validate(self, prefix: str = "") -> None:
         for name in ("speeds_kmh", "mu"):
@@ -83,6 +97,10 @@ class ScenarioSpec:
     frequency_hz: float = param("Hz", gt=0, le=5, default=0.5)
     duration_s: float | None = param("s", gt=2.0, le=600, default=None)
     seed: int = param("1", ge=0, default=0)
+    deceleration_m_s2: float = param("m/s^2", gt=0, le=10, default=3.0)
+    radius_m: float = param("m", gt=5, le=1000, default=40.0)
+    speed_ramp_m_s2: float = param("m/s^2", gt=0, le=2, default=0.2)
+    road: Road = param("", default=FLAT_ROAD, doc="the cell's road (vehicle.road.Road)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -245,7 +263,7 @@ def _grid_cells(g: GridSpec) -> list[Cell]:
                               steering_wheel_angle_deg=g.steering_wheel_angle_deg,
                               steering_rate_deg_s=g.steering_rate_deg_s,
                               frequency_hz=g.frequency_hz, duration_s=g.duration_s,
-                              seed=g.base_seed + len(cells))
+                              seed=g.base_seed + len(cells), road=g.road)
             except ConfigError as exc:
                 raise ConfigError(f"grid.{exc}") from None
             cells.append(Cell(name=cell_name(v, m), scenario=sc))
@@ -255,7 +273,8 @@ def _grid_cells(g: GridSpec) -> list[Cell]:
 def _listed_cells(specs: tuple[ScenarioSpec, ...]) -> list[Cell]:
     cells = []
     for i, s in enumerate(specs):
-        kw = dataclasses.asdict(s)
+        # Field by field, not asdict: the road stays the validated Road it was parsed into.
+        kw = {f.name: getattr(s, f.name) for f in dataclasses.fields(s)}
         name = kw.pop("name") or cell_name(s.speed_kmh, s.mu)
         try:
             sc = Scenario(**kw)
