@@ -89,7 +89,7 @@ def stop_and_go_cycle_s(speed_m_s: float) -> float:
 
 
 def reverse_phases_s(speed_m_s: float | np.ndarray, amplitude_rad: float | np.ndarray,
-                     rate_rad_s: float | np.ndarray) -> tuple:
+                     rate_rad_s: float | np.ndarray) -> tuple[np.ndarray, ...]:
     """Ends of the ``reverse`` profile's phases, s after the run-in: (at speed, steering
     starts, steering held, steering back, steering at 0, braking starts, at rest)."""
     at_speed = np.asarray(speed_m_s) / REVERSE_ACCEL_M_S2
