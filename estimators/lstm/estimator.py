@@ -22,7 +22,7 @@ import pandas as pd
 from estimators.base import Estimator, NotResetError, Tags, validate_stream
 from estimators.lstm.checkpoint import Checkpoint, checkpoint_paths, load_checkpoint, read_metadata
 from estimators.lstm.config import resolve_channels
-from estimators.lstm.inference import Float32StreamState, NumpyLSTM
+from estimators.lstm.inference import Float32StreamState, Float32Windows, NumpyLSTM
 from estimators.validation import (
     AnyOf,
     Boolean,
@@ -34,13 +34,17 @@ from estimators.validation import (
 )
 from vehicle.channels import BASIC_NAMES, SENSOR_NAMES
 
-#: ``run`` processes a stream in chunks of this many samples: beyond the stream's own arrays
-#: and the output, memory is bounded by the chunk (about 8192 x 4H x 8 bytes per temporary,
-#: 17 MB for H = 128), whatever the stream's length.
-_CHUNK = 8192
-#: ``run`` (float64) against the ``step`` loop (float32, :class:`Float32StreamState`) [m/s]:
-#: the stated tolerance of the conformance check. Measured differences are about 1e-6 m/s on
-#: the shipped networks (``benchmarks/bench_lstm.py`` prints them).
+#: ``run`` processes a stream in chunks of this many samples (the windowed mode evaluates the
+#: chunk's windows together, :class:`~estimators.lstm.inference.Float32Windows`): beyond the
+#: stream's own arrays and the output, memory is bounded by the chunk's buffers (12 MB for
+#: H = 128), whatever the stream's length. 2048 keeps the (chunk, 4H) float32 work array
+#: (4 MB) near the core's 2 MB L2 cache; larger chunks are no faster (bench_lstm.py --chunks).
+_CHUNK = 2048
+#: ``run`` (float32 blocked windows) against the ``step`` loop (float32 pipelined windows) and
+#: against the float64 reference :class:`~estimators.lstm.inference.NumpyLSTM` [m/s]: the
+#: stated tolerance of the conformance check. Measured differences are about 1e-6 m/s on the
+#: shipped networks (``benchmarks/bench_lstm.py`` prints them); the two float32 paths differ
+#: only in the order of float32 rounding (matrix product shapes).
 RUN_STEP_ATOL_M_S = 1e-4
 
 
@@ -129,10 +133,12 @@ class LSTMEstimator(Estimator):
     first valid value it is the training mean of that channel (normalized input 0).
 
     The network assumes 200 Hz samples (the data contract); time stamps are checked for order
-    but not used otherwise. Inference is NumPy (:mod:`estimators.lstm.inference`): ``run`` is
-    float64, batched over the stream in chunks of bounded memory; the windowed ``step`` takes a
-    float32 path (:class:`~estimators.lstm.inference.Float32StreamState`, about 3x faster), so
-    ``run`` equals the ``step`` loop within :data:`RUN_STEP_ATOL_M_S` (stated in the tags; the
+    but not used otherwise. Inference is NumPy (:mod:`estimators.lstm.inference`), float32 in
+    the windowed mode: ``run`` evaluates the windows of a chunk of samples together
+    (:class:`~estimators.lstm.inference.Float32Windows`, memory bounded by the chunk), the
+    ``step`` advances the windows a sample belongs to together
+    (:class:`~estimators.lstm.inference.Float32StreamState`). Both equal the float64 reference
+    network, and each other, within :data:`RUN_STEP_ATOL_M_S` (stated in the tags; the
     conformance check uses it). The stateful mode is float64 in both.
     """
 
@@ -323,49 +329,36 @@ class LSTMEstimator(Estimator):
         n, length = len(t), model.seq_len
         vy = np.empty(n)
         held = self.held_
-        tail = None  # projected inputs of the last seq_len - 1 samples before the chunk
         h = c = None
+        # Windowed: the chunk's windows together, float32; the tail of projected samples
+        # carries over between chunks (before the first is full: padded with the first sample).
+        windows = None if self.stateful else Float32Windows(
+            net, model.mean, model.std, length, block=min(_CHUNK, n))
         for a in range(0, n, _CHUNK):
             b = min(a + _CHUNK, n)
             raw = _hold_last_valid(z[a:b], held)
             held = raw[-1].copy()
-            xp = net.project((raw - model.mean) / model.std)
-            if self.stateful:
+            if windows is not None:
+                out = windows.push(raw)
+            else:
+                xp = net.project((raw - model.mean) / model.std)
                 hs = np.empty((b - a, model.hidden_size))
                 for k in range(b - a):
                     h, c = net.cell(xp[k:k + 1], h, c)
                     hs[k] = h[0]
                 out = net.head(hs)
-            else:
-                if tail is None:  # before the window is full: pad with the first sample
-                    tail = np.repeat(xp[:1], length - 1, axis=0)
-                window_rows = np.concatenate([tail, xp])
-                out = net.sliding(window_rows, length)
-                tail = window_rows[len(window_rows) - (length - 1):]
             lim = self._limit(model, raw)
             vy[a:b] = np.clip(out, -lim, lim)
         self.held_ = held
         self.h_, self.c_ = h, c
-        if not self.stateful:
-            self._resume_windows(tail)
+        if windows is not None:
+            # The windows in flight after the last sample, so step() may continue after run().
+            self.windows_.resume(windows.tail)
         self.count_ = n
         self.t_prev_ = float(t[-1])
         frame = pd.DataFrame({"vy": vy})
         frame.insert(0, "t", t)
         return frame
-
-    def _resume_windows(self, tail: np.ndarray) -> None:
-        # Rebuild the windows in flight after the stream's last sample from its last
-        # seq_len - 1 projected inputs, so step() may continue after run().
-        model = self.model_
-        hs = np.zeros((model.seq_len, model.hidden_size))
-        cs = np.zeros_like(hs)
-        for j in range(1, model.seq_len):
-            h = c = None
-            for row in tail[len(tail) - j:]:
-                h, c = model.net.cell(row[None], h, c)
-            hs[j], cs[j] = h[0], c[0]
-        self.windows_.set_state(hs, cs)
 
 
 def _hold_last_valid(x: np.ndarray, start: np.ndarray) -> np.ndarray:

@@ -22,7 +22,12 @@ from estimators.lstm.checkpoint import (  # noqa: E402
     upgrade_checkpoint,
 )
 from estimators.lstm.estimator import RUN_STEP_ATOL_M_S, LSTMEstimator  # noqa: E402
-from estimators.lstm.inference import Float32StreamState, NumpyLSTM, StreamState  # noqa: E402
+from estimators.lstm.inference import (  # noqa: E402
+    Float32StreamState,
+    Float32Windows,
+    NumpyLSTM,
+    StreamState,
+)
 from estimators.lstm.network import LateralVelocityLSTM, parameter_count  # noqa: E402
 from estimators.lstm.windows import Normalization  # noqa: E402
 from estimators.testing import check_estimator, synthetic_stream  # noqa: E402
@@ -229,7 +234,12 @@ def test_before_the_window_is_full_it_is_padded_with_the_first_sample(random_ckp
     first = model.net(np.repeat(zn[:1][None], 3, axis=1))[0]
     second = model.net(np.concatenate([zn[[0, 0]], zn[[1]]])[None])[0]
     third = model.net(zn[None, :3])[0]
-    assert np.allclose(out[:3], [first, second, third], rtol=0, atol=1e-12)
+    want = np.array([first, second, third])
+    # run is float32: equal to the float64 reference to float32 rounding (1e-6 relative),
+    # far below what another padding would change (the three windows differ by far more).
+    tol = 1e-5 * np.max(np.abs(want))
+    assert np.max(np.abs(out[:3] - want)) < tol
+    assert min(abs(first - second), abs(second - third)) > 100 * tol
 
 
 def test_sideslip_bound_limits_the_output(random_ckpt):
@@ -293,25 +303,30 @@ def test_run_is_chunked_and_equals_the_unchunked_run(random_ckpt, monkeypatch):
     for stateful in (False, True):
         whole = LSTMEstimator(checkpoint=path, stateful=stateful).run(stream)["vy"].to_numpy()
         seen = []
-        project = NumpyLSTM.project
+        # The network's input per chunk: projected (stateful, float64) or pushed as a block.
+        cls, name = (NumpyLSTM, "project") if stateful else (Float32Windows, "push")
+        original = getattr(cls, name)
 
-        def spy(self, xn, _seen=seen, _project=project):
-            _seen.append(len(xn))
-            return _project(self, xn)
+        def spy(self, x, _seen=seen, _original=original):
+            _seen.append(len(x))
+            return _original(self, x)
 
-        monkeypatch.setattr(NumpyLSTM, "project", spy)
+        monkeypatch.setattr(cls, name, spy)
         monkeypatch.setattr(lstm_estimator, "_CHUNK", 100)
         est = LSTMEstimator(checkpoint=path, stateful=stateful)
         chunked = est.run(stream)["vy"].to_numpy()
         monkeypatch.undo()
         assert len(seen) == 10 and max(seen) == 100  # 1000 samples in chunks of 100
-        np.testing.assert_allclose(chunked, whole, rtol=0, atol=1e-12)
+        # Float64 (stateful): the same arithmetic. Float32 blocks: a row's product may be
+        # rounded in another order when the block's shape changes (float32 ulp, 6e-8).
+        atol = 1e-12 if stateful else 1e-6 * np.max(np.abs(whole))
+        np.testing.assert_allclose(chunked, whole, rtol=0, atol=atol)
         # ... and step() continues after a chunked run as after a whole one
         rec = stream.iloc[-1].to_dict()
         nxt = {**rec, "t": rec["t"] + 0.005}
         ref = LSTMEstimator(checkpoint=path, stateful=stateful)
         ref.run(stream)
-        assert est.step(nxt)["vy"] == pytest.approx(ref.step(nxt)["vy"], abs=1e-12)
+        assert est.step(nxt)["vy"] == pytest.approx(ref.step(nxt)["vy"], abs=atol)
 
 
 def test_run_memory_does_not_grow_with_the_projection(monkeypatch):
