@@ -18,20 +18,26 @@ What is measured (all on the machine it runs on; say which when quoting):
   stream.
 - **batched** [windows/s]: ``LSTMEstimator.run`` over a 60 s stream, PyTorch and onnxruntime
   on batches of 4096 windows.
-- **step against the previous path** (``--streaming-only`` runs only this part and the two
-  below): ``LSTMEstimator.step`` (float32 pipelined windows) against the float64 path it
-  replaced (:class:`LegacyStepLSTM`, the same base class), interleaved in one process, the
-  median of ``--repeats`` passes each, and their ratio; the largest difference of the two
-  outputs and of ``run`` against the ``step`` loop [m/s].
+- **step and run against the previous paths** (``--streaming-only`` runs only this part and
+  the two below): ``LSTMEstimator.step`` (float32 pipelined windows) against the float64 step
+  it replaced (:class:`LegacyStepLSTM`), and ``LSTMEstimator.run`` (float32 blocked windows,
+  :class:`~estimators.lstm.inference.Float32Windows`) against the float64 run it replaced
+  (:class:`LegacyRunLSTM`: chunks of 8192 samples through ``NumpyLSTM.sliding``), each pair
+  interleaved in one process, the median of ``--repeats`` passes each, and their ratio; the
+  largest differences of the outputs [m/s]: step and run against the previous float64 paths
+  and run against the ``step`` loop. The load average (``os.getloadavg()``) is printed before
+  and after: absolute times on a shared machine move with it, ratios much less.
+- **chunk** (``--chunks 512,2048,8192``): ``run`` throughput for each chunk size, interleaved.
 - **memory** [bytes/sample]: traced peak (``tracemalloc``, NumPy's allocations included) of
   ``run`` over a short and a ``--long-s`` stream; the growth per sample is what a longer log
   costs (the stream's own arrays and the output: tens of bytes; a whole-stream projection
-  would be 4096 bytes a sample at H = 128).
+  would be 2048 bytes a sample at H = 128 in float32).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import tempfile
 import time
@@ -76,15 +82,60 @@ def legacy_step_class():
     return LegacyStepLSTM
 
 
-def bench_streaming(name: str, repeats: int, long_s: float) -> dict:
-    """Step (new vs legacy, interleaved), run throughput, run vs step, memory growth."""
+def legacy_run_class():
+    """The LSTM estimator with the float64 ``run`` it had before the float32 blocked windows
+    (chunks of 8192 samples, projection and :meth:`NumpyLSTM.sliding` in float64), windowed
+    mode only, for comparison; ``step`` is today's."""
+    import pandas as pd
+
+    from estimators.base import validate_stream
+    from estimators.lstm.estimator import LSTMEstimator, _hold_last_valid
+
+    class LegacyRunLSTM(LSTMEstimator):
+        def run(self, stream):
+            t, z = validate_stream(stream, self.required_channels)
+            self.reset()
+            model, chunk = self.model_, 8192
+            net, length = model.net, model.seq_len
+            vy, held, tail = np.empty(len(t)), self.held_, None
+            for a in range(0, len(t), chunk):
+                raw = _hold_last_valid(z[a:a + chunk], held)
+                held = raw[-1].copy()
+                xp = net.project((raw - model.mean) / model.std)
+                if tail is None:
+                    tail = np.repeat(xp[:1], length - 1, axis=0)
+                rows = np.concatenate([tail, xp])
+                out = net.sliding(rows, length)
+                tail = rows[len(rows) - (length - 1):]
+                lim = self._limit(model, raw)
+                vy[a:a + chunk] = np.clip(out, -lim, lim)
+            return pd.DataFrame({"t": t, "vy": vy})
+
+    return LegacyRunLSTM
+
+
+def _interleaved(fns: dict, repeats: int) -> dict[str, float]:
+    """Median wall time [s] of each callable, the callables run in turn ``repeats`` times."""
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for label, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[label].append(time.perf_counter() - t0)
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def bench_streaming(name: str, repeats: int, long_s: float, chunks: list[int]) -> dict:
+    """Step and run (new vs previous, interleaved), run vs step, chunk sizes, memory growth."""
     import tracemalloc
 
+    from estimators.lstm import estimator as lstm_estimator
     from estimators.lstm.estimator import LSTMEstimator
     from estimators.testing import synthetic_stream
 
     new = LSTMEstimator(checkpoint=name)
     old = legacy_step_class()(checkpoint=name)
+    old_run = legacy_run_class()(checkpoint=name)
     stream = synthetic_stream(duration_s=2.0, seed=1)
     records = stream.to_dict("records")
 
@@ -92,29 +143,39 @@ def bench_streaming(name: str, repeats: int, long_s: float) -> dict:
         est.reset()
         return [est.step(r)["vy"] for r in records]
 
+    res: dict = {"load_before": os.getloadavg()}
     loop(new), loop(old)  # warm-up (loads the checkpoint)
-    times: dict[str, list[float]] = {"new": [], "old": []}
-    for _ in range(repeats):
-        for label, est in (("new", new), ("old", old)):
-            t0 = time.perf_counter()
-            loop(est)
-            times[label].append((time.perf_counter() - t0) / len(records) * 1e6)
-    res = {"step_us": statistics.median(times["new"]),
-           "legacy_step_us": statistics.median(times["old"])}
+    med = _interleaved({"new": lambda: loop(new), "old": lambda: loop(old)}, repeats)
+    res["step_us"] = med["new"] / len(records) * 1e6
+    res["legacy_step_us"] = med["old"] / len(records) * 1e6
     res["speed_ratio"] = res["legacy_step_us"] / res["step_us"]
     a, b = np.array(loop(new)), np.array(loop(old))
     res["step_vs_legacy_max_abs_m_s"] = float(np.max(np.abs(a - b)))
     res["run_vs_step_max_abs_m_s"] = float(np.max(np.abs(new.run(stream)["vy"].to_numpy() - a)))
     long = synthetic_stream(duration_s=60.0, seed=2)
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        new.run(long)
-    res["run_windows_s"] = repeats * len(long) / (time.perf_counter() - t0)
-    from estimators.lstm.estimator import _CHUNK
+    ran, ran_old = new.run(long)["vy"].to_numpy(), old_run.run(long)["vy"].to_numpy()
+    res["run_vs_legacy_run_max_abs_m_s"] = float(np.max(np.abs(ran - ran_old)))
+    med = _interleaved({"new": lambda: new.run(long), "old": lambda: old_run.run(long)},
+                       repeats)
+    res["run_windows_s"] = len(long) / med["new"]
+    res["legacy_run_windows_s"] = len(long) / med["old"]
+    res["run_ratio"] = res["run_windows_s"] / res["legacy_run_windows_s"]
+    if chunks:
+        def run_with(chunk):
+            def go():
+                saved = lstm_estimator._CHUNK
+                lstm_estimator._CHUNK = chunk
+                try:
+                    new.run(long)
+                finally:
+                    lstm_estimator._CHUNK = saved
+            return go
 
+        med = _interleaved({c: run_with(c) for c in chunks}, repeats)
+        res["chunk_windows_s"] = {c: len(long) / t for c, t in med.items()}
     peaks = {}
     # Both lengths beyond two chunks: below one chunk the chunk itself still grows.
-    short_s = max(long_s / 4, 2 * _CHUNK / 200.0)
+    short_s = max(long_s / 4, 2 * lstm_estimator._CHUNK / 200.0)
     for seconds in (short_s, max(long_s, 4 * short_s)):
         s = synthetic_stream(duration_s=seconds, seed=3, steer_amplitude_rad=0.1)
         tracemalloc.start()
@@ -125,6 +186,7 @@ def bench_streaming(name: str, repeats: int, long_s: float) -> dict:
     (n1, p1), (n2, p2) = sorted(peaks.items())
     res["memory"] = {"samples": [n1, n2], "peak_mib": [p1 / 2**20, p2 / 2**20],
                      "bytes_per_sample": (p2 - p1) / (n2 - n1)}
+    res["load_after"] = os.getloadavg()
     return res
 
 
@@ -277,19 +339,31 @@ def main() -> None:
     ap.add_argument("--device", default="auto")
     ap.add_argument("--streaming-only", action="store_true",
                     help="only step (new vs previous path), run and memory (a short run)")
+    ap.add_argument("--chunks", default="", help="comma list of run chunk sizes [samples] to "
+                    "compare (default: none)")
     ap.add_argument("--long-s", type=float, default=600.0,
                     help="length of the long stream of the memory measurement [s]")
     args = ap.parse_args()
+    chunks = [int(c) for c in args.chunks.split(",")] if args.chunks else []
+    print(f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', '(unset)')}, "
+          f"{os.cpu_count()} CPUs, repeats {args.repeats} (medians)")
     for name in ("lstm", "lstm5"):
-        st = bench_streaming(name, args.repeats, args.long_s)
+        st = bench_streaming(name, args.repeats, args.long_s, chunks)
         mem = st["memory"]
         print(f"{name}: step {st['step_us']:.1f} us/sample (float32) vs {st['legacy_step_us']:.1f}"
-              f" us (previous float64 path): {st['speed_ratio']:.2f}x; max |step - previous| "
-              f"{st['step_vs_legacy_max_abs_m_s']:.2e} m/s, max |run - step| "
-              f"{st['run_vs_step_max_abs_m_s']:.2e} m/s; run {st['run_windows_s']:,.0f} "
-              f"windows/s; memory peak {mem['peak_mib'][0]:.1f} / {mem['peak_mib'][1]:.1f} MiB "
-              f"for {mem['samples'][0]:,} / {mem['samples'][1]:,} samples = "
-              f"{mem['bytes_per_sample']:.0f} bytes/sample")
+              f" us (previous float64 path): {st['speed_ratio']:.2f}x; run "
+              f"{st['run_windows_s']:,.0f} windows/s (float32 blocks) vs "
+              f"{st['legacy_run_windows_s']:,.0f} (previous float64 path): "
+              f"{st['run_ratio']:.2f}x; max |step - previous| "
+              f"{st['step_vs_legacy_max_abs_m_s']:.2e} m/s, max |run - previous run| "
+              f"{st['run_vs_legacy_run_max_abs_m_s']:.2e} m/s, max |run - step| "
+              f"{st['run_vs_step_max_abs_m_s']:.2e} m/s; memory peak {mem['peak_mib'][0]:.1f} / "
+              f"{mem['peak_mib'][1]:.1f} MiB for {mem['samples'][0]:,} / {mem['samples'][1]:,} "
+              f"samples = {mem['bytes_per_sample']:.0f} bytes/sample; load average "
+              f"{st['load_before'][0]:.2f} -> {st['load_after'][0]:.2f}")
+        if chunks:
+            print(f"{name}: run by chunk [windows/s]: " + ", ".join(
+                f"{c}: {w:,.0f}" for c, w in st["chunk_windows_s"].items()))
     if args.streaming_only:
         return
     import torch

@@ -36,10 +36,11 @@ from vehicle.channels import BASIC_NAMES, SENSOR_NAMES
 
 #: ``run`` processes a stream in chunks of this many samples (the windowed mode evaluates the
 #: chunk's windows together, :class:`~estimators.lstm.inference.Float32Windows`): beyond the
-#: stream's own arrays and the output, memory is bounded by the chunk's buffers (12 MB for
-#: H = 128), whatever the stream's length. 2048 keeps the (chunk, 4H) float32 work array
-#: (4 MB) near the core's 2 MB L2 cache; larger chunks are no faster (bench_lstm.py --chunks).
-_CHUNK = 2048
+#: stream's own arrays and the output, memory is bounded by the chunk's buffers (6.1 MB for
+#: H = 128), whatever the stream's length. At 1024 the (chunk, 4H) float32 work array (2 MB)
+#: fits the core's L2 cache; 512 to 2048 run within 10 % of each other, 8192 is 10-25 %
+#: slower (``benchmarks/bench_lstm.py --streaming-only --chunks 512,1024,2048,4096,8192``).
+_CHUNK = 1024
 #: ``run`` (float32 blocked windows) against the ``step`` loop (float32 pipelined windows) and
 #: against the float64 reference :class:`~estimators.lstm.inference.NumpyLSTM` [m/s]: the
 #: stated tolerance of the conformance check. Measured differences are about 1e-6 m/s on the

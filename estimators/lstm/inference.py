@@ -376,7 +376,7 @@ class Float32Windows:
     the last ``seq_len - 1`` projected samples carry over to the next block, so a stream may
     be pushed in pieces of any length with the same result. Memory is the preallocated
     buffers, ``(block x (11 H + D + C + 1) + 4 H (seq_len - 1)) x 4`` bytes whatever the
-    stream's length (:meth:`buffer_bytes`; 12.2 MB for block 2048, H = 128, D = 64, C = 12).
+    stream's length (:meth:`buffer_bytes`; 6.1 MB for block 1024, H = 128, D = 64, C = 12).
 
     Parameters
     ----------
@@ -390,7 +390,7 @@ class Float32Windows:
     """
 
     def __init__(self, net: NumpyLSTM, mean: np.ndarray, std: np.ndarray, seq_len: int,
-                 block: int = 2048) -> None:
+                 block: int = 1024) -> None:
         if not (isinstance(block, int) and block >= 1):
             raise ValueError(f"block must be an int >= 1 [samples], got {block!r}")
         f32 = np.float32

@@ -44,7 +44,7 @@ def test_listing_and_running_do_not_import_torch():
 
 
 # --- float32 run and step against the float64 reference ------------------------------------------
-#: Odd, and neither a multiple of the run's chunk (2048) nor of a BLAS row group: the last
+#: Odd, and neither a multiple of the run's chunk (1024) nor of a BLAS row group: the last
 #: chunk holds 3 samples, fewer than the 4 of the window tail it carries over.
 N_ODD = 2051
 
@@ -52,7 +52,7 @@ N_ODD = 2051
 def _gappy_stream(seed: int = 3) -> pd.DataFrame:
     stream = synthetic_stream(duration_s=N_ODD / 200 + 0.1, seed=seed).iloc[:N_ODD].copy()
     stream.loc[stream.index[:7], "ay"] = np.nan  # before the first reading: the training mean
-    stream.loc[stream.index[2040:2050], "ay"] = np.nan  # a gap across the chunk boundary
+    stream.loc[stream.index[2040:2050], "ay"] = np.nan  # a gap across the last chunk boundary
     stream.loc[stream.index[500], "vx"] = np.nan
     return stream
 
