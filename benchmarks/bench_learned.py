@@ -1,89 +1,154 @@
-"""Benchmark of the learned window estimators (issue 11): streaming latency and throughput.
+"""Latency and throughput of every learned estimator, with baselines, in one process (issue 11).
 
 Usage::
 
-    python benchmarks/bench_learned.py                       # shipped checkpoints, 20 s stream
-    python benchmarks/bench_learned.py --seconds 5 --repeats 3 --checkpoints hybrid
+    python benchmarks/bench_learned.py                        # every shipped learned estimator
+    python benchmarks/bench_learned.py --seconds 5 --repeats 3 --estimators lstm,hybrid
 
 What is measured (on the machine it runs on; say which when quoting), on a synthetic 200 Hz
-stream of the five portable channels (:func:`estimators.testing.synthetic_stream`):
+stream of every sensor channel (:func:`estimators.testing.synthetic_stream`, each estimator
+reads its own channels):
 
-- **streaming** [us/sample]: ``step`` per sample through the :class:`~estimators.base.Estimator`
-  interface (physics estimator included for a hybrid), and for a hybrid its physics estimator's
-  own ``step`` cost, so the network's share is the difference; median of ``--repeats`` passes;
-- **batched** [windows/s]: ``run`` over the stream (physics pass included) and the bare NumPy
-  network on all windows of the stream at once (mirror pair included).
+- **step** [us/sample]: ``Estimator.step`` per sample through the interface (a hybrid's physics
+  estimator included), one pass over the stream;
+- **run** [windows/s]: ``Estimator.run`` over the same stream (one output per sample, i.e. per
+  window; a hybrid's physics pass included);
+- **baselines, in the same process**: the reference ``lstm`` / ``lstm5`` on the float64 paths
+  they had before the float32 ones (``benchmarks/bench_lstm.py``'s :class:`LegacyStepLSTM` and
+  :class:`LegacyRunLSTM`), and each hybrid's physics estimator alone (the network's share is
+  the difference).
+
+Every row is measured ``--repeats`` times, the rows interleaved (each repeat visits every row
+in turn, so a change in the machine's load hits every row alike), and the median is printed;
+so are the ratios of ``lstm`` to its previous paths, and the load average (``os.getloadavg()``)
+before, during (the mean of the samples taken after each repeat) and after. The BLAS thread
+setting (``OPENBLAS_NUM_THREADS``) is printed: the batched paths of the window networks use
+NumPy's default BLAS threads, which cost much on a busy machine.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import sys
 import time
+from collections.abc import Callable
+from pathlib import Path
 
-import numpy as np
-
-
-def _median(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_lstm, beside this file
 
 
-def bench(name: str, seconds: float, repeats: int) -> dict:
-    """Latency and throughput of one checkpoint."""
+def _rows(names: list[str]) -> list[tuple[str, str, Callable[[], object]]]:
+    """(estimator, path, factory) of every row: the estimators and their baselines."""
+    from bench_lstm import legacy_run_class, legacy_step_class
+
     import estimators
-    from estimators.learned.estimator import WindowNetEstimator, load_model, symmetric_head
+
+    rows: list[tuple[str, str, Callable[[], object]]] = []
+    for name in names:
+        rows.append((name, "default", lambda n=name: estimators.make(n)))
+        if name in ("lstm", "lstm5"):
+            rows.append((name, "previous float64 step (baseline)",
+                         lambda n=name: legacy_step_class()(checkpoint=n)))
+            rows.append((name, "previous float64 run (baseline)",
+                         lambda n=name: legacy_run_class()(checkpoint=n)))
+            continue
+        model_of = getattr(estimators.make(name), "_model", None)  # a window network's
+        features = getattr(model_of(), "features", None) if model_of else None
+        physics = None if features is None else features.physics
+        if physics is not None:
+            rows.append((name, f"its physics estimator {physics} alone",
+                         lambda p=physics, kw=features.physics_params:
+                         estimators.make(p, **kw)))
+    return rows
+
+
+def bench(names: list[str], seconds: float, repeats: int) -> dict:
+    """Medians of step [us/sample] and run [windows/s] for every row, interleaved."""
     from estimators.testing import synthetic_stream
 
-    est = WindowNetEstimator(name)
-    stream = synthetic_stream(seconds)
-    cols = ["t", *est.required_channels]
-    stream = stream.loc[:, cols]
-    rows = stream.to_dict("records")
-    n = len(rows)
+    stream = synthetic_stream(duration_s=seconds, seed=1)
+    records = stream.to_dict("records")
+    n = len(records)
+    rows = _rows(names)
+    ests = [factory() for _, _, factory in rows]
+    measure_step = [not path.endswith("run (baseline)") for _, path, _ in rows]
+    measure_run = [not path.endswith("step (baseline)") for _, path, _ in rows]
 
-    def loop(e):
-        e.reset()
-        for r in rows:
-            e.step(r)
+    def loop(est) -> None:
+        est.reset()
+        for r in records:
+            est.step(r)
 
-    out = {"checkpoint": name, "samples": n}
-    out["step_us"] = _median(lambda: loop(est), repeats) / n * 1e6
-    model = load_model(name)
-    if model.features.physics is not None:
-        phys = estimators.make(model.features.physics, **model.features.physics_params)
-        out["physics_step_us"] = _median(lambda: loop(phys), repeats) / n * 1e6
-    out["run_windows_per_s"] = n / _median(lambda: est.run(stream), repeats)
-    rng = np.random.default_rng(0)
-    windows = rng.normal(size=(n, len(model.features.taps), len(model.mean)))
-    out["network_windows_per_s"] = n / _median(lambda: symmetric_head(model, windows), repeats)
-    out["parameters"] = est.parameter_count()
-    return out
+    for est in ests:  # warm-up: loads checkpoints and caches
+        est.run(stream.iloc[:50])
+    load_before = os.getloadavg()
+    steps: list[list[float]] = [[] for _ in rows]
+    runs: list[list[float]] = [[] for _ in rows]
+    loads = []
+    for _ in range(repeats):
+        for i, est in enumerate(ests):
+            if measure_step[i]:
+                t0 = time.perf_counter()
+                loop(est)
+                steps[i].append((time.perf_counter() - t0) / n * 1e6)
+            if measure_run[i]:
+                t0 = time.perf_counter()
+                est.run(stream)
+                runs[i].append(n / (time.perf_counter() - t0))
+        loads.append(os.getloadavg()[0])
+    out = []
+    for i, (name, path, _) in enumerate(rows):
+        count = getattr(ests[i], "parameter_count", lambda: None)()
+        out.append({"estimator": name, "path": path, "parameters": count,
+                    "step_us": statistics.median(steps[i]) if steps[i] else None,
+                    "run_windows_s": statistics.median(runs[i]) if runs[i] else None})
+    return {"rows": out, "samples": n, "load_before": load_before[0],
+            "load_during": statistics.mean(loads), "load_after": os.getloadavg()[0]}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoints", default=None, help="comma list (default: every shipped "
-                    "checkpoint present)")
+    ap.add_argument("--estimators", default=None, help="comma list of registered names "
+                    "(default: lstm, lstm5 and every learned estimator with a shipped "
+                    "checkpoint)")
     ap.add_argument("--seconds", type=float, default=20.0, help="stream length [s]")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
+    if args.repeats < 1 or args.seconds <= 0:
+        ap.error(f"--repeats must be >= 1 and --seconds > 0, got {args.repeats}, {args.seconds}")
+    import estimators
     from estimators.learned.checkpoint import SHIPPED, paths
 
-    names = (args.checkpoints.split(",") if args.checkpoints else
-             [s for s in SHIPPED if paths(s)[0].is_file()])
-    print("| checkpoint | parameters | step [us/sample] | physics step [us/sample] | "
-          "run [windows/s] | network only [windows/s] |")
-    print("|---|---|---|---|---|---|")
-    for name in names:
-        r = bench(name, args.seconds, args.repeats)
-        phys = f"{r['physics_step_us']:.1f}" if "physics_step_us" in r else "-"
-        print(f"| {name} | {r['parameters']} | {r['step_us']:.1f} | {phys} | "
-              f"{r['run_windows_per_s']:,.0f} | {r['network_windows_per_s']:,.0f} |")
+    if args.estimators:
+        names = args.estimators.split(",")
+    else:
+        names = ["lstm", "lstm5", *(s for s in SHIPPED
+                                    if s in estimators.available() and paths(s)[0].is_file())]
+    res = bench(names, args.seconds, args.repeats)
+    print(f"{res['samples']:,} samples at 200 Hz, medians of {args.repeats} interleaved passes; "
+          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', '(unset)')}, "
+          f"{os.cpu_count()} CPUs; load average {res['load_before']:.2f} before, "
+          f"{res['load_during']:.2f} during, {res['load_after']:.2f} after")
+    print()
+    print("| estimator | path | parameters | step [us/sample] | run [windows/s] |")
+    print("|---|---|---:|---:|---:|")
+    for r in res["rows"]:
+        step = "-" if r["step_us"] is None else f"{r['step_us']:.1f}"
+        run = "-" if r["run_windows_s"] is None else f"{r['run_windows_s']:,.0f}"
+        params = "-" if r["parameters"] is None else f"{r['parameters']:,}"
+        print(f"| {r['estimator']} | {r['path']} | {params} | {step} | {run} |")
+    by = {(r["estimator"], r["path"]): r for r in res["rows"]}
+    for name in ("lstm", "lstm5"):
+        if (name, "default") in by:
+            new = by[(name, "default")]
+            old_step = by[(name, "previous float64 step (baseline)")]["step_us"]
+            old_run = by[(name, "previous float64 run (baseline)")]["run_windows_s"]
+            print(f"\n{name}: step {old_step / new['step_us']:.2f}x faster, run "
+                  f"{new['run_windows_s'] / old_run:.2f}x faster than the previous float64 "
+                  "paths (same process, interleaved)", end="")
+    print()
 
 
 if __name__ == "__main__":
