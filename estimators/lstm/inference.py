@@ -328,8 +328,8 @@ class Float32StreamState:
         values where there is no measurement); return vy [m/s] of the window ending with it."""
         xp, a, sig = self._xp, self._a, self._sig
         np.subtract(x, self.mean, out=self._xn)
-        self._xn *= self.inv_std
-        self._x[:] = self._xn
+        # Normalized in float64, rounded to float32 on the way out (one call fewer).
+        np.multiply(self._xn, self.inv_std, out=self._x, casting="same_kind")
         np.dot(self._x, self.w_in, out=xp)
         xp += self.b_in
         if not self.started:
