@@ -21,7 +21,10 @@ reads its own channels):
 Every row is measured ``--repeats`` times, the rows interleaved (each repeat visits every row
 in turn, so a change in the machine's load hits every row alike), and the median is printed;
 so are the ratios of ``lstm`` to its previous paths, and the load average (``os.getloadavg()``)
-before, during (the mean of the samples taken after each repeat) and after. The BLAS thread
+before, during (the mean of the samples taken after each repeat) and after. The same medians
+in CPU time of the process (``time.process_time``, all its threads) estimate what an idle core
+would give on a machine busy with other jobs (waiting for a core is left out, sharing the
+cache and memory bandwidth is not). The BLAS thread
 setting (``OPENBLAS_NUM_THREADS``) is printed: the batched paths of the window networks use
 NumPy's default BLAS threads, which cost much on a busy machine.
 """
@@ -84,26 +87,37 @@ def bench(names: list[str], seconds: float, repeats: int) -> dict:
     for est in ests:  # warm-up: loads checkpoints and caches
         est.run(stream.iloc[:50])
     load_before = os.getloadavg()
-    steps: list[list[float]] = [[] for _ in rows]
-    runs: list[list[float]] = [[] for _ in rows]
+    # Per row: wall and CPU seconds of each pass, step and run.
+    walls: dict[str, list[list[float]]] = {k: [[] for _ in rows] for k in ("step", "run")}
+    cpus: dict[str, list[list[float]]] = {k: [[] for _ in rows] for k in ("step", "run")}
     loads = []
+
+    def timed(kind: str, i: int, fn: Callable[[], object]) -> None:
+        c0, t0 = time.process_time(), time.perf_counter()
+        fn()
+        walls[kind][i].append(time.perf_counter() - t0)
+        cpus[kind][i].append(time.process_time() - c0)
+
     for _ in range(repeats):
         for i, est in enumerate(ests):
             if measure_step[i]:
-                t0 = time.perf_counter()
-                loop(est)
-                steps[i].append((time.perf_counter() - t0) / n * 1e6)
+                timed("step", i, lambda e=est: loop(e))
             if measure_run[i]:
-                t0 = time.perf_counter()
-                est.run(stream)
-                runs[i].append(n / (time.perf_counter() - t0))
+                timed("run", i, lambda e=est: e.run(stream))
         loads.append(os.getloadavg()[0])
+
+    def med(kind: str, i: int, table: dict) -> float | None:
+        return statistics.median(table[kind][i]) if table[kind][i] else None
+
     out = []
     for i, (name, path, _) in enumerate(rows):
         count = getattr(ests[i], "parameter_count", lambda: None)()
-        out.append({"estimator": name, "path": path, "parameters": count,
-                    "step_us": statistics.median(steps[i]) if steps[i] else None,
-                    "run_windows_s": statistics.median(runs[i]) if runs[i] else None})
+        r = {"estimator": name, "path": path, "parameters": count}
+        for key, table in (("", walls), ("_cpu", cpus)):
+            step, run = med("step", i, table), med("run", i, table)
+            r[f"step{key}_us"] = None if step is None else step / n * 1e6
+            r[f"run{key}_windows_s"] = None if run is None else n / run
+        out.append(r)
     return {"rows": out, "samples": n, "load_before": load_before[0],
             "load_during": statistics.mean(loads), "load_after": os.getloadavg()[0]}
 
@@ -132,13 +146,17 @@ def main() -> None:
           f"{os.cpu_count()} CPUs; load average {res['load_before']:.2f} before, "
           f"{res['load_during']:.2f} during, {res['load_after']:.2f} after")
     print()
-    print("| estimator | path | parameters | step [us/sample] | run [windows/s] |")
-    print("|---|---|---:|---:|---:|")
+    print("| estimator | path | parameters | step [us/sample] | run [windows/s] | "
+          "step [CPU us/sample] | run [windows/CPU-s] |")
+    print("|---|---|---:|---:|---:|---:|---:|")
+
+    def fmt(v: float | None, spec: str) -> str:
+        return "-" if v is None else format(v, spec)
+
     for r in res["rows"]:
-        step = "-" if r["step_us"] is None else f"{r['step_us']:.1f}"
-        run = "-" if r["run_windows_s"] is None else f"{r['run_windows_s']:,.0f}"
-        params = "-" if r["parameters"] is None else f"{r['parameters']:,}"
-        print(f"| {r['estimator']} | {r['path']} | {params} | {step} | {run} |")
+        print(f"| {r['estimator']} | {r['path']} | {fmt(r['parameters'], ',')} | "
+              f"{fmt(r['step_us'], '.1f')} | {fmt(r['run_windows_s'], ',.0f')} | "
+              f"{fmt(r['step_cpu_us'], '.1f')} | {fmt(r['run_cpu_windows_s'], ',.0f')} |")
     by = {(r["estimator"], r["path"]): r for r in res["rows"]}
     for name in ("lstm", "lstm5"):
         if (name, "default") in by:

@@ -26,7 +26,10 @@ What is measured (all on the machine it runs on; say which when quoting):
   interleaved in one process, the median of ``--repeats`` passes each, and their ratio; the
   largest differences of the outputs [m/s]: step and run against the previous float64 paths
   and run against the ``step`` loop. The load average (``os.getloadavg()``) is printed before
-  and after: absolute times on a shared machine move with it, ratios much less.
+  and after: absolute times on a shared machine move with it, ratios much less. The same
+  medians in CPU time of the process (``time.process_time``, all its threads) are printed too:
+  on a machine busy with other jobs they estimate what an idle core would give (the time this
+  process waited for a core is left out; the cache and memory bandwidth it shares are not).
 - **chunk** (``--chunks 512,2048,8192``): ``run`` throughput for each chunk size, interleaved.
 - **memory** [bytes/sample]: traced peak (``tracemalloc``, NumPy's allocations included) of
   ``run`` over a short and a ``--long-s`` stream; the growth per sample is what a longer log
@@ -114,14 +117,19 @@ def legacy_run_class():
     return LegacyRunLSTM
 
 
-def _interleaved(fns: dict, repeats: int) -> dict[str, float]:
-    """Median wall time [s] of each callable, the callables run in turn ``repeats`` times."""
+def _interleaved(fns: dict, repeats: int, cpu: dict | None = None) -> dict[str, float]:
+    """Median wall time [s] of each callable, the callables run in turn ``repeats`` times;
+    with ``cpu`` (a dict), also the median CPU time of this process [s] into it."""
     times: dict[str, list[float]] = {k: [] for k in fns}
+    cpus: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeats):
         for label, fn in fns.items():
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             fn()
             times[label].append(time.perf_counter() - t0)
+            cpus[label].append(time.process_time() - c0)
+    if cpu is not None:
+        cpu.update({k: statistics.median(v) for k, v in cpus.items()})
     return {k: statistics.median(v) for k, v in times.items()}
 
 
@@ -145,9 +153,12 @@ def bench_streaming(name: str, repeats: int, long_s: float, chunks: list[int]) -
 
     res: dict = {"load_before": os.getloadavg()}
     loop(new), loop(old)  # warm-up (loads the checkpoint)
-    med = _interleaved({"new": lambda: loop(new), "old": lambda: loop(old)}, repeats)
+    cpu: dict = {}
+    med = _interleaved({"new": lambda: loop(new), "old": lambda: loop(old)}, repeats, cpu)
     res["step_us"] = med["new"] / len(records) * 1e6
     res["legacy_step_us"] = med["old"] / len(records) * 1e6
+    res["step_cpu_us"] = cpu["new"] / len(records) * 1e6
+    res["legacy_step_cpu_us"] = cpu["old"] / len(records) * 1e6
     res["speed_ratio"] = res["legacy_step_us"] / res["step_us"]
     a, b = np.array(loop(new)), np.array(loop(old))
     res["step_vs_legacy_max_abs_m_s"] = float(np.max(np.abs(a - b)))
@@ -156,9 +167,11 @@ def bench_streaming(name: str, repeats: int, long_s: float, chunks: list[int]) -
     ran, ran_old = new.run(long)["vy"].to_numpy(), old_run.run(long)["vy"].to_numpy()
     res["run_vs_legacy_run_max_abs_m_s"] = float(np.max(np.abs(ran - ran_old)))
     med = _interleaved({"new": lambda: new.run(long), "old": lambda: old_run.run(long)},
-                       repeats)
+                       repeats, cpu)
     res["run_windows_s"] = len(long) / med["new"]
     res["legacy_run_windows_s"] = len(long) / med["old"]
+    res["run_windows_cpu_s"] = len(long) / cpu["new"]
+    res["legacy_run_windows_cpu_s"] = len(long) / cpu["old"]
     res["run_ratio"] = res["run_windows_s"] / res["legacy_run_windows_s"]
     if chunks:
         def run_with(chunk):
@@ -361,6 +374,11 @@ def main() -> None:
               f"{mem['peak_mib'][1]:.1f} MiB for {mem['samples'][0]:,} / {mem['samples'][1]:,} "
               f"samples = {mem['bytes_per_sample']:.0f} bytes/sample; load average "
               f"{st['load_before'][0]:.2f} -> {st['load_after'][0]:.2f}")
+        print(f"{name}: per CPU second of this process (all its threads; what an idle core "
+              f"would give, less the cache and memory bandwidth others share): step "
+              f"{st['step_cpu_us']:.1f} vs {st['legacy_step_cpu_us']:.1f} us CPU/sample, run "
+              f"{st['run_windows_cpu_s']:,.0f} vs {st['legacy_run_windows_cpu_s']:,.0f} "
+              "windows/CPU-s")
         if chunks:
             print(f"{name}: run by chunk [windows/s]: " + ", ".join(
                 f"{c}: {w:,.0f}" for c, w in st["chunk_windows_s"].items()))

@@ -43,7 +43,7 @@ from vehicle.channels import BASIC_NAMES, SENSOR_NAMES
 _CHUNK = 1024
 #: ``run`` (float32 blocked windows) against the ``step`` loop (float32 pipelined windows) and
 #: against the float64 reference :class:`~estimators.lstm.inference.NumpyLSTM` [m/s]: the
-#: stated tolerance of the conformance check. Measured differences are about 1e-6 m/s on the
+#: stated tolerance of the conformance check. Measured differences are below 3e-7 m/s on the
 #: shipped networks (``benchmarks/bench_lstm.py`` prints them); the two float32 paths differ
 #: only in the order of float32 rounding (matrix product shapes).
 RUN_STEP_ATOL_M_S = 1e-4
