@@ -38,8 +38,8 @@ from vehicle.channels import BASIC_NAMES, SENSOR_NAMES
 #: chunk's windows together, :class:`~estimators.lstm.inference.Float32Windows`): beyond the
 #: stream's own arrays and the output, memory is bounded by the chunk's buffers (6.1 MB for
 #: H = 128), whatever the stream's length. At 1024 the (chunk, 4H) float32 work array (2 MB)
-#: fits the core's L2 cache; 512 to 2048 run within 10 % of each other, 8192 is 10-25 %
-#: slower (``benchmarks/bench_lstm.py --streaming-only --chunks 512,1024,2048,4096,8192``).
+#: fits the core's L2 cache; 512 to 2048 run within 12 % of each other, 8192 12-24 % slower
+#: than the best (``benchmarks/bench_lstm.py --streaming-only --chunks 512,1024,2048,8192``).
 _CHUNK = 1024
 #: ``run`` (float32 blocked windows) against the ``step`` loop (float32 pipelined windows) and
 #: against the float64 reference :class:`~estimators.lstm.inference.NumpyLSTM` [m/s]: the
