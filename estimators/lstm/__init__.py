@@ -5,8 +5,8 @@ Layout (small role-based modules):
 - :mod:`estimators.lstm.config` -- channel sets and the frozen :class:`TrainConfig`;
 - :mod:`estimators.lstm.windows` -- windows cut per run, normalization, splits (NumPy only);
 - :mod:`estimators.lstm.network` -- the PyTorch network (one bias vector per gate);
-- :mod:`estimators.lstm.inference` -- the same network in NumPy (float64 batched, float32
-  streaming);
+- :mod:`estimators.lstm.inference` -- the same network in NumPy (float32 windowed ``run`` and
+  streaming ``step``; float64 reference and stateful mode);
 - :mod:`estimators.lstm.checkpoint` -- safetensors weights + JSON metadata, no code execution;
 - :mod:`estimators.lstm.train` -- the reference training protocol (PyTorch);
 - :mod:`estimators.lstm.estimator` -- the :class:`~estimators.base.Estimator` classes
