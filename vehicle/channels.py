@@ -34,7 +34,7 @@ SENSOR_CHANNELS: tuple[Channel, ...] = (
     Channel("steering_wheel_angle", "rad", "steering-wheel angle (road-wheel = this / ratio)"),
     Channel("throttle", "1", "throttle opening, 0..1"),
     Channel("engine_speed", "rad/s", "engine speed"),
-    Channel("gear", "1", "engaged gear (integer; 0 neutral)"),
+    Channel("gear", "1", "engaged gear (integer; 0 neutral, -1 reverse)"),
     Channel("wheel_speed_fl", "rad/s", "front-left wheel angular speed"),
     Channel("wheel_speed_fr", "rad/s", "front-right wheel angular speed"),
     Channel("wheel_speed_rl", "rad/s", "rear-left wheel angular speed"),
