@@ -128,9 +128,15 @@ def sideslip_rmse_deg(true_sideslip_rad: np.ndarray, vy: np.ndarray, vx: np.ndar
         True body sideslip angle [rad].
     vy, vx : ndarray
         Estimated lateral velocity and the longitudinal speed used with it [m/s].
+
+    Notes
+    -----
+    The error is the angle difference wrapped to [-180, 180) deg: reversing puts the sideslip
+    near +-180 deg, where an estimate just across the seam is a small error, not ~360 deg.
     """
     t, e = _pair(true_sideslip_rad, np.arctan2(np.asarray(vy, float), np.asarray(vx, float)))
-    return float(np.degrees(rmse(t, e)))
+    diff = np.mod(t - e + np.pi, 2.0 * np.pi) - np.pi
+    return float(np.degrees(np.sqrt(np.mean(diff**2))))
 
 
 def chi2_mean_bounds(n: int, total_dof: float, confidence: float = CONFIDENCE

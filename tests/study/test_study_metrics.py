@@ -36,6 +36,17 @@ def test_sideslip_rmse_in_degrees():
     assert m.sideslip_rmse_deg(true_beta, vy, vx) == pytest.approx(expected)
 
 
+def test_sideslip_error_is_an_angle_difference_when_reversing():
+    # Backing up with a tiny leftward and rightward slide: the true sideslip sits just below
+    # +180 deg and the estimate just above -180 deg; they differ by 1 deg, not 359 deg.
+    vx = np.array([-1.5, -1.5])
+    true_beta = np.radians([179.5, -179.5])
+    vy = 1.5 * np.tan(np.radians([0.5, -0.5]))  # atan2(vy, -1.5) = +179.5 and -179.5 deg
+    assert m.sideslip_rmse_deg(true_beta, vy, vx) == pytest.approx(0.0, abs=1e-9)
+    # The mirrored estimate: -179.5 and +179.5 deg, each 1 deg off across the +-180 seam.
+    assert m.sideslip_rmse_deg(true_beta, -vy, vx) == pytest.approx(1.0)
+
+
 def test_shape_mismatch_is_an_error():
     with pytest.raises(ValueError, match="1-D arrays"):
         m.rmse(np.zeros(3), np.zeros(4))
