@@ -154,7 +154,12 @@ class WindowNetEstimator(Estimator):
                 "arch": m.get("arch"), "features": m.get("features"),
                 "training_dataset_hash": m.get("dataset", {}).get("hash"),
                 "split": m.get("split", {}).get("kind"), "epochs": m.get("epochs"),
-                "losses": m.get("losses"), "parameter_count": m.get("parameter_count")}
+                "losses": m.get("losses"), "parameter_count": m.get("parameter_count"),
+                "training_sources": [
+                    {"hash": src.get("hash"), "n_runs": src.get("n_runs"),
+                     "what": (src.get("attrs") or {}).get("data_campaign")
+                     or (src.get("attrs") or {}).get("grid") or src.get("path")}
+                    for src in m.get("data_sources") or []]}
 
     def parameter_count(self) -> int | None:
         """Learned parameters of the network (the physics estimator's are not counted)."""
@@ -277,6 +282,16 @@ class FFNEstimator(WindowNetEstimator):
         super().__init__(checkpoint)
 
 
+class PortableEstimator(WindowNetEstimator):
+    """The recommended learned estimator for real logs (shipped ``portable``): a feed-forward
+    network on channels real logs carry, trained on the whole fleet with domain randomization
+    (truth variants, library manoeuvres, roads, sensor faults), no vehicle-specific physics;
+    see ``data/README.md`` for its selection and the leave-one-vehicle-out table."""
+
+    def __init__(self, checkpoint: str | os.PathLike = "portable") -> None:
+        super().__init__(checkpoint)
+
+
 class GRUEstimator(WindowNetEstimator):
     """GRU over a decimated 400 ms window of portable inputs (shipped ``gru``)."""
 
@@ -298,6 +313,7 @@ class TDNNEstimator(WindowNetEstimator):
         super().__init__(checkpoint)
 
 
-__all__ = ["FFNEstimator", "GRUEstimator", "HybridEKFEstimator", "HybridEstimator", "TCNEstimator",
+__all__ = ["FFNEstimator", "GRUEstimator", "HybridEKFEstimator", "HybridEstimator",
+           "PortableEstimator", "TCNEstimator",
            "TDNNEstimator",
            "WindowNetEstimator", "load_model", "symmetric_head"]

@@ -77,13 +77,16 @@ def test_shipped_checkpoints_match_the_training_grid_simulated_here():
     from study.fingerprint import CHECKPOINT_KEY, compare_fingerprints, data_fingerprint
 
     shipped = {n: read_metadata(n)[CHECKPOINT_KEY] for n in ("lstm", "lstm5")}
-    assert shipped["lstm"] == shipped["lstm5"]  # one training grid
-    ds = simulate(grid(shipped["lstm"]["generator"]["grid"]),
-                  vehicle=shipped["lstm"]["generator"]["vehicle"],
-                  sensors=shipped["lstm"]["generator"]["sensors"])
-    ok, detail = compare_fingerprints(shipped["lstm"], data_fingerprint(ds.samples,
-                                                                        n_runs=len(ds.runs)))
-    assert ok, detail
+    # Both were trained on the reference grid (possibly retrained at different times): each
+    # must match that grid simulated here.
+    gens = {(g["grid"], g["vehicle"], g["sensors"]) for g in
+            (fp["generator"] for fp in shipped.values())}
+    assert gens == {("train", "sedan_d", "default")}
+    ds = simulate(grid("train"), vehicle="sedan_d", sensors="default")
+    now = data_fingerprint(ds.samples, n_runs=len(ds.runs))
+    for name, fp in shipped.items():
+        ok, detail = compare_fingerprints(fp, now)
+        assert ok, f"{name}: {detail}"
 
 
 def test_no_learned_estimator_no_check(tiny_study, tmp_path):
@@ -106,3 +109,23 @@ def test_report_shows_the_verdict():
     assert ("- lstm: trained on `aaaaaaaaaaaaaaaa…`, matches (training-data fingerprint within "
             "tolerance)") in text
     assert "- lstm5: trained on `bbbbbbbbbbbbbbbb…`, **DIFFERS" in text
+
+
+def test_joined_training_sources_match_when_the_grid_is_one_of_them(tiny_study, tmp_path):
+    """A checkpoint trained on the grid joined with other data (e.g. `study train --learned
+    hybrid_ekf_lib --data jturn --data sedan_train`) matches through its source's hash and says
+    what else it learned from; one trained on other datasets only does not match."""
+    cache = cache_mod.StudyCache(tmp_path / "cache")
+    ds = simulate(grid("smoke"), vehicle=tiny_study.vehicle, sensors=tiny_study.sensors,
+                  workers=1)
+    grid_hash = dataset_hash(ds)
+    joined = [{"hash": grid_hash, "n_runs": 2, "what": "smoke"},
+              {"hash": "2" * 64, "n_runs": 200, "what": "sedan_train"}]
+    info = {"joined": {"provenance": {"training_dataset_hash": "3" * 64,
+                                      "training_sources": joined}},
+            "fleet": {"provenance": {"training_dataset_hash": "4" * 64,
+                                     "training_sources": joined[1:] * 2}}}
+    out = check_training_data(tiny_study, cache, info, grid_name="smoke", workers=1)
+    j, f = out["estimators"]["joined"], out["estimators"]["fleet"]
+    assert j["matches"] and j["by"] == "source hash" and "sedan_train (200 runs)" in j["detail"]
+    assert not f["matches"] and "none of its 2 training datasets" in f["detail"]
