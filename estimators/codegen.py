@@ -7,6 +7,13 @@ library cached on disk (keyed by a hash of the source, so every process reuses i
 through ctypes on preallocated NumPy buffers: about 1-2 microseconds a call. Where no compiler
 works (or ``LVT_NO_CODEGEN=1``) it falls back to calling the CasADi function: same numbers,
 slower.
+
+:func:`compiled_scan` does the same for a whole stream: a step function
+``(carry, row, consts) -> (carry_next, row_out)`` is compiled together with a small C loop that
+calls it once per row, so a record of any length costs one call from Python. The library cache
+is safe under concurrent processes (each writes a private temporary file and renames it into
+place atomically) and against a damaged entry (a library that does not load, or lacks its
+symbol, is rebuilt; if that fails too, the CasADi fallback is used: never fatal).
 """
 
 from __future__ import annotations
@@ -24,6 +31,8 @@ import numpy as np
 
 _LIBS: dict[str, ctypes.CDLL | None] = {}
 _PTR = ctypes.POINTER(ctypes.c_double)
+#: id(function) -> (function, its dense form, its serialisation), see :func:`compiled`.
+_KNOWN: dict[int, tuple[casadi.Function, casadi.Function, str]] = {}
 
 
 def cache_dir() -> Path:
@@ -35,35 +44,83 @@ def cache_dir() -> Path:
     return Path(root) / "casadi"
 
 
-def _compile(fn: casadi.Function) -> ctypes.CDLL | None:
+#: Compiler flags: no floating-point contraction (FMA), so that the compiled code gives the
+#: numbers of CasADi's own evaluation (the fallback) to rounding on every architecture.
+CFLAGS = ("-O2", "-shared", "-fPIC", "-ffp-contract=off")
+
+
+def _compiler() -> str | None:
     if os.environ.get("LVT_NO_CODEGEN") == "1":
         return None
-    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-    if compiler is None:
+    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+
+
+def _build(source: str, name: str, compiler: str, symbol: str) -> ctypes.CDLL | None:
+    """The library of C ``source`` from the cache, compiled first if absent or damaged."""
+    digest = hashlib.sha256((source + compiler + " ".join(CFLAGS)).encode()).hexdigest()[:20]
+    target = cache_dir() / f"{name}_{digest}.so"
+    for attempt in range(2):
+        if not target.exists():
+            if not _compile_to(source, name, compiler, target):
+                return None
+        lib = _load(target, symbol)
+        if lib is not None:
+            return lib
+        if attempt == 0:
+            # A damaged entry (truncated, foreign or half-written by a killed process):
+            # remove it and build it again. Another process may be doing the same; the
+            # atomic rename makes either copy good.
+            try:
+                target.unlink()
+            except OSError:
+                pass
+    return None
+
+
+def _load(target: Path, symbol: str) -> ctypes.CDLL | None:
+    try:
+        lib = ctypes.CDLL(str(target))
+        getattr(lib, symbol)
+    except (OSError, AttributeError):
         return None
+    return lib
+
+
+def _compile_to(source: str, name: str, compiler: str, target: Path) -> bool:
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp, f"{name}.c")
+        src.write_text(source)
+        # A private file in the cache folder (same file system, so the rename is atomic):
+        # concurrent processes and threads never see or write each other's half files.
+        fd, partial = tempfile.mkstemp(prefix=f".{name}_", suffix=".tmp", dir=target.parent)
+        os.close(fd)
+        try:
+            subprocess.run([compiler, *CFLAGS, "-o", partial, str(src)],
+                           check=True, capture_output=True, timeout=300)
+            os.replace(partial, target)
+        except (OSError, subprocess.SubprocessError):
+            return False
+        finally:
+            if os.path.exists(partial):
+                os.unlink(partial)
+    return True
+
+
+def _source(fn: casadi.Function) -> str:
+    """C source of ``fn`` from CasADi's code generator."""
     with tempfile.TemporaryDirectory() as tmp:
         gen = casadi.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
         gen.add(fn)
         gen.generate(tmp + os.sep)
-        source = Path(tmp, f"{fn.name()}.c").read_bytes()
-        digest = hashlib.sha256(source + compiler.encode()).hexdigest()[:20]
-        target = cache_dir() / f"{fn.name()}_{digest}.so"
-        if not target.exists():
-            target.parent.mkdir(parents=True, exist_ok=True)
-            partial = target.with_suffix(f".{os.getpid()}.tmp")
-            try:
-                subprocess.run(
-                    [compiler, "-O2", "-shared", "-fPIC", "-o", str(partial),
-                     str(Path(tmp, f"{fn.name()}.c"))],
-                    check=True, capture_output=True, timeout=120,
-                )
-            except (OSError, subprocess.SubprocessError):
-                return None
-            os.replace(partial, target)  # atomic: concurrent workers never see half a file
-    try:
-        return ctypes.CDLL(str(target))
-    except OSError:
+        return Path(tmp, f"{fn.name()}.c").read_text()
+
+
+def _compile(fn: casadi.Function) -> ctypes.CDLL | None:
+    compiler = _compiler()
+    if compiler is None:
         return None
+    return _build(_source(fn), fn.name(), compiler, fn.name())
 
 
 class FastFunction:
@@ -155,8 +212,171 @@ def compiled(fn: casadi.Function) -> FastFunction:
     The library is compiled (or found on disk) once per process; each caller gets its own
     buffers because ctypes releases the GIL during the call, so threads must not share them.
     """
-    fn = densified(fn)
-    key = fn.serialize()
+    known = _KNOWN.get(id(fn))
+    if known is None or known[0] is not fn:
+        # Serialising a function to key its library costs milliseconds: once per object.
+        dense = densified(fn)
+        if len(_KNOWN) > 256:  # unpickled copies are new objects: do not grow for ever
+            _KNOWN.clear()
+        known = _KNOWN[id(fn)] = (fn, dense, dense.serialize())
+    _, dense, key = known
     if key not in _LIBS:
-        _LIBS[key] = _compile(fn)
-    return FastFunction(fn, _LIBS[key])
+        _LIBS[key] = _compile(dense)
+    return FastFunction(dense, _LIBS[key])
+
+
+#: The loop appended to a step function's generated C by :func:`compiled_scan`. The carry is
+#: double-buffered: the generated code may read its inputs after writing its outputs.
+_SCAN_C = """
+#include <string.h>
+CASADI_SYMBOL_EXPORT int {name}_scan(const casadi_real* carry0, const casadi_real* rows,
+    const casadi_real* consts, long long n, casadi_real* carry, casadi_real* outs,
+    casadi_int* iw, casadi_real* w, casadi_real* spare) {{
+  const casadi_real* arg[{sz_arg}];
+  casadi_real* res[{sz_res}];
+  casadi_real *cur = carry, *next = spare, *swap;
+  long long k;
+  memcpy(cur, carry0, {n_carry} * sizeof(casadi_real));
+  for (k = 0; k < n; ++k) {{
+    arg[0] = cur; arg[1] = rows + k * {n_row}; arg[2] = consts;
+    res[0] = next; res[1] = outs + k * {n_out};
+    if ({name}(arg, res, iw, w, 0)) return 1;
+    swap = cur; cur = next; next = swap;
+  }}
+  if (cur != carry) memcpy(carry, cur, {n_carry} * sizeof(casadi_real));
+  return 0;
+}}
+"""
+_SCANS: dict[str, ctypes.CDLL | None] = {}
+
+
+class ScanFunction:
+    """A step ``(carry, row, consts) -> (carry_next, row_out)`` looped over the rows of a table.
+
+    Built by :func:`compiled_scan`; :meth:`__call__` runs the loop in C (or, without a
+    compiler, calls the CasADi function row by row: same numbers, slower).
+    """
+
+    def __init__(self, fn: casadi.Function, lib: ctypes.CDLL | None) -> None:
+        self.fn = fn
+        self.n_carry, self.n_row, self.n_const = (fn.numel_in(i) for i in range(3))
+        self.n_out = fn.numel_out(1)
+        self.backend = "casadi" if lib is None else "c"
+        self._lib = lib
+        if lib is not None:
+            c_fn = getattr(lib, f"{fn.name()}_scan")
+            c_fn.restype = ctypes.c_int
+            c_fn.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_longlong] + [ctypes.c_void_p] * 5
+            self._c_fn = c_fn
+
+    def __call__(self, carry0: np.ndarray, rows: np.ndarray,
+                 consts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Run the step over ``rows``.
+
+        Parameters
+        ----------
+        carry0 : ndarray, shape (n_carry,)
+            Carried state before the first row.
+        rows : ndarray, shape (n, n_row)
+            One row per step.
+        consts : ndarray, shape (n_const,)
+            Inputs that stay the same on every row.
+
+        Returns
+        -------
+        carry : ndarray, shape (n_carry,)
+            The carry after the last row.
+        outs : ndarray, shape (n, n_out)
+            Each row's second output.
+        """
+        carry0 = np.ascontiguousarray(carry0, dtype=float).reshape(self.n_carry)
+        rows = np.ascontiguousarray(rows, dtype=float).reshape(-1, self.n_row)
+        consts = np.ascontiguousarray(consts, dtype=float).reshape(self.n_const)
+        n = rows.shape[0]
+        outs = np.empty((n, self.n_out))
+        if self._lib is None:
+            carry = casadi.DM(carry0)
+            for k in range(n):
+                carry, out = self.fn(carry, rows[k], consts)
+                outs[k] = np.asarray(out).ravel()
+            return np.asarray(carry).ravel(), outs
+        carry = np.empty(self.n_carry)
+        spare = np.empty(self.n_carry)
+        iw = np.zeros(max(self.fn.sz_iw(), 1), dtype=np.int64)
+        w = np.zeros(max(self.fn.sz_w(), 1))
+        ptr = [a.ctypes.data for a in (carry0, rows, consts)]
+        ptr_out = [a.ctypes.data for a in (carry, outs, iw, w, spare)]
+        if self._c_fn(*ptr, n, *ptr_out) != 0:
+            raise FloatingPointError(f"{self.fn.name()}: generated code reported an error")
+        return carry, outs
+
+
+def compiled_scan(fn: casadi.Function) -> ScanFunction:
+    """A :class:`ScanFunction` looping the step ``fn`` in generated C.
+
+    ``fn`` takes ``(carry, row, consts)`` (dense column vectors) and returns
+    ``(carry_next, row_out)``; the library (the step and its loop) is cached like
+    :func:`compiled`'s.
+    """
+    fn = densified(fn)
+    if fn.n_in() != 3 or fn.n_out() != 2 or fn.numel_out(0) != fn.numel_in(0):
+        raise ValueError(f"compiled_scan: {fn.name()} must map (carry, row, consts) to "
+                         f"(carry_next, row_out) with carry_next the size of carry")
+    compiler = _compiler()
+    key = fn.serialize() + (compiler or "")
+    if key not in _SCANS:
+        lib = None
+        if compiler is not None:
+            source = _source(fn) + _SCAN_C.format(
+                name=fn.name(), sz_arg=max(fn.sz_arg(), 3), sz_res=max(fn.sz_res(), 2),
+                n_carry=fn.numel_in(0), n_row=fn.numel_in(1), n_out=fn.numel_out(1))
+            lib = _build(source, f"{fn.name()}_scan", compiler, f"{fn.name()}_scan")
+        _SCANS[key] = lib
+    return ScanFunction(fn, _SCANS[key])
+
+
+class Layout:
+    """Named fields of a flat vector: name -> slice, in declaration order.
+
+    Parameters
+    ----------
+    fields : mapping of str to int
+        Field name -> number of entries.
+    """
+
+    def __init__(self, fields: dict[str, int]) -> None:
+        self.slices: dict[str, slice] = {}
+        offset = 0
+        for name, size in fields.items():
+            self.slices[name] = slice(offset, offset + size)
+            offset += size
+        self.size = offset
+
+    def __getitem__(self, name: str) -> slice:
+        return self.slices[name]
+
+    def index(self, name: str) -> int:
+        """Offset of a one-entry field."""
+        return self.slices[name].start
+
+    def split(self, v: casadi.SX) -> dict[str, casadi.SX]:
+        """The fields of the symbolic vector ``v``."""
+        return {k: v[s] for k, s in self.slices.items()}
+
+    def join(self, parts: dict[str, casadi.SX]) -> casadi.SX:
+        """One column vector from all fields (every field must be given, with its size)."""
+        missing = set(self.slices) - set(parts)
+        if missing:
+            raise KeyError(f"Layout.join: fields {sorted(missing)} not given")
+        cols = []
+        for name, s in self.slices.items():
+            part = casadi.vec(casadi.SX(parts[name]))
+            if part.numel() != s.stop - s.start:
+                raise ValueError(f"Layout.join: field {name} has {part.numel()} entries, "
+                                 f"expected {s.stop - s.start}")
+            cols.append(part)
+        return casadi.vertcat(*cols)
+
+    def symbol(self, name: str) -> casadi.SX:
+        """A symbolic vector of this layout's size."""
+        return casadi.SX.sym(name, self.size)

@@ -46,7 +46,8 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, ClassVar, Self
 
@@ -54,7 +55,7 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 
-from estimators.base import Estimator, Tags
+from estimators.base import Estimator, Tags, validate_stream
 from estimators.codegen import compiled
 from estimators.model import (
     DEFAULT_VEHICLE,
@@ -73,6 +74,8 @@ from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
 from estimators.validation import AnyOf, Boolean, InstanceOf, Interval, Nullable, PathLike, Tuple
 
 _STEP_CACHE: dict[tuple, tuple[ca.Function, dict]] = {}
+#: Compiled full steps of the batch path (:mod:`estimators.gaussian_batch`), per graph.
+_BATCH_CACHE: dict[tuple, Any] = {}
 #: Longest interval [s] integrated in one Runge-Kutta step; longer gaps are split.
 MAX_STEP_S = 0.02
 #: Gate value that accepts everything (a finite stand-in for infinity in the compiled graph).
@@ -82,6 +85,34 @@ REST_STD = {State.VY: 0.02, State.YAW_RATE: 0.005}
 LOG_2PI = math.log(2.0 * math.pi)
 #: (state, output) pairs: each offset and the channel it shifts.
 BIAS_OF = ((State.YAW_RATE_BIAS, Output.YAW_RATE), (State.AY_BIAS, Output.AY))
+
+
+_LOADED: dict[tuple, Any] = {}
+
+
+def cached_load(loader: Callable[[Any], Any], arg: Any) -> Any:
+    """``loader(arg)``, remembered per argument and file modification time.
+
+    Parsing and validating a TOML file costs about a millisecond and a reset reads two; over a
+    campaign of short records that is a third of the filter's time. A file edited on disk
+    (new modification time) is read again.
+    """
+    if not isinstance(arg, str | Path):
+        return loader(arg)
+    path = Path(str(arg))
+    try:
+        stamp = path.stat().st_mtime_ns if path.is_file() else None
+    except OSError:
+        stamp = None
+    key = (loader, type(arg), str(arg), stamp)
+    if key not in _LOADED:
+        _LOADED[key] = loader(arg)
+    return _LOADED[key]
+
+
+@lru_cache(maxsize=1)
+def _shipped_noise() -> tuple[str, ...]:
+    return tuple(available_noise())
 
 
 def masked_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, mask, r_var):
@@ -280,7 +311,7 @@ class GaussianFilter(Estimator):
 
     def _graph_key(self) -> tuple:
         """The parameters the symbolic step depends on (the cache key of its graph)."""
-        return (load_single_track(self.vehicle), float(self.mu_nominal),
+        return (cached_load(load_single_track, self.vehicle), float(self.mu_nominal),
                 float(self.low_speed_m_s))
 
     def identity(self) -> dict[str, Any]:
@@ -298,8 +329,8 @@ class GaussianFilter(Estimator):
         if fitted is not None:
             return fitted
         if self.noise is not None:
-            return load_noise(self.noise)
-        return load_noise(self._kind if self._kind in available_noise() else "default")
+            return cached_load(load_noise, self.noise)
+        return cached_load(load_noise, self._kind if self._kind in _shipped_noise() else "default")
 
     def fit(self, streams: Iterable[pd.DataFrame],
             truths: Iterable[pd.DataFrame] | None = None) -> Self:
@@ -333,7 +364,7 @@ class GaussianFilter(Estimator):
         return self
 
     def _reset(self) -> None:
-        params = load_single_track(self.vehicle)
+        params = cached_load(load_single_track, self.vehicle)
         noise = self.resolved_noise()
         model = single_track(params, self.mu_nominal, self.low_speed_m_s)
         key = (type(self), self._graph_key())
@@ -490,12 +521,56 @@ class GaussianFilter(Estimator):
         return max(1.0 / self.n_adapted_[channel], min(dt / self.adapt_tau_s_, 1.0))
 
     def _gate_rejected(self, t: float, channel: int, value: float) -> None:
+        self._record_gate_rejection(t, channel, value, not self._gated_run[channel])
+        self._gated_run[channel] = True
+
+    def _record_gate_rejection(self, t: float, channel: int, value: float,
+                               first: bool) -> None:
+        """Count a gate rejection; the ``first`` of a run of them is also an event."""
         name = Output(channel).name.lower()
         self.rejected_[name] += 1
-        if not self._gated_run[channel]:
-            self._gated_run[channel] = True
+        if first:
             self.events_.append((t, f"{name} gated: innovation beyond the gate (value "
                                     f"{value:.4g})"))
+
+    # --- the compiled batch path -----------------------------------------------------------
+    def run(self, stream: pd.DataFrame) -> pd.DataFrame:
+        """Reset, then estimate over a whole stream in one compiled loop.
+
+        Equal to the :meth:`step` loop (outputs, ``events_``, ``rejected_``, diagnostics and
+        the state streaming continues from), but the whole step runs in generated C
+        (:mod:`estimators.gaussian_batch`). See :meth:`estimators.base.Estimator.run`.
+        """
+        self.validate_params()
+        t, z = validate_stream(stream, self.required_channels)
+        self.reset()
+        out = self._run_compiled(t, z)
+        frame = pd.DataFrame(out, columns=list(self.outputs))
+        frame.insert(0, "t", t)
+        return frame
+
+    def _run_compiled(self, t: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Advance over samples ``t``, ``z`` (after :meth:`reset` or earlier steps)."""
+        from estimators import gaussian_batch as gb
+
+        key = (type(self), self._graph_key())
+        if key not in _BATCH_CACHE:
+            params = cached_load(load_single_track, self.vehicle)
+            model = single_track(params, self.mu_nominal, self.low_speed_m_s)
+            _BATCH_CACHE[key] = gb.BatchRunner(self, self.build_step(model))
+        runner = _BATCH_CACHE[key]
+        if self.t_prev_ is not None and not t[0] > self.t_prev_:
+            raise ValueError(f"time stamps must be finite and strictly increasing: got "
+                             f"t={float(t[0])!r} after t={self.t_prev_!r}")
+        dt0 = 0.0 if self.t_prev_ is None else float(t[0]) - self.t_prev_
+        rows = gb.expand_rows(t, z, dt0, MAX_STEP_S)
+        carry, outs = runner.scan(gb.carry_of(self), rows, gb.consts_of(self))
+        if len(rows) != len(t):
+            outs = outs[rows[:, gb.ROW.index("final")] > 0]
+        gb.replay(self, t, z, outs)
+        gb.restore(self, carry, runner.carry)
+        self.t_prev_ = float(t[-1])
+        return outs[:, gb.OUT["y"]]
 
     def _rest_step(self, t: float, dt: float, meas: tuple[float, float, float]) -> None:
         """At rest or reversing: no model; vy -> 0, offsets from the readings (if any)."""
