@@ -23,8 +23,9 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
-from estimators.base import Estimator, Tags
+from estimators.base import Estimator, Tags, validate_stream
 from estimators.model import DEFAULT_VEHICLE, single_track
 from estimators.params import SingleTrackParams, load_single_track
 from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
@@ -147,9 +148,44 @@ class ScheduledObserver(Estimator):
         f = s - i
         return tuple(m[i] + f * (m[i + 1] - m[i]) for m in self.table_)
 
+    def matrices_along(self, speeds: np.ndarray) -> tuple[np.ndarray, ...]:
+        """:meth:`matrices_at` for many speeds [m/s] at once (the same arithmetic).
+
+        Returns ``A, B, C, D, L, pole_max`` with a leading axis over ``speeds``.
+        """
+        s = np.minimum(np.maximum(np.asarray(speeds, float), 0.0) / self.dv_,
+                       len(SPEED_GRID_M_S) - 1.000001)
+        i = s.astype(np.int64)
+        f = s - i
+        return tuple(m[i] + f.reshape(f.shape + (1,) * (m.ndim - 1)) * (m[i + 1] - m[i])
+                     for m in self.table_)
+
     def correction(self, e: np.ndarray) -> np.ndarray:
         """Output-error signal (yaw_rate, ay) fed through ``L`` (identity for Luenberger)."""
         return e
+
+    def switching_terms(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(rho, phi)`` of a switching term ``rho tanh(e / phi)`` in :meth:`correction`,
+        None without one (the compiled batch path's form of :meth:`correction`)."""
+        return None
+
+    def run(self, stream: pd.DataFrame) -> pd.DataFrame:
+        """Reset, then estimate over a whole stream in one compiled loop.
+
+        Equal to the :meth:`step` loop (outputs, ``events_``, ``rejected_`` and the state
+        streaming continues from); see :mod:`estimators.observers_batch` and
+        :meth:`estimators.base.Estimator.run`.
+        """
+        from estimators import observers_batch
+
+        self.validate_params()
+        t, z = validate_stream(stream, self.required_channels)
+        self.reset()
+        out = observers_batch.run_compiled(
+            self, t, z, (load_single_track(self.vehicle),), EULER_MARGIN, MAX_ABS_VY_M_S)
+        frame = pd.DataFrame(out, columns=list(self.outputs))
+        frame.insert(0, "t", t)
+        return frame
 
     def _step(self, t: float, dt: float, z: tuple[float, ...]) -> tuple[float, ...]:
         swa, r_meas, ay_meas, vx = z

@@ -55,3 +55,6 @@ class SlidingModeObserver(ScheduledObserver):
 
     def correction(self, e: np.ndarray) -> np.ndarray:
         return e + self.rho_ * np.tanh(e / self.phi_)
+
+    def switching_terms(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.rho_, self.phi_

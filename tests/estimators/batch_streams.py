@@ -10,6 +10,8 @@ prediction-only sub-steps). Seeded.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pandas as pd
 
@@ -48,3 +50,19 @@ def everything(seed: int = 0) -> pd.DataFrame:
     keep[int(0.72 * n):int(0.72 * n) + 20] = False
     keep[int(0.2 * n):int(0.2 * n) + 60] = False
     return st[keep].reset_index(drop=True)
+
+
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*(?:[eE][-+]?\d+)?|nan|inf)")
+
+
+def assert_same_events(a: list[tuple[float, str]], b: list[tuple[float, str]],
+                       atol: float = 1e-9) -> None:
+    """Same events in the same order: equal times and texts, the numbers quoted in the texts
+    equal to ``atol`` (the two paths may round the last bit differently)."""
+    assert len(a) == len(b), (a, b)
+    for (ta, ra), (tb, rb) in zip(a, b, strict=True):
+        assert ta == tb, (ta, tb)
+        assert _NUMBER.sub("#", ra) == _NUMBER.sub("#", rb), (ra, rb)
+        na = [float(v) for v in _NUMBER.findall(ra)]
+        nb = [float(v) for v in _NUMBER.findall(rb)]
+        np.testing.assert_allclose(na, nb, rtol=0, atol=atol, err_msg=f"{ra} vs {rb}")

@@ -13,7 +13,7 @@ from estimators import gaussian
 from estimators.ekf import EKF
 from estimators.linear_kf import LinearKF
 from estimators.ukf import UKF
-from tests.estimators.batch_streams import everything
+from tests.estimators.batch_streams import assert_same_events, everything
 
 ATOL = 1e-9
 FILTERS = {
@@ -63,7 +63,7 @@ def test_run_equals_step_loop(name, stream):
     run_state, run_events, run_rejected = state_of(est), list(est.events_), dict(est.rejected_)
     looped = step_loop(est, stream)
     np.testing.assert_allclose(ran[list(est.outputs)].to_numpy(), looped, rtol=0, atol=ATOL)
-    assert run_events == est.events_
+    assert_same_events(run_events, est.events_)
     assert run_rejected == dict(est.rejected_)
     assert_same_state(run_state, state_of(est))
 
@@ -98,7 +98,7 @@ def test_streaming_goes_on_after_run(name, stream):
     events = list(est.events_)
     looped = step_loop(est, stream)
     np.testing.assert_allclose(np.vstack([head, tail]), looped, rtol=0, atol=ATOL)
-    assert events == est.events_
+    assert_same_events(events, est.events_)
 
 
 def test_fallback_without_compiler_gives_the_same_numbers(stream, monkeypatch):
