@@ -1,25 +1,37 @@
-"""Per-step latency of each registered estimator on a 200 Hz stream, against naive baselines.
+"""Cost of each classical estimator's ``run`` per sample: the compiled batch path against the
+per-step path, in the same process on the same 200 Hz stream.
 
-Run: ``python benchmarks/bench_estimators.py [seconds]``. The baselines, measured in the same
-run, are filterpy's ExtendedKalmanFilter / UnscentedKalmanFilter with the CasADi model called
+Run: ``python benchmarks/bench_estimators.py [--seconds 20] [--repeats 5] [--baselines]``.
+
+``run`` is the compiled batch path (the whole step looped in generated C, see
+:mod:`estimators.gaussian_batch`, :mod:`estimators.observers_batch`); the per-step path is
+:meth:`estimators.base.Estimator.run`, the loop over ``step`` that streaming uses (what ``run``
+was before the batch path). Both include ``reset`` and the stream's validation; the best of
+``--repeats`` is reported. Issue 10's target: EKF ``run`` <= 2 us per sample. ``--baselines``
+adds filterpy's ExtendedKalmanFilter / UnscentedKalmanFilter with the CasADi model called
 naively per step (one call each for f, F, h, H; one per sigma point).
 """
 
 from __future__ import annotations
 
-import sys
+import argparse
 import time
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 import estimators
+from estimators.base import Estimator
 from estimators.model import N_X, State, single_track
 from estimators.noise import load_noise
 from estimators.testing import synthetic_stream
 
+#: The classical estimators of issue 10, and the linear KF.
+CLASSICAL = ("kinematic", "luenberger", "sliding_mode", "ekf", "ukf", "linear_kf")
+
 
 def naive(kind: str, stream) -> float:
+    """us per step of a filterpy filter calling the CasADi model naively (a baseline)."""
     model = single_track()
     noise = load_noise()
     q = np.diag(noise.process_noise)
@@ -64,24 +76,52 @@ def naive(kind: str, stream) -> float:
     return (time.perf_counter() - start) / (len(t) - 1) * 1e6
 
 
-def main(seconds: float = 5.0) -> None:
-    stream = synthetic_stream(duration_s=seconds)
-    rows = [("naive filterpy EKF (baseline)", naive("ekf", stream)),
-            ("naive filterpy UKF (baseline)", naive("ukf", stream))]
-    for name in estimators.available():
+def best_us_per_sample(fn, n: int, repeats: int) -> float:
+    """Best wall time of ``fn()`` over ``repeats`` calls, in us per sample of ``n``."""
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best / n * 1e6
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0, help="stream length [s] at 200 Hz")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--baselines", action="store_true",
+                    help="also time naive filterpy EKF/UKF loops")
+    args = ap.parse_args()
+    stream = synthetic_stream(duration_s=args.seconds, seed=0)
+    n = len(stream)
+    print(f"{n} samples ({args.seconds:g} s at 200 Hz), best of {args.repeats}")
+    print(f"{'estimator':14s} {'run us/sample':>14s} {'per-step us/sample':>19s} "
+          f"{'speed-up':>9s} {'backend':>8s}")
+    for name in CLASSICAL:
         est = estimators.make(name)
-        est.run(stream.iloc[:10])  # build and compile outside the timing
-        best = np.inf
-        for _ in range(3):
-            start = time.perf_counter()
-            est.run(stream)
-            best = min(best, (time.perf_counter() - start) / len(stream) * 1e6)
-        rows.append((name, best))
-    base = rows[0][1]
-    print(f"{'estimator':32s} {'us/step':>9s} {'vs naive EKF':>13s}")
-    for name, us in rows:
-        print(f"{name:32s} {us:9.1f} {us / base:12.2f}x")
+        est.run(stream.iloc[:50])  # build and compile outside the timing
+        fast = best_us_per_sample(lambda est=est: est.run(stream), n, args.repeats)
+        slow = best_us_per_sample(lambda est=est: Estimator.run(est, stream), n,
+                                  max(1, args.repeats // 2))
+        backend = _backend(name)
+        print(f"{name:14s} {fast:14.2f} {slow:19.1f} {slow / fast:8.1f}x {backend:>8s}")
+    if args.baselines:
+        for kind in ("ekf", "ukf"):
+            print(f"naive filterpy {kind.upper()} (baseline): {naive(kind, stream):.1f} us/step")
+
+
+def _backend(name: str) -> str:
+    """Which backend the estimator's compiled loop got ("c" or the "casadi" fallback)."""
+    from estimators import gaussian, kinematic, observers_batch
+
+    pools = {"kinematic": kinematic._SCAN.values(),
+             "luenberger": observers_batch._RUNNERS.values(),
+             "sliding_mode": observers_batch._RUNNERS.values()}
+    scans = list(pools[name]) if name in pools else [
+        r.scan for key, r in gaussian._BATCH_CACHE.items() if key[0]._kind == name]
+    return ",".join(sorted({s.backend for s in scans})) or "?"
 
 
 if __name__ == "__main__":
-    main(float(sys.argv[1]) if len(sys.argv) > 1 else 5.0)
+    main()
