@@ -4,13 +4,15 @@
 campaign's first N records, runs it cold (fresh output folder and cache) with the five
 classical estimators on a local Dask cluster, and prints wall time, records/s, simulated
 driving time and the extrapolation to 10,000 records. Issue 10's target: 10,000 records of
-20 s in <= 30 min on the 2-core machine.
+20 s in <= 30 min on the 2-core machine. The load average before and after is printed: on a
+shared machine other jobs' load slows the campaign in proportion.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import tempfile
 import time
 from importlib import resources
@@ -35,6 +37,7 @@ def main() -> None:
     recs = draw_records(camp.spec)
     driving_s = sum(r.scenario.record_duration_s for r in recs)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_campaign_"))
+    print("load average before (1, 5, 15 min): " + ", ".join(f"{v:.2f}" for v in os.getloadavg()))
     t0 = time.perf_counter()
     res = run_campaign(camp, out / "run", estimators=args.estimators.split(","),
                        workers=args.workers)
@@ -46,6 +49,7 @@ def main() -> None:
     per_20s = wall / driving_s * 20.0
     print(f"extrapolated: 10,000 records of 20 s in {per_20s * 10_000 / 60:.0f} min "
           "(target <= 30 min)")
+    print("load average after (1, 5, 15 min): " + ", ".join(f"{v:.2f}" for v in os.getloadavg()))
     print(f"report: {out / 'run' / 'report.md'}")
 
 

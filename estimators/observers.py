@@ -181,8 +181,7 @@ class ScheduledObserver(Estimator):
         self.validate_params()
         t, z = validate_stream(stream, self.required_channels)
         self.reset()
-        out = observers_batch.run_compiled(
-            self, t, z, (load_single_track(self.vehicle),), EULER_MARGIN, MAX_ABS_VY_M_S)
+        out = observers_batch.run_compiled(self, t, z, EULER_MARGIN, MAX_ABS_VY_M_S)
         frame = pd.DataFrame(out, columns=list(self.outputs))
         frame.insert(0, "t", t)
         return frame

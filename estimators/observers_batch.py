@@ -15,6 +15,7 @@ whose interval needs ``n_sub`` Euler sub-steps becomes ``n_sub`` rows, the last 
 
 from __future__ import annotations
 
+from types import SimpleNamespace
 from typing import TYPE_CHECKING
 
 import casadi as ca
@@ -47,18 +48,25 @@ VY, R, R_BIAS, AY_BIAS = range(N_S)
 ROW = Layout({"t": 1, "dt": 1, "h": 1, "final": 1, "value": 4, "ok": 4, "A": N_S * N_S,
               "B": N_S, "C": N_M * N_S, "D": N_M, "L": N_S * N_M})
 CARRY = Layout({"x": N_S, "started": 1, "held_delta": 1, "held_speed": 1, **GUARD_CARRY})
-CONSTS = Layout({"ratio": 1, "bias_pole": 1, "rho": N_M, "phi": N_M, "sliding": 1})
+CONSTS = Layout({"ratio": 1, "bias_pole": 1, "rho": N_M, "phi": N_M, "sliding": 1,
+                 "max_angle": 1, "max_rate": 1, "ay_limit": 1})
 OUT = Layout({"y": 2, **GUARD_FLAGS, "restart": 1, "diverged": N_S})
 
 
-def full_step(est: ScheduledObserver, max_abs_vy_m_s: float, name: str) -> ca.Function:
-    """The symbolic full step ``(carry, row, consts) -> (carry_next, row_out)``."""
+def full_step(max_abs_vy_m_s: float, name: str) -> ca.Function:
+    """The symbolic full step ``(carry, row, consts) -> (carry_next, row_out)``.
+
+    Everything vehicle-specific (schedule, guard limits, steering ratio) is an input, so one
+    compiled library serves every vehicle.
+    """
     carry_sym, row_sym, const_sym = CARRY.symbol("carry"), ROW.symbol("row"), CONSTS.symbol("c")
     c, r, k = CARRY.split(carry_sym), ROW.split(row_sym), CONSTS.split(const_sym)
     t, dt, h, final = r["t"], r["dt"], r["h"], r["final"]
     value = {ch: r["value"][i] for i, ch in enumerate(CHANNELS)}
     ok = {ch: r["ok"][i] for i, ch in enumerate(CHANNELS)}
-    passed, guard_next, gflags = guard_symbolic(est.guard_, c, t, value, ok)
+    limits = SimpleNamespace(max_angle=k["max_angle"], max_rate=k["max_rate"],
+                             ay_limit=k["ay_limit"])
+    passed, guard_next, gflags = guard_symbolic(limits, c, t, value, ok)
     r_ok, ay_ok = passed["yaw_rate"], passed["ay"]
     r_meas, ay_meas = value["yaw_rate"], value["ay"]
     # numpy's matrices are row-major: reshape the row-major flat entries.
@@ -121,11 +129,11 @@ def full_step(est: ScheduledObserver, max_abs_vy_m_s: float, name: str) -> ca.Fu
 _RUNNERS: dict[tuple, ScanFunction] = {}
 
 
-def runner(est: ScheduledObserver, key: tuple, max_abs_vy_m_s: float) -> ScanFunction:
-    """The compiled loop for ``est``'s vehicle (the guard's limits are graph constants)."""
-    key = (*key, float(max_abs_vy_m_s))
+def runner(max_abs_vy_m_s: float) -> ScanFunction:
+    """The compiled loop (one per divergence bound, for every vehicle)."""
+    key = float(max_abs_vy_m_s)
     if key not in _RUNNERS:
-        _RUNNERS[key] = compiled_scan(full_step(est, max_abs_vy_m_s, "observer_full"))
+        _RUNNERS[key] = compiled_scan(full_step(max_abs_vy_m_s, "observer_full"))
     return _RUNNERS[key]
 
 
@@ -183,6 +191,10 @@ def consts_of(est: ScheduledObserver) -> np.ndarray:
     consts = np.zeros(CONSTS.size)
     consts[CONSTS.index("ratio")] = est.ratio_
     consts[CONSTS.index("bias_pole")] = est.bias_pole_1_s
+    guard = est.guard_
+    consts[CONSTS.index("max_angle")] = guard.max_angle
+    consts[CONSTS.index("max_rate")] = guard.max_rate
+    consts[CONSTS.index("ay_limit")] = guard.ay_limit
     terms = est.switching_terms()
     consts[CONSTS["phi"]] = 1.0  # unused without a switching term, but never a 0 divisor
     if terms is not None:
@@ -213,7 +225,7 @@ def replay(est: ScheduledObserver, t: np.ndarray, z: np.ndarray, outs: np.ndarra
             est.events_.append((tk, f"restarted: state {state!r}"))
 
 
-def run_compiled(est: ScheduledObserver, t: np.ndarray, z: np.ndarray, key: tuple,
+def run_compiled(est: ScheduledObserver, t: np.ndarray, z: np.ndarray,
                  euler_margin: float, max_abs_vy_m_s: float) -> np.ndarray:
     """Advance ``est`` over samples ``t``, ``z``; returns the outputs, one row per sample."""
     if est.t_prev_ is not None and not t[0] > est.t_prev_:
@@ -221,7 +233,7 @@ def run_compiled(est: ScheduledObserver, t: np.ndarray, z: np.ndarray, key: tupl
                          f"t={float(t[0])!r} after t={est.t_prev_!r}")
     dt0 = 0.0 if est.t_prev_ is None else float(t[0]) - est.t_prev_
     rows = rows_of(est, t, z, dt0, euler_margin)
-    carry, outs = runner(est, key, max_abs_vy_m_s)(carry_of(est), rows, consts_of(est))
+    carry, outs = runner(max_abs_vy_m_s)(carry_of(est), rows, consts_of(est))
     if len(rows) != len(t):
         outs = outs[rows[:, ROW.index("final")] > 0]
     replay(est, t, z, outs)

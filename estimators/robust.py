@@ -249,7 +249,8 @@ def guard_symbolic(guard: SampleGuard, carry: dict[str, Any], t: Any, value: dic
     Parameters
     ----------
     guard : SampleGuard
-        The limits (constants of the graph).
+        The limits: its ``max_angle``, ``max_rate`` and ``ay_limit`` (numbers, constants of
+        the graph, or symbols, inputs of it).
     carry : dict
         The :data:`GUARD_CARRY` fields before the sample (``failing`` in
         :data:`GUARD_CHANNELS` order).
