@@ -540,17 +540,24 @@ class GaussianFilter(Estimator):
         Equal to the :meth:`step` loop (outputs, ``events_``, ``rejected_``, diagnostics and
         the state streaming continues from), but the whole step runs in generated C
         (:mod:`estimators.gaussian_batch`). See :meth:`estimators.base.Estimator.run`.
+        Afterwards ``run_diagnostics_`` holds, per sample, what :meth:`diagnostics` gives
+        after that sample's ``step`` (columns ``nis``, ``nis_dof``), so a caller that records
+        the NIS needs no step loop.
         """
         self.validate_params()
         t, z = validate_stream(stream, self.required_channels)
         self.reset()
-        out = self._run_compiled(t, z)
+        out, diag = self._run_compiled(t, z)
         frame = pd.DataFrame(out, columns=list(self.outputs))
         frame.insert(0, "t", t)
+        self.run_diagnostics_ = pd.DataFrame(diag, columns=["nis", "nis_dof"])
         return frame
 
-    def _run_compiled(self, t: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """Advance over samples ``t``, ``z`` (after :meth:`reset` or earlier steps)."""
+    def _run_compiled(self, t: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Advance over samples ``t``, ``z`` (after :meth:`reset` or earlier steps).
+
+        Returns the outputs and the (nis, nis_dof) after each sample.
+        """
         from estimators import gaussian_batch as gb
 
         key = (type(self), self._graph_key())
@@ -570,7 +577,8 @@ class GaussianFilter(Estimator):
         gb.replay(self, t, z, outs)
         gb.restore(self, carry, runner.carry)
         self.t_prev_ = float(t[-1])
-        return outs[:, gb.OUT["y"]]
+        nis = np.column_stack([outs[:, gb.OUT.index("nis")], outs[:, gb.OUT.index("nis_dof")]])
+        return outs[:, gb.OUT["y"]], nis
 
     def _rest_step(self, t: float, dt: float, meas: tuple[float, float, float]) -> None:
         """At rest or reversing: no model; vy -> 0, offsets from the readings (if any)."""

@@ -31,10 +31,15 @@ def stream():
     return everything()
 
 
-def step_loop(est, stream):
+def step_loop(est, stream, nis: list | None = None):
     est.reset()
-    sensors = stream[["t", *est.required_channels]].to_dict("records")
-    return np.array([[s[o] for o in est.outputs] for s in map(est.step, sensors)])
+    out = []
+    for sample in stream[["t", *est.required_channels]].to_dict("records"):
+        res = est.step(sample)
+        out.append([res[o] for o in est.outputs])
+        if nis is not None:
+            nis.append([est.nis_, est.nis_dof_])
+    return np.array(out)
 
 
 def state_of(est) -> dict:
@@ -61,7 +66,10 @@ def test_run_equals_step_loop(name, stream):
     est = FILTERS[name]()
     ran = est.run(stream)
     run_state, run_events, run_rejected = state_of(est), list(est.events_), dict(est.rejected_)
-    looped = step_loop(est, stream)
+    run_nis = est.run_diagnostics_[["nis", "nis_dof"]].to_numpy()
+    nis: list = []
+    looped = step_loop(est, stream, nis)
+    np.testing.assert_allclose(run_nis, np.array(nis), rtol=0, atol=ATOL)
     np.testing.assert_allclose(ran[list(est.outputs)].to_numpy(), looped, rtol=0, atol=ATOL)
     assert_same_events(run_events, est.events_)
     assert run_rejected == dict(est.rejected_)
