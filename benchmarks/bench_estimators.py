@@ -1,7 +1,8 @@
 """Cost of each classical estimator's ``run`` per sample: the compiled batch path against the
 per-step path, in the same process on the same 200 Hz stream.
 
-Run: ``python benchmarks/bench_estimators.py [--seconds 20] [--repeats 5] [--baselines]``.
+Run: ``python benchmarks/bench_estimators.py [--seconds 20] [--repeats 5] [--baselines]
+[--all]``.
 
 ``run`` is the compiled batch path (the whole step looped in generated C, see
 :mod:`estimators.gaussian_batch`, :mod:`estimators.observers_batch`); the per-step path is
@@ -92,13 +93,15 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--baselines", action="store_true",
                     help="also time naive filterpy EKF/UKF loops")
+    ap.add_argument("--all", action="store_true",
+                    help="every registered estimator, not only the classical ones")
     args = ap.parse_args()
     stream = synthetic_stream(duration_s=args.seconds, seed=0)
     n = len(stream)
     print(f"{n} samples ({args.seconds:g} s at 200 Hz), best of {args.repeats}")
     print(f"{'estimator':14s} {'run us/sample':>14s} {'per-step us/sample':>19s} "
           f"{'speed-up':>9s} {'backend':>8s}")
-    for name in CLASSICAL:
+    for name in estimators.available() if args.all else CLASSICAL:
         est = estimators.make(name)
         est.run(stream.iloc[:50])  # build and compile outside the timing
         fast = best_us_per_sample(lambda est=est: est.run(stream), n, args.repeats)
@@ -120,7 +123,7 @@ def _backend(name: str) -> str:
              "sliding_mode": observers_batch._RUNNERS.values()}
     scans = list(pools[name]) if name in pools else [
         r.scan for key, r in gaussian._BATCH_CACHE.items() if key[0]._kind == name]
-    return ",".join(sorted({s.backend for s in scans})) or "?"
+    return ",".join(sorted({s.backend for s in scans})) or "-"
 
 
 if __name__ == "__main__":
