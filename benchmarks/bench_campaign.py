@@ -21,6 +21,33 @@ from pathlib import Path
 CLASSICAL = ("kinematic", "luenberger", "sliding_mode", "ekf", "ukf")
 
 
+class PhaseTimer:
+    """A progress hook that splits the wall time between the campaign's stages.
+
+    The time since the previous progress event is charged to the stage of the event that
+    ends it (a group simulated, an estimate done); the time up to an estimate stage's start
+    (assembling a vehicle's dataset) to ``other``. Scoring a vehicle's records happens before
+    the next vehicle's first group is reported, so it is charged to ``simulate``: the split
+    is an upper bound for simulation.
+    """
+
+    def __init__(self) -> None:
+        self.last = time.perf_counter()
+        self.spent: dict[str, float] = {}
+
+    def _charge(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.spent[stage] = self.spent.get(stage, 0.0) + now - self.last
+        self.last = now
+
+    def start(self, stage: str, total: int) -> None:
+        self._charge("other")
+
+    def advance(self, stage: str, n: int = 1) -> None:
+        if n:
+            self._charge(stage)
+
+
 def main() -> None:
     from study.campaign import draw_records, load_campaign, run_campaign
 
@@ -39,13 +66,17 @@ def main() -> None:
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_campaign_"))
     print("load average before (1, 5, 15 min): " + ", ".join(f"{v:.2f}" for v in os.getloadavg()))
     t0 = time.perf_counter()
+    timer = PhaseTimer()
     res = run_campaign(camp, out / "run", estimators=args.estimators.split(","),
-                       workers=args.workers)
+                       workers=args.workers, progress=timer)
     wall = time.perf_counter() - t0
+    timer._charge("report")
     n = res.stats["n_records"]
     print(f"{n} records, {driving_s / 3600:.2f} h of driving ({driving_s / n:.1f} s mean), "
           f"{len(args.estimators.split(','))} estimators: {wall:.0f} s wall, "
           f"{n / wall:.2f} records/s, {driving_s / wall:.0f}x real time")
+    print("wall time by stage: " + ", ".join(
+        f"{k} {v:.0f} s ({v / wall:.0%})" for k, v in timer.spent.items()))
     per_20s = wall / driving_s * 20.0
     print(f"extrapolated: 10,000 records of 20 s in {per_20s * 10_000 / 60:.0f} min "
           "(target <= 30 min)")
