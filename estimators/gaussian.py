@@ -14,6 +14,10 @@ to C once per parameter set (:mod:`estimators.codegen`): a step costs one call. 
 filterpy's (``filterpy.kalman.ExtendedKalmanFilter``, ``UnscentedKalmanFilter`` with
 ``MerweScaledSigmaPoints``); the tests check the two agree step by step.
 
+``run`` goes further: everything a step does, the Python parts below included, is one symbolic
+function looped over the whole record in generated C (:mod:`estimators.gaussian_batch`); the
+tests check it equals the ``step`` loop (outputs, events, diagnostics).
+
 Missing measurements: a channel without a finite reading gets mask 0. Its row of the predicted
 measurement covariance and of the cross covariance is zeroed and its innovation is 0, so its
 gain column is exactly 0: identical to leaving the channel out, with no Python branch.
