@@ -61,6 +61,7 @@ import pandas as pd
 
 from estimators.base import Estimator, Tags, validate_stream
 from estimators.codegen import compiled
+from estimators.kalman_update import gated_adaptive_update, leading_minors, packed
 from estimators.model import (
     DEFAULT_VEHICLE,
     N_U,
@@ -117,56 +118,6 @@ def cached_load(loader: Callable[[Any], Any], arg: Any) -> Any:
 @lru_cache(maxsize=1)
 def _shipped_noise() -> tuple[str, ...]:
     return tuple(available_noise())
-
-
-def masked_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, mask, r_var):
-    """Symbolic Kalman update with a 0/1 mask over the measurement channels.
-
-    Returns ``x, P, innovation, NIS, S``. ``P`` is symmetrised (the subtraction form is not
-    symmetric to rounding).
-    """
-    m = ca.diag(mask)
-    s = m @ p_yy @ m + ca.diag(r_var)
-    p_xy_m = p_xy @ m
-    nu = mask * (z - y_pred)
-    s_inv = ca.inv(s)
-    k = p_xy_m @ s_inv
-    x = x_prior + k @ nu
-    p = p_prior - k @ s @ k.T
-    p = 0.5 * (p + p.T)
-    nis = nu.T @ s_inv @ nu
-    return x, p, nu, nis, s
-
-
-def gated_adaptive_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, mask, r_var, gate2, lam,
-                          r_lo, r_hi):
-    """Gate each channel, update, and adapt R (see the module docstring); symbolic.
-
-    Returns ``x, P, innovation, NIS, accepted, r_var_new, log_det_s`` (``log det S`` of the
-    accepted channels).
-    """
-    nu_raw = mask * (z - y_pred)
-    s_diag = ca.diag(p_yy) + r_var
-    accepted = mask * (nu_raw * nu_raw <= gate2 * s_diag)
-    x, p, nu, nis, s = masked_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, accepted, r_var)
-    # Residual after the update and the posterior output covariance, to first order:
-    # eps = nu - P_yy M S^-1 nu, H P+ H' = P_yy - P_yy M S^-1 M P_yy.
-    m = ca.diag(accepted)
-    gain_y = p_yy @ m @ ca.inv(s)
-    eps = nu - gain_y @ nu
-    post = ca.diag(p_yy - gain_y @ m @ p_yy)
-    # A rejected channel contributes its innovation clipped at the gate.
-    eps2 = ca.if_else(accepted > 0, eps * eps, ca.fmin(nu_raw * nu_raw, gate2 * s_diag))
-    matched = (1 - lam) * r_var + lam * (eps2 + post)
-    r_new = ca.if_else(mask > 0, ca.fmin(ca.fmax(matched, r_lo), r_hi), r_var)
-    # log det of the accepted channels' S (the others contribute their r_i to det S).
-    log_det = ca.log(ca.det(s)) - ca.sum1((1 - accepted) * ca.log(r_var))
-    return x, p, nu, nis, accepted, r_new, log_det
-
-
-def leading_minors(p) -> ca.SX:
-    """The leading principal minors of ``p``: all > 0 iff ``p`` is positive definite."""
-    return ca.vertcat(*[ca.det(p[:k, :k]) for k in range(1, p.shape[0] + 1)])
 
 
 class GaussianFilter(Estimator):
@@ -562,27 +513,14 @@ class GaussianFilter(Estimator):
 
         Returns the outputs and the (nis, nis_dof) after each sample.
         """
-        from estimators import gaussian_batch as gb
+        from estimators import gaussian_batch
 
         key = (type(self), self._graph_key())
         if key not in _BATCH_CACHE:
             params = cached_load(load_single_track, self.vehicle)
             model = single_track(params, self.mu_nominal, self.low_speed_m_s)
-            _BATCH_CACHE[key] = gb.BatchRunner(self, self.build_step(model))
-        runner = _BATCH_CACHE[key]
-        if self.t_prev_ is not None and not t[0] > self.t_prev_:
-            raise ValueError(f"time stamps must be finite and strictly increasing: got "
-                             f"t={float(t[0])!r} after t={self.t_prev_!r}")
-        dt0 = 0.0 if self.t_prev_ is None else float(t[0]) - self.t_prev_
-        rows = gb.expand_rows(t, z, dt0, MAX_STEP_S)
-        carry, outs = runner.scan(gb.carry_of(self), rows, gb.consts_of(self))
-        if len(rows) != len(t):
-            outs = outs[rows[:, gb.ROW.index("final")] > 0]
-        gb.replay(self, t, z, outs)
-        gb.restore(self, carry, runner.carry)
-        self.t_prev_ = float(t[-1])
-        nis = np.column_stack([outs[:, gb.OUT.index("nis")], outs[:, gb.OUT.index("nis_dof")]])
-        return outs[:, gb.OUT["y"]], nis
+            _BATCH_CACHE[key] = gaussian_batch.BatchRunner(self, self.build_step(model))
+        return gaussian_batch.run_compiled(self, _BATCH_CACHE[key], t, z, MAX_STEP_S)
 
     def _rest_step(self, t: float, dt: float, meas: tuple[float, float, float]) -> None:
         """At rest or reversing: no model; vy -> 0, offsets from the readings (if any)."""
@@ -648,30 +586,3 @@ class GaussianFilter(Estimator):
         x0, p0 = lay["x"].start, lay["P"].start
         return (float(w[x0 + State.VY]), float(w[x0 + State.VX]),
                 float(w[x0 + State.YAW_RATE]), float(w[p0 + State.VY * (N_X + 1)]))
-
-
-def packed(fn: ca.Function) -> tuple[ca.Function, dict[str, slice | int]]:
-    """``fn`` with all inputs stacked into one vector and all outputs into another.
-
-    One flat buffer each way makes a call from Python nearly free. Returns the packed function
-    and its layout: input name -> slice, ``"out_" + output name`` -> slice (``out_nis`` an
-    index), plus ``state`` / ``out_state``, the slices of ``x`` and ``P`` together.
-    """
-    layout: dict[str, slice | int] = {}
-    pieces, offset = [], 0
-    w = ca.SX.sym("w", sum(fn.numel_in(i) for i in range(fn.n_in())))
-    for i in range(fn.n_in()):
-        n = fn.numel_in(i)
-        layout[fn.name_in(i)] = slice(offset, offset + n)
-        pieces.append(ca.reshape(w[offset:offset + n], *fn.size_in(i)))
-        offset += n
-    outs = fn.call(pieces)
-    offset = 0
-    for i in range(fn.n_out()):
-        n = fn.numel_out(i)
-        layout["out_" + fn.name_out(i)] = slice(offset, offset + n)
-        offset += n
-    layout["out_nis"] = layout["out_nis"].start
-    layout["state"] = slice(layout["x"].start, layout["P"].stop)
-    layout["out_state"] = slice(layout["out_x_new"].start, layout["out_P_new"].stop)
-    return ca.Function(fn.name(), [w], [ca.vertcat(*[ca.vec(o) for o in outs])]), layout

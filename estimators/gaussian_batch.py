@@ -341,3 +341,25 @@ def replay(est: GaussianFilter, t: np.ndarray, z: np.ndarray, outs: np.ndarray) 
             vy = float(row[OUT.index("reinit_vy")])
             minors = [float(v) for v in row[OUT["minors"]]]
             est.events_.append((tk, f"re-initialised: vy={vy!r}, minors={minors!r}"))
+
+
+def run_compiled(est: GaussianFilter, runner: BatchRunner, t: np.ndarray, z: np.ndarray,
+                 max_step_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Advance ``est`` over samples ``t``, ``z`` with ``runner``'s compiled loop.
+
+    Returns the outputs (one row per sample) and the (nis, nis_dof) after each sample; leaves
+    ``est`` in the state the ``step`` loop would (events and counts included).
+    """
+    if est.t_prev_ is not None and not t[0] > est.t_prev_:
+        raise ValueError(f"time stamps must be finite and strictly increasing: got "
+                         f"t={float(t[0])!r} after t={est.t_prev_!r}")
+    dt0 = 0.0 if est.t_prev_ is None else float(t[0]) - est.t_prev_
+    rows = expand_rows(t, z, dt0, max_step_s)
+    carry, outs = runner.scan(carry_of(est), rows, consts_of(est))
+    if len(rows) != len(t):
+        outs = outs[rows[:, ROW.index("final")] > 0]
+    replay(est, t, z, outs)
+    restore(est, carry, runner.carry)
+    est.t_prev_ = float(t[-1])
+    nis = np.column_stack([outs[:, OUT.index("nis")], outs[:, OUT.index("nis_dof")]])
+    return outs[:, OUT["y"]], nis
