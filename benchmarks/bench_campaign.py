@@ -35,17 +35,18 @@ class PhaseTimer:
         self.last = time.perf_counter()
         self.spent: dict[str, float] = {}
 
-    def _charge(self, stage: str) -> None:
+    def charge(self, stage: str) -> None:
+        """Charge the time since the last event to ``stage``."""
         now = time.perf_counter()
         self.spent[stage] = self.spent.get(stage, 0.0) + now - self.last
         self.last = now
 
     def start(self, stage: str, total: int) -> None:
-        self._charge("other")
+        self.charge("other")
 
     def advance(self, stage: str, n: int = 1) -> None:
         if n:
-            self._charge(stage)
+            self.charge(stage)
 
 
 def main() -> None:
@@ -70,7 +71,7 @@ def main() -> None:
     res = run_campaign(camp, out / "run", estimators=args.estimators.split(","),
                        workers=args.workers, progress=timer)
     wall = time.perf_counter() - t0
-    timer._charge("report")
+    timer.charge("report")
     n = res.stats["n_records"]
     print(f"{n} records, {driving_s / 3600:.2f} h of driving ({driving_s / n:.1f} s mean), "
           f"{len(args.estimators.split(','))} estimators: {wall:.0f} s wall, "

@@ -6,6 +6,8 @@ stream that visits every branch of the step (:mod:`tests.estimators.batch_stream
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -119,3 +121,20 @@ def test_fallback_without_compiler_gives_the_same_numbers(stream, monkeypatch):
     runner = next(iter(gaussian._BATCH_CACHE.values()))
     assert runner.scan.backend == "casadi"
     np.testing.assert_allclose(fallback.to_numpy(), compiled.to_numpy(), rtol=0, atol=ATOL)
+
+
+def test_noise_file_edited_on_disk_is_read_again(tmp_path):
+    """reset() remembers parsed files, but never past an edit of the file."""
+    from importlib import resources
+
+    text = (resources.files("estimators.data.tuning") / "default.toml").read_text()
+    path = tmp_path / "noise.toml"
+    path.write_text(text)
+    est = EKF(noise=path).reset()
+    assert est.resolved_noise().gate_sigma == 5.0
+    path.write_text(text.replace("gate_sigma = 5.0", "gate_sigma = 3.0"))
+    stamp = path.stat().st_mtime_ns
+    os.utime(path, ns=(stamp + 10**9, stamp + 10**9))  # a later modification time, surely
+    est.reset()
+    assert est.resolved_noise().gate_sigma == 3.0
+    assert est.fn_.inputs[0][est.layout_["gate2"], 0].tolist() == [9.0] * 3  # in use
