@@ -14,6 +14,10 @@ to C once per parameter set (:mod:`estimators.codegen`): a step costs one call. 
 filterpy's (``filterpy.kalman.ExtendedKalmanFilter``, ``UnscentedKalmanFilter`` with
 ``MerweScaledSigmaPoints``); the tests check the two agree step by step.
 
+``run`` goes further: everything a step does, the Python parts below included, is one symbolic
+function looped over the whole record in generated C (:mod:`estimators.gaussian_batch`); the
+tests check it equals the ``step`` loop (outputs, events, diagnostics).
+
 Missing measurements: a channel without a finite reading gets mask 0. Its row of the predicted
 measurement covariance and of the cross covariance is zeroed and its innovation is 0, so its
 gain column is exactly 0: identical to leaving the channel out, with no Python branch.
@@ -46,7 +50,8 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, ClassVar, Self
 
@@ -54,8 +59,9 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 
-from estimators.base import Estimator, Tags
+from estimators.base import Estimator, Tags, validate_stream
 from estimators.codegen import compiled
+from estimators.kalman_update import gated_adaptive_update, leading_minors, packed
 from estimators.model import (
     DEFAULT_VEHICLE,
     N_U,
@@ -73,6 +79,8 @@ from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
 from estimators.validation import AnyOf, Boolean, InstanceOf, Interval, Nullable, PathLike, Tuple
 
 _STEP_CACHE: dict[tuple, tuple[ca.Function, dict]] = {}
+#: Compiled full steps of the batch path (:mod:`estimators.gaussian_batch`), per graph.
+_BATCH_CACHE: dict[tuple, Any] = {}
 #: Longest interval [s] integrated in one Runge-Kutta step; longer gaps are split.
 MAX_STEP_S = 0.02
 #: Gate value that accepts everything (a finite stand-in for infinity in the compiled graph).
@@ -84,54 +92,32 @@ LOG_2PI = math.log(2.0 * math.pi)
 BIAS_OF = ((State.YAW_RATE_BIAS, Output.YAW_RATE), (State.AY_BIAS, Output.AY))
 
 
-def masked_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, mask, r_var):
-    """Symbolic Kalman update with a 0/1 mask over the measurement channels.
+_LOADED: dict[tuple, Any] = {}
 
-    Returns ``x, P, innovation, NIS, S``. ``P`` is symmetrised (the subtraction form is not
-    symmetric to rounding).
+
+def cached_load(loader: Callable[[Any], Any], arg: Any) -> Any:
+    """``loader(arg)``, remembered per argument and file modification time.
+
+    Parsing and validating a TOML file costs about a millisecond and a reset reads two; over a
+    campaign of short records that is a third of the filter's time. A file edited on disk
+    (new modification time) is read again.
     """
-    m = ca.diag(mask)
-    s = m @ p_yy @ m + ca.diag(r_var)
-    p_xy_m = p_xy @ m
-    nu = mask * (z - y_pred)
-    s_inv = ca.inv(s)
-    k = p_xy_m @ s_inv
-    x = x_prior + k @ nu
-    p = p_prior - k @ s @ k.T
-    p = 0.5 * (p + p.T)
-    nis = nu.T @ s_inv @ nu
-    return x, p, nu, nis, s
+    if not isinstance(arg, str | Path):
+        return loader(arg)
+    path = Path(str(arg))
+    try:
+        stamp = path.stat().st_mtime_ns if path.is_file() else None
+    except OSError:
+        stamp = None
+    key = (loader, type(arg), str(arg), stamp)
+    if key not in _LOADED:
+        _LOADED[key] = loader(arg)
+    return _LOADED[key]
 
 
-def gated_adaptive_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, mask, r_var, gate2, lam,
-                          r_lo, r_hi):
-    """Gate each channel, update, and adapt R (see the module docstring); symbolic.
-
-    Returns ``x, P, innovation, NIS, accepted, r_var_new, log_det_s`` (``log det S`` of the
-    accepted channels).
-    """
-    nu_raw = mask * (z - y_pred)
-    s_diag = ca.diag(p_yy) + r_var
-    accepted = mask * (nu_raw * nu_raw <= gate2 * s_diag)
-    x, p, nu, nis, s = masked_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, accepted, r_var)
-    # Residual after the update and the posterior output covariance, to first order:
-    # eps = nu - P_yy M S^-1 nu, H P+ H' = P_yy - P_yy M S^-1 M P_yy.
-    m = ca.diag(accepted)
-    gain_y = p_yy @ m @ ca.inv(s)
-    eps = nu - gain_y @ nu
-    post = ca.diag(p_yy - gain_y @ m @ p_yy)
-    # A rejected channel contributes its innovation clipped at the gate.
-    eps2 = ca.if_else(accepted > 0, eps * eps, ca.fmin(nu_raw * nu_raw, gate2 * s_diag))
-    matched = (1 - lam) * r_var + lam * (eps2 + post)
-    r_new = ca.if_else(mask > 0, ca.fmin(ca.fmax(matched, r_lo), r_hi), r_var)
-    # log det of the accepted channels' S (the others contribute their r_i to det S).
-    log_det = ca.log(ca.det(s)) - ca.sum1((1 - accepted) * ca.log(r_var))
-    return x, p, nu, nis, accepted, r_new, log_det
-
-
-def leading_minors(p) -> ca.SX:
-    """The leading principal minors of ``p``: all > 0 iff ``p`` is positive definite."""
-    return ca.vertcat(*[ca.det(p[:k, :k]) for k in range(1, p.shape[0] + 1)])
+@lru_cache(maxsize=1)
+def _shipped_noise() -> tuple[str, ...]:
+    return tuple(available_noise())
 
 
 class GaussianFilter(Estimator):
@@ -280,7 +266,7 @@ class GaussianFilter(Estimator):
 
     def _graph_key(self) -> tuple:
         """The parameters the symbolic step depends on (the cache key of its graph)."""
-        return (load_single_track(self.vehicle), float(self.mu_nominal),
+        return (cached_load(load_single_track, self.vehicle), float(self.mu_nominal),
                 float(self.low_speed_m_s))
 
     def identity(self) -> dict[str, Any]:
@@ -298,8 +284,8 @@ class GaussianFilter(Estimator):
         if fitted is not None:
             return fitted
         if self.noise is not None:
-            return load_noise(self.noise)
-        return load_noise(self._kind if self._kind in available_noise() else "default")
+            return cached_load(load_noise, self.noise)
+        return cached_load(load_noise, self._kind if self._kind in _shipped_noise() else "default")
 
     def fit(self, streams: Iterable[pd.DataFrame],
             truths: Iterable[pd.DataFrame] | None = None) -> Self:
@@ -333,7 +319,7 @@ class GaussianFilter(Estimator):
         return self
 
     def _reset(self) -> None:
-        params = load_single_track(self.vehicle)
+        params = cached_load(load_single_track, self.vehicle)
         noise = self.resolved_noise()
         model = single_track(params, self.mu_nominal, self.low_speed_m_s)
         key = (type(self), self._graph_key())
@@ -490,12 +476,51 @@ class GaussianFilter(Estimator):
         return max(1.0 / self.n_adapted_[channel], min(dt / self.adapt_tau_s_, 1.0))
 
     def _gate_rejected(self, t: float, channel: int, value: float) -> None:
+        self._record_gate_rejection(t, channel, value, not self._gated_run[channel])
+        self._gated_run[channel] = True
+
+    def _record_gate_rejection(self, t: float, channel: int, value: float,
+                               first: bool) -> None:
+        """Count a gate rejection; the ``first`` of a run of them is also an event."""
         name = Output(channel).name.lower()
         self.rejected_[name] += 1
-        if not self._gated_run[channel]:
-            self._gated_run[channel] = True
+        if first:
             self.events_.append((t, f"{name} gated: innovation beyond the gate (value "
                                     f"{value:.4g})"))
+
+    # --- the compiled batch path -----------------------------------------------------------
+    def run(self, stream: pd.DataFrame) -> pd.DataFrame:
+        """Reset, then estimate over a whole stream in one compiled loop.
+
+        Equal to the :meth:`step` loop (outputs, ``events_``, ``rejected_``, diagnostics and
+        the state streaming continues from), but the whole step runs in generated C
+        (:mod:`estimators.gaussian_batch`). See :meth:`estimators.base.Estimator.run`.
+        Afterwards ``run_diagnostics_`` holds, per sample, what :meth:`diagnostics` gives
+        after that sample's ``step`` (columns ``nis``, ``nis_dof``), so a caller that records
+        the NIS needs no step loop.
+        """
+        self.validate_params()
+        t, z = validate_stream(stream, self.required_channels)
+        self.reset()
+        out, diag = self._run_compiled(t, z)
+        frame = pd.DataFrame(out, columns=list(self.outputs))
+        frame.insert(0, "t", t)
+        self.run_diagnostics_ = pd.DataFrame(diag, columns=["nis", "nis_dof"])
+        return frame
+
+    def _run_compiled(self, t: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Advance over samples ``t``, ``z`` (after :meth:`reset` or earlier steps).
+
+        Returns the outputs and the (nis, nis_dof) after each sample.
+        """
+        from estimators import gaussian_batch
+
+        key = (type(self), self._graph_key())
+        if key not in _BATCH_CACHE:
+            params = cached_load(load_single_track, self.vehicle)
+            model = single_track(params, self.mu_nominal, self.low_speed_m_s)
+            _BATCH_CACHE[key] = gaussian_batch.BatchRunner(self, self.build_step(model))
+        return gaussian_batch.run_compiled(self, _BATCH_CACHE[key], t, z, MAX_STEP_S)
 
     def _rest_step(self, t: float, dt: float, meas: tuple[float, float, float]) -> None:
         """At rest or reversing: no model; vy -> 0, offsets from the readings (if any)."""
@@ -561,30 +586,3 @@ class GaussianFilter(Estimator):
         x0, p0 = lay["x"].start, lay["P"].start
         return (float(w[x0 + State.VY]), float(w[x0 + State.VX]),
                 float(w[x0 + State.YAW_RATE]), float(w[p0 + State.VY * (N_X + 1)]))
-
-
-def packed(fn: ca.Function) -> tuple[ca.Function, dict[str, slice | int]]:
-    """``fn`` with all inputs stacked into one vector and all outputs into another.
-
-    One flat buffer each way makes a call from Python nearly free. Returns the packed function
-    and its layout: input name -> slice, ``"out_" + output name`` -> slice (``out_nis`` an
-    index), plus ``state`` / ``out_state``, the slices of ``x`` and ``P`` together.
-    """
-    layout: dict[str, slice | int] = {}
-    pieces, offset = [], 0
-    w = ca.SX.sym("w", sum(fn.numel_in(i) for i in range(fn.n_in())))
-    for i in range(fn.n_in()):
-        n = fn.numel_in(i)
-        layout[fn.name_in(i)] = slice(offset, offset + n)
-        pieces.append(ca.reshape(w[offset:offset + n], *fn.size_in(i)))
-        offset += n
-    outs = fn.call(pieces)
-    offset = 0
-    for i in range(fn.n_out()):
-        n = fn.numel_out(i)
-        layout["out_" + fn.name_out(i)] = slice(offset, offset + n)
-        offset += n
-    layout["out_nis"] = layout["out_nis"].start
-    layout["state"] = slice(layout["x"].start, layout["P"].stop)
-    layout["out_state"] = slice(layout["out_x_new"].start, layout["out_P_new"].stop)
-    return ca.Function(fn.name(), [w], [ca.vertcat(*[ca.vec(o) for o in outs])]), layout
