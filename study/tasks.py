@@ -344,15 +344,20 @@ def estimate_task(entry: EstimatorEntry, stream: pd.DataFrame) -> dict[str, Any]
         # per-step cost: run a short head of the stream once before the timed run.
         est.run(stream.iloc[:WARM_SAMPLES])
         nis = _has_nis(est)
-        # With a NIS to record, the estimate comes from the step loop (equal to run() by the
-        # interface's contract) and run() is timed on a head of the stream only, which halves
-        # the cost of the Kalman filters' cells.
-        timed = stream.iloc[:TIMED_SAMPLES] if nis else stream
+        # A filter whose run() leaves the per-sample NIS (``run_diagnostics_``, the compiled
+        # batch path) is run once over the whole stream. Otherwise, with a NIS to record, the
+        # estimate comes from the step loop (equal to run() by the interface's contract) and
+        # run() is timed on a head of the stream only.
+        nis_from_run = nis and hasattr(est, "run_diagnostics_")
+        timed = stream.iloc[:TIMED_SAMPLES] if nis and not nis_from_run else stream
         start = time.perf_counter()
         frame = est.run(timed)
         elapsed = time.perf_counter() - start
         result["us_per_step"] = elapsed / max(len(timed), 1) * 1e6
-        if nis:
+        if nis_from_run and len(est.run_diagnostics_) == len(frame):
+            frame = frame.assign(nis=est.run_diagnostics_["nis"].to_numpy(),
+                                 nis_dof=est.run_diagnostics_["nis_dof"].to_numpy())
+        elif nis:
             frame = _step_loop(est, stream)
         if "vy" not in frame.columns or len(frame) != len(stream):
             raise RuntimeError(f"run() returned columns {list(frame.columns)} and {len(frame)} "
