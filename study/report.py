@@ -394,8 +394,9 @@ def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 
             "atan2(vy, vx) with the estimator's own vx where it gives one, else the ESP's vx. "
             "Compute cost is the wall time of `run` per sample (µs), after an untimed warm-up "
             "call, in the process that ran the estimate, with the other workers busy beside it "
-            "(for estimators that expose a NIS, `run` is timed on the first "
-            f"{TIMED_SAMPLES} samples and the estimate comes from the `step` loop); an "
+            "(for estimators that expose a NIS but whose `run` does not return it, `run` is "
+            f"timed on the first {TIMED_SAMPLES} samples and the estimate comes from the "
+            "`step` loop; the classical filters' compiled `run` returns it); an "
             "estimate taken from the cache keeps the time of the run that made it.", ""]
     for metric in TABLE_METRICS:
         info = METRIC_INFO[metric]
