@@ -59,7 +59,7 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 
-from estimators.base import Estimator, Tags, validate_stream
+from estimators.base import Estimator, Tags, compiled_run_applies, validate_stream
 from estimators.codegen import compiled
 from estimators.kalman_update import gated_adaptive_update, leading_minors, packed
 from estimators.model import (
@@ -120,6 +120,11 @@ def _shipped_noise() -> tuple[str, ...]:
     return tuple(available_noise())
 
 
+#: The Python methods the compiled ``run`` mirrors (:func:`estimators.base.compiled_run_applies`).
+STEP_LOGIC = ("_step", "_reset", "_rest_step", "_initialise", "_outputs", "_adapt_weight",
+              "_gate_rejected", "_record_gate_rejection")
+
+
 class GaussianFilter(Estimator):
     """Base of the EKF and the UKF; see the module docstring.
 
@@ -175,6 +180,7 @@ class GaussianFilter(Estimator):
     required_channels = ("steering_wheel_angle", "ax", "yaw_rate", "ay", "vx")
     outputs = ("vy", "vx", "yaw_rate", "vy_var")
     tags = Tags(gives_covariance=True, gives_nis=True)
+    compiled_run_owner = True
     _kind: ClassVar[str] = ""
     #: The step takes the estimated vx as an extra input after :class:`Input` (linear KF).
     _schedules_on_vx: ClassVar[bool] = False
@@ -497,8 +503,12 @@ class GaussianFilter(Estimator):
         (:mod:`estimators.gaussian_batch`). See :meth:`estimators.base.Estimator.run`.
         Afterwards ``run_diagnostics_`` holds, per sample, what :meth:`diagnostics` gives
         after that sample's ``step`` (columns ``nis``, ``nis_dof``), so a caller that records
-        the NIS needs no step loop.
+        the NIS needs no step loop. A subclass that redefines the Python step logic
+        (:data:`STEP_LOGIC`) takes the step loop instead and leaves no ``run_diagnostics_``.
         """
+        if not compiled_run_applies(self, STEP_LOGIC):
+            self.__dict__.pop("run_diagnostics_", None)
+            return Estimator.run(self, stream)
         self.validate_params()
         t, z = validate_stream(stream, self.required_channels)
         self.reset()

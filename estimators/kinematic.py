@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 
-from estimators.base import Estimator, Tags, validate_stream
+from estimators.base import Estimator, Tags, compiled_run_applies, validate_stream
 from estimators.codegen import Layout, ScanFunction, compiled_scan
 from estimators.robust import (
     GUARD_CARRY,
@@ -45,6 +45,10 @@ _OUT = Layout({"vy": 1, **GUARD_FLAGS})
 _SCAN: dict[str, ScanFunction] = {}
 
 
+#: The Python methods the compiled ``run`` mirrors (see :func:`compiled_run_applies`).
+_STEP_LOGIC = ("_step", "_reset")
+
+
 class KinematicIntegrator(Estimator):
     """Open-loop integration of the body-frame kinematics.
 
@@ -63,6 +67,7 @@ class KinematicIntegrator(Estimator):
     required_channels = ("ay", "yaw_rate", "vx")
     outputs = ("vy",)
     tags = Tags()
+    compiled_run_owner = True
     _parameter_constraints = {
         "vy_initial": Interval(None, None, closed="neither"),  # any finite speed [m/s]
     }
@@ -95,7 +100,10 @@ class KinematicIntegrator(Estimator):
 
     def run(self, stream: pd.DataFrame) -> pd.DataFrame:
         """Reset, then integrate over a whole stream in one compiled loop; equal to the
-        :meth:`step` loop (see :meth:`estimators.base.Estimator.run`)."""
+        :meth:`step` loop (see :meth:`estimators.base.Estimator.run`); a subclass that
+        redefines the step takes the step loop."""
+        if not compiled_run_applies(self, _STEP_LOGIC):
+            return Estimator.run(self, stream)
         self.validate_params()
         t, z = validate_stream(stream, self.required_channels)
         self.reset()

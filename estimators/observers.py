@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from estimators.base import Estimator, Tags, validate_stream
+from estimators.base import Estimator, Tags, compiled_run_applies, validate_stream
 from estimators.model import DEFAULT_VEHICLE, single_track
 from estimators.params import SingleTrackParams, load_single_track
 from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
@@ -71,6 +71,12 @@ def gain_schedule(vehicle: SingleTrackParams, mu_nominal: float, low_speed_m_s: 
     return tuple(np.asarray(r) for r in rows)
 
 
+#: The Python methods the compiled ``run`` mirrors (:func:`estimators.base.compiled_run_applies`):
+#: a subclass that redefines one of them takes the step loop.
+STEP_LOGIC = ("_step", "_reset", "correction", "matrices_at", "matrices_along",
+              "switching_terms")
+
+
 class ScheduledObserver(Estimator):
     """Shared machinery of the Luenberger and sliding-mode observers.
 
@@ -99,6 +105,7 @@ class ScheduledObserver(Estimator):
     required_channels = ("steering_wheel_angle", "yaw_rate", "ay", "vx")
     outputs = ("vy", "yaw_rate")
     tags = Tags()
+    compiled_run_owner = True
     _parameter_constraints = {
         "vehicle": AnyOf(PathLike(), InstanceOf(SingleTrackParams)),
         "mu_nominal": Interval(0, 1.5, closed="right"),
@@ -178,6 +185,8 @@ class ScheduledObserver(Estimator):
         """
         from estimators import observers_batch
 
+        if not compiled_run_applies(self, STEP_LOGIC):
+            return Estimator.run(self, stream)
         self.validate_params()
         t, z = validate_stream(stream, self.required_channels)
         self.reset()

@@ -32,6 +32,8 @@ class SlidingModeObserver(ScheduledObserver):
         See :class:`estimators.observers.ScheduledObserver`.
     """
 
+    # The compiled run knows the switching correction (estimators.observers_batch).
+    compiled_run_owner = True
     _parameter_constraints = {
         **ScheduledObserver._parameter_constraints,
         "switching_gain": Tuple(2, Interval(0, None, closed="left")),
