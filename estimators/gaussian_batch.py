@@ -25,6 +25,7 @@ import numpy as np
 from estimators.codegen import Layout, ScanFunction, compiled_scan
 from estimators.model import N_U, N_X, N_Y, Input, Output, State
 from estimators.robust import (
+    FINITE_MAX,
     GUARD_CARRY,
     GUARD_CHANNELS,
     GUARD_FLAGS,
@@ -32,6 +33,7 @@ from estimators.robust import (
     REST_VY_TIME_CONSTANT_S,
     Motion,
     SampleGuard,
+    all_of,
     gate_symbolic,
     guard_carry_of,
     guard_symbolic,
@@ -42,9 +44,6 @@ from estimators.robust import (
 if TYPE_CHECKING:
     from estimators.gaussian import GaussianFilter
 
-#: Largest finite double: |v| <= this is false for NaN and +-inf (a finiteness test that
-#: CasADi cannot simplify away).
-_FINITE = 1.7976931348623157e308
 #: The readings of a row, in :attr:`GaussianFilter.required_channels` order.
 CHANNELS = ("steering_wheel_angle", "ax", "yaw_rate", "ay", "vx")
 ROW = Layout({"t": 1, "dt": 1, "dt_sub": 1, "final": 1, "value": 5, "ok": 5})
@@ -62,13 +61,6 @@ def carry_layout(n_u: int) -> Layout:
 
 CONSTS = Layout({"q": N_X, "r_lo": N_Y, "r_hi": N_Y, "gate2": 1, "p0": N_X * N_X,
                  "ratio": 1, "tau": 1, "max_abs_vy": 1, "adaptive": 1})
-
-
-def _and(*conds):
-    out = conds[0]
-    for c in conds[1:]:
-        out = ca.logic_and(out, c)
-    return out
 
 
 def _not(c):
@@ -186,8 +178,8 @@ def full_step(step: ca.Function, guard: SampleGuard, n_u: int, schedules_on_vx: 
                            for i in range(N_Y)])
     dof = took[0] + took[1] + took[2]
     outs = ca.vertcat(x_new, ca.vec(p_new), nu, nis, minors, accepted, r_new, log_det)
-    finite = _and(*[ca.fabs(outs[i]) <= _FINITE for i in range(outs.numel())])
-    healthy = _and(*[minors[i] > 0 for i in range(N_X)],
+    finite = all_of(*[ca.fabs(outs[i]) <= FINITE_MAX for i in range(outs.numel())])
+    healthy = all_of(*[minors[i] > 0 for i in range(N_X)],
                    ca.fabs(x_new[State.VY]) < k["max_abs_vy"], finite)
     some = dof > 0
     moving = dict(
@@ -205,14 +197,14 @@ def full_step(step: ca.Function, guard: SampleGuard, n_u: int, schedules_on_vx: 
     started = c["started"]
     done = ca.if_else(started, ca.if_else(forward, lay.join(moving), lay.join(rest)),
                       lay.join(first))
-    sub_next = ca.if_else(_and(started, forward), lay.join(sub), carry_sym)
+    sub_next = ca.if_else(all_of(started, forward), lay.join(sub), carry_sym)
     carry_next = ca.if_else(final, done, sub_next)
     new = lay.split(carry_next)
     p_next = ca.reshape(new["P"], N_X, N_X)
     y = ca.vertcat(new["x"][State.VY], new["x"][State.VX], new["x"][State.YAW_RATE],
                    p_next[State.VY, State.VY])
-    in_motion = _and(started, forward)
-    in_rest = _and(started, _not(forward))
+    in_motion = all_of(started, forward)
+    in_rest = all_of(started, _not(forward))
     row_out = OUT.join({
         "y": y, **gflags,
         "gate_rejected": ca.if_else(in_motion, rej_c, ca.if_else(in_rest, rej_b, zeros_y)),

@@ -23,6 +23,7 @@ import numpy as np
 
 from estimators.codegen import Layout, ScanFunction, compiled_scan
 from estimators.robust import (
+    FINITE_MAX,
     GUARD_CARRY,
     GUARD_CHANNELS,
     GUARD_FLAGS,
@@ -30,6 +31,7 @@ from estimators.robust import (
     MOTION_CODE,
     REST_VY_TIME_CONSTANT_S,
     Motion,
+    all_of,
     gate_symbolic,
     guard_carry_of,
     guard_symbolic,
@@ -40,7 +42,6 @@ from estimators.robust import (
 if TYPE_CHECKING:
     from estimators.observers import ScheduledObserver
 
-_FINITE = 1.7976931348623157e308
 #: The readings of a row, in :attr:`ScheduledObserver.required_channels` order.
 CHANNELS = ("steering_wheel_angle", "yaw_rate", "ay", "vx")
 N_S, N_M = 4, 2
@@ -89,9 +90,7 @@ def full_step(max_abs_vy_m_s: float, name: str) -> ca.Function:
     x_euler = x + h * (a @ x + b * delta + gain @ corr)
     x_int = ca.if_else(integrate, x_euler, x)
     # After the last sub-step: the divergence restart.
-    finite = ca.logic_and(ca.logic_and(ca.fabs(x_int[0]) <= _FINITE, ca.fabs(x_int[1]) <= _FINITE),
-                          ca.logic_and(ca.fabs(x_int[2]) <= _FINITE,
-                                       ca.fabs(x_int[3]) <= _FINITE))
+    finite = all_of(*[ca.fabs(x_int[i]) <= FINITE_MAX for i in range(x_int.numel())])
     healthy = ca.logic_and(finite, ca.fabs(x_int[VY]) < max_abs_vy_m_s)
     restart = ca.logic_and(integrate, ca.logic_not(healthy))
     x_restart = ca.vertcat(0.0, ca.if_else(r_ok, r_meas, 0.0), 0.0, 0.0)

@@ -59,6 +59,9 @@ class Motion(Enum):
     REVERSE = "reverse"
 
 
+#: Largest finite double, for the compiled paths' finiteness test: ``|v| <= FINITE_MAX`` is
+#: false for NaN and +-inf (a test that CasADi cannot simplify away).
+FINITE_MAX = 1.7976931348623157e308
 #: The numeric code of each motion state in the compiled paths.
 MOTION_CODE = {Motion.REST: 0.0, Motion.FORWARD: 1.0, Motion.REVERSE: -1.0}
 #: Channels of the guard, in the order :class:`SampleGuard` checks them in a sample.
@@ -224,6 +227,16 @@ GUARD_CARRY = {"motion": 1, "has_last_swa": 1, "t_last_swa": 1, "last_swa": 1, "
 #: the steering-rate flag and the values the messages need).
 GUARD_FLAGS = {"guard_rejected": 4, "guard_first": 4, "swa_rate": 1, "t_last_swa_before": 1,
                "last_swa_before": 1, "yaw_limit": 1}
+
+
+def all_of(*conds: Any) -> Any:
+    """Symbolic logical AND of one or more CasADi conditions."""
+    import casadi as ca
+
+    out = conds[0]
+    for c in conds[1:]:
+        out = ca.logic_and(out, c)
+    return out
 
 
 def gate_symbolic(motion: Any, vx: Any, vx_ok: Any) -> Any:
