@@ -64,6 +64,7 @@ def simulate(
             task = bar.add_task(f"simulating {grid}", total=len(scenarios))
             ds = run_sim(scenarios, vehicle=vehicle, sensors=sensors,
                          progress=lambda k: bar.advance(task, k))
+        ds.attrs["grid"] = grid  # the generator a training-data fingerprint records
         # Again just before the write: something may have appeared there meanwhile. (Two
         # simulations into one folder need no lock: the dataset is renamed into place whole.)
         check_out_dir(out, "dataset")

@@ -18,6 +18,9 @@ def test_simulate_writes_dataset(tmp_path):
     assert len(ds.runs) == 2
     assert len(ds.samples) == 2 * (4 * 200 + 1)
     assert ds.attrs["hash"] and ds.attrs["vehicle"] == "sedan_d"
+    # The grid's name travels with the data (a checkpoint's training-data fingerprint
+    # records it as the generator that a study compares against).
+    assert ds.attrs["grid"] == "smoke"
 
 
 def test_simulate_unknown_grid(tmp_path):
