@@ -10,10 +10,8 @@ the reason.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -21,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from estimators.checkpoint_io import file_sha256, save_pair
 from estimators.learned.features import FeatureSpec
 from estimators.learned.networks import ArchSpec, parameter_count, weight_shapes
 from estimators.lstm.windows import Normalization
@@ -76,10 +75,6 @@ def paths(ref: str | os.PathLike) -> tuple[Path, Path]:
     return stem.with_name(stem.name + ".safetensors"), stem.with_name(stem.name + ".json")
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def save(ref: str | os.PathLike, arch: ArchSpec, features: FeatureSpec, norm: Normalization,
          target_scale_m_s: float,
          weights: dict[str, np.ndarray] | list[dict[str, np.ndarray]],
@@ -88,32 +83,20 @@ def save(ref: str | os.PathLike, arch: ArchSpec, features: FeatureSpec, norm: No
 
     ``weights`` is one weight set, or a list of them (an ensemble: tensors ``m{k}.NAME``).
     """
-    from safetensors.numpy import save_file
-
     w_path, m_path = paths(ref)
-    w_path.parent.mkdir(parents=True, exist_ok=True)
     shapes = weight_shapes(arch)
     members = weights if isinstance(weights, list) else [weights]
     arrays = {f"{_prefix(i, len(members))}{k}": np.ascontiguousarray(w[k], dtype=np.float32)
               for i, w in enumerate(members) for k in shapes}
-    fd, tmp = tempfile.mkstemp(dir=w_path.parent, prefix=f".{w_path.name}.")
-    os.close(fd)
-    try:
-        save_file(arrays, tmp, metadata={"format": FORMAT})
-        meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "arch": arch.to_json(),
+    def make_meta(weights_sha256: str) -> dict[str, Any]:
+        return {"format": FORMAT, "format_version": FORMAT_VERSION, "arch": arch.to_json(),
                 "features": features.to_json(), "feature_names": list(features.names),
                 "normalization": norm.to_json(), "target_scale_m_s": float(target_scale_m_s),
                 "members": len(members),
                 "parameter_count": parameter_count(arch) * len(members), **provenance,
-                "weights_file": w_path.name, "weights_sha256": _sha256(Path(tmp))}
-        tmp_meta = m_path.with_name(f".{m_path.name}.tmp")
-        tmp_meta.write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, w_path)
-        os.replace(tmp_meta, m_path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+                "weights_file": w_path.name, "weights_sha256": weights_sha256}
+
+    save_pair(w_path, m_path, arrays, FORMAT, make_meta, indent=1)
     return w_path
 
 
@@ -139,7 +122,7 @@ def load(ref: str | os.PathLike) -> LearnedCheckpoint:
     if meta.get("format_version") != FORMAT_VERSION:
         raise LearnedCheckpointError(f"{m_path}: format version {meta.get('format_version')!r},"
                                      f" this toolkit reads {FORMAT_VERSION}")
-    digest = _sha256(w_path)
+    digest = file_sha256(w_path)
     if digest != meta.get("weights_sha256"):
         raise LearnedCheckpointError(f"{w_path}: SHA-256 {digest[:12]}... differs from the one "
                                      f"recorded in {m_path.name}: corrupted or swapped weights")

@@ -29,7 +29,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -37,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from estimators.checkpoint_io import file_sha256, save_pair, write_json
 from estimators.lstm.config import resolve_channels
 from estimators.lstm.network_names import WEIGHT_NAMES, count, weight_shapes
 from estimators.lstm.windows import Normalization
@@ -127,14 +127,6 @@ def checkpoint_paths(ref: str | os.PathLike) -> tuple[Path, Path]:
     return stem.with_name(stem.name + WEIGHTS_SUFFIX), stem.with_name(stem.name + META_SUFFIX)
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def integrity_digest(meta: dict[str, Any]) -> str:
     """SHA-256 of the output-determining fields :data:`COVERED_KEYS` of checkpoint metadata.
 
@@ -217,7 +209,7 @@ def load_checkpoint(ref: str | os.PathLike) -> Checkpoint:
     shapes = meta.pop("_shapes")
     if not weights_path.is_file():
         raise CheckpointError(f"{weights_path}: checkpoint weights file not found")
-    digest = _sha256(weights_path)
+    digest = file_sha256(weights_path)
     if digest != meta["weights_sha256"]:
         raise CheckpointError(
             f"{weights_path}: SHA-256 {digest[:12]}... differs from the "
@@ -265,36 +257,22 @@ def save_checkpoint(path: str | os.PathLike, weights: dict[str, np.ndarray],
     Path
         The weights file.
     """
-    from safetensors.numpy import save_file
-
     weights_path, meta_path = checkpoint_paths(path)
-    weights_path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {k: np.ascontiguousarray(weights[k], dtype=np.float32) for k in WEIGHT_NAMES}
     shapes = weight_shapes(len(metadata["channels"]), int(metadata["hidden_size"]),
                            int(metadata["dense_size"]))
     for k, shape in shapes.items():
         if arrays[k].shape != shape:
             raise ValueError(f"{k}: shape {arrays[k].shape}, expected {shape}")
-    fd, tmp = tempfile.mkstemp(dir=weights_path.parent, prefix=f".{weights_path.name}.")
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make a shared checkpoint private
-    try:
-        save_file(arrays, tmp, metadata={"format": FORMAT})
-        digest = _sha256(Path(tmp))
+    def make_meta(weights_sha256: str) -> dict[str, Any]:
         meta = {"format": FORMAT, "format_version": FORMAT_VERSION, **metadata,
                 "parameter_count": count(shapes), "weights_file": weights_path.name,
-                "weights_sha256": digest}
+                "weights_sha256": weights_sha256}
         meta.pop("integrity_sha256", None)
         meta["integrity_sha256"] = integrity_digest(meta)
-        tmp_meta = meta_path.with_name(f".{meta_path.name}.tmp")
-        tmp_meta.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
-        os.replace(tmp, weights_path)
-        os.replace(tmp_meta, meta_path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        return meta
+
+    save_pair(weights_path, meta_path, arrays, FORMAT, make_meta, indent=2)
     return weights_path
 
 
@@ -321,13 +299,11 @@ def upgrade_checkpoint(ref: str | os.PathLike) -> Path:
     if meta.get("format_version") != 1:
         raise CheckpointError(f"{meta_path}: format version {meta.get('format_version')!r}, "
                               "only version 1 is upgraded")
-    if not weights_path.is_file() or _sha256(weights_path) != meta.get("weights_sha256"):
+    if not weights_path.is_file() or file_sha256(weights_path) != meta.get("weights_sha256"):
         raise CheckpointError(f"{weights_path}: missing, or its SHA-256 differs from the one "
                               f"recorded in {meta_path.name}; not upgraded")
     meta["format_version"] = FORMAT_VERSION
     meta.pop("integrity_sha256", None)
     meta["integrity_sha256"] = integrity_digest(meta)
-    tmp_meta = meta_path.with_name(f".{meta_path.name}.tmp")
-    tmp_meta.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp_meta, meta_path)
+    write_json(meta_path, meta, indent=2)
     return meta_path

@@ -1,0 +1,89 @@
+"""Checkpoint files of the learned estimators: one atomic writer and one file hash.
+
+A checkpoint is a pair, ``NAME.safetensors`` (weights) and ``NAME.json`` (metadata that
+records the weights' SHA-256). Both files are written beside their targets and renamed into
+place, weights first, so an interrupted write leaves the previous pair or a complete new
+weights file whose hash the old JSON does not match (refused on load), never a partial file.
+Files get ordinary permissions (``0666 & ~umask``), not ``mkstemp``'s 0600.
+
+(:mod:`study.atomic` is the study's writer; ``estimators`` may not import ``study``.)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """SHA-256 of a file's bytes, hex (read in 1 MiB blocks)."""
+    h = hashlib.sha256()
+    with Path(path).open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _temp_beside(path: Path) -> str:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    umask = os.umask(0)  # read by setting it: set and restore at once
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    return tmp
+
+
+def write_json(path: str | os.PathLike, meta: dict[str, Any], indent: int) -> None:
+    """Write ``meta`` as JSON to ``path`` atomically (a temporary file, then a rename)."""
+    path = Path(path)
+    tmp = _temp_beside(path)
+    try:
+        Path(tmp).write_text(json.dumps(meta, indent=indent) + "\n", encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def save_pair(weights_path: Path, meta_path: Path, arrays: dict[str, np.ndarray], fmt: str,
+              make_meta: Callable[[str], dict[str, Any]], indent: int) -> Path:
+    """Write a safetensors weights file and its JSON metadata atomically.
+
+    Parameters
+    ----------
+    weights_path, meta_path : Path
+        Targets; their folder is created if needed.
+    arrays : dict
+        Tensors to store (as given; cast before).
+    fmt : str
+        Format marker stored in the safetensors header.
+    make_meta : callable
+        Given the weights file's SHA-256 (hex), returns the metadata to write.
+    indent : int
+        JSON indentation.
+
+    Returns
+    -------
+    Path
+        The weights file.
+    """
+    from safetensors.numpy import save_file
+
+    weights_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _temp_beside(weights_path)
+    try:
+        save_file(arrays, tmp, metadata={"format": fmt})
+        meta = make_meta(file_sha256(tmp))
+        os.replace(tmp, weights_path)
+        write_json(meta_path, meta, indent)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return weights_path
