@@ -318,7 +318,23 @@ class OpenLoopProgram:
         return {"cone_hits": np.full(self.n, -1)}
 
 
-class LaneChangeProgram:
+class _DrivenForward:
+    """Pedal defaults of the closed-loop programs: forward gear, the speed controller always
+    in charge (no launch at full throttle, no throttle release)."""
+
+    n: int
+
+    def full_throttle(self) -> np.ndarray:
+        return np.zeros(self.n, dtype=bool)
+
+    def reverse_gear(self) -> np.ndarray:
+        return np.zeros(self.n, dtype=bool)
+
+    def throttle_release_s(self) -> np.ndarray:
+        return np.full(self.n, np.inf)
+
+
+class LaneChangeProgram(_DrivenForward):
     """ISO 3888-1 double lane change(s) with the preview driver at constant target speed.
 
     The reference path is :func:`vehicle.course.plan_dlc_path`'s: the lowest-peak-curvature
@@ -364,15 +380,6 @@ class LaneChangeProgram:
     def initial_speed(self) -> np.ndarray:
         return self.target.copy()
 
-    def full_throttle(self) -> np.ndarray:
-        return np.zeros(self.n, dtype=bool)
-
-    def reverse_gear(self) -> np.ndarray:
-        return np.zeros(self.n, dtype=bool)
-
-    def throttle_release_s(self) -> np.ndarray:
-        return np.full(self.n, np.inf)
-
     def controls(self, t: float, state, dt: float) -> tuple[np.ndarray, np.ndarray]:
         sw = self.driver(t, state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, state.vy_m_s,
                          state.yaw_rate_rad_s, dt)
@@ -395,7 +402,7 @@ class LaneChangeProgram:
         return {"cone_hits": self.hit.sum(axis=1)}
 
 
-class CircleProgram:
+class CircleProgram(_DrivenForward):
     """ISO 4138 steady-state circular driving at constant radius, speed raised slowly.
 
     The car starts at ``CIRCLE_START_M_S`` on the circle's tangent (the origin, heading +x),
@@ -419,15 +426,6 @@ class CircleProgram:
 
     def initial_speed(self) -> np.ndarray:
         return self.start.copy()
-
-    def full_throttle(self) -> np.ndarray:
-        return np.zeros(self.n, dtype=bool)
-
-    def reverse_gear(self) -> np.ndarray:
-        return np.zeros(self.n, dtype=bool)
-
-    def throttle_release_s(self) -> np.ndarray:
-        return np.full(self.n, np.inf)
 
     def controls(self, t: float, state, dt: float) -> tuple[np.ndarray, np.ndarray]:
         sw = self.driver(t, state.x_m, state.y_m, state.yaw_rad, state.vx_m_s, state.vy_m_s,
