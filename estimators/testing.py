@@ -425,20 +425,14 @@ def check_hooks(est: Estimator) -> None:
     name = "hooks"
     ready = _prepared(est)
     ready.reset()
-    info = ready.info()
-    if not isinstance(info, Mapping):
-        _fail(name, f"info() must return a mapping, got {type(info).__name__}")
-    try:
-        json.dumps(dict(info))
-    except (TypeError, ValueError) as exc:
-        _fail(name, f"info() is not JSON-able: {exc}")
-    ident = ready.identity()
-    if not isinstance(ident, Mapping):
-        _fail(name, f"identity() must return a mapping, got {type(ident).__name__}")
-    try:
-        json.dumps(dict(ident))
-    except (TypeError, ValueError) as exc:
-        _fail(name, f"identity() is not JSON-able: {exc}")
+    for hook in ("info", "identity"):
+        value = getattr(ready, hook)()
+        if not isinstance(value, Mapping):
+            _fail(name, f"{hook}() must return a mapping, got {type(value).__name__}")
+        try:
+            json.dumps(dict(value))
+        except (TypeError, ValueError) as exc:
+            _fail(name, f"{hook}() is not JSON-able: {exc}")
     count = ready.parameter_count()
     if count is not None and not (isinstance(count, int) and not isinstance(count, bool)
                                   and count >= 0):

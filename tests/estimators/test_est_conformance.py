@@ -166,6 +166,16 @@ class _BadNis(KinematicIntegrator):
         self.nis_dof_ = 1
 
 
+class _IdentityNotJson(KinematicIntegrator):
+    def identity(self):
+        return {**super().identity(), "vehicle": object()}
+
+
+class _InfoNotMapping(KinematicIntegrator):
+    def info(self):
+        return ["not", "a", "mapping"]
+
+
 class _LooseRunAndStep(_StepDiffersFromRun):
     # States its own tolerance: 1.0 m/s apart is then within it.
     tags = estimators.Tags(run_matches_step_atol=1.5)
@@ -188,6 +198,8 @@ class _LooseRunAndStep(_StepDiffersFromRun):
         (_NeverValidates(), "parameter_constraints"),
         (_ValidatesInInit(), "parameter_constraints"),
         (_BadNis(), "hooks"),
+        (_IdentityNotJson(), "hooks"),
+        (_InfoNotMapping(), "hooks"),
         (_KeyErrorOnT(), "bad_sample"),
         (_NaNWithoutReadings(), "non_finite_input"),
     ],
