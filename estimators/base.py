@@ -297,21 +297,21 @@ class Estimator:
         raise NotImplementedError
 
 
-def compiled_run_applies(est: Estimator, logic: tuple[str, ...]) -> bool:
+def compiled_run_applies(est: Estimator) -> bool:
     """Whether a class's compiled batch ``run`` reproduces ``est``'s own Python step.
 
     A compiled ``run`` mirrors the Python step logic of the class it was written for: the
-    nearest class in ``type(est)``'s MRO that sets ``compiled_run_owner = True`` in its own
-    body. A subclass that redefines one of the methods ``logic`` (its ``_step``, ``_reset``,
-    ...) changes what ``step`` computes and the compiled path does not know it: such an
+    nearest class in ``type(est)``'s MRO that names, in its own body, the methods it mirrors
+    (``compiled_step_logic``: its ``_step``, ``_reset``, ...). A subclass that redefines one of
+    them changes what ``step`` computes and the compiled path does not know it: such an
     estimator must take the step loop (:meth:`Estimator.run`), so that ``run`` stays equal to
     it as the interface promises.
     """
     cls = type(est)
-    owner = next((c for c in cls.__mro__ if c.__dict__.get("compiled_run_owner", False)), None)
+    owner = next((c for c in cls.__mro__ if "compiled_step_logic" in c.__dict__), None)
     if owner is None:
         return False
-    return all(getattr(cls, name) is getattr(owner, name) for name in logic)
+    return all(getattr(cls, name) is getattr(owner, name) for name in owner.compiled_step_logic)
 
 
 def _finite_or_nan(value: Any) -> float:

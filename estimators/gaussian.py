@@ -120,11 +120,6 @@ def _shipped_noise() -> tuple[str, ...]:
     return tuple(available_noise())
 
 
-#: The Python methods the compiled ``run`` mirrors (:func:`estimators.base.compiled_run_applies`).
-STEP_LOGIC = ("_step", "_reset", "_rest_step", "_initialise", "_outputs", "_adapt_weight",
-              "_gate_rejected", "_record_gate_rejection")
-
-
 class GaussianFilter(Estimator):
     """Base of the EKF and the UKF; see the module docstring.
 
@@ -180,7 +175,11 @@ class GaussianFilter(Estimator):
     required_channels = ("steering_wheel_angle", "ax", "yaw_rate", "ay", "vx")
     outputs = ("vy", "vx", "yaw_rate", "vy_var")
     tags = Tags(gives_covariance=True, gives_nis=True)
-    compiled_run_owner = True
+    #: The Python methods the compiled ``run`` mirrors
+    #: (:func:`~estimators.base.compiled_run_applies`).
+    compiled_step_logic: ClassVar[tuple[str, ...]] = (
+        "_step", "_reset", "_rest_step", "_initialise", "_outputs", "_adapt_weight",
+        "_gate_rejected", "_record_gate_rejection")
     _kind: ClassVar[str] = ""
     #: The step takes the estimated vx as an extra input after :class:`Input` (linear KF).
     _schedules_on_vx: ClassVar[bool] = False
@@ -504,9 +503,10 @@ class GaussianFilter(Estimator):
         Afterwards ``run_diagnostics_`` holds, per sample, what :meth:`diagnostics` gives
         after that sample's ``step`` (columns ``nis``, ``nis_dof``), so a caller that records
         the NIS needs no step loop. A subclass that redefines the Python step logic
-        (:data:`STEP_LOGIC`) takes the step loop instead and leaves no ``run_diagnostics_``.
+        (:attr:`compiled_step_logic`) takes the step loop instead and leaves no
+        ``run_diagnostics_``.
         """
-        if not compiled_run_applies(self, STEP_LOGIC):
+        if not compiled_run_applies(self):
             self.__dict__.pop("run_diagnostics_", None)
             return Estimator.run(self, stream)
         self.validate_params()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -45,10 +46,6 @@ _OUT = Layout({"vy": 1, **GUARD_FLAGS})
 _SCAN: dict[str, ScanFunction] = {}
 
 
-#: The Python methods the compiled ``run`` mirrors (see :func:`compiled_run_applies`).
-_STEP_LOGIC = ("_step", "_reset")
-
-
 class KinematicIntegrator(Estimator):
     """Open-loop integration of the body-frame kinematics.
 
@@ -67,7 +64,8 @@ class KinematicIntegrator(Estimator):
     required_channels = ("ay", "yaw_rate", "vx")
     outputs = ("vy",)
     tags = Tags()
-    compiled_run_owner = True
+    #: The Python methods the compiled ``run`` mirrors (see :func:`compiled_run_applies`).
+    compiled_step_logic: ClassVar[tuple[str, ...]] = ("_step", "_reset")
     _parameter_constraints = {
         "vy_initial": Interval(None, None, closed="neither"),  # any finite speed [m/s]
     }
@@ -102,7 +100,7 @@ class KinematicIntegrator(Estimator):
         """Reset, then integrate over a whole stream in one compiled loop; equal to the
         :meth:`step` loop (see :meth:`estimators.base.Estimator.run`); a subclass that
         redefines the step takes the step loop."""
-        if not compiled_run_applies(self, _STEP_LOGIC):
+        if not compiled_run_applies(self):
             return Estimator.run(self, stream)
         self.validate_params()
         t, z = validate_stream(stream, self.required_channels)

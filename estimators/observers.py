@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from functools import lru_cache
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pandas as pd
@@ -71,12 +72,6 @@ def gain_schedule(vehicle: SingleTrackParams, mu_nominal: float, low_speed_m_s: 
     return tuple(np.asarray(r) for r in rows)
 
 
-#: The Python methods the compiled ``run`` mirrors (:func:`estimators.base.compiled_run_applies`):
-#: a subclass that redefines one of them takes the step loop.
-STEP_LOGIC = ("_step", "_reset", "correction", "matrices_at", "matrices_along",
-              "switching_terms")
-
-
 class ScheduledObserver(Estimator):
     """Shared machinery of the Luenberger and sliding-mode observers.
 
@@ -105,7 +100,11 @@ class ScheduledObserver(Estimator):
     required_channels = ("steering_wheel_angle", "yaw_rate", "ay", "vx")
     outputs = ("vy", "yaw_rate")
     tags = Tags()
-    compiled_run_owner = True
+    #: The Python methods the compiled ``run`` mirrors
+    #: (:func:`~estimators.base.compiled_run_applies`): a subclass that redefines one of them
+    #: takes the step loop.
+    compiled_step_logic: ClassVar[tuple[str, ...]] = (
+        "_step", "_reset", "correction", "matrices_at", "matrices_along", "switching_terms")
     _parameter_constraints = {
         "vehicle": AnyOf(PathLike(), InstanceOf(SingleTrackParams)),
         "mu_nominal": Interval(0, 1.5, closed="right"),
@@ -185,7 +184,7 @@ class ScheduledObserver(Estimator):
         """
         from estimators import observers_batch
 
-        if not compiled_run_applies(self, STEP_LOGIC):
+        if not compiled_run_applies(self):
             return Estimator.run(self, stream)
         self.validate_params()
         t, z = validate_stream(stream, self.required_channels)

@@ -33,7 +33,7 @@ class SlidingModeObserver(ScheduledObserver):
     """
 
     # The compiled run knows the switching correction (estimators.observers_batch).
-    compiled_run_owner = True
+    compiled_step_logic = ScheduledObserver.compiled_step_logic
     _parameter_constraints = {
         **ScheduledObserver._parameter_constraints,
         "switching_gain": Tuple(2, Interval(0, None, closed="left")),

@@ -13,10 +13,8 @@ import pytest
 
 from estimators.base import Estimator, compiled_run_applies
 from estimators.ekf import EKF
-from estimators.gaussian import STEP_LOGIC as GAUSSIAN_LOGIC
 from estimators.kinematic import KinematicIntegrator
 from estimators.luenberger import LuenbergerObserver
-from estimators.observers import STEP_LOGIC as OBSERVER_LOGIC
 from estimators.sliding_mode import SlidingModeObserver
 from tests.estimators.batch_streams import everything
 
@@ -51,8 +49,7 @@ def _step_loop(est: Estimator, stream) -> np.ndarray:
 def test_a_subclass_with_its_own_step_gets_the_step_loop(cls):
     stream = everything(seed=1)  # rest, launch, driving, a stop
     est = cls()
-    assert not compiled_run_applies(est, GAUSSIAN_LOGIC if isinstance(est, EKF)
-                                    else OBSERVER_LOGIC)
+    assert not compiled_run_applies(est)
     np.testing.assert_allclose(est.run(stream)["vy"].to_numpy(), _step_loop(cls(), stream),
                                rtol=0, atol=1e-12)
     # The parent's compiled run differs: the subclass really changed the numbers.
@@ -62,11 +59,11 @@ def test_a_subclass_with_its_own_step_gets_the_step_loop(cls):
 
 
 def test_the_shipped_classes_and_a_params_only_subclass_keep_the_compiled_run():
-    assert compiled_run_applies(EKF(), GAUSSIAN_LOGIC)
-    assert compiled_run_applies(_ParamsOnlyEKF(), GAUSSIAN_LOGIC)
-    assert compiled_run_applies(LuenbergerObserver(), OBSERVER_LOGIC)
-    assert compiled_run_applies(SlidingModeObserver(), OBSERVER_LOGIC)
-    assert compiled_run_applies(KinematicIntegrator(), ("_step", "_reset"))
+    assert compiled_run_applies(EKF())
+    assert compiled_run_applies(_ParamsOnlyEKF())
+    assert compiled_run_applies(LuenbergerObserver())
+    assert compiled_run_applies(SlidingModeObserver())
+    assert compiled_run_applies(KinematicIntegrator())
     est = EKF()
     est.run(everything(seed=1).iloc[:500])
     assert hasattr(est, "run_diagnostics_")
