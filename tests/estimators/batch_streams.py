@@ -55,6 +55,32 @@ def everything(seed: int = 0) -> pd.DataFrame:
 _NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*(?:[eE][-+]?\d+)?|nan|inf)")
 
 
+def step_loop(est, stream: pd.DataFrame, nis: list | None = None) -> np.ndarray:
+    """The outputs of the public ``step`` loop from a reset (rows: samples, columns:
+    ``est.outputs``); with ``nis`` a list, each step's (NIS, dof) is appended to it."""
+    est.reset()
+    out = []
+    for sample in stream[["t", *est.required_channels]].to_dict("records"):
+        res = est.step(sample)
+        out.append([res[o] for o in est.outputs])
+        if nis is not None:
+            nis.append([est.nis_, est.nis_dof_])
+    return np.array(out)
+
+
+def assert_streaming_goes_on_after_run(est, stream: pd.DataFrame, cut: int,
+                                       atol: float) -> None:
+    """``run`` on ``stream[:cut]``, then ``step`` on the rest: the step loop's numbers and
+    events (the compiled run leaves the state streaming continues from)."""
+    head = est.run(stream.iloc[:cut])[list(est.outputs)].to_numpy()
+    tail = [[out[o] for o in est.outputs] for out in map(
+        est.step, stream.iloc[cut:][["t", *est.required_channels]].to_dict("records"))]
+    events = list(est.events_)
+    looped = step_loop(est, stream)
+    np.testing.assert_allclose(np.vstack([head, tail]), looped, rtol=0, atol=atol)
+    assert_same_events(events, est.events_)
+
+
 def assert_same_events(a: list[tuple[float, str]], b: list[tuple[float, str]],
                        atol: float = 1e-9) -> None:
     """Same events in the same order: equal times and texts, the numbers quoted in the texts

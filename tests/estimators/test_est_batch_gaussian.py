@@ -15,7 +15,12 @@ from estimators import gaussian
 from estimators.ekf import EKF
 from estimators.linear_kf import LinearKF
 from estimators.ukf import UKF
-from tests.estimators.batch_streams import assert_same_events, everything
+from tests.estimators.batch_streams import (
+    assert_same_events,
+    assert_streaming_goes_on_after_run,
+    everything,
+    step_loop,
+)
 
 ATOL = 1e-9
 FILTERS = {
@@ -31,17 +36,6 @@ FILTERS = {
 @pytest.fixture(scope="module")
 def stream():
     return everything()
-
-
-def step_loop(est, stream, nis: list | None = None):
-    est.reset()
-    out = []
-    for sample in stream[["t", *est.required_channels]].to_dict("records"):
-        res = est.step(sample)
-        out.append([res[o] for o in est.outputs])
-        if nis is not None:
-            nis.append([est.nis_, est.nis_dof_])
-    return np.array(out)
 
 
 def state_of(est) -> dict:
@@ -100,15 +94,7 @@ def test_stream_exercises_every_branch(stream):
 @pytest.mark.parametrize("name", ["ekf", "linear_kf"])
 def test_streaming_goes_on_after_run(name, stream):
     """After ``run`` on the first part, ``step`` on the rest gives the step loop's numbers."""
-    est = FILTERS[name]()
-    cut = len(stream) // 2
-    head = est.run(stream.iloc[:cut])[list(est.outputs)].to_numpy()
-    tail = [[out[o] for o in est.outputs] for out in map(
-        est.step, stream.iloc[cut:][["t", *est.required_channels]].to_dict("records"))]
-    events = list(est.events_)
-    looped = step_loop(est, stream)
-    np.testing.assert_allclose(np.vstack([head, tail]), looped, rtol=0, atol=ATOL)
-    assert_same_events(events, est.events_)
+    assert_streaming_goes_on_after_run(FILTERS[name](), stream, len(stream) // 2, ATOL)
 
 
 def test_fallback_without_compiler_gives_the_same_numbers(stream, monkeypatch):

@@ -11,7 +11,12 @@ from estimators import observers, observers_batch
 from estimators.kinematic import KinematicIntegrator
 from estimators.luenberger import LuenbergerObserver
 from estimators.sliding_mode import SlidingModeObserver
-from tests.estimators.batch_streams import assert_same_events, everything
+from tests.estimators.batch_streams import (
+    assert_same_events,
+    assert_streaming_goes_on_after_run,
+    everything,
+    step_loop,
+)
 
 ATOL = 1e-9
 ESTIMATORS = {
@@ -25,12 +30,6 @@ ESTIMATORS = {
 @pytest.fixture(scope="module")
 def stream():
     return everything(seed=1)
-
-
-def step_loop(est, stream):
-    est.reset()
-    sensors = stream[["t", *est.required_channels]].to_dict("records")
-    return np.array([[s[o] for o in est.outputs] for s in map(est.step, sensors)])
 
 
 def state_of(est) -> dict:
@@ -82,15 +81,7 @@ def test_restarts_are_the_same(cls, stream, monkeypatch):
 
 @pytest.mark.parametrize("name", ["luenberger", "kinematic"])
 def test_streaming_goes_on_after_run(name, stream):
-    est = ESTIMATORS[name]()
-    cut = len(stream) // 2 + 7
-    head = est.run(stream.iloc[:cut])[list(est.outputs)].to_numpy()
-    tail = [[out[o] for o in est.outputs] for out in map(
-        est.step, stream.iloc[cut:][["t", *est.required_channels]].to_dict("records"))]
-    events = list(est.events_)
-    looped = step_loop(est, stream)
-    np.testing.assert_allclose(np.vstack([head, tail]), looped, rtol=0, atol=ATOL)
-    assert_same_events(events, est.events_)
+    assert_streaming_goes_on_after_run(ESTIMATORS[name](), stream, len(stream) // 2 + 7, ATOL)
 
 
 def test_schedule_along_speeds_is_the_schedule_at_each_speed():

@@ -11,12 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimators.base import Estimator, compiled_run_applies
+from estimators.base import compiled_run_applies
 from estimators.ekf import EKF
 from estimators.kinematic import KinematicIntegrator
 from estimators.luenberger import LuenbergerObserver
 from estimators.sliding_mode import SlidingModeObserver
-from tests.estimators.batch_streams import everything
+from tests.estimators.batch_streams import everything, step_loop
 
 
 class _DampedEKF(EKF):
@@ -38,19 +38,12 @@ class _ParamsOnlyEKF(EKF):
     """Changes nothing of the step (a user's preset): keeps the compiled run."""
 
 
-def _step_loop(est: Estimator, stream) -> np.ndarray:
-    est.reset()
-    cols = ["t", *est.required_channels]
-    return np.array([est.step(dict(zip(cols, row, strict=True)))["vy"]
-                     for row in stream[cols].to_numpy(dtype=float).tolist()])
-
-
 @pytest.mark.parametrize("cls", [_DampedEKF, _ScaledLuenberger])
 def test_a_subclass_with_its_own_step_gets_the_step_loop(cls):
     stream = everything(seed=1)  # rest, launch, driving, a stop
     est = cls()
     assert not compiled_run_applies(est)
-    np.testing.assert_allclose(est.run(stream)["vy"].to_numpy(), _step_loop(cls(), stream),
+    np.testing.assert_allclose(est.run(stream)["vy"].to_numpy(), step_loop(cls(), stream)[:, 0],
                                rtol=0, atol=1e-12)
     # The parent's compiled run differs: the subclass really changed the numbers.
     parent = cls.__mro__[1]()
