@@ -229,7 +229,21 @@ def preview_gains(vehicle: VehicleParams, speed_m_s: float, gains: PreviewGains
     return k, kw
 
 
-class PreviewPathFollower:
+class _SteeringDriver:
+    """What both preview drivers hold: the gains, the car's steering geometry and the arm's
+    state (held angle, target, time of the next control update)."""
+
+    def __init__(self, n: int, vehicle: VehicleParams, gains: PreviewGains | None) -> None:
+        self.g = gains or PreviewGains()
+        self.ratio = vehicle.steering_ratio
+        self.lf = vehicle.cog_to_front_axle_m
+        self.max_sw = vehicle.max_steering_wheel_angle_rad
+        self.sw = np.zeros(n)
+        self.target = np.zeros(n)
+        self._next_update = -np.inf
+
+
+class PreviewPathFollower(_SteeringDriver):
     """Path follower: linear-quadratic regulator with preview of the path's curvature.
 
     The path is the CoG's lateral offset ``y_ref(x)`` along the course (x axis), one row per
@@ -257,7 +271,7 @@ class PreviewPathFollower:
 
     def __init__(self, n: int, path_x: np.ndarray, path_y: np.ndarray, vehicle: VehicleParams,
                  speed_m_s: np.ndarray, gains: PreviewGains | None = None) -> None:
-        self.g = gains or PreviewGains()
+        super().__init__(n, vehicle, gains)
         x = np.asarray(path_x, dtype=float)
         y = np.asarray(path_y, dtype=float)
         if x.ndim != 1 or x.size < 3 or y.shape != (n, x.size):
@@ -278,12 +292,6 @@ class PreviewPathFollower:
         self.k = np.stack([designs[v][0] for v in speeds])
         self.kw = np.stack([designs[v][1] for v in speeds])
         self.preview_t = np.arange(self.kw.shape[1]) * self.g.control_period_s
-        self.ratio = vehicle.steering_ratio
-        self.lf = vehicle.cog_to_front_axle_m
-        self.max_sw = vehicle.max_steering_wheel_angle_rad
-        self.sw = np.zeros(n)
-        self.target = np.zeros(n)
-        self._next_update = -np.inf
 
     def _at(self, table: np.ndarray, xq: np.ndarray) -> np.ndarray:
         """Linear interpolation of a per-run table at course positions ``xq`` (clamped);
@@ -329,7 +337,7 @@ def _arm(sw: np.ndarray, target: np.ndarray, dt: float, g: PreviewGains) -> np.n
     return sw + dt * rate
 
 
-class CircleFollower:
+class CircleFollower(_SteeringDriver):
     """Holds the car on a circle with the LQ law of :class:`PreviewPathFollower`, for speeds
     that change slowly (ISO 4138 steady-state circular driving, constant radius).
 
@@ -352,7 +360,7 @@ class CircleFollower:
 
     def __init__(self, n: int, radius_m: np.ndarray, sign: np.ndarray, vehicle: VehicleParams,
                  max_speed_m_s: float, gains: PreviewGains | None = None) -> None:
-        self.g = gains or PreviewGains()
+        super().__init__(n, vehicle, gains)
         self.radius = np.asarray(radius_m, dtype=float)
         self.sign = np.asarray(sign, dtype=float)
         if self.radius.shape != (n,) or np.any(self.radius <= 0):
@@ -361,12 +369,6 @@ class CircleFollower:
         designs = [preview_gains(vehicle, v, self.g) for v in self.speeds]
         self.k = np.stack([d[0] for d in designs])
         self.kw_sum = np.array([d[1].sum() for d in designs])
-        self.ratio = vehicle.steering_ratio
-        self.lf = vehicle.cog_to_front_axle_m
-        self.max_sw = vehicle.max_steering_wheel_angle_rad
-        self.sw = np.zeros(n)
-        self.target = np.zeros(n)
-        self._next_update = -np.inf
 
     def errors(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
