@@ -354,7 +354,7 @@ def estimate_task(entry: EstimatorEntry, stream: pd.DataFrame) -> dict[str, Any]
         frame = est.run(timed)
         elapsed = time.perf_counter() - start
         result["us_per_step"] = elapsed / max(len(timed), 1) * 1e6
-        if nis_from_run and len(est.run_diagnostics_) == len(frame):
+        if nis_from_run:
             frame = frame.assign(nis=est.run_diagnostics_["nis"].to_numpy(),
                                  nis_dof=est.run_diagnostics_["nis_dof"].to_numpy())
         elif nis:
