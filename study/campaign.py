@@ -7,16 +7,20 @@ The estimators keep their nominal parameters: each record's estimators get the e
 vehicle file of the record's *nominal* vehicle (``estimators/data/vehicles/<name>.toml``,
 identified from that car's J-turn grid), never the perturbed truth.
 
-Batching. The plant integrates runs of one vehicle parameter set together; so that a thousand
-records do not become a thousand batches of one, perturbations are drawn per *variant*
-(``variants_per_vehicle`` of them per vehicle, variant 0 nominal) and each record picks one.
-Sensor faults are applied to each record's 200 Hz channels after the simulation
+Batching. Perturbations are drawn per *variant* (``variants_per_vehicle`` of them per
+vehicle, variant 0 nominal) and each record picks one. A campaign's unit of work is a *chunk*
+(:mod:`study.campaign_chunks`): consecutive records of one vehicle, all of its variants
+together (the simulator batches compatible runs itself), a bounded number of simulated
+seconds each. Sensor faults are applied to each record's 200 Hz channels after the simulation
 (:func:`vehicle.faults.apply_faults`, from the record's seed), so they do not split batches
-either.
+either. No record's result depends on the chunk it is in.
 
 Execution: simulation and estimation run on a Dask cluster — a ``LocalCluster`` on this
-machine's cores by default, or the scheduler at ``--scheduler``. Every simulated group and
-every estimate is cached under ``OUT/.cache`` by content, so an interrupted campaign resumes.
+machine's cores by default, or the scheduler at ``--scheduler``. One task per chunk simulates
+it and runs every estimator on its records, so one worker's estimation overlaps the other's
+simulation (:mod:`study.campaign_pipeline`). Every chunk's dataset and each estimator's
+estimates of a chunk are cached under ``OUT/.cache`` by content, so an interrupted campaign
+resumes; a damaged entry is recomputed.
 
 The report (:mod:`study.campaign_report`) gives error distributions per estimator, the worst
 records with what replays each, failure rates per fault class and the rate of physically
@@ -65,20 +69,10 @@ def _group_key(records: Sequence[Record], vp, sensors, faults: Mapping[str, Any]
 
 
 def _apply_record_faults(ds, records: Sequence[Record], faults: Mapping[str, Any]) -> None:
-    from vehicle.channels import SENSOR_NAMES
-    from vehicle.faults import apply_faults
+    from study.campaign_chunks import apply_record_faults
 
-    for run_id, rec in enumerate(records):
-        if not rec.fault:
-            continue
-        rows = np.flatnonzero(ds.samples["run_id"].to_numpy() == run_id)
-        t = ds.samples["t"].to_numpy()[rows]
-        channels = {c: ds.samples[c].to_numpy()[rows][None, :] for c in SENSOR_NAMES}
-        out = apply_faults(t, channels, [faults[rec.fault]], [rec.scenario.seed])
-        for c in SENSOR_NAMES:
-            col = ds.samples[c].to_numpy(copy=True)
-            col[rows] = out[c][0]
-            ds.samples[c] = col
+    apply_record_faults(ds, [faults[r.fault] if r.fault else None for r in records],
+                        [r.scenario.seed for r in records])
 
 
 def simulate_group(records: Sequence[Record], vp, sensors, faults: Mapping[str, Any], cache,
@@ -164,7 +158,7 @@ def _local_cluster(workers: int | None):
 def run_campaign(campaign: Campaign, out_dir: str | Path, *,
                  estimators: Sequence[str] | None = None, workers: int | None = None,
                  scheduler: str | None = None, cache_dir: str | Path | None = None,
-                 progress=None) -> CampaignResult:
+                 progress=None, chunk_simulated_s: float | None = None) -> CampaignResult:
     """Draw, simulate, estimate and score a campaign; writes the data outputs and report.
 
     Parameters
@@ -180,13 +174,23 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, *,
         Worker processes of the local Dask cluster (default: CPU cores).
     scheduler : str, optional
         Address of an existing Dask scheduler (then no local cluster is started).
+    cache_dir : path, optional
+        Cache folder (default ``OUT/.cache``).
+    progress : ProgressHook, optional
+        Progress reporting (stages ``simulate`` and ``estimate``, in records and in
+        estimates).
+    chunk_simulated_s : float, optional
+        Most simulated seconds per chunk, the unit of work (default
+        :data:`study.campaign_chunks.CHUNK_SIMULATED_S`); no record's result depends on it.
     """
     from study.atomic import write_text_atomic
+    from study.campaign_chunks import CHUNK_SIMULATED_S
     from study.outdir import MANIFEST, OutDirLock, check_out_dir
     from study.tasks import check_estimator_names, check_workers
 
     t0 = time.perf_counter()
     spec = campaign.spec
+    chunk_simulated_s = CHUNK_SIMULATED_S if chunk_simulated_s is None else chunk_simulated_s
     names = list(estimators) if estimators is not None else (
         list(campaign.estimators) if campaign.estimators is not None else None)
     check_workers(workers)
@@ -201,14 +205,16 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, *,
                                       "n_records": spec.n_records, "seed": spec.seed},
                                      indent=2, sort_keys=True), out_dir / MANIFEST)
         return _run(campaign, out_dir, names, workers=workers, scheduler=scheduler,
-                    cache_dir=cache_dir, progress=progress, t0=t0)
+                    cache_dir=cache_dir, progress=progress, t0=t0,
+                    chunk_simulated_s=chunk_simulated_s)
 
 
-def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progress, t0):
+def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progress, t0,
+         chunk_simulated_s):
     from study import cache as cache_mod
-    from study.runner import NullProgress, run_on_dataset
-    from vehicle.params import load_vehicle
-    from vehicle.perturb import perturb
+    from study.campaign_chunks import plan_chunks
+    from study.campaign_pipeline import Pipeline
+    from study.runner import NullProgress
     from vehicle.sensors import load_sensor_spec
 
     spec = campaign.spec
@@ -217,6 +223,8 @@ def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progr
     records = draw_records(spec)
     faults = fault_classes(spec.faults_from) if spec.p_fault > 0 else {}
     sensors = load_sensor_spec(spec.sensors)
+    chunks = plan_chunks(records, max_simulated_s=chunk_simulated_s)
+    pipeline = Pipeline(campaign, out_dir, names, cache, sensors, faults, chunks, progress)
     cluster = None
     if scheduler is None:
         cluster = _local_cluster(workers)
@@ -224,52 +232,28 @@ def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progr
     else:
         address = scheduler
     try:
-        metrics, unreasonable, failures, rows = [], [], [], []
-        simulated = 0
-        progress.start("simulate", len(records))
-        by_vehicle: dict[str, list[Record]] = {}
-        for r in records:
-            by_vehicle.setdefault(r.vehicle, []).append(r)
-        for vehicle, recs in by_vehicle.items():
-            nominal = load_vehicle(vehicle)
-            perts = variant_perturbations(spec, vehicle)
-            parts = []
-            for variant in sorted({r.variant for r in recs}):
-                group = [r for r in recs if r.variant == variant]
-                vp = perturb(nominal, perts[variant])
-                ds, fresh = simulate_group(group, vp, sensors, faults, cache,
-                                           scheduler=address, workers=workers)
-                simulated += len(group) if fresh else 0
-                progress.advance("simulate", len(group))
-                parts.append((group, ds))
-            ds_vehicle = _concat(parts)
-            part = run_on_dataset(
-                ds_vehicle, names, out_dir / "parts" / vehicle,
-                cell_names=[cell_name(r) for g, _ in parts for r in g],
-                cache_dir=cache.root, scheduler=address, workers=workers, progress=progress,
-                study_name=f"{campaign.name}/{vehicle}",
-                study_defaults={"vehicle": vehicle, "sensor_spec": spec.sensors})
-            metrics.append(part.metrics)
-            failures.append(part.failures)
-            unreasonable.append(_unreasonable(part, ds_vehicle))
-            for g, _ in parts:
-                rows.extend(r.as_row() | {"cell": cell_name(r)} for r in g)
+        pipeline.run(address)
     finally:
         if cluster is not None:
             cluster.close()
+    t_report = time.perf_counter()
     result = CampaignResult(
-        campaign=campaign, records=pd.DataFrame(rows),
-        metrics=pd.concat(metrics, ignore_index=True),
-        unreasonable=pd.concat(unreasonable, ignore_index=True),
-        failures=pd.concat(failures, ignore_index=True) if failures else pd.DataFrame(),
-        stats={"n_records": len(records), "simulated": simulated,
-               "wall_s": time.perf_counter() - t0,
+        campaign=campaign, records=pd.DataFrame([r.as_row() | {"cell": cell_name(r)}
+                                                 for c in chunks for r in c.records]),
+        metrics=pd.concat(pipeline.metrics, ignore_index=True),
+        unreasonable=pd.concat(pipeline.unreasonable, ignore_index=True),
+        failures=pd.concat(pipeline.failures, ignore_index=True),
+        stats={"n_records": len(records), "simulated": pipeline.simulated,
+               "chunks": len(chunks), "stage_s": pipeline.stage_s,
                "scheduler": scheduler or f"LocalCluster({workers or 'all cores'})"},
         provenance={"campaign": campaign.source, "seed": spec.seed,
                     "spec": to_mapping(spec)})
     from study.campaign_report import write_campaign_outputs
 
+    result.stats["wall_s"] = time.perf_counter() - t0
     write_campaign_outputs(result, out_dir)
+    pipeline.stage_s["report"] = time.perf_counter() - t_report
+    result.stats["wall_s"] = time.perf_counter() - t0
     return result
 
 
@@ -290,20 +274,3 @@ def _concat(parts):
         offset += len(group)
     return Dataset(runs=pd.concat(runs, ignore_index=True),
                    samples=pd.concat(samples, ignore_index=True), attrs=dict(parts[0][1].attrs))
-
-
-def _unreasonable(part, ds) -> pd.DataFrame:
-    est = part.estimates
-    if est.empty:
-        return pd.DataFrame(columns=["estimator", "cell", "fraction"])
-    run_of = part.cells.set_index("cell")["run_id"]
-    # Each record's measured channels once, for all its estimators.
-    samples = {rid: s for rid, s in ds.samples.groupby("run_id", sort=False)}
-    rows = []
-    for (name, cell), e in est.groupby(["estimator", "cell"], sort=False):
-        s = samples[run_of[cell]]
-        dt = float(np.median(np.diff(s["t"].to_numpy()))) if len(s) > 1 else 0.005
-        rows.append({"estimator": name, "cell": cell, "fraction": unreasonable_fraction(
-            e["vy"].to_numpy(), s["vx"].to_numpy(), s["ay"].to_numpy(),
-            s["yaw_rate"].to_numpy(), dt)})
-    return pd.DataFrame(rows)

@@ -335,14 +335,56 @@ def estimate_task(entry: EstimatorEntry, stream: pd.DataFrame) -> dict[str, Any]
         :data:`TIMED_SAMPLES` samples for estimators with a NIS), ``error`` (None or the
         message), ``provenance`` (see :func:`estimator_provenance`).
     """
+    return _estimate(entry, stream, None)[0]
+
+
+def estimate_streams(entry: EstimatorEntry, streams: Sequence[pd.DataFrame]
+                     ) -> list[dict[str, Any]]:
+    """:func:`estimate_task` over many streams in one call: one unit of work per chunk.
+
+    One instance serves the streams one after the other (``run`` resets it, as the interface
+    requires), so the untimed warm-up run (one-time set-up of a compiled model, first pandas
+    calls) is done once instead of once per stream; after a failure the next stream gets a
+    new instance, warmed up again. Each estimate is the one :func:`estimate_task` gives.
+
+    Parameters
+    ----------
+    entry : EstimatorEntry
+        The estimator.
+    streams : sequence of DataFrame
+        Column ``t`` and the sensor channels of each stream (no truth).
+
+    Returns
+    -------
+    list of dict
+        One :func:`estimate_task` result per stream, in order.
+    """
+    out, warm = [], None
+    for stream in streams:
+        res, warm = _estimate(entry, stream, warm)
+        out.append(res)
+    return out
+
+
+def _estimate(entry: EstimatorEntry, stream: pd.DataFrame,
+              warm: tuple[Any, dict[str, Any]] | None
+              ) -> tuple[dict[str, Any], tuple[Any, dict[str, Any]] | None]:
+    """One stream's result, and (instance, its provenance) for the next stream (None after a
+    failure: the next stream builds a new one)."""
     result: dict[str, Any] = {"frame": None, "us_per_step": math.nan, "error": None,
                               "provenance": {}}
     try:
-        est = entry.build()
-        result["provenance"] = estimator_provenance(est)
-        # One-time set-up (building and loading a compiled model, first pandas calls) is not
-        # per-step cost: run a short head of the stream once before the timed run.
-        est.run(stream.iloc[:WARM_SAMPLES])
+        if warm is None:
+            est = entry.build()
+            # Read from the new instance, before anything ran on it.
+            result["provenance"] = estimator_provenance(est)
+            # One-time set-up (building and loading a compiled model, first pandas calls) is
+            # not per-step cost: run a short head of the stream once before the timed run.
+            # run() resets, so the warm-up leaves no trace in the estimate.
+            est.run(stream.iloc[:WARM_SAMPLES])
+            warm = (est, result["provenance"])
+        else:
+            est, result["provenance"] = warm[0], dict(warm[1])
         nis = _has_nis(est)
         # A filter whose run() leaves the per-sample NIS (``run_diagnostics_``, the compiled
         # batch path) is run once over the whole stream. Otherwise, with a NIS to record, the
@@ -373,4 +415,5 @@ def estimate_task(entry: EstimatorEntry, stream: pd.DataFrame) -> dict[str, Any]
     except Exception as exc:  # reported in the estimator's cells; the study goes on
         result["error"] = f"{type(exc).__name__}: {exc}"
         result["frame"] = None
-    return result
+        return result, None
+    return result, warm

@@ -1,0 +1,322 @@
+"""A campaign's unit of work: a *chunk* of one vehicle's records, simulated and estimated.
+
+:func:`plan_chunks` cuts the drawn records into chunks: consecutive records (in draw order) of
+one vehicle, all of its perturbation variants together (the simulator batches compatible runs
+itself), at most :data:`CHUNK_SIMULATED_S` simulated seconds and :data:`CHUNK_RECORDS`
+records each. :func:`chunk_task` runs on a Dask worker: it simulates the chunk (unless its
+dataset comes from the cache), applies each record's sensor fault from the record's seed, and
+runs every estimator on every record of the chunk, so a chunk's estimation overlaps the next
+chunk's simulation on the other worker. The client caches each chunk by content
+(:func:`chunk_dataset_key`, :func:`chunk_estimate_key`: one dataset and one estimate entry per
+estimator and chunk) and scores it (:func:`score_chunk`).
+
+Nothing a record gets depends on the chunk it is in: the simulator integrates every run
+independently of its batch, a record's sensor noise and faults draw from its own seed, and
+each estimator starts afresh on each stream.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from study.campaign_draw import Record
+
+#: Most simulated seconds in one chunk. The plant holds about 0.5 MB per simulated second per
+#: run at 1 kHz inside a batch, so a chunk needs at most about 1.5 GB on its worker (3 GB on
+#: the 2-worker machine); that is about 150 records of 20 s.
+CHUNK_SIMULATED_S = 3000.0
+#: Most records in one chunk (the simulator's largest batch, :data:`vehicle.simulate.MAX_BATCH`).
+CHUNK_RECORDS = 512
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """Consecutive records of one vehicle, simulated and estimated in one task.
+
+    Attributes
+    ----------
+    index : int
+        Position in the campaign's chunk plan (names the chunk's output file).
+    vehicle : str
+        The nominal vehicle of every record.
+    records : tuple of Record
+        In draw order.
+    """
+
+    index: int
+    vehicle: str
+    records: tuple[Record, ...]
+
+    @property
+    def simulated_s(self) -> float:
+        """Simulated driving time of the chunk [s]."""
+        return float(sum(r.scenario.record_duration_s for r in self.records))
+
+
+def plan_chunks(records: Sequence[Record], *, max_simulated_s: float = CHUNK_SIMULATED_S,
+                max_records: int = CHUNK_RECORDS) -> list[Chunk]:
+    """Cut records into chunks of one vehicle each, about equal within a vehicle.
+
+    Parameters
+    ----------
+    records : sequence of Record
+        The campaign's records (:func:`study.campaign_draw.draw_records`).
+    max_simulated_s : float
+        Most simulated seconds in a chunk [s] (a record longer than this is a chunk alone).
+    max_records : int
+        Most records in a chunk.
+
+    Returns
+    -------
+    list of Chunk
+        Vehicles in first-seen order, each vehicle's records in draw order.
+    """
+    if not (isinstance(max_simulated_s, int | float) and max_simulated_s > 0):
+        raise ValueError(f"max_simulated_s: expected a positive number of seconds, got "
+                         f"{max_simulated_s!r}")
+    if not (isinstance(max_records, int) and max_records >= 1):
+        raise ValueError(f"max_records: expected an integer >= 1, got {max_records!r}")
+    by_vehicle: dict[str, list[Record]] = {}
+    for r in records:
+        by_vehicle.setdefault(r.vehicle, []).append(r)
+    chunks: list[Chunk] = []
+    for vehicle, recs in by_vehicle.items():
+        durations = [float(r.scenario.record_duration_s) for r in recs]
+        total = sum(durations)
+        # As few chunks as the bounds allow, then equal shares of that many: no small tail.
+        n = max(math.ceil(total / max_simulated_s), math.ceil(len(recs) / max_records), 1)
+        target = total / n
+        current: list[Record] = []
+        acc = 0.0
+        for r, d in zip(recs, durations, strict=True):
+            if current and (acc + d > max_simulated_s or len(current) == max_records
+                            or acc >= target):
+                chunks.append(Chunk(len(chunks), vehicle, tuple(current)))
+                current, acc = [], 0.0
+            current.append(r)
+            acc += d
+        chunks.append(Chunk(len(chunks), vehicle, tuple(current)))
+    return chunks
+
+
+# --- cache keys --------------------------------------------------------------------------
+def chunk_dataset_key(chunk: Chunk, vehicle_keys: Mapping[int, str], sensors: Any,
+                      fault_keys: Mapping[str, str]) -> str:
+    """Cache key of a chunk's simulated, faulted dataset.
+
+    Parameters
+    ----------
+    chunk : Chunk
+    vehicle_keys : mapping
+        Variant -> digest of its full truth parameter set.
+    sensors : SensorSpec
+    fault_keys : mapping
+        Fault class -> digest of its full specification.
+    """
+    from study.cache import NOT_SIMULATOR, digest, source_hash
+    from vehicle.config import to_mapping
+    from vehicle.simulate import DEFAULT_DT_S
+
+    return digest({"scenarios": [r.scenario.as_row() for r in chunk.records],
+                   "vehicles": [vehicle_keys[r.variant] for r in chunk.records],
+                   "faults": [fault_keys[r.fault] if r.fault else None for r in chunk.records],
+                   "sensors": to_mapping(sensors), "dt": DEFAULT_DT_S,
+                   "simulator": source_hash("vehicle", NOT_SIMULATOR)})
+
+
+def chunk_estimate_key(identity: Mapping[str, Any], dataset_key: str) -> str:
+    """Cache key of one estimator's estimates of every record of a chunk."""
+    from study.cache import digest
+
+    return digest({"estimator": identity, "chunk_dataset": dataset_key})
+
+
+def save_chunk_estimates(cache, key: str, name: str, results: Mapping[str, dict[str, Any]]
+                         ) -> None:
+    """One cache entry for one estimator's successful estimates of a chunk's cells.
+
+    Failed cells are left out (a failure is redone next time, as a study's are).
+    """
+    ok = {c: r for c, r in results.items() if r["error"] is None}
+    if not ok:
+        return
+    frame = pd.concat([r["frame"] for r in ok.values()], ignore_index=True)
+    cache.save_estimate(key, frame, {
+        "estimator": name, "cells": list(ok), "rows": [len(r["frame"]) for r in ok.values()],
+        "us_per_step": [r["us_per_step"] for r in ok.values()],
+        "provenance": next(iter(ok.values()))["provenance"]})
+
+
+def load_chunk_estimates(cache, key: str) -> dict[str, dict[str, Any]]:
+    """The cells of a chunk cache entry (cell -> result), empty when absent or damaged."""
+    entry = cache.load_estimate(key)
+    if entry is None:
+        return {}
+    frame, meta = entry
+    try:
+        cells, rows, us = meta["cells"], meta["rows"], meta["us_per_step"]
+        if not (len(cells) == len(rows) == len(us) and sum(rows) == len(frame)):
+            raise ValueError("cells, rows and timings disagree with the frame")
+    except (KeyError, TypeError, ValueError) as exc:
+        # Intact bytes but not a chunk entry: a miss like any damaged entry, never fatal.
+        cache.invalid.append(f"{cache.estimate_path(key)}: not a chunk entry ({exc}); "
+                             "recomputed")
+        return {}
+    out, start = {}, 0
+    for cell, n, u in zip(cells, rows, us, strict=True):
+        out[cell] = {"frame": frame.iloc[start:start + n].reset_index(drop=True),
+                     "us_per_step": float(u) if u is not None else math.nan, "error": None,
+                     "provenance": meta.get("provenance", {})}
+        start += n
+    return out
+
+
+# --- the worker's task -------------------------------------------------------------------
+def apply_record_faults(ds, faults: Sequence[Any | None], seeds: Sequence[int]) -> None:
+    """Apply run ``i``'s fault (None: none) from ``seeds[i]`` to its 200 Hz sensor channels.
+
+    In place; each sensor column is copied once, however many runs carry a fault.
+    """
+    from vehicle.channels import SENSOR_NAMES
+    from vehicle.faults import apply_faults
+
+    if not any(f is not None for f in faults):
+        return
+    run_id = ds.samples["run_id"].to_numpy()
+    t_all = ds.samples["t"].to_numpy()
+    cols = {c: ds.samples[c].to_numpy(dtype=float, copy=True) for c in SENSOR_NAMES}
+    for i, (fault, seed) in enumerate(zip(faults, seeds, strict=True)):
+        if fault is None:
+            continue
+        rows = np.flatnonzero(run_id == i)
+        out = apply_faults(t_all[rows], {c: v[rows][None, :] for c, v in cols.items()},
+                           [fault], [seed])
+        for c in SENSOR_NAMES:
+            cols[c][rows] = out[c][0]
+    for c in SENSOR_NAMES:
+        ds.samples[c] = cols[c]
+
+
+def run_slices(samples: pd.DataFrame, n_runs: int) -> list[slice]:
+    """Row range of each run (``run_id`` 0..n-1) in samples sorted by run."""
+    run_id = samples["run_id"].to_numpy()
+    if run_id.size and np.any(np.diff(run_id) < 0):
+        raise ValueError("samples: expected rows sorted by run_id")
+    edges = np.searchsorted(run_id, np.arange(n_runs + 1))
+    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+
+def chunk_task(scenarios: Sequence[Any], vehicles: Sequence[Any], sensors: Any,
+               faults: Sequence[Any | None], dataset: Any | None,
+               jobs: Sequence[tuple[Any, Sequence[int]]]) -> dict[str, Any]:
+    """Simulate a chunk (unless ``dataset`` is given) and run estimators on its records.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        One per record; ``run_id`` is the position.
+    vehicles : sequence of VehicleParams
+        The truth vehicle of each record.
+    sensors : SensorSpec
+    faults : sequence
+        Each record's fault (None: none), applied from the record's seed.
+    dataset : Dataset or None
+        The chunk's dataset from the cache; None simulates it.
+    jobs : sequence of (EstimatorEntry, run ids)
+        Which estimator runs on which records.
+
+    Returns
+    -------
+    dict
+        ``dataset`` (the simulated one, None when it was given), ``estimates`` (estimator ->
+        one :func:`study.tasks.estimate_task` result per job run id), ``simulate_s`` and
+        ``estimate_s`` (this worker's wall time of each stage [s]).
+    """
+    from study.tasks import estimate_streams
+    from vehicle.channels import SENSOR_NAMES
+    from vehicle.simulate import simulate
+
+    t0 = time.perf_counter()
+    fresh = dataset is None
+    if fresh:
+        dataset = simulate(list(scenarios), vehicle=list(vehicles), sensors=sensors, workers=1)
+        apply_record_faults(dataset, faults, [s.seed for s in scenarios])
+    t1 = time.perf_counter()
+    channels = ["t", *(c for c in SENSOR_NAMES if c in dataset.samples.columns)]
+    stream_table = dataset.samples[channels]
+    slices = run_slices(dataset.samples, len(scenarios))
+    estimates = {entry.name: estimate_streams(entry, [stream_table.iloc[slices[i]]
+                                                      for i in run_ids])
+                 for entry, run_ids in jobs}
+    return {"dataset": dataset if fresh else None, "estimates": estimates,
+            "simulate_s": t1 - t0, "estimate_s": time.perf_counter() - t1}
+
+
+# --- the client's scoring ----------------------------------------------------------------
+def score_chunk(chunk: Chunk, dataset, entries, done: Mapping[tuple[str, str], dict[str, Any]],
+                cell_of) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """Metrics, estimates, failures and unreasonable-output fractions of one chunk.
+
+    Parameters
+    ----------
+    chunk : Chunk
+    dataset : Dataset
+        The chunk's dataset (run ``i`` is record ``chunk.records[i]``).
+    entries : sequence of EstimatorEntry
+    done : mapping
+        (estimator, cell) -> an :func:`study.tasks.estimate_task` result, for every pair.
+    cell_of : callable
+        Record -> its cell name.
+
+    Returns
+    -------
+    metrics, estimates, failures, unreasonable : DataFrame
+        As :func:`study.scoring.score_all` gives them; ``unreasonable`` has ``estimator``,
+        ``cell``, ``fraction`` (:func:`study.campaign.unreasonable_fraction`).
+    """
+    from study.campaign import unreasonable_fraction
+    from study.config import ScoringPolicy, WarmupPolicy
+    from study.scoring import score_all, truth_table
+
+    runs = dataset.runs
+    cells = pd.DataFrame({"cell": [cell_of(r) for r in chunk.records],
+                          "run_id": runs["run_id"].to_numpy(),
+                          "speed_kmh": runs["speed_kmh"].to_numpy(),
+                          "mu": runs["mu"].to_numpy()})
+    slices = run_slices(dataset.samples, len(chunk.records))
+    samples = {c: dataset.samples.iloc[sl].reset_index(drop=True)
+               for c, sl in zip(cells["cell"], slices, strict=True)}
+    truths = {c: truth_table(s) for c, s in samples.items()}
+    metrics, estimates, failures = score_all(entries, cells, done, truths, WarmupPolicy(),
+                                             ScoringPolicy())
+    failed = set(zip(failures["estimator"], failures["cell"], strict=True))
+    rows = []
+    for e in entries:
+        for cell, s in samples.items():
+            res = done[(e.name, cell)]
+            if res["error"] is not None or (e.name, cell) in failed:
+                continue
+            t = s["t"].to_numpy()
+            dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.005
+            rows.append({"estimator": e.name, "cell": cell, "fraction": unreasonable_fraction(
+                res["frame"]["vy"].to_numpy(), s["vx"].to_numpy(), s["ay"].to_numpy(),
+                s["yaw_rate"].to_numpy(), dt)})
+    unreasonable = pd.DataFrame(rows, columns=["estimator", "cell", "fraction"])
+    return metrics, estimates, failures, unreasonable
+
+
+def manifest_text(name: str, entries, cells: Sequence[str], files: Mapping[str, str]) -> str:
+    """The manifest of a vehicle's part folder (as :func:`study.outputs.write_outputs`)."""
+    from study.provenance import now_utc
+
+    return json.dumps({"study": name, "estimators": [e.name for e in entries],
+                       "cells": list(cells), "started": now_utc(), "files": dict(files)},
+                      indent=2, sort_keys=True)

@@ -1,0 +1,279 @@
+"""The client's side of a Monte Carlo campaign (:mod:`study.campaign`): one pipeline of chunks.
+
+The unit of work, its cache keys and its scoring are :mod:`study.campaign_chunks`; this module
+keeps the cluster busy with them and writes each vehicle's part folder
+(``OUT/parts/<vehicle>/``: ``metrics.csv``, ``metrics.parquet``, the manifest, and
+``estimates.parquet/``, a folder of one parquet file per chunk that ``pandas.read_parquet``
+reads as one table).
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from study.campaign import cell_name
+from study.campaign_chunks import chunk_task as _chunk_task
+from study.campaign_draw import variant_perturbations
+from vehicle.config import to_mapping
+
+
+class Pipeline:
+    """The client's side of a campaign: cache look-ups, the task window, scoring, outputs.
+
+    Chunks whose dataset is not cached go to the cluster as one task each (simulate, then
+    every estimator on every record, :func:`study.campaign_chunks.chunk_task`). At most
+    :attr:`window` tasks are in flight, two per worker and one more, so each worker always
+    has its next chunk queued while the memory of datasets in transit stays bounded. Chunks
+    whose dataset is cached are scored here (their missing estimates, if any, computed on
+    the cluster first). Every finished chunk is cached at once (its dataset and one estimate
+    entry per estimator), then scored and written to its vehicle's part folder.
+    """
+
+    def __init__(self, campaign, out_dir: Path, names, cache, sensors, faults, chunks,
+                 progress) -> None:
+        from study.cache import digest
+        from study.campaign_chunks import chunk_dataset_key, chunk_estimate_key
+        from study.identity import estimator_identity
+        from study.outdir import check_out_dir
+        from study.tasks import select_estimators
+        from vehicle.channels import SENSOR_NAMES
+        from vehicle.params import load_vehicle
+        from vehicle.perturb import perturb
+
+        spec = campaign.spec
+        self.campaign, self.out_dir, self.cache = campaign, out_dir, cache
+        self.sensors, self.chunks, self.progress = sensors, chunks, progress
+        self.faults = faults
+        fault_keys = {k: digest(to_mapping(f)) for k, f in faults.items()}
+        self.truth: dict[str, dict[int, Any]] = {}
+        self.entries: dict[str, list] = {}
+        idents: dict[str, dict[str, Any]] = {}
+        for vehicle in dict.fromkeys(c.vehicle for c in chunks):
+            nominal = load_vehicle(vehicle)
+            perts = variant_perturbations(spec, vehicle)
+            variants = sorted({r.variant for c in chunks if c.vehicle == vehicle
+                               for r in c.records})
+            self.truth[vehicle] = {v: perturb(nominal, perts[v]) for v in variants}
+            entries, _ = select_estimators(names, None, channels=SENSOR_NAMES,
+                                           study_defaults={"vehicle": vehicle,
+                                                           "sensor_spec": spec.sensors})
+            self.entries[vehicle] = entries
+            idents[vehicle] = {e.name: estimator_identity(e, e.build()) for e in entries}
+            check_out_dir(self._part(vehicle), "run")
+        self.keys: dict[int, str] = {}
+        self.est_keys: dict[int, dict[str, str]] = {}
+        for c in chunks:
+            vkeys = {v: digest(to_mapping(vp)) for v, vp in self.truth[c.vehicle].items()}
+            self.keys[c.index] = chunk_dataset_key(c, vkeys, sensors, fault_keys)
+            self.est_keys[c.index] = {n: chunk_estimate_key(i, self.keys[c.index])
+                                      for n, i in idents[c.vehicle].items()}
+        self.metrics: list[pd.DataFrame] = []
+        self.unreasonable: list[pd.DataFrame] = []
+        self.failures: list[pd.DataFrame] = []
+        self.part_files: dict[str, dict[str, str]] = {v: {} for v in self.truth}
+        self.part_metrics: dict[str, list[pd.DataFrame]] = {v: [] for v in self.truth}
+        self.simulated = 0
+        self.stage_s = {"simulate_workers": 0.0, "estimate_workers": 0.0, "cache_read": 0.0,
+                        "cache_write": 0.0, "score": 0.0, "outputs": 0.0, "workers": 0,
+                        "tasks_wall": 0.0}
+
+    def _part(self, vehicle: str) -> Path:
+        return self.out_dir / "parts" / vehicle
+
+    def _add(self, stage: str, since: float) -> float:
+        now = time.perf_counter()
+        self.stage_s[stage] += now - since
+        return now
+
+    # --- the loop ------------------------------------------------------------------------
+    def run(self, address: str) -> None:
+        from collections import deque
+
+        from distributed import Client, as_completed
+
+        n_est = sum(len(self.entries[c.vehicle]) * len(c.records) for c in self.chunks)
+        self.progress.start("simulate", sum(len(c.records) for c in self.chunks))
+        self.progress.start("estimate", n_est)
+        for vehicle in self.truth:
+            self._start_part(vehicle)
+        has = {c.index: self.cache.has_dataset(self.keys[c.index]) for c in self.chunks}
+        to_simulate = deque(c for c in self.chunks if not has[c.index])
+        cached = deque(c for c in self.chunks if has[c.index])
+        t_start = time.perf_counter()
+        with Client(address, set_as_default=False) as client:
+            n_workers = max(1, sum(client.nthreads().values()))
+            self.stage_s["workers"] = n_workers
+            window = 2 * n_workers + 1
+            done = as_completed(loop=client.loop)
+            in_flight: dict[str, tuple] = {}
+
+            def submit(chunk, dataset, held) -> None:
+                jobs = self._jobs(chunk, held)
+                fut = client.submit(_chunk_task, *self._task_args(chunk, dataset, jobs),
+                                    pure=False,
+                                    key=f"campaign-chunk{chunk.index}-{uuid.uuid4().hex[:12]}")
+                in_flight[fut.key] = (fut, chunk, dataset, held, jobs)
+                done.add(fut)
+
+            def top_up() -> None:
+                while to_simulate and len(in_flight) < window:
+                    submit(to_simulate.popleft(), None, {})
+
+            def collect(fut) -> None:
+                _, chunk, dataset, held, jobs = in_flight.pop(fut.key)
+                out = fut.result()
+                self.stage_s["simulate_workers"] += out["simulate_s"]
+                self.stage_s["estimate_workers"] += out["estimate_s"]
+                if dataset is None:
+                    dataset = out["dataset"]
+                    t = time.perf_counter()
+                    self.cache.save_dataset(self.keys[chunk.index], dataset)
+                    self._add("cache_write", t)
+                    self.simulated += len(chunk.records)
+                    self.progress.advance("simulate", len(chunk.records))
+                self._finish(chunk, dataset, held, jobs, out["estimates"])
+
+            try:
+                top_up()
+                # Chunks with a cached dataset are scored here meanwhile; those that miss
+                # estimates share the window with the simulations.
+                while cached:
+                    if done.has_ready():
+                        for fut in done.next_batch(block=False):
+                            collect(fut)
+                    top_up()
+                    chunk = cached.popleft()
+                    dataset, held = self._load(chunk)
+                    if dataset is None:  # damaged since the look-up: simulate it
+                        to_simulate.append(chunk)
+                        top_up()
+                    elif self._jobs(chunk, held):
+                        submit(chunk, dataset, held)
+                    else:
+                        self._finish(chunk, dataset, held, {}, {})
+                for fut in done:
+                    collect(fut)
+                    top_up()
+            finally:
+                client.cancel([f for f, *_ in in_flight.values()])
+        self.stage_s["tasks_wall"] = time.perf_counter() - t_start
+        for vehicle in self.truth:
+            self._end_part(vehicle)
+
+    def _jobs(self, chunk, held) -> dict[str, list[int]]:
+        """Estimator -> the chunk's run ids it still has to estimate (all, without ``held``)."""
+        jobs = {}
+        for e in self.entries[chunk.vehicle]:
+            have = held.get(e.name, {})
+            todo = [i for i, r in enumerate(chunk.records) if cell_name(r) not in have]
+            if todo:
+                jobs[e.name] = todo
+        return jobs
+
+    def _task_args(self, chunk, dataset, jobs) -> tuple:
+        """Arguments of :func:`study.campaign_chunks.chunk_task`."""
+        truth = self.truth[chunk.vehicle]
+        return ([r.scenario for r in chunk.records], [truth[r.variant] for r in chunk.records],
+                self.sensors, [self.faults[r.fault] if r.fault else None
+                               for r in chunk.records], dataset,
+                [(e, jobs[e.name]) for e in self.entries[chunk.vehicle] if e.name in jobs])
+
+    # --- per chunk -------------------------------------------------------------------------
+    def _load(self, chunk):
+        """The chunk's cached dataset (None if damaged) and its cached estimates."""
+        from study.campaign_chunks import load_chunk_estimates
+
+        t = time.perf_counter()
+        dataset = self.cache.load_dataset(self.keys[chunk.index])
+        held = {}
+        if dataset is not None:
+            held = {e.name: load_chunk_estimates(self.cache, self.est_keys[chunk.index][e.name])
+                    for e in self.entries[chunk.vehicle]}
+            self.progress.advance("simulate", len(chunk.records))
+        self._add("cache_read", t)
+        return dataset, held
+
+    def _finish(self, chunk, dataset, held, jobs, estimates) -> None:
+        """Cache the chunk's new estimates, score the chunk, write its part of the outputs."""
+        from study.atomic import file_sha256, write_parquet_atomic
+        from study.campaign_chunks import save_chunk_estimates, score_chunk
+
+        t = time.perf_counter()
+        entries = self.entries[chunk.vehicle]
+        cells = [cell_name(r) for r in chunk.records]
+        done: dict[tuple[str, str], dict[str, Any]] = {}
+        for e in entries:
+            have = dict(held.get(e.name, {}))
+            if e.name in jobs:
+                new = dict(zip((cells[i] for i in jobs[e.name]), estimates[e.name],
+                               strict=True))
+                have.update(new)
+                save_chunk_estimates(self.cache, self.est_keys[chunk.index][e.name], e.name,
+                                     have)
+            for c in cells:
+                done[(e.name, c)] = have[c]
+        t = self._add("cache_write", t)
+        metrics, frames, failures, unreasonable = score_chunk(chunk, dataset, entries, done,
+                                                              cell_name)
+        t = self._add("score", t)
+        self.metrics.append(metrics)
+        self.part_metrics[chunk.vehicle].append(metrics)
+        self.failures.append(failures)
+        self.unreasonable.append(unreasonable)
+        name = f"chunk-{chunk.index:05d}.parquet"
+        path = write_parquet_atomic(frames, self._part(chunk.vehicle) / ESTIMATES_DIR / name)
+        self.part_files[chunk.vehicle][f"{ESTIMATES_DIR}/{name}"] = file_sha256(path)
+        self._add("outputs", t)
+        self.progress.advance("estimate", len(entries) * len(chunk.records))
+
+    # --- the per-vehicle part folders ------------------------------------------------------
+    def _start_part(self, vehicle: str) -> None:
+        import shutil
+
+        from study.atomic import write_text_atomic
+        from study.campaign_chunks import manifest_text
+        from study.outdir import MANIFEST
+
+        part = self._part(vehicle)
+        part.mkdir(parents=True, exist_ok=True)
+        # The manifest first (the folder is ours), then a clean estimates folder: chunk files
+        # of an earlier run with another chunking must not linger.
+        write_text_atomic(manifest_text(f"{self.campaign.name}/{vehicle}",
+                                        self.entries[vehicle], [], {}), part / MANIFEST)
+        est = part / ESTIMATES_DIR
+        if est.is_file():  # the single file of earlier versions
+            est.unlink()
+        shutil.rmtree(est, ignore_errors=True)
+        est.mkdir()
+
+    def _end_part(self, vehicle: str) -> None:
+        from study.atomic import (
+            file_sha256,
+            write_csv_atomic,
+            write_parquet_atomic,
+            write_text_atomic,
+        )
+        from study.campaign_chunks import manifest_text
+        from study.outdir import MANIFEST
+
+        t = time.perf_counter()
+        part = self._part(vehicle)
+        metrics = pd.concat(self.part_metrics[vehicle], ignore_index=True)
+        cells = [cell_name(r) for c in self.chunks if c.vehicle == vehicle for r in c.records]
+        files = dict(self.part_files[vehicle])
+        for p in (write_csv_atomic(metrics, part / "metrics.csv"),
+                  write_parquet_atomic(metrics, part / "metrics.parquet")):
+            files[p.name] = file_sha256(p)
+        write_text_atomic(manifest_text(f"{self.campaign.name}/{vehicle}",
+                                        self.entries[vehicle], cells, files), part / MANIFEST)
+        self._add("outputs", t)
+
+
+#: A vehicle's estimates in its part folder: one parquet file per chunk in this folder
+#: (``pandas.read_parquet`` reads the folder as one table).
+ESTIMATES_DIR = "estimates.parquet"
