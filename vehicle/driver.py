@@ -10,10 +10,12 @@ state arrays.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from vehicle.batch_params import check_batch, per_run
 from vehicle.config import check_range, param
 from vehicle.params import VehicleParams
 
@@ -231,13 +233,33 @@ def preview_gains(vehicle: VehicleParams, speed_m_s: float, gains: PreviewGains
 
 class _SteeringDriver:
     """What both preview drivers hold: the gains, the car's steering geometry and the arm's
-    state (held angle, target, time of the next control update)."""
+    state (held angle, target, time of the next control update).
 
-    def __init__(self, n: int, vehicle: VehicleParams, gains: PreviewGains | None) -> None:
+    ``vehicle`` is one parameter set for the batch or one per run (a batch of perturbed
+    variants, :mod:`vehicle.batch_params`): the driver knows the car it drives, so each run's
+    gains are designed for its own vehicle; :attr:`vehicles` lists the distinct sets and
+    :attr:`vehicle_index` gives each run's.
+    """
+
+    def __init__(self, n: int, vehicle: VehicleParams | Sequence[VehicleParams],
+                 gains: PreviewGains | None) -> None:
+        per_run_sets = [vehicle] * n if isinstance(vehicle, VehicleParams) else list(vehicle)
+        if len(per_run_sets) != n:
+            raise ValueError(f"vehicle: expected one VehicleParams per run ({n}), got "
+                             f"{len(per_run_sets)}")
+        check_batch(per_run_sets)
+        index: dict[int, int] = {}
+        self.vehicles: list[VehicleParams] = []
+        for v in per_run_sets:
+            if id(v) not in index:
+                index[id(v)] = len(self.vehicles)
+                self.vehicles.append(v)
+        self.vehicle_index = np.array([index[id(v)] for v in per_run_sets], dtype=np.intp)
+        first = self.vehicles[0]
         self.g = gains or PreviewGains()
-        self.ratio = vehicle.steering_ratio
-        self.lf = vehicle.cog_to_front_axle_m
-        self.max_sw = vehicle.max_steering_wheel_angle_rad
+        self.ratio = first.steering_ratio
+        self.lf = per_run([v.cog_to_front_axle_m for v in per_run_sets])
+        self.max_sw = first.max_steering_wheel_angle_rad
         self.sw = np.zeros(n)
         self.target = np.zeros(n)
         self._next_update = -np.inf
@@ -262,15 +284,16 @@ class PreviewPathFollower(_SteeringDriver):
         Uniform, increasing course positions (m).
     path_y : ndarray, shape (n, m)
         The CoG's reference lateral offset per run (m, + left).
-    vehicle : VehicleParams
-        Single-track parameters, steering ratio and range.
+    vehicle : VehicleParams or sequence of VehicleParams
+        Single-track parameters, steering ratio and range; or one set per run.
     speed_m_s : ndarray, shape (n,)
         Design speed per run (m/s, > 0).
     gains : PreviewGains, optional
     """
 
-    def __init__(self, n: int, path_x: np.ndarray, path_y: np.ndarray, vehicle: VehicleParams,
-                 speed_m_s: np.ndarray, gains: PreviewGains | None = None) -> None:
+    def __init__(self, n: int, path_x: np.ndarray, path_y: np.ndarray,
+                 vehicle: VehicleParams | Sequence[VehicleParams], speed_m_s: np.ndarray,
+                 gains: PreviewGains | None = None) -> None:
         super().__init__(n, vehicle, gains)
         x = np.asarray(path_x, dtype=float)
         y = np.asarray(path_y, dtype=float)
@@ -288,9 +311,10 @@ class PreviewPathFollower(_SteeringDriver):
         self.curvature = d2y / (1.0 + dy**2) ** 1.5
         self.rows = np.arange(n)
         speeds = np.asarray(speed_m_s, dtype=float)
-        designs = {v: preview_gains(vehicle, v, self.g) for v in np.unique(speeds)}
-        self.k = np.stack([designs[v][0] for v in speeds])
-        self.kw = np.stack([designs[v][1] for v in speeds])
+        cases = list(zip(self.vehicle_index.tolist(), speeds.tolist(), strict=True))
+        designs = {c: preview_gains(self.vehicles[c[0]], c[1], self.g) for c in set(cases)}
+        self.k = np.stack([designs[c][0] for c in cases])
+        self.kw = np.stack([designs[c][1] for c in cases])
         self.preview_t = np.arange(self.kw.shape[1]) * self.g.control_period_s
 
     def _at(self, table: np.ndarray, xq: np.ndarray) -> np.ndarray:
@@ -352,23 +376,25 @@ class CircleFollower(_SteeringDriver):
         Batch size.
     radius_m, sign : ndarray, shape (n,)
         Radius (m, > 0) and turn direction (+1 left, -1 right) per run.
-    vehicle : VehicleParams
+    vehicle : VehicleParams or sequence of VehicleParams (one per run)
     max_speed_m_s : float
         Highest speed the gains are designed for (m/s).
     gains : PreviewGains, optional
     """
 
-    def __init__(self, n: int, radius_m: np.ndarray, sign: np.ndarray, vehicle: VehicleParams,
-                 max_speed_m_s: float, gains: PreviewGains | None = None) -> None:
+    def __init__(self, n: int, radius_m: np.ndarray, sign: np.ndarray,
+                 vehicle: VehicleParams | Sequence[VehicleParams], max_speed_m_s: float,
+                 gains: PreviewGains | None = None) -> None:
         super().__init__(n, vehicle, gains)
         self.radius = np.asarray(radius_m, dtype=float)
         self.sign = np.asarray(sign, dtype=float)
         if self.radius.shape != (n,) or np.any(self.radius <= 0):
             raise ValueError(f"radius_m: expected {n} values > 0 [m], got {radius_m!r}")
         self.speeds = np.arange(1.0, max(max_speed_m_s, 1.0) + 2.0, 1.0)
-        designs = [preview_gains(vehicle, v, self.g) for v in self.speeds]
-        self.k = np.stack([d[0] for d in designs])
-        self.kw_sum = np.array([d[1].sum() for d in designs])
+        # Gains by (vehicle, speed on the grid); a run looks up its own vehicle's row.
+        designs = [[preview_gains(veh, v, self.g) for v in self.speeds] for veh in self.vehicles]
+        self.k = np.stack([np.stack([d[0] for d in row]) for row in designs])
+        self.kw_sum = np.array([[d[1].sum() for d in row] for row in designs])
 
     def errors(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
@@ -389,8 +415,9 @@ class CircleFollower(_SteeringDriver):
             j = np.clip(np.rint(np.abs(vx)) - self.speeds[0], 0, self.speeds.size - 1)
             j = j.astype(np.intp)
             state = np.stack([vy, yaw_rate, e, dpsi, self.sw / self.ratio], axis=1)
-            u = -np.einsum("ij,ij->i", self.k[j], state) - self.kw_sum[j] * (self.sign
-                                                                              / self.radius)
+            vi = self.vehicle_index
+            u = -np.einsum("ij,ij->i", self.k[vi, j], state) - self.kw_sum[vi, j] * (
+                self.sign / self.radius)
             self.target = _command(u, vx, vy, yaw_rate, self.lf, self.ratio, self.max_sw, g)
         self.sw = _arm(self.sw, self.target, dt, g)
         return self.sw

@@ -21,10 +21,12 @@ plan-view rectangle at any instant checked (every 10 ms).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from vehicle.batch_params import per_run
 from vehicle.config import ConfigError
 from vehicle.course import (  # noqa: F401  (CONE_SPACING_M, ISO3888_OFFSET_M re-exported)
     CONE_SPACING_M,
@@ -206,7 +208,8 @@ class OpenLoopProgram:
     :mod:`vehicle.profiles`. Runs of these kinds may be mixed in one batch.
     """
 
-    def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
+    def __init__(self, scenarios: list[Scenario],
+                 vehicle: VehicleParams | Sequence[VehicleParams] | None = None) -> None:
         from vehicle import profiles
 
         kind = np.array([s.manoeuvre for s in scenarios])
@@ -344,23 +347,31 @@ class LaneChangeProgram(_DrivenForward):
     gate from 30 to 80 km/h. Cone hits are counted per run (``cone_hits`` in the metadata).
     """
 
-    def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
+    def __init__(self, scenarios: list[Scenario],
+                 vehicle: VehicleParams | Sequence[VehicleParams]) -> None:
         from vehicle.driver import PreviewPathFollower
 
         self.n = len(scenarios)
+        vehicles = _per_run_vehicles(vehicle, self.n)
+        first = vehicles[0]  # the outline and the course are shared (vehicle.batch_params)
         self.target = np.array([s.speed_m_s for s in scenarios])
-        self.course = Iso3888Course(vehicle.width_m)
-        self.half_len = vehicle.length_m / 2
-        self.half_w = vehicle.width_m / 2
-        self.centre_offset = (vehicle.cog_to_front_axle_m - vehicle.cog_to_rear_axle_m) / 2
-        car = CarOutline(length_m=vehicle.length_m, width_m=vehicle.width_m,
-                         centre_ahead_of_cog_m=self.centre_offset)
-        px, py = plan_dlc_path(car)
+        self.course = Iso3888Course(first.width_m)
+        self.half_len = first.length_m / 2
+        self.half_w = first.width_m / 2
+        # The CoG moves with a payload: each run's car outline and planned path are its own.
+        offsets = [(v.cog_to_front_axle_m - v.cog_to_rear_axle_m) / 2 for v in vehicles]
+        self.centre_offset = per_run(offsets, column=True)
+        paths: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        for off in offsets:
+            if off not in paths:
+                paths[off] = plan_dlc_path(CarOutline(
+                    length_m=first.length_m, width_m=first.width_m, centre_ahead_of_cog_m=off))
         length = max(s.record_duration_s * s.speed_m_s for s in scenarios) + 50.0
         x = np.arange(-20.0, length, PATH_STEP_M)
         ys = np.zeros((self.n, x.size))
         cones = []
         for i, s in enumerate(scenarios):
+            px, py = paths[offsets[i]]
             signs = {"left": [1.0], "right": [-1.0], "left_right": [1.0, -1.0]}[s.direction]
             run_cones = []
             for k, sign in enumerate(signs):
@@ -374,7 +385,7 @@ class LaneChangeProgram(_DrivenForward):
             self.cones[i, : len(c)] = c
         self.hit = np.zeros((self.n, n_cones), dtype=bool)
         self.path_x, self.path_y = x, ys
-        self.driver = PreviewPathFollower(self.n, x, ys, vehicle, self.target)
+        self.driver = PreviewPathFollower(self.n, x, ys, vehicles, self.target)
         self._last_check = -np.inf
 
     def initial_speed(self) -> np.ndarray:
@@ -412,10 +423,12 @@ class CircleProgram(_DrivenForward):
     (``delta = L / R + K ay`` at constant R).
     """
 
-    def __init__(self, scenarios: list[Scenario], vehicle: VehicleParams) -> None:
+    def __init__(self, scenarios: list[Scenario],
+                 vehicle: VehicleParams | Sequence[VehicleParams]) -> None:
         from vehicle.driver import CircleFollower
 
         self.n = len(scenarios)
+        vehicle = _per_run_vehicles(vehicle, self.n)
         self.final = np.array([s.speed_m_s for s in scenarios])
         self.ramp = np.array([s.speed_ramp_m_s2 for s in scenarios])
         self.start = np.minimum(CIRCLE_START_M_S, self.final)
@@ -440,22 +453,104 @@ class CircleProgram(_DrivenForward):
         return {"cone_hits": np.full(self.n, -1)}
 
 
-def make_program(scenarios: list[Scenario], vehicle: VehicleParams):
-    """Program object for a group of runs of one manoeuvre kind."""
+def _per_run_vehicles(vehicle: VehicleParams | Sequence[VehicleParams], n: int
+                      ) -> list[VehicleParams]:
+    vehicles = [vehicle] * n if isinstance(vehicle, VehicleParams) else list(vehicle)
+    if len(vehicles) != n:
+        raise ValueError(f"vehicle: expected one VehicleParams per run ({n}), got "
+                         f"{len(vehicles)}")
+    return vehicles
+
+
+class _Rows:
+    """The rows ``idx`` of a batch's plant state, read lazily (what a program looks at)."""
+
+    __slots__ = ("_state", "_idx")
+
+    def __init__(self, state, idx: np.ndarray) -> None:
+        self._state, self._idx = state, idx
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        return getattr(self._state, name)[self._idx]
+
+
+class MixedProgram:
+    """Runs of several program families in one batch: each family's program drives its rows.
+
+    A batch's step costs about the same for 1 run as for 100 (:mod:`vehicle.batch_params`),
+    so a campaign's manoeuvres share batches; every program computes row by row, so a run's
+    commands are those it gets in a batch of its own family.
+    """
+
+    def __init__(self, scenarios: list[Scenario],
+                 vehicle: VehicleParams | Sequence[VehicleParams]) -> None:
+        self.n = len(scenarios)
+        vehicles = _per_run_vehicles(vehicle, self.n)
+        rows: dict[str, list[int]] = {}
+        for i, s in enumerate(scenarios):
+            rows.setdefault(program_family(s), []).append(i)
+        self.parts = [(np.array(idx), _PROGRAMS[family]([scenarios[i] for i in idx],
+                                                        [vehicles[i] for i in idx]))
+                      for family, idx in rows.items()]
+
+    def _gather(self, values, dtype=float) -> np.ndarray:
+        out = np.empty(self.n, dtype=dtype)
+        for (idx, _), v in zip(self.parts, values, strict=True):
+            out[idx] = v
+        return out
+
+    def initial_speed(self) -> np.ndarray:
+        return self._gather(p.initial_speed() for _, p in self.parts)
+
+    def full_throttle(self) -> np.ndarray:
+        return self._gather((p.full_throttle() for _, p in self.parts), bool)
+
+    def reverse_gear(self) -> np.ndarray:
+        return self._gather((p.reverse_gear() for _, p in self.parts), bool)
+
+    def throttle_release_s(self) -> np.ndarray:
+        return self._gather(p.throttle_release_s() for _, p in self.parts)
+
+    def controls(self, t: float, state, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        sw, target = np.empty(self.n), np.empty(self.n)
+        for idx, program in self.parts:
+            sw[idx], target[idx] = program.controls(t, _Rows(state, idx), dt)
+        return sw, target
+
+    def check(self, t: float, state) -> None:
+        for idx, program in self.parts:
+            program.check(t, _Rows(state, idx))
+
+    def metadata(self) -> dict[str, np.ndarray]:
+        metas = [p.metadata() for _, p in self.parts]
+        return {k: self._gather((m[k] for m in metas), np.asarray(metas[0][k]).dtype)
+                for k in metas[0]}
+
+
+def make_program(scenarios: list[Scenario],
+                 vehicle: VehicleParams | Sequence[VehicleParams]):
+    """Program object for a batch of runs: that of their family, or a :class:`MixedProgram`.
+
+    Parameters
+    ----------
+    scenarios : list of Scenario
+    vehicle : VehicleParams or sequence of VehicleParams
+        The (truth) vehicle of every run, or one per run (the closed-loop drivers design their
+        gains for the car they drive).
+    """
     families = {program_family(s) for s in scenarios}
-    if len(families) != 1:
-        raise ValueError(f"one program family per batch, got {sorted(families)}")
-    family = families.pop()
-    if family == "closed_loop":
-        return LaneChangeProgram(scenarios, vehicle)
-    if family == "circle":
-        return CircleProgram(scenarios, vehicle)
-    return OpenLoopProgram(scenarios, vehicle)
+    if len(families) > 1:
+        return MixedProgram(scenarios, vehicle)
+    return _PROGRAMS[families.pop()](scenarios, vehicle)
 
 
 def program_family(s: Scenario) -> str:
-    """Runs of one family can share a batch: ``closed_loop`` (DLC), ``circle`` (ISO 4138
-    constant radius) or ``open_loop``."""
+    """The program that drives a run: ``closed_loop`` (DLC), ``circle`` (ISO 4138 constant
+    radius) or ``open_loop`` (runs of several families share a batch, :class:`MixedProgram`)."""
     if s.manoeuvre == "dlc":
         return "closed_loop"
     return "circle" if s.manoeuvre == "circle" else "open_loop"
+
+
+_PROGRAMS = {"closed_loop": LaneChangeProgram, "circle": CircleProgram,
+             "open_loop": OpenLoopProgram}

@@ -24,13 +24,15 @@ still, whichever way it was rolling (the hold is symmetric in the direction of t
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
 
-from vehicle.params import GRAVITY_M_S2, VehicleParams
+from vehicle.batch_params import check_batch, per_run
+from vehicle.params import GRAVITY_M_S2, TyreParams, VehicleParams
 from vehicle.powertrain import Powertrain
-from vehicle.tyre import tyre_forces
+from vehicle.tyre import TyreBatch, tyre_forces
 
 WHEELS = ("fl", "fr", "rl", "rr")
 LOAD_TRANSFER_TAU_S = 0.05
@@ -96,20 +98,35 @@ class PlantOutputs:
 
 
 class Plant:
-    """The vectorized vehicle model for one :class:`VehicleParams` set.
+    """The vectorized vehicle model for one :class:`VehicleParams` set, or one set per run.
 
     Parameters
     ----------
-    params : VehicleParams
-        Vehicle, tyre, powertrain and brake parameters.
+    params : VehicleParams or sequence of VehicleParams
+        Vehicle, tyre, powertrain and brake parameters: shared by every run of a batch, or
+        one set per run (row) of the batch, which may then differ only in the parameters of
+        :mod:`vehicle.batch_params` (mass, inertia, CoG position, tyre stiffness and grip:
+        the perturbations of :mod:`vehicle.perturb`).
+
+    Raises
+    ------
+    ValueError
+        Per-run sets that differ in a shared parameter (the message names it).
     """
 
-    def __init__(self, params: VehicleParams) -> None:
-        p = params
-        self.p = p
+    def __init__(self, params: VehicleParams | Sequence[VehicleParams]) -> None:
+        if isinstance(params, VehicleParams):
+            vehicles = [params]
+        else:
+            vehicles = list(params)
+            if not vehicles:
+                raise ValueError("params: expected at least one VehicleParams")
+            check_batch(vehicles)
+        p = vehicles[0]
+        self.p = p  # the shared parameters (and, for one set, all of them)
+        #: batch size the per-run parameters are for (None: any, the parameters are shared).
+        self.n_runs = len(vehicles) if len(vehicles) > 1 else None
         self.pt = Powertrain(p.powertrain)
-        a, b = p.cog_to_front_axle_m, p.cog_to_rear_axle_m
-        self.wheel_x = np.array([a, a, -b, -b])
         self.wheel_y = np.array([p.track_front_m, -p.track_front_m,
                                  p.track_rear_m, -p.track_rear_m]) / 2
         self.side = np.array([-1.0, 1.0, -1.0, 1.0])  # tyre mounting: -1 left, +1 right
@@ -118,26 +135,28 @@ class Plant:
         self.driven_idx = np.flatnonzero(self.driven)
         self.free_idx = np.flatnonzero(~self.driven)
         self.driven_share = self.driven / self.driven.sum()
-        m, ms = p.mass_kg, p.sprung_mass_kg
-        L = p.wheelbase_m
-        self.h_roll_arm = p.cog_height_m - p.roll_axis_height_at_cog_m
-        self.cog_roll_lever_m = ms / m * self.h_roll_arm
-        # Lateral/roll coupling: [m, -ms h; -ms h, I_roll_axis] [dvy, droll_rate] = rhs.
-        mass_matrix = np.array([[m, -ms * self.h_roll_arm], [-ms * self.h_roll_arm,
-                                                              p.roll_inertia_kgm2]])
-        self.mass_matrix_inv = np.linalg.inv(mass_matrix)
-        wheel_static = np.array(p.static_axle_load_n).repeat(2) / 2
-        self.fz_static = wheel_static
-        # Per-axle share of the sprung and unsprung mass for the lateral load transfer.
-        ms_front, ms_rear = ms * b / L, ms * a / L
-        mu_axle = 2 * p.unsprung_mass_per_wheel_kg
+        # Mass properties and what follows from them: a float (or per-wheel array) shared by
+        # the batch, or an array over its runs (a column per wheel) where the runs differ.
+        per_vehicle = {id(v): _mass_properties(v) for v in vehicles}
+        rows = [per_vehicle[id(v)] for v in vehicles]
+        for name in rows[0]:
+            setattr(self, name, per_run([r[name] for r in rows]))
+        self.mass_kg: float | np.ndarray
+        self.sprung_mass_kg: float | np.ndarray
+        self.yaw_inertia_kgm2: float | np.ndarray
+        self.roll_inertia_kgm2: float | np.ndarray
+        self.wheelbase_m: float | np.ndarray
+        self.h_roll_arm: float | np.ndarray
+        self.cog_roll_lever_m: float | np.ndarray
+        self.wheel_x: np.ndarray
+        self.fz_static: np.ndarray
+        self.lat_geom: np.ndarray
+        #: entries (0, 0), (0, 1), (1, 0), (1, 1) of the lateral/roll mass matrix's inverse.
+        self.mass_matrix_inv: tuple[float | np.ndarray, ...] = tuple(
+            per_run([r["mass_matrix_inv"][i] for r in rows]) for i in range(4))
         self.k_roll = np.array([p.roll_stiffness_front_nm_rad, p.roll_stiffness_rear_nm_rad])
         self.c_roll = np.array([p.roll_damping_front_nms_rad, p.roll_damping_rear_nms_rad])
         self.track = np.array([p.track_front_m, p.track_rear_m])
-        self.lat_geom = np.array([
-            ms_front * p.roll_centre_height_front_m + mu_axle * p.wheel_radius_m,
-            ms_rear * p.roll_centre_height_rear_m + mu_axle * p.wheel_radius_m,
-        ])
         self.wheel_inertia = np.where(
             self.driven, p.wheel_inertia_kgm2 + p.powertrain.driveline_inertia_kgm2 / 2,
             p.wheel_inertia_kgm2,
@@ -146,8 +165,13 @@ class Plant:
                                     + [1 - p.brakes.front_fraction] * 2) / 2
         # One tyre law call for all four wheels when both axles have the same tyre (the common
         # case, and the arithmetic the shipped datasets were made with); one per axle otherwise.
-        self.one_tyre = p.same_tyre_on_both_axles
+        self.one_tyre = all(v.same_tyre_on_both_axles for v in vehicles)
         tf, tr = p.tyre_front, p.tyre_rear
+        self.tyre_front_law: TyreParams | TyreBatch = tf
+        self.tyre_rear_law: TyreParams | TyreBatch = tr
+        if any(v.tyre_front is not tf or v.tyre_rear is not tr for v in vehicles):
+            self.tyre_front_law = TyreBatch([v.tyre_front for v in vehicles])
+            self.tyre_rear_law = TyreBatch([v.tyre_rear for v in vehicles])
         if self.one_tyre:
             self.relax_long_m: float | np.ndarray = tf.relaxation_length_longitudinal_m
             self.relax_lat_m: float | np.ndarray = tf.relaxation_length_lateral_m
@@ -161,13 +185,13 @@ class Plant:
                     mu: np.ndarray | float, **kw) -> tuple[np.ndarray, np.ndarray]:
         """:func:`vehicle.tyre.tyre_forces` of the four wheels (last axis FL, FR, RL, RR),
         each axle with its own tyre; arguments as there (``mu`` broadcast against ``fz``)."""
-        p = self.p
         if self.one_tyre:
-            return tyre_forces(kappa, alpha, fz, mu, p.tyre_front, self.side, **kw)
+            return tyre_forces(kappa, alpha, fz, mu, self.tyre_front_law, self.side, **kw)
         shape = np.broadcast(kappa, alpha, fz, mu).shape
         kappa, alpha, fz, mu = (np.broadcast_to(v, shape) for v in (kappa, alpha, fz, mu))
         fx, fy = np.empty(shape), np.empty(shape)
-        for cols, tyre in ((slice(0, 2), p.tyre_front), (slice(2, 4), p.tyre_rear)):
+        for cols, tyre in ((slice(0, 2), self.tyre_front_law),
+                           (slice(2, 4), self.tyre_rear_law)):
             fx[..., cols], fy[..., cols] = tyre_forces(
                 kappa[..., cols], alpha[..., cols], fz[..., cols], mu[..., cols], tyre,
                 self.side[cols], **kw)
@@ -212,11 +236,10 @@ class Plant:
         if gravity is not None:
             g_px, g_py, g_n = (np.broadcast_to(np.asarray(g, dtype=float), (n,)) for g in gravity)
             ax0, ay0 = -g_px, -g_py  # specific force of a car at rest or cruising
-            p = self.p
-            dfz = p.mass_kg * ax0 * p.cog_height_m / p.wheelbase_m / 2
+            dfz = self.mass_kg * ax0 * self.p.cog_height_m / self.wheelbase_m / 2
             fz = self.fz_static * (g_n / GRAVITY_M_S2)[:, None] + np.array(
                 [-1.0, -1.0, 1.0, 1.0]) * dfz[:, None]
-            slope = (-p.mass_kg * g_px, fz)
+            slope = (-self.mass_kg * g_px, fz)
         for _ in range(3):  # the gear depends on the throttle it needs: iterate to agreement
             omega, kappa, engine, throttle = self._cruise_in_gear(v, gear, slope)
             new_gear = pt.gear_for_speed(v, throttle).astype(int)
@@ -296,7 +319,7 @@ class Plant:
         out = np.zeros(delta.shape + (4,))
         f = self.p.ackermann_fraction
         if f > 0:
-            L, t = self.p.wheelbase_m, self.p.track_front_m
+            L, t = self.wheelbase_m, self.p.track_front_m
             tan_d = np.tan(delta)
             d_left = np.arctan2(L * tan_d, L - 0.5 * t * tan_d)
             d_right = np.arctan2(L * tan_d, L + 0.5 * t * tan_d)
@@ -322,7 +345,7 @@ class Plant:
         (default: flat, ``g``); the filtered accelerations are then specific forces.
         """
         p = self.p
-        dfz_long = p.mass_kg * s.ax_filt_m_s2 * p.cog_height_m / p.wheelbase_m / 2
+        dfz_long = self.mass_kg * s.ax_filt_m_s2 * p.cog_height_m / self.wheelbase_m / 2
         roll_moment = (self.k_roll * s.roll_rad[:, None]
                        + self.c_roll * s.roll_rate_rad_s[:, None])
         dfz_lat = (roll_moment + self.lat_geom * s.ay_filt_m_s2[:, None]) / self.track
@@ -396,10 +419,10 @@ class Plant:
         fx_sum = fx_b.sum(axis=1) - drag
         fy_sum = fy_b.sum(axis=1)
         mz = (self.wheel_x * fy_b - self.wheel_y * fx_b).sum(axis=1)
-        ms, h = p.sprung_mass_kg, self.h_roll_arm
+        m, ms, h = self.mass_kg, self.sprung_mass_kg, self.h_roll_arm
         r = s.yaw_rate_rad_s
-        dvx = fx_sum / p.mass_kg + r * s.vy_m_s
-        rhs_lat = fy_sum - p.mass_kg * r * v
+        dvx = fx_sum / m + r * s.vy_m_s
+        rhs_lat = fy_sum - m * r * v
         if gravity is None:
             rhs_roll = (ms * h * r * v + ms * GRAVITY_M_S2 * h * np.sin(s.roll_rad)
                         - self.k_roll.sum() * s.roll_rad - self.c_roll.sum() * s.roll_rate_rad_s)
@@ -408,13 +431,13 @@ class Plant:
             # lateral part rolls the body about the roll axis (-ms h g_y: downhill side down)
             # and its normal part is what the rolled body's weight leans with.
             dvx = dvx + g_x
-            rhs_lat = rhs_lat + p.mass_kg * g_y
+            rhs_lat = rhs_lat + m * g_y
             rhs_roll = (ms * h * r * v + ms * g_n * h * np.sin(s.roll_rad) - ms * h * g_y
                         - self.k_roll.sum() * s.roll_rad - self.c_roll.sum() * s.roll_rate_rad_s)
-        mi = self.mass_matrix_inv
-        dvy = mi[0, 0] * rhs_lat + mi[0, 1] * rhs_roll
-        droll_rate = mi[1, 0] * rhs_lat + mi[1, 1] * rhs_roll
-        dr = mz / p.yaw_inertia_kgm2
+        mi00, mi01, mi10, mi11 = self.mass_matrix_inv
+        dvy = mi00 * rhs_lat + mi01 * rhs_roll
+        droll_rate = mi10 * rhs_lat + mi11 * rhs_roll
+        dr = mz / self.yaw_inertia_kgm2
         # A braked car at rest is held by static friction (see HOLD_SPEED_M_S): it does not
         # move, whatever the tyre states or a slope say; only its body rolls on the springs.
         # (Whether the road's friction could hold it on that slope is not checked.)
@@ -424,7 +447,7 @@ class Plant:
             dvx = np.where(held0, 0.0, dvx)
             dvy = np.where(held0, 0.0, dvy)
             dr = np.where(held0, 0.0, dr)
-            droll_rate = np.where(held0, rhs_roll / p.roll_inertia_kgm2, droll_rate)
+            droll_rate = np.where(held0, rhs_roll / self.roll_inertia_kgm2, droll_rate)
         ax = dvx - r * s.vy_m_s
         ay = dvy + r * v
         # Specific force (what an accelerometer and the load transfer feel): minus gravity.
@@ -499,7 +522,34 @@ class Plant:
         g_n_imu = GRAVITY_M_S2 if gravity is None else g_n
         imu_ay = ((ay_spec - self.h_roll_arm * droll_rate) * np.cos(s.roll_rad)
                   + g_n_imu * np.sin(s.roll_rad))
-        ay_cog = fy_sum / p.mass_kg if gravity is None else fy_sum / p.mass_kg + g_y
+        ay_cog = fy_sum / m if gravity is None else fy_sum / m + g_y
         return PlantOutputs(ax_m_s2=ax, ay_m_s2=ay, ay_cog_m_s2=ay_cog,
                             imu_ax_m_s2=ax_spec, imu_ay_m_s2=imu_ay, fz_n=fz, fx_n=fx_w, fy_n=fy_w,
                             road_wheel_angle_rad=delta)
+
+
+def _mass_properties(p: VehicleParams) -> dict[str, float | np.ndarray]:
+    """What the plant derives from a set's mass, inertia and CoG position (the parameters a
+    batch may hold per run, :mod:`vehicle.batch_params`)."""
+    a, b = p.cog_to_front_axle_m, p.cog_to_rear_axle_m
+    m, ms = p.mass_kg, p.sprung_mass_kg
+    L = p.wheelbase_m
+    h_roll_arm = p.cog_height_m - p.roll_axis_height_at_cog_m
+    # Lateral/roll coupling: [m, -ms h; -ms h, I_roll_axis] [dvy, droll_rate] = rhs.
+    mass_matrix = np.array([[m, -ms * h_roll_arm], [-ms * h_roll_arm, p.roll_inertia_kgm2]])
+    inv = np.linalg.inv(mass_matrix)
+    # Per-axle share of the sprung and unsprung mass for the lateral load transfer.
+    ms_front, ms_rear = ms * b / L, ms * a / L
+    mu_axle = 2 * p.unsprung_mass_per_wheel_kg
+    return {
+        "mass_kg": m, "sprung_mass_kg": ms, "yaw_inertia_kgm2": p.yaw_inertia_kgm2,
+        "roll_inertia_kgm2": p.roll_inertia_kgm2, "wheelbase_m": L,
+        "h_roll_arm": h_roll_arm, "cog_roll_lever_m": ms / m * h_roll_arm,
+        "wheel_x": np.array([a, a, -b, -b]),
+        "fz_static": np.array(p.static_axle_load_n).repeat(2) / 2,
+        "lat_geom": np.array([
+            ms_front * p.roll_centre_height_front_m + mu_axle * p.wheel_radius_m,
+            ms_rear * p.roll_centre_height_rear_m + mu_axle * p.wheel_radius_m,
+        ]),
+        "mass_matrix_inv": (inv[0, 0], inv[0, 1], inv[1, 0], inv[1, 1]),
+    }

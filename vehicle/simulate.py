@@ -1,10 +1,11 @@
 """Batch simulation: many runs integrated together, recorded, turned into sensor streams.
 
-Runs of one program family (open-loop or closed-loop manoeuvres) are integrated as one batch
-with a fixed step (:data:`DEFAULT_DT_S` = 1 ms, semi-implicit Euler, see :mod:`vehicle.plant`). The
-plant's ideal sensor signals are recorded at every step (1 kHz) and handed to
-:func:`vehicle.sensors.measure`, which produces the 200 Hz sensor channels; truth channels
-are recorded at the 200 Hz output instants directly.
+The runs of one car (its perturbed variants, :mod:`vehicle.batch_params`, included), whatever
+their manoeuvres and roads, are integrated as one batch with a fixed step
+(:data:`DEFAULT_DT_S` = 1 ms, semi-implicit Euler, see :mod:`vehicle.plant`). The plant's ideal
+sensor signals are recorded at every step (1 kHz) and handed to
+:func:`vehicle.sensors.measure`, which produces the 200 Hz sensor channels; truth channels are
+recorded at the 200 Hz output instants directly.
 """
 
 from __future__ import annotations
@@ -20,10 +21,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from vehicle.batch_params import batch_key
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES, WHEEL_SPEED_NAMES
 from vehicle.dataset import Dataset
 from vehicle.driver import SpeedController
-from vehicle.manoeuvres import Scenario, make_program, program_family
+from vehicle.manoeuvres import Scenario, make_program
 from vehicle.params import VehicleParams, load_vehicle
 from vehicle.plant import TCU_PERIOD_S, Plant
 from vehicle.powertrain import REVERSE_GEAR
@@ -62,10 +64,10 @@ class BatchResult:
 
 def simulate_batch(
     scenarios: Sequence[Scenario],
-    vehicle: VehicleParams,
+    vehicle: VehicleParams | Sequence[VehicleParams],
     dt: float = DEFAULT_DT_S,
 ) -> BatchResult:
-    """Integrate one batch of runs of one program family (see :func:`program_family`).
+    """Integrate one batch of runs: any manoeuvres, roads and perturbed variants of one car.
 
     Runs of different record lengths are integrated together up to the longest one; each
     run's record is valid up to its own ``record_duration_s`` (the plant is causal and every
@@ -74,9 +76,10 @@ def simulate_batch(
     Parameters
     ----------
     scenarios : sequence of Scenario
-        Runs to integrate together (same program family).
-    vehicle : VehicleParams
-        The plant's parameters.
+        Runs to integrate together.
+    vehicle : VehicleParams or sequence of VehicleParams
+        The plant's parameters, shared or one set per run; per-run sets may differ only in
+        the parameters of :mod:`vehicle.batch_params` (a ValueError names any other).
     dt : float
         Integration step, s; must divide the 200 Hz output interval.
 
@@ -92,11 +95,18 @@ def simulate_batch(
     duration = max(s.record_duration_s for s in scenarios)
     n_steps = int(round(duration / dt))
     n = len(scenarios)
+    if not isinstance(vehicle, VehicleParams):
+        vehicle = list(vehicle)
+        if len(vehicle) != n:
+            raise ValueError(f"vehicle: expected one VehicleParams per scenario ({n}), got "
+                             f"{len(vehicle)}")
     plant = Plant(vehicle)
     program = make_program(scenarios, vehicle)
     mu = np.array([s.mu for s in scenarios])
     road = RoadBatch([s.road for s in scenarios], mu, plant.wheel_x, plant.wheel_y)
-    # The flat, uniform road takes the plant's flat path: the bits of every earlier dataset.
+    # A batch of flat roads takes the plant's flat path (the bits of every earlier dataset);
+    # with a tilted road in the batch every run takes the tilted path, whose arithmetic on a
+    # flat road (gravity (0, 0, g)) gives the same bits (tests/vehicle/test_batch_params.py).
     gravity = None if road.flat else (road.g_plane_x, road.g_plane_y, road.g_normal)
     mu_now = mu
     state, throttle0 = plant.cruise_point(program.initial_speed(), gravity)
@@ -194,10 +204,12 @@ def _n_out(duration_s: float) -> int:
 
 
 def _simulate_chunk(
-    scenarios: list[Scenario], vehicle: VehicleParams, spec: SensorSpec, dt: float
+    scenarios: list[Scenario], vehicle: VehicleParams | list[VehicleParams], spec: SensorSpec,
+    dt: float,
 ) -> tuple[list[dict[str, np.ndarray]], np.ndarray]:
     """Integrate a chunk and measure it; per-run column arrays (each run's own length)."""
     res = simulate_batch(scenarios, vehicle, dt)
+    shared = vehicle if isinstance(vehicle, VehicleParams) else vehicle[0]
     per_run: list[dict[str, np.ndarray]] = [{} for _ in scenarios]
     # Sensors are measured per record length so a run's noise never depends on its batch.
     by_len: dict[float, list[int]] = {}
@@ -208,7 +220,9 @@ def _simulate_chunk(
         n_out = _n_out(duration)
         n_ideal = (n_out - 1) * every + 1
         ideal = {k: v[js, :n_ideal] for k, v in res.ideal.items()}
-        t_out, chans = measure(ideal, res.t_ideal[:n_ideal], spec, vehicle,
+        # (The sensors use only parameters a batch shares: wheel radius, steering ratio,
+        # tracks, driven axle.)
+        t_out, chans = measure(ideal, res.t_ideal[:n_ideal], spec, shared,
                                [scenarios[j].seed for j in js])
         if len(t_out) != n_out or not np.allclose(t_out, res.t[:n_out], atol=1e-9):
             raise RuntimeError("sensor output grid does not match the truth grid")
@@ -238,10 +252,11 @@ def simulate(
 ) -> Dataset:
     """Simulate scenarios and return the dataset (sensor streams and truth at 200 Hz).
 
-    Runs are grouped by program family and integrated in vectorized batches, split over
-    worker processes. The result does not depend on the grouping, chunking or number of
-    workers: every run is integrated independently of the others in its batch, and its
-    sensor noise depends only on its own seed.
+    Runs are grouped by car (perturbed variants together) and integrated in vectorized
+    batches of any manoeuvres and roads, split over worker processes. The result does not
+    depend on the grouping, chunking or number of workers: every run is integrated
+    independently of the others in its batch, and its sensor noise depends only on its own
+    seed.
 
     Parameters
     ----------
@@ -249,8 +264,9 @@ def simulate(
         Runs; ``run_id`` is the position in this sequence.
     vehicle : VehicleParams, str, or a sequence of VehicleParams
         Plant parameters, or a preset name / TOML path; or one parameter set per scenario
-        (e.g. :func:`vehicle.perturb.perturb`'s per-run truth vehicles): runs with equal
-        parameters are batched together.
+        (e.g. :func:`vehicle.perturb.perturb`'s per-run truth vehicles): runs whose sets
+        differ only in per-run parameters (:func:`vehicle.batch_params.batch_key`) are
+        batched together.
     sensors : SensorSpec or str
         Sensor specification, or a spec name / TOML path.
     dt : float
@@ -282,6 +298,9 @@ def simulate(
         if len(vehicles) < len(index):
             vehicles.append(v)
     vehicle_of = [index[v] for v in per_run] if len(per_run) > 1 else [0] * len(scenarios)
+    # Parameter sets that may share a batch (perturbed variants of one car).
+    kinds: dict[tuple, int] = {}
+    kind_of = [kinds.setdefault(batch_key(v), len(kinds)) for v in vehicles]
     spec = load_sensor_spec(sensors) if isinstance(sensors, str) else sensors
     if workers is None:
         workers = min(os.cpu_count() or 1, 8)
@@ -289,16 +308,22 @@ def simulate(
         raise ValueError(f"workers: expected >= 1, got {workers}")
     if mp.current_process().daemon:  # e.g. inside a Dask or pool worker: no grandchildren
         workers = 1
-    # One batch holds one program family and one vehicle; runs on the default road are kept
-    # apart from the others so that they always take the plant's flat path.
-    groups: dict[tuple[str, int, bool], list[int]] = {}
-    for i, s in enumerate(scenarios):
-        key = (program_family(s), vehicle_of[i], s.road.is_default)
-        groups.setdefault(key, []).append(i)
+    # One batch holds the runs of one car (its perturbed variants included), whatever their
+    # manoeuvre and road: a step costs about as much for one run as for a hundred.
+    groups: dict[int, list[int]] = {}
+    for i in range(len(scenarios)):
+        groups.setdefault(kind_of[vehicle_of[i]], []).append(i)
     # Longest records first so the slowest chunks start early.
     for idx in groups.values():
         idx.sort(key=lambda i: -scenarios[i].record_duration_s)
-    tasks = [(vehicles[key[1]], c) for key, idx in groups.items()
+
+    def batch_vehicle(chunk: list[int]) -> VehicleParams | list[VehicleParams]:
+        sets = {vehicle_of[i] for i in chunk}
+        if len(sets) == 1:
+            return vehicles[sets.pop()]
+        return [vehicles[vehicle_of[i]] for i in chunk]
+
+    tasks = [(batch_vehicle(c), c) for idx in groups.values()
              for c in _chunks(idx, max_batch, workers)]
     columns: dict[int, dict[str, np.ndarray]] = {}
     cone_hits = np.full(len(scenarios), -1)

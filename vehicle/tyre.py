@@ -80,7 +80,9 @@ every road. :data:`RESULTANT_MARGIN` states the bound with headroom.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -89,6 +91,7 @@ from vehicle.params import TyreParams
 
 __all__ = [
     "RESULTANT_MARGIN",
+    "TyreBatch",
     "cornering_stiffness",
     "longitudinal_slip_stiffness",
     "peak_friction",
@@ -223,6 +226,53 @@ def _coef(p: TyreParams) -> _Coef:
     return c
 
 
+class TyreBatch:
+    """Per-run tyres of a batch: row ``i`` of every array argument of :func:`tyre_forces` (its
+    first axis) is evaluated with ``tyres[i]``.
+
+    Only :data:`vehicle.batch_params.PER_RUN_TYRE_FIELDS` may differ between the tyres (they
+    enter the law in arithmetic only; the rest decides its branches and cached polynomials).
+
+    Parameters
+    ----------
+    tyres : sequence of TyreParams
+        One per run.
+
+    Raises
+    ------
+    ValueError
+        If another field differs (the message names it and the run).
+    """
+
+    def __init__(self, tyres: Sequence[TyreParams]) -> None:
+        from vehicle.batch_params import PER_RUN_TYRE_FIELDS, per_run
+
+        tyres = list(tyres)
+        if not tyres:
+            raise ValueError("tyres: expected at least one TyreParams")
+        first = tyres[0]
+        for i, t in enumerate(tyres):
+            if t is first:
+                continue
+            for f in dataclasses.fields(TyreParams):
+                if f.name not in PER_RUN_TYRE_FIELDS and getattr(t, f.name) != getattr(first,
+                                                                                        f.name):
+                    raise ValueError(
+                        f"tyres[{i}].{f.name}: only {', '.join(PER_RUN_TYRE_FIELDS)} may differ "
+                        f"within a batch; got {getattr(t, f.name)!r}, tyres[0] has "
+                        f"{getattr(first, f.name)!r}")
+        coefs = [_coef(t) for t in tyres]
+        merged = object.__new__(_Coef)
+        for name in _Coef.__slots__:
+            values = [getattr(c, name) for c in coefs]
+            # The polynomials and the branch switches are shared (checked above); a number that
+            # differs becomes a column (n, 1) that broadcasts against the wheels' columns.
+            setattr(merged, name, values[0] if not isinstance(values[0], float)
+                    else per_run(values, column=True))
+        self.n = len(tyres)
+        self.coef = merged
+
+
 def _finite(name: str, x: ArrayLike) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     if not np.isfinite(x).all():
@@ -268,7 +318,7 @@ def tyre_forces(
     alpha: ArrayLike,
     fz: ArrayLike,
     mu: ArrayLike,
-    p: TyreParams,
+    p: TyreParams | TyreBatch,
     side: ArrayLike = 1.0,
     *,
     alpha_is_tangent: bool = False,
@@ -286,8 +336,9 @@ def tyre_forces(
         Wheel load (N); ``<= 0`` gives zero force.
     mu : array_like
         Road friction (1), > 0; 1.0 is the road the tyre was measured on.
-    p : TyreParams
-        Magic Formula coefficients.
+    p : TyreParams or TyreBatch
+        Magic Formula coefficients; a :class:`TyreBatch` gives each row (first axis) of the
+        inputs its own tyre.
     side : array_like, default 1.0
         +1 for a right-side tyre, -1 for a left-side (mirrored) tyre.
     alpha_is_tangent : bool, default False
@@ -316,7 +367,7 @@ def tyre_forces(
         fz = _finite("fz", fz)
         mu = _friction(mu)
         side = _side(side)
-    c = _coef(p)
+    c = p.coef if isinstance(p, TyreBatch) else _coef(p)
     # The in-place steps below need kappa, alpha and fz at the full broadcast shape, and at
     # least 1-d (ufuncs turn 0-d results into scalars, which take no out=).
     shape = np.broadcast(kappa, alpha, fz, mu, side).shape
