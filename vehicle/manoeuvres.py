@@ -1,9 +1,10 @@
 """Manoeuvres: what the driver is asked to do in a run.
 
-A :class:`Scenario` describes one run (manoeuvre, speed, friction, parameters, seed). Runs of
-one program family (open loop: J-turn, sine, launch; closed loop: DLC) are simulated together;
-each family turns its scenarios into a *program* object that gives the steering-wheel angle
-and target speed at each step and collects per-run metadata such as cone hits.
+A :class:`Scenario` describes one run (manoeuvre, speed, friction, parameters, seed). Each
+program family (open loop: J-turn, sine, launch and the profiles of :mod:`vehicle.profiles`;
+closed loop: the DLC; the ISO 4138 circle) turns its scenarios into a *program* object that
+gives the steering-wheel angle and target speed at each step and collects per-run metadata
+such as cone hits; a batch of several families is driven by a :class:`MixedProgram`.
 
 Every run starts with a run-in of :data:`RUN_IN_S` seconds of straight driving at the target
 speed, so the manoeuvre itself starts in steady state.
