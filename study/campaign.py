@@ -245,6 +245,7 @@ def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progr
         failures=pd.concat(pipeline.failures, ignore_index=True),
         stats={"n_records": len(records), "simulated": pipeline.simulated,
                "chunks": len(chunks), "stage_s": pipeline.stage_s,
+               "cache_invalid": list(cache.invalid),
                "scheduler": scheduler or f"LocalCluster({workers or 'all cores'})"},
         provenance={"campaign": campaign.source, "seed": spec.seed,
                     "spec": to_mapping(spec)})

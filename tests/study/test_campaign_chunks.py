@@ -1,0 +1,139 @@
+"""Campaign chunks (study.campaign_chunks, study.campaign_pipeline): the plan's bounds, results
+independent of the chunking, and resuming from a cache with missing or damaged entries."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from study.campaign import Campaign, CampaignSpec, draw_records, run_campaign
+from study.campaign_chunks import plan_chunks
+
+NAMES = ["kinematic", "ekf"]
+
+
+def test_plan_keeps_every_record_once_in_order_within_its_bounds():
+    recs = draw_records(CampaignSpec(n_records=200, seed=7, vehicles=("sedan_d", "suv")))
+    durations = {r.index: r.scenario.record_duration_s for r in recs}
+    limit = 5 * np.median(list(durations.values()))
+    chunks = plan_chunks(recs, max_simulated_s=limit, max_records=12)
+    flat = [r for c in chunks for r in c.records]
+    assert sorted(r.index for r in flat) == [r.index for r in recs]
+    assert [c.index for c in chunks] == list(range(len(chunks)))
+    for c in chunks:
+        assert {r.vehicle for r in c.records} == {c.vehicle}
+        idx = [r.index for r in c.records]
+        assert idx == sorted(idx)  # draw order within a chunk
+        assert len(c.records) <= 12
+        # Over the bound only as a single record longer than the bound itself.
+        assert c.simulated_s <= limit or len(c.records) == 1
+    # Within a vehicle the chunks are about equal: none under half the largest one's time
+    # (the greedy cut gives a small tail otherwise).
+    for v in ("sedan_d", "suv"):
+        sizes = [c.simulated_s for c in chunks if c.vehicle == v]
+        assert len(sizes) >= 2 and min(sizes) >= 0.5 * max(sizes) - max(durations.values())
+    # One chunk per vehicle when the bounds allow it.
+    one = plan_chunks(recs, max_simulated_s=1e9, max_records=10_000)
+    assert [c.vehicle for c in one] == ["sedan_d", "suv"] or [c.vehicle for c in one] == [
+        "suv", "sedan_d"]
+
+
+def test_plan_refuses_bad_bounds():
+    recs = draw_records(CampaignSpec(n_records=3, seed=1))
+    with pytest.raises(ValueError, match="max_simulated_s"):
+        plan_chunks(recs, max_simulated_s=0.0)
+    with pytest.raises(ValueError, match="max_records"):
+        plan_chunks(recs, max_records=0)
+
+
+def _campaign(n: int = 4) -> Campaign:
+    spec = CampaignSpec(n_records=n, seed=20, vehicles=("sedan_d", "hatchback"),
+                        manoeuvres=("jturn", "sine"), variants_per_vehicle=2, p_fault=0.5,
+                        speed_kmh_min=40, speed_kmh_max=60)
+    return Campaign(name="chunks", description="test", spec=spec, estimators=None)
+
+
+def _accuracy(res) -> pd.DataFrame:
+    """Per-record metrics without the compute cost (us_per_step is timed anew each run)."""
+    m = res.metrics[res.metrics["metric"] != "us_per_step"]
+    return m.sort_values(["estimator", "cell", "metric"]).reset_index(drop=True)
+
+
+def _unreasonable(res) -> pd.DataFrame:
+    return res.unreasonable.sort_values(["estimator", "cell"]).reset_index(drop=True)
+
+
+@pytest.fixture(scope="module")
+def one_chunk_per_vehicle(tmp_path_factory):
+    out = tmp_path_factory.mktemp("chunks") / "big"
+    return run_campaign(_campaign(), out, estimators=NAMES, workers=2,
+                        chunk_simulated_s=1e9), out
+
+
+@pytest.mark.slow
+def test_two_chunkings_give_identical_per_record_results(one_chunk_per_vehicle, tmp_path):
+    big, _ = one_chunk_per_vehicle
+    # One record per chunk against one chunk per vehicle: every record batched with other
+    # runs in one and alone in the other, and its fault applied in either.
+    small = run_campaign(_campaign(), tmp_path / "small", estimators=NAMES, workers=2,
+                         chunk_simulated_s=1.0)
+    assert big.stats["chunks"] == 2 and small.stats["chunks"] == 4
+    a, b = _accuracy(big), _accuracy(small)
+    assert len(a) >= 4 * len(NAMES) * 5 and set(a["cell"]) == set(big.records["cell"])
+    pd.testing.assert_frame_equal(a, b)
+    pd.testing.assert_frame_equal(_unreasonable(big), _unreasonable(small))
+    assert (big.records["fault"] != "none").any() and (big.records["fault"] == "none").any()
+    # The part folders hold every record's estimates, however they were chunked.
+    for out in (tmp_path / "small",):
+        est = pd.read_parquet(out / "parts" / "sedan_d" / "estimates.parquet")
+        assert set(est["estimator"]) == set(NAMES)
+
+
+def test_resume_recomputes_only_what_is_missing_or_damaged(one_chunk_per_vehicle, tmp_path):
+    import shutil
+
+    big, out = one_chunk_per_vehicle
+    cache = tmp_path / "cache"
+    shutil.copytree(out / ".cache", cache)
+    import json
+
+    import pyarrow.parquet as pq
+
+    datasets = {json.loads((d / "dataset.json").read_text())["vehicle"]: d
+                for d in (cache / "datasets").glob("*/")}
+    estimates = list((cache / "estimates").glob("*.parquet"))
+    assert sorted(datasets) == ["hatchback", "sedan_d"] and len(estimates) == 2 * len(NAMES)
+    # Damage the hatchback chunk's dataset (truncated) and one of the sedan chunk's estimate
+    # entries (the sedan's records are the campaign's records 1 and 3, see _campaign).
+    target = datasets["hatchback"] / "samples.parquet"
+    target.write_bytes(target.read_bytes()[:100])
+    sedan = [f for f in estimates if json.loads(pq.read_schema(f).metadata[b"study"])["cells"]
+             == ["r00001", "r00003"]]
+    assert len(sedan) == len(NAMES)
+    sedan[0].write_bytes(sedan[0].read_bytes()[:-10])
+    again = run_campaign(_campaign(), tmp_path / "again", estimators=NAMES, workers=2,
+                         cache_dir=cache, chunk_simulated_s=1e9)
+    assert again.stats["simulated"] == 2  # the damaged chunk's records only
+    assert len(again.stats["cache_invalid"]) == 2
+    pd.testing.assert_frame_equal(_accuracy(big), _accuracy(again))
+    pd.testing.assert_frame_equal(_unreasonable(big), _unreasonable(again))
+
+
+def test_an_added_estimator_is_run_on_the_cached_datasets(one_chunk_per_vehicle, tmp_path):
+    import shutil
+
+    big, out = one_chunk_per_vehicle
+    cache = tmp_path / "cache"
+    shutil.copytree(out / ".cache", cache)
+    for f in (cache / "estimates").glob("*"):
+        f.unlink()
+    # First one estimator, then both: the second run simulates nothing and estimates only
+    # the estimator that is missing, with the same numbers as the run that did all at once.
+    first = run_campaign(_campaign(), tmp_path / "first", estimators=NAMES[:1], workers=1,
+                         cache_dir=cache, chunk_simulated_s=1e9)
+    both = run_campaign(_campaign(), tmp_path / "both", estimators=NAMES, workers=1,
+                        cache_dir=cache, chunk_simulated_s=1e9)
+    assert first.stats["simulated"] == 0 and both.stats["simulated"] == 0
+    pd.testing.assert_frame_equal(_accuracy(big), _accuracy(both))
+    assert set(first.metrics["estimator"]) == {NAMES[0]}
