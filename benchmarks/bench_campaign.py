@@ -21,32 +21,28 @@ from pathlib import Path
 CLASSICAL = ("kinematic", "luenberger", "sliding_mode", "ekf", "ukf")
 
 
-class PhaseTimer:
-    """A progress hook that splits the wall time between the campaign's stages.
+def stage_lines(stats: dict, wall: float, n_records: int) -> list[str]:
+    """The campaign's time by stage, as the pipeline measured it (``stats["stage_s"]``).
 
-    The time since the previous progress event is charged to the stage of the event that
-    ends it (a group simulated, an estimate done); the time up to an estimate stage's start
-    (assembling a vehicle's dataset) to ``other``. Scoring a vehicle's records happens before
-    the next vehicle's first group is reported, so it is charged to ``simulate``: the split
-    is an upper bound for simulation.
+    Simulation and estimation overlap (one worker estimates a chunk while another simulates
+    the next), so their times are each worker's own, summed over workers, and set against
+    the workers' capacity (``workers`` x the wall time of the task loop); the client's stages
+    (cache reads and writes, scoring, the per-chunk outputs, the report) run in this process,
+    on the same cores.
     """
-
-    def __init__(self) -> None:
-        self.last = time.perf_counter()
-        self.spent: dict[str, float] = {}
-
-    def charge(self, stage: str) -> None:
-        """Charge the time since the last event to ``stage``."""
-        now = time.perf_counter()
-        self.spent[stage] = self.spent.get(stage, 0.0) + now - self.last
-        self.last = now
-
-    def start(self, stage: str, total: int) -> None:
-        self.charge("other")
-
-    def advance(self, stage: str, n: int = 1) -> None:
-        if n:
-            self.charge(stage)
+    st = stats["stage_s"]
+    workers, loop = st["workers"], st["tasks_wall"]
+    busy = st["simulate_workers"] + st["estimate_workers"]
+    capacity = workers * loop
+    lines = [f"workers: {workers}, task loop {loop:.0f} s wall ({stats['chunks']} chunks); "
+             f"workers busy {busy:.0f} s of {capacity:.0f} s ({busy / max(capacity, 1e-9):.0%}):"
+             f" simulate {st['simulate_workers']:.0f} s, estimate {st['estimate_workers']:.0f}"
+             f" s ({st['estimate_workers'] / max(n_records, 1) * 1e3:.0f} ms per record)"]
+    client = {k: st[k] for k in ("cache_read", "cache_write", "score", "outputs", "report")}
+    lines.append("client (this process): " + ", ".join(
+        f"{k} {v:.1f} s" for k, v in client.items()) + f"; other {wall - loop - st['report']:.1f}"
+        " s (set-up, cluster start and stop)")
+    return lines
 
 
 def main() -> None:
@@ -67,17 +63,18 @@ def main() -> None:
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_campaign_"))
     print("load average before (1, 5, 15 min): " + ", ".join(f"{v:.2f}" for v in os.getloadavg()))
     t0 = time.perf_counter()
-    timer = PhaseTimer()
     res = run_campaign(camp, out / "run", estimators=args.estimators.split(","),
-                       workers=args.workers, progress=timer)
+                       workers=args.workers)
     wall = time.perf_counter() - t0
-    timer.charge("report")
     n = res.stats["n_records"]
     print(f"{n} records, {driving_s / 3600:.2f} h of driving ({driving_s / n:.1f} s mean), "
           f"{len(args.estimators.split(','))} estimators: {wall:.0f} s wall, "
           f"{n / wall:.2f} records/s, {driving_s / wall:.0f}x real time")
-    print("wall time by stage: " + ", ".join(
-        f"{k} {v:.0f} s ({v / wall:.0%})" for k, v in timer.spent.items()))
+    for line in stage_lines(res.stats, wall, n):
+        print(line)
+    us = res.metrics[res.metrics["metric"] == "us_per_step"].groupby("estimator")["value"]
+    print("run() per sample, median over records [us]: " + ", ".join(
+        f"{k} {v:.2f}" for k, v in us.median().items()) + f" (sum {us.median().sum():.1f})")
     per_20s = wall / driving_s * 20.0
     print(f"extrapolated: 10,000 records of 20 s in {per_20s * 10_000 / 60:.0f} min "
           "(target <= 30 min)")

@@ -102,7 +102,10 @@ class Pipeline:
         for vehicle in self.truth:
             self._start_part(vehicle)
         has = {c.index: self.cache.has_dataset(self.keys[c.index]) for c in self.chunks}
-        to_simulate = deque(c for c in self.chunks if not has[c.index])
+        # Longest chunks first (their cost is about their simulated time): the workers then
+        # finish together instead of one waiting on the other's last long chunk.
+        to_simulate = deque(sorted((c for c in self.chunks if not has[c.index]),
+                                   key=lambda c: -c.simulated_s))
         cached = deque(c for c in self.chunks if has[c.index])
         t_start = time.perf_counter()
         with Client(address, set_as_default=False) as client:
@@ -200,7 +203,7 @@ class Pipeline:
 
     def _finish(self, chunk, dataset, held, jobs, estimates) -> None:
         """Cache the chunk's new estimates, score the chunk, write its part of the outputs."""
-        from study.atomic import file_sha256, write_parquet_atomic
+        from study.atomic import file_sha256
         from study.campaign_chunks import save_chunk_estimates, score_chunk
 
         t = time.perf_counter()
@@ -226,7 +229,7 @@ class Pipeline:
         self.failures.append(failures)
         self.unreasonable.append(unreasonable)
         name = f"chunk-{chunk.index:05d}.parquet"
-        path = write_parquet_atomic(frames, self._part(chunk.vehicle) / ESTIMATES_DIR / name)
+        path = _write_estimates(frames, self._part(chunk.vehicle) / ESTIMATES_DIR / name)
         self.part_files[chunk.vehicle][f"{ESTIMATES_DIR}/{name}"] = file_sha256(path)
         self._add("outputs", t)
         self.progress.advance("estimate", len(entries) * len(chunk.records))
@@ -277,3 +280,19 @@ class Pipeline:
 #: A vehicle's estimates in its part folder: one parquet file per chunk in this folder
 #: (``pandas.read_parquet`` reads the folder as one table).
 ESTIMATES_DIR = "estimates.parquet"
+
+
+def _write_estimates(frame: pd.DataFrame, path: Path) -> Path:
+    """A chunk's estimates as Parquet, atomically; dictionary encoding for the name columns only.
+
+    The float columns do not repeat: dictionary-encoding them (pyarrow's default) made the
+    write about 4 times slower and the file larger (measured on a chunk's estimates).
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from study.atomic import write_atomic
+
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    names = [c for c in ("estimator", "cell") if c in frame.columns]
+    return write_atomic(path, lambda tmp: pq.write_table(table, tmp, use_dictionary=names))
