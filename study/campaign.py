@@ -239,10 +239,11 @@ def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progr
     t_report = time.perf_counter()
     result = CampaignResult(
         campaign=campaign, records=pd.DataFrame([r.as_row() | {"cell": cell_name(r)}
-                                                 for c in chunks for r in c.records]),
-        metrics=pd.concat(pipeline.metrics, ignore_index=True),
-        unreasonable=pd.concat(pipeline.unreasonable, ignore_index=True),
-        failures=pd.concat(pipeline.failures, ignore_index=True),
+                                                 for r in records]),
+        metrics=in_record_order(pd.concat(pipeline.metrics, ignore_index=True), records),
+        unreasonable=in_record_order(pd.concat(pipeline.unreasonable, ignore_index=True),
+                                     records),
+        failures=in_record_order(pd.concat(pipeline.failures, ignore_index=True), records),
         stats={"n_records": len(records), "simulated": pipeline.simulated,
                "chunks": len(chunks), "stage_s": pipeline.stage_s,
                "cache_invalid": list(cache.invalid),
@@ -256,6 +257,24 @@ def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progr
     pipeline.stage_s["report"] = time.perf_counter() - t_report
     result.stats["wall_s"] = time.perf_counter() - t0
     return result
+
+
+def in_record_order(frame: pd.DataFrame, records: Sequence[Record]) -> pd.DataFrame:
+    """Rows by vehicle (first drawn first), estimator (first seen first), then record index.
+
+    Chunks finish in any order and hold records sorted by length; the tables do not show it.
+    Rows of one (estimator, record) keep their order (the metric order of the tidy table).
+    """
+    if frame.empty:
+        return frame.reset_index(drop=True)
+    vehicle_rank = {v: i for i, v in enumerate(dict.fromkeys(r.vehicle for r in records))}
+    of_cell = {cell_name(r): (vehicle_rank[r.vehicle], r.index) for r in records}
+    est_rank = {e: i for i, e in enumerate(dict.fromkeys(frame["estimator"]))}
+    keys = pd.DataFrame({"v": [of_cell[c][0] for c in frame["cell"]],
+                         "e": frame["estimator"].map(est_rank).to_numpy(),
+                         "r": [of_cell[c][1] for c in frame["cell"]]})
+    order = keys.sort_values(["v", "e", "r"], kind="stable").index
+    return frame.iloc[order].reset_index(drop=True)
 
 
 def _concat(parts):

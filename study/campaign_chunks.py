@@ -1,9 +1,10 @@
 """A campaign's unit of work: a *chunk* of one vehicle's records, simulated and estimated.
 
-:func:`plan_chunks` cuts the drawn records into chunks: consecutive records (in draw order) of
-one vehicle, all of its perturbation variants together (the simulator batches compatible runs
-itself), at most :data:`CHUNK_SIMULATED_S` simulated seconds and :data:`CHUNK_RECORDS`
-records each. :func:`chunk_task` runs on a Dask worker: it simulates the chunk (unless its
+:func:`plan_chunks` cuts the drawn records into chunks: records of one vehicle, all of its
+perturbation variants together (the simulator batches compatible runs itself), sorted by
+length so that a batch, integrated up to its longest record, wastes little, at most
+:data:`CHUNK_SIMULATED_S` padded simulated seconds and :data:`CHUNK_RECORDS` records each.
+:func:`chunk_task` runs on a Dask worker: it simulates the chunk (unless its
 dataset comes from the cache), applies each record's sensor fault from the record's seed, and
 runs every estimator on every record of the chunk, so a chunk's estimation overlaps the next
 chunk's simulation on the other worker. The client caches each chunk by content
@@ -29,17 +30,22 @@ import pandas as pd
 
 from study.campaign_draw import Record
 
-#: Most simulated seconds in one chunk. The plant holds about 0.5 MB per simulated second per
-#: run at 1 kHz inside a batch, so a chunk needs at most about 1.5 GB on its worker (3 GB on
-#: the 2-worker machine); that is about 150 records of 20 s.
-CHUNK_SIMULATED_S = 3000.0
+#: Most *padded* simulated seconds in one chunk (records x the chunk's longest record): the
+#: simulator integrates a batch up to its longest record, and the plant holds about 0.5 MB
+#: per simulated second per run at 1 kHz inside a batch, so a chunk needs at most about 2 GB
+#: on its worker (4 GB on the 2-worker machine).
+CHUNK_SIMULATED_S = 4000.0
 #: Most records in one chunk (the simulator's largest batch, :data:`vehicle.simulate.MAX_BATCH`).
 CHUNK_RECORDS = 512
+#: Plant cost of one batch step, in run-steps (about 350 us of per-step Python against about
+#: 1.7 us per run, from 13 us per run-step at a batch of 32 and 2.4 us at 512): the chunk
+#: cost model that orders the chunks, longest first.
+STEP_COST_RUNS = 200.0
 
 
 @dataclass(frozen=True)
 class Chunk:
-    """Consecutive records of one vehicle, simulated and estimated in one task.
+    """Records of one vehicle, simulated together and estimated in one task.
 
     Attributes
     ----------
@@ -48,7 +54,7 @@ class Chunk:
     vehicle : str
         The nominal vehicle of every record.
     records : tuple of Record
-        In draw order.
+        Longest record first (the plan sorts a vehicle's records by length).
     """
 
     index: int
@@ -57,27 +63,46 @@ class Chunk:
 
     @property
     def simulated_s(self) -> float:
-        """Simulated driving time of the chunk [s]."""
+        """Simulated driving time of the chunk's records [s]."""
         return float(sum(r.scenario.record_duration_s for r in self.records))
+
+    @property
+    def padded_s(self) -> float:
+        """What the batch integrates: records x the longest record [s]."""
+        return len(self.records) * max(r.scenario.record_duration_s for r in self.records)
+
+    @property
+    def cost(self) -> float:
+        """Relative simulation cost: the longest record x (per-step cost + runs)."""
+        longest = max(r.scenario.record_duration_s for r in self.records)
+        return float(longest * (STEP_COST_RUNS + len(self.records)))
 
 
 def plan_chunks(records: Sequence[Record], *, max_simulated_s: float = CHUNK_SIMULATED_S,
                 max_records: int = CHUNK_RECORDS) -> list[Chunk]:
-    """Cut records into chunks of one vehicle each, about equal within a vehicle.
+    """Cut records into chunks of one vehicle each, at the least simulation cost.
+
+    A batch is integrated up to its longest record, at a cost per step of about
+    :data:`STEP_COST_RUNS` runs plus one per run in it (:attr:`Chunk.cost`). So a vehicle's
+    records are sorted by length (longest first, then draw order) and cut into consecutive
+    chunks where the sum of the chunks' costs is least (dynamic programming over the cut
+    points), within the bounds: a 20 s record then does not wait for an 85 s one in its
+    batch, and short records share large batches.
 
     Parameters
     ----------
     records : sequence of Record
         The campaign's records (:func:`study.campaign_draw.draw_records`).
     max_simulated_s : float
-        Most simulated seconds in a chunk [s] (a record longer than this is a chunk alone).
+        Most padded simulated seconds in a chunk, records x its longest record [s] (the
+        memory bound; a record longer than this is a chunk alone).
     max_records : int
         Most records in a chunk.
 
     Returns
     -------
     list of Chunk
-        Vehicles in first-seen order, each vehicle's records in draw order.
+        Vehicles in first-seen order, each vehicle's chunks longest records first.
     """
     if not (isinstance(max_simulated_s, int | float) and max_simulated_s > 0):
         raise ValueError(f"max_simulated_s: expected a positive number of seconds, got "
@@ -89,22 +114,35 @@ def plan_chunks(records: Sequence[Record], *, max_simulated_s: float = CHUNK_SIM
         by_vehicle.setdefault(r.vehicle, []).append(r)
     chunks: list[Chunk] = []
     for vehicle, recs in by_vehicle.items():
-        durations = [float(r.scenario.record_duration_s) for r in recs]
-        total = sum(durations)
-        # As few chunks as the bounds allow, then equal shares of that many: no small tail.
-        n = max(math.ceil(total / max_simulated_s), math.ceil(len(recs) / max_records), 1)
-        target = total / n
-        current: list[Record] = []
-        acc = 0.0
-        for r, d in zip(recs, durations, strict=True):
-            if current and (acc + d > max_simulated_s or len(current) == max_records
-                            or acc >= target):
-                chunks.append(Chunk(len(chunks), vehicle, tuple(current)))
-                current, acc = [], 0.0
-            current.append(r)
-            acc += d
-        chunks.append(Chunk(len(chunks), vehicle, tuple(current)))
+        recs = sorted(recs, key=lambda r: (-r.scenario.record_duration_s, r.index))
+        for i, j in _least_cost_cuts([r.scenario.record_duration_s for r in recs],
+                                     max_simulated_s, max_records):
+            chunks.append(Chunk(len(chunks), vehicle, tuple(recs[i:j])))
     return chunks
+
+
+def _least_cost_cuts(longest_first: Sequence[float], max_padded_s: float, max_runs: int
+                     ) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]`` covering the sorted lengths at least total chunk cost.
+
+    A chunk ``[i, j)`` costs ``d[i] (STEP_COST_RUNS + j - i)`` (``d[i]`` is its longest) and
+    is allowed if ``j - i <= max_runs`` and ``(j - i) d[i] <= max_padded_s`` (or ``j = i + 1``).
+    """
+    d = np.asarray(longest_first, dtype=float)
+    n = d.size
+    best = np.zeros(n + 1)  # best[i]: least cost of records i..n-1
+    cut = np.zeros(n, dtype=np.int64)
+    for i in range(n - 1, -1, -1):
+        size = max(1, min(max_runs, n - i, int(max_padded_s // d[i]) if d[i] > 0 else n - i))
+        sizes = np.arange(1, size + 1)
+        total = d[i] * (STEP_COST_RUNS + sizes) + best[i + sizes]
+        k = int(np.argmin(total))  # the first minimum: the smaller chunk on a tie
+        best[i], cut[i] = total[k], i + sizes[k]
+    spans, i = [], 0
+    while i < n:
+        spans.append((i, int(cut[i])))
+        i = int(cut[i])
+    return spans
 
 
 # --- cache keys --------------------------------------------------------------------------

@@ -16,7 +16,7 @@ from typing import Any
 
 import pandas as pd
 
-from study.campaign import cell_name
+from study.campaign import cell_name, in_record_order
 from study.campaign_chunks import chunk_task as _chunk_task
 from study.campaign_draw import variant_perturbations
 from vehicle.config import to_mapping
@@ -102,10 +102,10 @@ class Pipeline:
         for vehicle in self.truth:
             self._start_part(vehicle)
         has = {c.index: self.cache.has_dataset(self.keys[c.index]) for c in self.chunks}
-        # Longest chunks first (their cost is about their simulated time): the workers then
-        # finish together instead of one waiting on the other's last long chunk.
+        # Costliest chunks first (Chunk.cost: the longest record x the batch step cost): the
+        # workers then finish together instead of one waiting on the last long chunk.
         to_simulate = deque(sorted((c for c in self.chunks if not has[c.index]),
-                                   key=lambda c: -c.simulated_s))
+                                   key=lambda c: -c.cost))
         cached = deque(c for c in self.chunks if has[c.index])
         t_start = time.perf_counter()
         with Client(address, set_as_default=False) as client:
@@ -266,8 +266,10 @@ class Pipeline:
 
         t = time.perf_counter()
         part = self._part(vehicle)
-        metrics = pd.concat(self.part_metrics[vehicle], ignore_index=True)
-        cells = [cell_name(r) for c in self.chunks if c.vehicle == vehicle for r in c.records]
+        recs = sorted((r for c in self.chunks if c.vehicle == vehicle for r in c.records),
+                      key=lambda r: r.index)
+        metrics = in_record_order(pd.concat(self.part_metrics[vehicle], ignore_index=True), recs)
+        cells = [cell_name(r) for r in recs]
         files = dict(self.part_files[vehicle])
         for p in (write_csv_atomic(metrics, part / "metrics.csv"),
                   write_parquet_atomic(metrics, part / "metrics.parquet")):

@@ -13,30 +13,54 @@ from study.campaign_chunks import plan_chunks
 NAMES = ["kinematic", "ekf"]
 
 
-def test_plan_keeps_every_record_once_in_order_within_its_bounds():
+def test_plan_keeps_every_record_once_within_its_bounds():
     recs = draw_records(CampaignSpec(n_records=200, seed=7, vehicles=("sedan_d", "suv")))
     durations = {r.index: r.scenario.record_duration_s for r in recs}
-    limit = 5 * np.median(list(durations.values()))
+    limit = 8 * np.median(list(durations.values()))
     chunks = plan_chunks(recs, max_simulated_s=limit, max_records=12)
     flat = [r for c in chunks for r in c.records]
     assert sorted(r.index for r in flat) == [r.index for r in recs]
     assert [c.index for c in chunks] == list(range(len(chunks)))
     for c in chunks:
         assert {r.vehicle for r in c.records} == {c.vehicle}
-        idx = [r.index for r in c.records]
-        assert idx == sorted(idx)  # draw order within a chunk
         assert len(c.records) <= 12
-        # Over the bound only as a single record longer than the bound itself.
-        assert c.simulated_s <= limit or len(c.records) == 1
-    # Within a vehicle the chunks are about equal: none under half the largest one's time
-    # (the greedy cut gives a small tail otherwise).
+        # The memory bound is on what the batch integrates: records x its longest record.
+        assert c.padded_s <= limit or len(c.records) == 1
+    # Longest first within a vehicle: no record waits in a batch for a longer one that a
+    # later chunk could have taken.
     for v in ("sedan_d", "suv"):
-        sizes = [c.simulated_s for c in chunks if c.vehicle == v]
-        assert len(sizes) >= 2 and min(sizes) >= 0.5 * max(sizes) - max(durations.values())
-    # One chunk per vehicle when the bounds allow it.
+        lengths = [r.scenario.record_duration_s for c in chunks if c.vehicle == v
+                   for r in c.records]
+        assert lengths == sorted(lengths, reverse=True)
+    # Unbounded, each vehicle's records make the chunks the cost model asks for: never more
+    # padded seconds than records x the longest record of all.
     one = plan_chunks(recs, max_simulated_s=1e9, max_records=10_000)
-    assert [c.vehicle for c in one] == ["sedan_d", "suv"] or [c.vehicle for c in one] == [
-        "suv", "sedan_d"]
+    assert {c.vehicle for c in one} == {"sedan_d", "suv"}
+    assert sum(c.padded_s for c in one) <= len(recs) * max(durations.values())
+
+
+def test_plan_cuts_at_the_least_total_cost():
+    # Against every way of cutting six sorted records of two vehicles' worth of lengths.
+    import itertools
+
+    from study.campaign_chunks import STEP_COST_RUNS, _least_cost_cuts
+
+    lengths = [85.0, 41.0, 30.0, 20.0, 12.0, 6.9, 6.9]
+    n = len(lengths)
+
+    def cost(spans):
+        return sum(lengths[i] * (STEP_COST_RUNS + j - i) for i, j in spans)
+
+    for max_padded in (1e9, 150.0, 60.0):
+        allowed = []
+        for cuts in itertools.product([False, True], repeat=n - 1):
+            edges = [0, *[k + 1 for k, c in enumerate(cuts) if c], n]
+            spans = list(itertools.pairwise(edges))
+            if all(j - i == 1 or (j - i) * lengths[i] <= max_padded for i, j in spans):
+                allowed.append(spans)
+        got = _least_cost_cuts(lengths, max_padded, n)
+        assert got in allowed
+        assert cost(got) == min(cost(s) for s in allowed)
 
 
 def test_plan_refuses_bad_bounds():
