@@ -89,6 +89,13 @@ def test_simulate_packs_a_cars_variants_manoeuvres_and_roads_into_one_batch(monk
     ds = simulate([s for s, _ in runs], vehicle=[v for _, v in runs], workers=1)
     assert sizes == [len(runs)]
     assert ds.runs["run_id"].tolist() == list(range(len(runs)))
+    # Another car starts another batch; the runs keep their order in the dataset.
+    sizes.clear()
+    suv = load_vehicle("suv")
+    cars = [VP if i % 2 else suv for i in range(len(runs))]
+    ds = simulate([s for s, _ in runs], vehicle=cars, workers=1)
+    assert sorted(sizes) == [3, 3]
+    assert ds.runs["manoeuvre"].tolist() == [s.manoeuvre for s, _ in runs]
 
 
 def test_batch_key_separates_cars_and_keeps_variants_together():
