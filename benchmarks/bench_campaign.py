@@ -6,6 +6,14 @@ classical estimators on a local Dask cluster, and prints wall time, records/s, s
 driving time and the extrapolation to 10,000 records. Issue 10's target: 10,000 records of
 20 s in <= 30 min on the 2-core machine. The load average before and after is printed: on a
 shared machine other jobs' load slows the campaign in proportion.
+
+The split by stage comes from the pipeline's own clocks (``stats["stage_s"]`` of
+:func:`study.campaign.run_campaign`): each chunk's task times its simulation and its
+estimation on the worker (they overlap across workers, so they are set against the workers'
+capacity, workers x the task loop's wall time), and the client times its cache reads and
+writes, scoring, per-chunk outputs and the report. Worker times are wall times: on a loaded
+machine they include time lost to other processes. The per-sample cost of each estimator's
+``run`` is the median of its ``us_per_step`` metric over the records.
 """
 
 from __future__ import annotations
@@ -45,6 +53,35 @@ def stage_lines(stats: dict, wall: float, n_records: int) -> list[str]:
     return lines
 
 
+def modelled_wall_s(camp, stats: dict, wall: float, recs, n_big: int) -> float:
+    """Wall time of the campaign's first ``n_big`` records, scaled from this run by the plan.
+
+    A batch costs its longest record x (the per-step cost + its runs)
+    (:attr:`study.campaign_chunks.Chunk.cost`): a larger campaign fills its chunks better, so
+    its simulation costs less per record than this run's, and a linear extrapolation
+    overstates it. This run's worker time per unit of plan cost (simulation) and per sample
+    (estimation) is applied to the larger campaign's plan; the wall time is scaled by the
+    workers' time (the client and the set-up are assumed to scale alike).
+    """
+    import dataclasses
+
+    from study.campaign import draw_records
+    from study.campaign_chunks import plan_chunks
+
+    st = stats["stage_s"]
+    chunk_s = stats.get("chunk_simulated_s")
+    kw = {"max_simulated_s": chunk_s} if chunk_s else {}
+    small = sum(c.cost for c in plan_chunks(recs, **kw))
+    big_recs = draw_records(dataclasses.replace(camp.spec, n_records=n_big))
+    big = sum(c.cost for c in plan_chunks(big_recs, **kw))
+    samples = sum(r.scenario.record_duration_s for r in recs)
+    big_samples = sum(r.scenario.record_duration_s for r in big_recs)
+    busy = st["simulate_workers"] + st["estimate_workers"]
+    busy_big = (st["simulate_workers"] * big / small
+                + st["estimate_workers"] * big_samples / samples)
+    return wall * busy_big / busy
+
+
 def main() -> None:
     from study.campaign import draw_records, load_campaign, run_campaign
 
@@ -77,7 +114,10 @@ def main() -> None:
         f"{k} {v:.2f}" for k, v in us.median().items()) + f" (sum {us.median().sum():.1f})")
     per_20s = wall / driving_s * 20.0
     print(f"extrapolated: 10,000 records of 20 s in {per_20s * 10_000 / 60:.0f} min "
-          "(target <= 30 min)")
+          "(target <= 30 min; linear in driving time)")
+    big = modelled_wall_s(camp, res.stats, wall, recs, 10_000)
+    print(f"modelled by the chunk plan: the campaign's first 10,000 records in {big / 60:.0f} "
+          "min (see modelled_wall_s)")
     print("load average after (1, 5, 15 min): " + ", ".join(f"{v:.2f}" for v in os.getloadavg()))
     print(f"report: {out / 'run' / 'report.md'}")
 

@@ -31,16 +31,18 @@ import pandas as pd
 from study.campaign_draw import Record
 
 #: Most *padded* simulated seconds in one chunk (records x the chunk's longest record): the
-#: simulator integrates a batch up to its longest record, and the plant holds about 0.5 MB
-#: per simulated second per run at 1 kHz inside a batch, so a chunk needs at most about 2 GB
-#: on its worker (4 GB on the 2-worker machine).
-CHUNK_SIMULATED_S = 4000.0
+#: simulator integrates a batch up to its longest record, and ``simulate`` peaks at about
+#: 0.18 MB per simulated run-second (README, "the simulator's batches"), so a chunk needs at
+#: most about 1.5 GB on its worker (3 GB on the 2-worker machine), plus its 200 Hz dataset
+#: (about 1 MB per 20 s record) on the worker and in this process.
+CHUNK_SIMULATED_S = 8000.0
 #: Most records in one chunk (the simulator's largest batch, :data:`vehicle.simulate.MAX_BATCH`).
 CHUNK_RECORDS = 512
-#: Plant cost of one batch step, in run-steps (about 350 us of per-step Python against about
-#: 1.7 us per run, from 13 us per run-step at a batch of 32 and 2.4 us at 512): the chunk
-#: cost model that orders the chunks, longest first.
-STEP_COST_RUNS = 200.0
+#: Plant cost of one batch step in run-steps: about 290 us per step plus 2.8 us per run in
+#: it (``benchmarks/bench_batch.py``: 5.1 and 3.4 us per run-step at batches of 128 and
+#: 512). The chunk cost model (:attr:`Chunk.cost`) that the plan minimises and that orders
+#: the chunks, costliest first.
+STEP_COST_RUNS = 100.0
 
 
 @dataclass(frozen=True)
