@@ -27,8 +27,8 @@ class Pipeline:
 
     Chunks whose dataset is not cached go to the cluster as one task each (simulate, then
     every estimator on every record, :func:`study.campaign_chunks.chunk_task`). At most
-    :attr:`window` tasks are in flight, two per worker and one more, so each worker always
-    has its next chunk queued while the memory of datasets in transit stays bounded. Chunks
+    two tasks per worker and one more are in flight, so each worker always has its next
+    chunk queued while the memory of datasets in transit stays bounded. Chunks
     whose dataset is cached are scored here (their missing estimates, if any, computed on
     the cluster first). Every finished chunk is cached at once (its dataset and one estimate
     entry per estimator), then scored and written to its vehicle's part folder.
@@ -156,6 +156,8 @@ class Pipeline:
                         to_simulate.append(chunk)
                         top_up()
                     elif self._jobs(chunk, held):
+                        while len(in_flight) >= window:  # its dataset travels: keep the bound
+                            collect(next(done))
                         submit(chunk, dataset, held)
                     else:
                         self._finish(chunk, dataset, held, {}, {})

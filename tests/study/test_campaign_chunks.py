@@ -144,20 +144,20 @@ def test_resume_recomputes_only_what_is_missing_or_damaged(one_chunk_per_vehicle
     pd.testing.assert_frame_equal(_unreasonable(big), _unreasonable(again))
 
 
+@pytest.mark.slow
 def test_an_added_estimator_is_run_on_the_cached_datasets(one_chunk_per_vehicle, tmp_path):
-    import shutil
-
-    big, out = one_chunk_per_vehicle
+    big, _ = one_chunk_per_vehicle
     cache = tmp_path / "cache"
-    shutil.copytree(out / ".cache", cache)
-    for f in (cache / "estimates").glob("*"):
-        f.unlink()
-    # First one estimator, then both: the second run simulates nothing and estimates only
-    # the estimator that is missing, with the same numbers as the run that did all at once.
+    # First one estimator, then both, one record per chunk (more chunks than one worker's
+    # window of three): the second run simulates nothing and estimates only the estimator
+    # that is missing, with the numbers of the run that did all at once in other chunks.
     first = run_campaign(_campaign(), tmp_path / "first", estimators=NAMES[:1], workers=1,
-                         cache_dir=cache, chunk_simulated_s=1e9)
+                         cache_dir=cache, chunk_simulated_s=1.0)
     both = run_campaign(_campaign(), tmp_path / "both", estimators=NAMES, workers=1,
-                        cache_dir=cache, chunk_simulated_s=1e9)
-    assert first.stats["simulated"] == 0 and both.stats["simulated"] == 0
+                        cache_dir=cache, chunk_simulated_s=1.0)
+    assert first.stats["simulated"] == 4 and both.stats["simulated"] == 0
+    assert both.stats["chunks"] == 4
     pd.testing.assert_frame_equal(_accuracy(big), _accuracy(both))
     assert set(first.metrics["estimator"]) == {NAMES[0]}
+    # One estimate entry per estimator and chunk, nothing else.
+    assert len(list((cache / "estimates").glob("*.parquet"))) == 4 * len(NAMES)
