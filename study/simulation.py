@@ -38,7 +38,9 @@ def simulate_distributed(scenarios: Sequence[Any], vehicle, sensors, scheduler: 
     ----------
     scenarios : sequence of Scenario
         The runs; ``run_id`` is the position in this sequence.
-    vehicle : VehicleParams
+    vehicle : VehicleParams or sequence of VehicleParams
+        Plant parameters, or one set per scenario (e.g. perturbed truth vehicles; each part
+        gets its runs' sets).
     sensors : SensorSpec
     scheduler : str
         Dask scheduler address.
@@ -66,7 +68,12 @@ def simulate_distributed(scenarios: Sequence[Any], vehicle, sensors, scheduler: 
         if progress is not None:
             progress(len(index[i]))
 
-    run_tasks(_simulate_part, [([scenarios[j] for j in idx], vehicle, sensors)
+    per_run = isinstance(vehicle, list | tuple)
+    if per_run and len(vehicle) != len(scenarios):
+        raise ValueError(f"vehicle: expected one VehicleParams per scenario ({len(scenarios)}),"
+                         f" got {len(vehicle)}")
+    run_tasks(_simulate_part, [([scenarios[j] for j in idx],
+                                [vehicle[j] for j in idx] if per_run else vehicle, sensors)
                                for idx in index], on_done, scheduler=scheduler)
     runs, samples = [], []
     for i, idx in enumerate(index):

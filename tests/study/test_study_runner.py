@@ -243,6 +243,35 @@ def test_dask_simulation_equals_the_local_one(tiny_run, tiny_study):
     assert dataset_hash(ds) == dataset_hash(local)
 
 
+def test_dask_simulation_takes_one_truth_vehicle_per_run(tiny_study):
+    """Per-run (perturbed) truth vehicles travel with their runs into the parts."""
+    from distributed import LocalCluster
+
+    from study.runner import simulate_distributed
+    from vehicle.dataset import dataset_hash
+    from vehicle.params import load_vehicle
+    from vehicle.perturb import Perturbation, perturb
+    from vehicle.sensors import load_sensor_spec
+    from vehicle.simulate import simulate
+
+    nominal = load_vehicle(tiny_study.vehicle)
+    heavy = perturb(nominal, Perturbation(payload_kg=250.0))
+    scenarios = list(tiny_study.scenarios)
+    vehicles = [heavy, nominal][:len(scenarios)]
+    spec = load_sensor_spec(tiny_study.sensors)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster:
+        ds = simulate_distributed(scenarios, vehicles, spec, cluster.scheduler_address)
+        with pytest.raises(ValueError, match="one VehicleParams per scenario"):
+            simulate_distributed(scenarios, vehicles[:1], spec, cluster.scheduler_address)
+    assert dataset_hash(ds) == dataset_hash(simulate(scenarios, vehicle=vehicles,
+                                                     sensors=spec, workers=1))
+    # The payload is in the record: the heavy car's run differs from the nominal one's.
+    alone = simulate(scenarios[:1], vehicle=nominal, sensors=spec, workers=1)
+    first = ds.samples[ds.samples["run_id"] == 0]
+    assert not np.array_equal(first["true_vy"].to_numpy(), alone.samples["true_vy"].to_numpy())
+
+
 def test_cache_keys_follow_parameters_and_warmup_needs_no_rerun(tiny_study, primed_cache,
                                                                 tmp_path):
     import dataclasses
