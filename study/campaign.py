@@ -9,11 +9,11 @@ identified from that car's J-turn grid), never the perturbed truth.
 
 Batching. Perturbations are drawn per *variant* (``variants_per_vehicle`` of them per
 vehicle, variant 0 nominal) and each record picks one. A campaign's unit of work is a *chunk*
-(:mod:`study.campaign_chunks`): consecutive records of one vehicle, all of its variants
-together (the simulator batches compatible runs itself), a bounded number of simulated
-seconds each. Sensor faults are applied to each record's 200 Hz channels after the simulation
-(:func:`vehicle.faults.apply_faults`, from the record's seed), so they do not split batches
-either. No record's result depends on the chunk it is in.
+(:mod:`study.campaign_chunks`): records of one vehicle, all of its variants together (the
+simulator batches compatible runs itself), sorted by length and cut at the least modelled
+batch cost, with a memory bound. Sensor faults are applied to each record's 200 Hz channels
+after the simulation (:func:`vehicle.faults.apply_faults`, from the record's seed), so they
+do not split batches either. No record's result depends on the chunk it is in.
 
 Execution: simulation and estimation run on a Dask cluster — a ``LocalCluster`` on this
 machine's cores by default, or the scheduler at ``--scheduler``. One task per chunk simulates
@@ -180,8 +180,9 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, *,
         Progress reporting (stages ``simulate`` and ``estimate``, in records and in
         estimates).
     chunk_simulated_s : float, optional
-        Most simulated seconds per chunk, the unit of work (default
-        :data:`study.campaign_chunks.CHUNK_SIMULATED_S`); no record's result depends on it.
+        Most padded simulated seconds (records x the longest record) per chunk, the unit of
+        work (default :data:`study.campaign_chunks.CHUNK_SIMULATED_S`, the memory bound); no
+        record's result depends on it.
     """
     from study.atomic import write_text_atomic
     from study.campaign_chunks import CHUNK_SIMULATED_S
