@@ -71,6 +71,7 @@ def modelled_wall_s(camp, stats: dict, wall: float, recs, n_big: int) -> float:
     st = stats["stage_s"]
     chunk_s = stats.get("chunk_simulated_s")
     kw = {"max_simulated_s": chunk_s} if chunk_s else {}
+    kw["workers"] = int(stats.get("plan_workers", 1))  # the plan run_campaign made
     small = sum(c.cost for c in plan_chunks(recs, **kw))
     big_recs = draw_records(dataclasses.replace(camp.spec, n_records=n_big))
     big = sum(c.cost for c in plan_chunks(big_recs, **kw))

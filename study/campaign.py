@@ -9,9 +9,10 @@ identified from that car's J-turn grid), never the perturbed truth.
 
 Batching. Perturbations are drawn per *variant* (``variants_per_vehicle`` of them per
 vehicle, variant 0 nominal) and each record picks one. A campaign's unit of work is a *chunk*
-(:mod:`study.campaign_chunks`): records of one vehicle, all of its variants together (the
-simulator batches compatible runs itself), sorted by length and cut at the least modelled
-batch cost, with a memory bound. Sensor faults are applied to each record's 200 Hz channels
+(:mod:`study.campaign_chunks`): records of all vehicles and variants together (the simulator
+batches the runs itself), sorted by length and cut at the least modelled batch cost, with a
+memory bound, and balanced over the workers. Each record is estimated with the estimator
+entries of its own nominal vehicle. Sensor faults are applied to each record's 200 Hz channels
 after the simulation (:func:`vehicle.faults.apply_faults`, from the record's seed), so they
 do not split batches either. No record's result depends on the chunk it is in.
 
@@ -155,6 +156,14 @@ def _local_cluster(workers: int | None):
                         dashboard_address=":0", silence_logs=40)
 
 
+def _cluster_threads(address: str) -> int:
+    """Worker threads of the Dask scheduler at ``address`` (at least 1)."""
+    from distributed import Client
+
+    with Client(address, set_as_default=False) as client:
+        return max(1, sum(client.nthreads().values()))
+
+
 def run_campaign(campaign: Campaign, out_dir: str | Path, *,
                  estimators: Sequence[str] | None = None, workers: int | None = None,
                  scheduler: str | None = None, cache_dir: str | Path | None = None,
@@ -171,7 +180,9 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, *,
     estimators : sequence of str, optional
         Overrides the campaign's list (None: every registered estimator that can run).
     workers : int, optional
-        Worker processes of the local Dask cluster (default: CPU cores).
+        Worker processes of the local Dask cluster (default: CPU cores). The chunk plan is
+        balanced over the workers (:func:`study.campaign_chunks.plan_chunks`), so resuming
+        with another number of workers recomputes the chunks that changed.
     scheduler : str, optional
         Address of an existing Dask scheduler (then no local cluster is started).
     cache_dir : path, optional
@@ -224,7 +235,11 @@ def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progr
     records = draw_records(spec)
     faults = fault_classes(spec.faults_from) if spec.p_fault > 0 else {}
     sensors = load_sensor_spec(spec.sensors)
-    chunks = plan_chunks(records, max_simulated_s=chunk_simulated_s)
+    # The plan is balanced over the workers that will run it (a few large chunks would
+    # leave one idle at the end).
+    n_workers = _cluster_threads(scheduler) if scheduler is not None else (
+        workers or os.cpu_count() or 1)
+    chunks = plan_chunks(records, max_simulated_s=chunk_simulated_s, workers=n_workers)
     pipeline = Pipeline(campaign, out_dir, names, cache, sensors, faults, chunks, progress)
     cluster = None
     if scheduler is None:
@@ -247,6 +262,7 @@ def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progr
         failures=in_record_order(pd.concat(pipeline.failures, ignore_index=True), records),
         stats={"n_records": len(records), "simulated": pipeline.simulated,
                "chunks": len(chunks), "chunk_simulated_s": chunk_simulated_s,
+               "plan_workers": n_workers,
                "stage_s": pipeline.stage_s,
                "cache_invalid": list(cache.invalid),
                "scheduler": scheduler or f"LocalCluster({workers or 'all cores'})"},

@@ -1,15 +1,18 @@
-"""A campaign's unit of work: a *chunk* of one vehicle's records, simulated and estimated.
+"""A campaign's unit of work: a *chunk* of records of any cars, simulated and estimated.
 
-:func:`plan_chunks` cuts the drawn records into chunks: records of one vehicle, all of its
-perturbation variants together (the simulator batches compatible runs itself), sorted by
+:func:`plan_chunks` cuts the drawn records into chunks: the records of all vehicles together
+(the simulator batches the runs of different cars and perturbation variants itself), sorted by
 length so that a batch, integrated up to its longest record, wastes little, at most
-:data:`CHUNK_SIMULATED_S` padded simulated seconds and :data:`CHUNK_RECORDS` records each.
-:func:`chunk_task` runs on a Dask worker: it simulates the chunk (unless its
-dataset comes from the cache), applies each record's sensor fault from the record's seed, and
-runs every estimator on every record of the chunk, so a chunk's estimation overlaps the next
-chunk's simulation on the other worker. The client caches each chunk by content
-(:func:`chunk_dataset_key`, :func:`chunk_estimate_key`: one dataset and one estimate entry per
-estimator and chunk) and scores it (:func:`score_chunk`).
+:data:`CHUNK_SIMULATED_S` padded simulated seconds and :data:`CHUNK_RECORDS` records each; on
+more than one worker a chunk is cut further where that shortens the modelled campaign (the
+last chunks no longer leave a worker idle). :func:`chunk_task` runs on a Dask worker: it
+simulates the chunk in one call (unless its dataset comes from the cache), applies each
+record's sensor fault from the record's seed, and runs the estimators on the chunk's records,
+each record with the estimator entries of its own nominal vehicle, so a chunk's estimation
+overlaps the next chunk's simulation on the other worker. The client caches each chunk by
+content (:func:`chunk_dataset_key`, :func:`chunk_estimate_key`: one dataset entry per chunk and
+one estimate entry per estimator identity, which names the vehicle file, and chunk) and scores
+each vehicle's records of it (:func:`score_records`).
 
 Nothing a record gets depends on the chunk it is in: the simulator integrates every run
 independently of its batch, a record's sensor noise and faults draw from its own seed, and
@@ -40,28 +43,40 @@ CHUNK_SIMULATED_S = 8000.0
 CHUNK_RECORDS = 512
 #: Plant cost of one batch step in run-steps: about 290 us per step plus 2.8 us per run in
 #: it (``benchmarks/bench_batch.py``: 5.1 and 3.4 us per run-step at batches of 128 and
-#: 512). The chunk cost model (:attr:`Chunk.cost`) that the plan minimises and that orders
-#: the chunks, costliest first.
+#: 512). The chunk cost model (:attr:`Chunk.cost`) that the plan minimises.
 STEP_COST_RUNS = 100.0
+#: Estimation of one simulated second by the five classical estimators, in units of the plan
+#: cost (:attr:`Chunk.cost`): a 1,000-record campaign (5.4 h of driving) took 58 s of worker
+#: time to estimate and 360 s to simulate at a plan cost of 84,976, i.e. 3.0 ms per driving
+#: second against 4.24 ms per cost unit (``benchmarks/bench_campaign.py --records 1000``,
+#: per-vehicle chunks). Part of a chunk's modelled work (:attr:`Chunk.work`).
+ESTIMATE_COST_PER_S = 0.7
 
 
 @dataclass(frozen=True)
 class Chunk:
-    """Records of one vehicle, simulated together and estimated in one task.
+    """Records (of one or several cars) simulated together and estimated in one task.
 
     Attributes
     ----------
     index : int
-        Position in the campaign's chunk plan (names the chunk's output file).
-    vehicle : str
-        The nominal vehicle of every record.
+        Position in the campaign's chunk plan (names the chunk's output files).
     records : tuple of Record
-        Longest record first (the plan sorts a vehicle's records by length).
+        Longest record first (the plan sorts the records by length); run ``i`` of the
+        chunk's dataset is ``records[i]``.
     """
 
     index: int
-    vehicle: str
     records: tuple[Record, ...]
+
+    @property
+    def vehicles(self) -> tuple[str, ...]:
+        """The nominal vehicles of the chunk's records, first-seen order."""
+        return tuple(dict.fromkeys(r.vehicle for r in self.records))
+
+    def run_ids(self, vehicle: str) -> list[int]:
+        """Positions (run ids in the chunk's dataset) of ``vehicle``'s records."""
+        return [i for i, r in enumerate(self.records) if r.vehicle == vehicle]
 
     @property
     def simulated_s(self) -> float:
@@ -79,17 +94,27 @@ class Chunk:
         longest = max(r.scenario.record_duration_s for r in self.records)
         return float(longest * (STEP_COST_RUNS + len(self.records)))
 
+    @property
+    def work(self) -> float:
+        """Modelled task time in cost units: simulation plus estimation
+        (:data:`ESTIMATE_COST_PER_S`); what orders and places the chunks on the workers."""
+        return self.cost + ESTIMATE_COST_PER_S * self.simulated_s
+
 
 def plan_chunks(records: Sequence[Record], *, max_simulated_s: float = CHUNK_SIMULATED_S,
-                max_records: int = CHUNK_RECORDS) -> list[Chunk]:
-    """Cut records into chunks of one vehicle each, at the least simulation cost.
+                max_records: int = CHUNK_RECORDS, workers: int = 1) -> list[Chunk]:
+    """Cut the records of all vehicles into chunks at the least cost, balanced over workers.
 
     A batch is integrated up to its longest record, at a cost per step of about
-    :data:`STEP_COST_RUNS` runs plus one per run in it (:attr:`Chunk.cost`). So a vehicle's
-    records are sorted by length (longest first, then draw order) and cut into consecutive
-    chunks where the sum of the chunks' costs is least (dynamic programming over the cut
-    points), within the bounds: a 20 s record then does not wait for an 85 s one in its
-    batch, and short records share large batches.
+    :data:`STEP_COST_RUNS` runs plus one per run in it (:attr:`Chunk.cost`), whichever cars
+    it holds. So all records are sorted by length (longest first, then draw order) and cut
+    into consecutive chunks where the sum of the chunks' costs is least (dynamic programming
+    over the cut points), within the bounds: a 20 s record then does not wait for an 85 s
+    one in its batch, and short records share large batches. On ``workers > 1`` a chunk is
+    then cut in two while that lowers the modelled campaign time,
+    the makespan of the chunks' :attr:`Chunk.work` dealt costliest first to the least-loaded
+    worker plus the mean work per worker (so a cut that only adds work is not taken): a few
+    large chunks would otherwise leave one worker idle at the end.
 
     Parameters
     ----------
@@ -100,27 +125,29 @@ def plan_chunks(records: Sequence[Record], *, max_simulated_s: float = CHUNK_SIM
         memory bound; a record longer than this is a chunk alone).
     max_records : int
         Most records in a chunk.
+    workers : int
+        Workers the chunks are balanced over (1: the least-cost cut only). The plan, and so
+        the cache keys, depend on it: a campaign resumed with another number of workers
+        recomputes the chunks that changed.
 
     Returns
     -------
     list of Chunk
-        Vehicles in first-seen order, each vehicle's chunks longest records first.
+        Longest records first.
     """
     if not (isinstance(max_simulated_s, int | float) and max_simulated_s > 0):
         raise ValueError(f"max_simulated_s: expected a positive number of seconds, got "
                          f"{max_simulated_s!r}")
     if not (isinstance(max_records, int) and max_records >= 1):
         raise ValueError(f"max_records: expected an integer >= 1, got {max_records!r}")
-    by_vehicle: dict[str, list[Record]] = {}
-    for r in records:
-        by_vehicle.setdefault(r.vehicle, []).append(r)
-    chunks: list[Chunk] = []
-    for vehicle, recs in by_vehicle.items():
-        recs = sorted(recs, key=lambda r: (-r.scenario.record_duration_s, r.index))
-        for i, j in _least_cost_cuts([r.scenario.record_duration_s for r in recs],
-                                     max_simulated_s, max_records):
-            chunks.append(Chunk(len(chunks), vehicle, tuple(recs[i:j])))
-    return chunks
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+    recs = sorted(records, key=lambda r: (-r.scenario.record_duration_s, r.index))
+    lengths = [r.scenario.record_duration_s for r in recs]
+    spans = _least_cost_cuts(lengths, max_simulated_s, max_records)
+    if workers > 1:
+        spans = _balanced(lengths, spans, workers)
+    return [Chunk(k, tuple(recs[i:j])) for k, (i, j) in enumerate(spans)]
 
 
 def _least_cost_cuts(longest_first: Sequence[float], max_padded_s: float, max_runs: int
@@ -147,6 +174,60 @@ def _least_cost_cuts(longest_first: Sequence[float], max_padded_s: float, max_ru
     return spans
 
 
+def _span_work(d: np.ndarray, cum: np.ndarray, i: int, j: int) -> float:
+    """:attr:`Chunk.work` of the sorted records ``[i, j)`` (``cum``: cumulative lengths)."""
+    return float(d[i] * (STEP_COST_RUNS + j - i) + ESTIMATE_COST_PER_S * (cum[j] - cum[i]))
+
+
+def _makespan(works: Sequence[float], workers: int) -> float:
+    """When the last worker finishes: works dealt costliest first to the least-loaded one."""
+    import heapq
+
+    load = [0.0] * workers
+    for w in sorted(works, reverse=True):
+        heapq.heappush(load, heapq.heappop(load) + w)
+    return max(load)
+
+
+def _balanced(longest_first: Sequence[float], spans: list[tuple[int, int]], workers: int
+              ) -> list[tuple[int, int]]:
+    """``spans`` with chunks cut in two while that lowers makespan + mean work per worker.
+
+    Greedy: each round takes the one cut that lowers the objective most (each chunk cut
+    where its two halves alone have the least objective); stops when none does.
+    """
+    d = np.asarray(longest_first, dtype=float)
+    cum = np.concatenate([[0.0], np.cumsum(d)])
+    spans = list(spans)
+
+    def objective(works: list[float]) -> float:
+        return _makespan(works, workers) + sum(works) / workers
+
+    works = [_span_work(d, cum, i, j) for i, j in spans]
+    current = objective(works)
+    while True:
+        best = None
+        for n, (i, j) in enumerate(spans):
+            if j - i < 2:
+                continue
+            # The cut point: the larger half plus the halves' mean work per worker least
+            # (the objective of these two chunks alone).
+            ks = np.arange(i + 1, j)
+            left = d[i] * (STEP_COST_RUNS + ks - i) + ESTIMATE_COST_PER_S * (cum[ks] - cum[i])
+            right = d[ks] * (STEP_COST_RUNS + j - ks) + ESTIMATE_COST_PER_S * (cum[j] - cum[ks])
+            k = int(ks[np.argmin(np.maximum(left, right) + (left + right) / workers)])
+            trial = works[:n] + [_span_work(d, cum, i, k), _span_work(d, cum, k, j)] + works[
+                n + 1:]
+            value = objective(trial)
+            if value < current - 1e-9 and (best is None or value < best[0]):
+                best = (value, n, k, trial)
+        if best is None:
+            return spans
+        current, n, k, works = best
+        i, j = spans[n]
+        spans[n:n + 1] = [(i, k), (k, j)]
+
+
 # --- cache keys --------------------------------------------------------------------------
 def chunk_dataset_key(chunk: Chunk, vehicle_keys: Mapping[int, str], sensors: Any,
                       fault_keys: Mapping[str, str]) -> str:
@@ -156,7 +237,7 @@ def chunk_dataset_key(chunk: Chunk, vehicle_keys: Mapping[int, str], sensors: An
     ----------
     chunk : Chunk
     vehicle_keys : mapping
-        Variant -> digest of its full truth parameter set.
+        (vehicle, variant) -> digest of its full truth parameter set.
     sensors : SensorSpec
     fault_keys : mapping
         Fault class -> digest of its full specification.
@@ -166,17 +247,22 @@ def chunk_dataset_key(chunk: Chunk, vehicle_keys: Mapping[int, str], sensors: An
     from vehicle.simulate import DEFAULT_DT_S
 
     return digest({"scenarios": [r.scenario.as_row() for r in chunk.records],
-                   "vehicles": [vehicle_keys[r.variant] for r in chunk.records],
+                   "vehicles": [vehicle_keys[(r.vehicle, r.variant)] for r in chunk.records],
                    "faults": [fault_keys[r.fault] if r.fault else None for r in chunk.records],
                    "sensors": to_mapping(sensors), "dt": DEFAULT_DT_S,
                    "simulator": source_hash("vehicle", NOT_SIMULATOR)})
 
 
-def chunk_estimate_key(identity: Mapping[str, Any], dataset_key: str) -> str:
-    """Cache key of one estimator's estimates of every record of a chunk."""
+def chunk_estimate_key(identity: Mapping[str, Any], dataset_key: str, vehicle: str) -> str:
+    """Cache key of one estimator's estimates of a chunk's records of one nominal vehicle.
+
+    The vehicle is part of the key besides the identity
+    (:func:`study.identity.estimator_identity`): an estimator that reads no vehicle file
+    (``kinematic``) has the same identity for every car, and a chunk holds records of several.
+    """
     from study.cache import digest
 
-    return digest({"estimator": identity, "chunk_dataset": dataset_key})
+    return digest({"estimator": identity, "chunk_dataset": dataset_key, "vehicle": vehicle})
 
 
 def save_chunk_estimates(cache, key: str, name: str, results: Mapping[str, dict[str, Any]]
@@ -271,14 +357,15 @@ def chunk_task(scenarios: Sequence[Any], vehicles: Sequence[Any], sensors: Any,
     dataset : Dataset or None
         The chunk's dataset from the cache; None simulates it.
     jobs : sequence of (EstimatorEntry, run ids)
-        Which estimator runs on which records.
+        Which estimator entry runs on which records (an entry per estimator and vehicle: a
+        record gets the entries of its own nominal vehicle).
 
     Returns
     -------
     dict
-        ``dataset`` (the simulated one, None when it was given), ``estimates`` (estimator ->
-        one :func:`study.tasks.estimate_task` result per job run id), ``simulate_s`` and
-        ``estimate_s`` (this worker's wall time of each stage [s]).
+        ``dataset`` (the simulated one, None when it was given), ``estimates`` (per job, in
+        order, one :func:`study.tasks.estimate_task` result per job run id), ``simulate_s``
+        and ``estimate_s`` (this worker's wall time of each stage [s]).
     """
     from study.tasks import estimate_streams
     from vehicle.channels import SENSOR_NAMES
@@ -293,23 +380,26 @@ def chunk_task(scenarios: Sequence[Any], vehicles: Sequence[Any], sensors: Any,
     channels = ["t", *(c for c in SENSOR_NAMES if c in dataset.samples.columns)]
     stream_table = dataset.samples[channels]
     slices = run_slices(dataset.samples, len(scenarios))
-    estimates = {entry.name: estimate_streams(entry, [stream_table.iloc[slices[i]]
-                                                      for i in run_ids])
-                 for entry, run_ids in jobs}
+    estimates = [estimate_streams(entry, [stream_table.iloc[slices[i]] for i in run_ids])
+                 for entry, run_ids in jobs]
     return {"dataset": dataset if fresh else None, "estimates": estimates,
             "simulate_s": t1 - t0, "estimate_s": time.perf_counter() - t1}
 
 
 # --- the client's scoring ----------------------------------------------------------------
-def score_chunk(chunk: Chunk, dataset, entries, done: Mapping[tuple[str, str], dict[str, Any]],
-                cell_of) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, pd.DataFrame]:
-    """Metrics, estimates, failures and unreasonable-output fractions of one chunk.
+def score_records(dataset, run_ids: Sequence[int], records: Sequence[Record], entries,
+                  done: Mapping[tuple[str, str], dict[str, Any]], cell_of
+                  ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """Metrics, estimates, failures and unreasonable-output fractions of records of a chunk.
 
     Parameters
     ----------
-    chunk : Chunk
     dataset : Dataset
-        The chunk's dataset (run ``i`` is record ``chunk.records[i]``).
+        The chunk's dataset.
+    run_ids : sequence of int
+        The records' runs in it (run ``run_ids[k]`` is ``records[k]``).
+    records : sequence of Record
+        Records of one nominal vehicle (the one ``entries`` were selected for).
     entries : sequence of EstimatorEntry
     done : mapping
         (estimator, cell) -> an :func:`study.tasks.estimate_task` result, for every pair.
@@ -327,13 +417,17 @@ def score_chunk(chunk: Chunk, dataset, entries, done: Mapping[tuple[str, str], d
     from study.scoring import score_all, truth_table
 
     runs = dataset.runs
-    cells = pd.DataFrame({"cell": [cell_of(r) for r in chunk.records],
-                          "run_id": runs["run_id"].to_numpy(),
-                          "speed_kmh": runs["speed_kmh"].to_numpy(),
-                          "mu": runs["mu"].to_numpy()})
-    slices = run_slices(dataset.samples, len(chunk.records))
-    samples = {c: dataset.samples.iloc[sl].reset_index(drop=True)
-               for c, sl in zip(cells["cell"], slices, strict=True)}
+    run_ids = list(run_ids)
+    if len(run_ids) != len(records):
+        raise ValueError(f"run_ids: expected one per record ({len(records)}), got "
+                         f"{len(run_ids)}")
+    cells = pd.DataFrame({"cell": [cell_of(r) for r in records],
+                          "run_id": runs["run_id"].to_numpy()[run_ids],
+                          "speed_kmh": runs["speed_kmh"].to_numpy()[run_ids],
+                          "mu": runs["mu"].to_numpy()[run_ids]})
+    slices = run_slices(dataset.samples, len(runs))
+    samples = {c: dataset.samples.iloc[slices[i]].reset_index(drop=True)
+               for c, i in zip(cells["cell"], run_ids, strict=True)}
     truths = {c: truth_table(s) for c, s in samples.items()}
     metrics, estimates, failures = score_all(entries, cells, done, truths, WarmupPolicy(),
                                              ScoringPolicy())

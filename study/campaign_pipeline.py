@@ -3,8 +3,8 @@
 The unit of work, its cache keys and its scoring are :mod:`study.campaign_chunks`; this module
 keeps the cluster busy with them and writes each vehicle's part folder
 (``OUT/parts/<vehicle>/``: ``metrics.csv``, ``metrics.parquet``, the manifest, and
-``estimates.parquet/``, a folder of one parquet file per chunk that ``pandas.read_parquet``
-reads as one table).
+``estimates.parquet/``, a folder of one parquet file per chunk holding records of the vehicle
+that ``pandas.read_parquet`` reads as one table).
 """
 
 from __future__ import annotations
@@ -26,12 +26,15 @@ class Pipeline:
     """The client's side of a campaign: cache look-ups, the task window, scoring, outputs.
 
     Chunks whose dataset is not cached go to the cluster as one task each (simulate, then
-    every estimator on every record, :func:`study.campaign_chunks.chunk_task`). At most
-    two tasks per worker and one more are in flight, so each worker always has its next
-    chunk queued while the memory of datasets in transit stays bounded. Chunks
-    whose dataset is cached are scored here (their missing estimates, if any, computed on
-    the cluster first). Every finished chunk is cached at once (its dataset and one estimate
-    entry per estimator), then scored and written to its vehicle's part folder.
+    every estimator on every record, each record with its nominal vehicle's estimator
+    entries, :func:`study.campaign_chunks.chunk_task`). At most two tasks per worker and one
+    more are in flight, so each worker always has its next chunk queued while the memory of
+    datasets in transit stays bounded; each task goes to the worker with the least modelled
+    work in flight (:attr:`study.campaign_chunks.Chunk.work`), as the plan's balance assumes.
+    Chunks whose dataset is cached are scored here (their missing estimates, if any, computed
+    on the cluster first). Every finished chunk is cached at once (its dataset and one
+    estimate entry per estimator identity and vehicle), then each vehicle's records of it
+    are scored and written to that vehicle's part folder.
     """
 
     def __init__(self, campaign, out_dir: Path, names, cache, sensors, faults, chunks,
@@ -50,33 +53,36 @@ class Pipeline:
         self.sensors, self.chunks, self.progress = sensors, chunks, progress
         self.faults = faults
         fault_keys = {k: digest(to_mapping(f)) for k, f in faults.items()}
-        self.truth: dict[str, dict[int, Any]] = {}
+        # Truth per (vehicle, variant); estimator entries and identities per nominal vehicle.
+        self.truth: dict[tuple[str, int], Any] = {}
         self.entries: dict[str, list] = {}
         idents: dict[str, dict[str, Any]] = {}
-        for vehicle in dict.fromkeys(c.vehicle for c in chunks):
+        vehicles = list(dict.fromkeys(r.vehicle for c in chunks for r in c.records))
+        for vehicle in vehicles:
             nominal = load_vehicle(vehicle)
             perts = variant_perturbations(spec, vehicle)
-            variants = sorted({r.variant for c in chunks if c.vehicle == vehicle
-                               for r in c.records})
-            self.truth[vehicle] = {v: perturb(nominal, perts[v]) for v in variants}
+            variants = sorted({r.variant for c in chunks for r in c.records
+                               if r.vehicle == vehicle})
+            for v in variants:
+                self.truth[(vehicle, v)] = perturb(nominal, perts[v])
             entries, _ = select_estimators(names, None, channels=SENSOR_NAMES,
                                            study_defaults={"vehicle": vehicle,
                                                            "sensor_spec": spec.sensors})
             self.entries[vehicle] = entries
             idents[vehicle] = {e.name: estimator_identity(e, e.build()) for e in entries}
             check_out_dir(self._part(vehicle), "run")
+        vkeys = {k: digest(to_mapping(vp)) for k, vp in self.truth.items()}
         self.keys: dict[int, str] = {}
-        self.est_keys: dict[int, dict[str, str]] = {}
+        self.est_keys: dict[int, dict[tuple[str, str], str]] = {}
         for c in chunks:
-            vkeys = {v: digest(to_mapping(vp)) for v, vp in self.truth[c.vehicle].items()}
             self.keys[c.index] = chunk_dataset_key(c, vkeys, sensors, fault_keys)
-            self.est_keys[c.index] = {n: chunk_estimate_key(i, self.keys[c.index])
-                                      for n, i in idents[c.vehicle].items()}
+            self.est_keys[c.index] = {(v, n): chunk_estimate_key(i, self.keys[c.index], v)
+                                      for v in c.vehicles for n, i in idents[v].items()}
         self.metrics: list[pd.DataFrame] = []
         self.unreasonable: list[pd.DataFrame] = []
         self.failures: list[pd.DataFrame] = []
-        self.part_files: dict[str, dict[str, str]] = {v: {} for v in self.truth}
-        self.part_metrics: dict[str, list[pd.DataFrame]] = {v: [] for v in self.truth}
+        self.part_files: dict[str, dict[str, str]] = {v: {} for v in vehicles}
+        self.part_metrics: dict[str, list[pd.DataFrame]] = {v: [] for v in vehicles}
         self.simulated = 0
         self.stage_s = {"simulate_workers": 0.0, "estimate_workers": 0.0, "cache_read": 0.0,
                         "cache_write": 0.0, "score": 0.0, "outputs": 0.0, "workers": 0,
@@ -96,31 +102,43 @@ class Pipeline:
 
         from distributed import Client, as_completed
 
-        n_est = sum(len(self.entries[c.vehicle]) * len(c.records) for c in self.chunks)
+        from study.campaign_chunks import ESTIMATE_COST_PER_S
+
+        n_est = sum(len(self.entries[r.vehicle]) for c in self.chunks for r in c.records)
         self.progress.start("simulate", sum(len(c.records) for c in self.chunks))
         self.progress.start("estimate", n_est)
-        for vehicle in self.truth:
+        for vehicle in self.part_files:
             self._start_part(vehicle)
         has = {c.index: self.cache.has_dataset(self.keys[c.index]) for c in self.chunks}
-        # Costliest chunks first (Chunk.cost: the longest record x the batch step cost): the
-        # workers then finish together instead of one waiting on the last long chunk.
+        # Costliest chunks first (Chunk.work: simulation and estimation modelled), each to the
+        # least-loaded worker: the workers then finish together instead of one waiting on the
+        # last long chunk (the plan's balance, campaign_chunks._balanced, assumes this).
         to_simulate = deque(sorted((c for c in self.chunks if not has[c.index]),
-                                   key=lambda c: -c.cost))
+                                   key=lambda c: -c.work))
         cached = deque(c for c in self.chunks if has[c.index])
         t_start = time.perf_counter()
         with Client(address, set_as_default=False) as client:
-            n_workers = max(1, sum(client.nthreads().values()))
+            threads = {w: max(1, n) for w, n in client.nthreads().items()}
+            n_workers = max(1, sum(threads.values()))
             self.stage_s["workers"] = n_workers
             window = 2 * n_workers + 1
             done = as_completed(loop=client.loop)
             in_flight: dict[str, tuple] = {}
+            load = dict.fromkeys(threads, 0.0)  # modelled work in flight per worker
 
             def submit(chunk, dataset, held) -> None:
                 jobs = self._jobs(chunk, held)
+                work = chunk.work if dataset is None else ESTIMATE_COST_PER_S * chunk.simulated_s
+                # Loose placement: the scheduler may still move it (a worker that left).
+                worker = min(load, key=lambda w: load[w] / threads[w]) if load else None
                 fut = client.submit(_chunk_task, *self._task_args(chunk, dataset, jobs),
                                     pure=False,
+                                    workers=[worker] if worker else None,
+                                    allow_other_workers=True,
                                     key=f"campaign-chunk{chunk.index}-{uuid.uuid4().hex[:12]}")
-                in_flight[fut.key] = (fut, chunk, dataset, held, jobs)
+                if worker:
+                    load[worker] += work
+                in_flight[fut.key] = (fut, chunk, dataset, held, jobs, worker, work)
                 done.add(fut)
 
             def top_up() -> None:
@@ -128,7 +146,9 @@ class Pipeline:
                     submit(to_simulate.popleft(), None, {})
 
             def collect(fut) -> None:
-                _, chunk, dataset, held, jobs = in_flight.pop(fut.key)
+                _, chunk, dataset, held, jobs, worker, work = in_flight.pop(fut.key)
+                if worker in load:
+                    load[worker] -= work
                 out = fut.result()
                 self.stage_s["simulate_workers"] += out["simulate_s"]
                 self.stage_s["estimate_workers"] += out["estimate_s"]
@@ -160,33 +180,39 @@ class Pipeline:
                             collect(next(done))
                         submit(chunk, dataset, held)
                     else:
-                        self._finish(chunk, dataset, held, {}, {})
+                        self._finish(chunk, dataset, held, [], [])
                 for fut in done:
                     collect(fut)
                     top_up()
             finally:
                 client.cancel([f for f, *_ in in_flight.values()])
         self.stage_s["tasks_wall"] = time.perf_counter() - t_start
-        for vehicle in self.truth:
+        for vehicle in self.part_files:
             self._end_part(vehicle)
 
-    def _jobs(self, chunk, held) -> dict[str, list[int]]:
-        """Estimator -> the chunk's run ids it still has to estimate (all, without ``held``)."""
-        jobs = {}
-        for e in self.entries[chunk.vehicle]:
-            have = held.get(e.name, {})
-            todo = [i for i, r in enumerate(chunk.records) if cell_name(r) not in have]
-            if todo:
-                jobs[e.name] = todo
+    def _jobs(self, chunk, held) -> list[tuple[str, Any, list[int]]]:
+        """(vehicle, estimator entry, the run ids it still has to estimate) of a chunk.
+
+        Each record gets the entries of its own nominal vehicle; without ``held`` every
+        entry estimates every record of its vehicle.
+        """
+        jobs = []
+        for vehicle in chunk.vehicles:
+            ids = chunk.run_ids(vehicle)
+            for e in self.entries[vehicle]:
+                have = held.get((vehicle, e.name), {})
+                todo = [i for i in ids if cell_name(chunk.records[i]) not in have]
+                if todo:
+                    jobs.append((vehicle, e, todo))
         return jobs
 
     def _task_args(self, chunk, dataset, jobs) -> tuple:
         """Arguments of :func:`study.campaign_chunks.chunk_task`."""
-        truth = self.truth[chunk.vehicle]
-        return ([r.scenario for r in chunk.records], [truth[r.variant] for r in chunk.records],
+        return ([r.scenario for r in chunk.records],
+                [self.truth[(r.vehicle, r.variant)] for r in chunk.records],
                 self.sensors, [self.faults[r.fault] if r.fault else None
                                for r in chunk.records], dataset,
-                [(e, jobs[e.name]) for e in self.entries[chunk.vehicle] if e.name in jobs])
+                [(e, ids) for _, e, ids in jobs])
 
     # --- per chunk -------------------------------------------------------------------------
     def _load(self, chunk):
@@ -197,44 +223,50 @@ class Pipeline:
         dataset = self.cache.load_dataset(self.keys[chunk.index])
         held = {}
         if dataset is not None:
-            held = {e.name: load_chunk_estimates(self.cache, self.est_keys[chunk.index][e.name])
-                    for e in self.entries[chunk.vehicle]}
+            held = {key: load_chunk_estimates(self.cache, est_key)
+                    for key, est_key in self.est_keys[chunk.index].items()}
             self.progress.advance("simulate", len(chunk.records))
         self._add("cache_read", t)
         return dataset, held
 
     def _finish(self, chunk, dataset, held, jobs, estimates) -> None:
-        """Cache the chunk's new estimates, score the chunk, write its part of the outputs."""
+        """Cache the chunk's new estimates; score each vehicle's records, write its part."""
         from study.atomic import file_sha256
-        from study.campaign_chunks import save_chunk_estimates, score_chunk
+        from study.campaign_chunks import save_chunk_estimates, score_records
 
-        t = time.perf_counter()
-        entries = self.entries[chunk.vehicle]
-        cells = [cell_name(r) for r in chunk.records]
-        done: dict[tuple[str, str], dict[str, Any]] = {}
-        for e in entries:
-            have = dict(held.get(e.name, {}))
-            if e.name in jobs:
-                new = dict(zip((cells[i] for i in jobs[e.name]), estimates[e.name],
-                               strict=True))
-                have.update(new)
-                save_chunk_estimates(self.cache, self.est_keys[chunk.index][e.name], e.name,
-                                     have)
-            for c in cells:
-                done[(e.name, c)] = have[c]
-        t = self._add("cache_write", t)
-        metrics, frames, failures, unreasonable = score_chunk(chunk, dataset, entries, done,
-                                                              cell_name)
-        t = self._add("score", t)
-        self.metrics.append(metrics)
-        self.part_metrics[chunk.vehicle].append(metrics)
-        self.failures.append(failures)
-        self.unreasonable.append(unreasonable)
+        new: dict[tuple[str, str], dict[str, Any]] = {}
+        for (vehicle, e, ids), results in zip(jobs, estimates, strict=True):
+            new[(vehicle, e.name)] = dict(zip((cell_name(chunk.records[i]) for i in ids),
+                                              results, strict=True))
         name = f"chunk-{chunk.index:05d}.parquet"
-        path = _write_estimates(frames, self._part(chunk.vehicle) / ESTIMATES_DIR / name)
-        self.part_files[chunk.vehicle][f"{ESTIMATES_DIR}/{name}"] = file_sha256(path)
-        self._add("outputs", t)
-        self.progress.advance("estimate", len(entries) * len(chunk.records))
+        for vehicle in chunk.vehicles:
+            t = time.perf_counter()
+            entries = self.entries[vehicle]
+            ids = chunk.run_ids(vehicle)
+            records = [chunk.records[i] for i in ids]
+            cells = [cell_name(r) for r in records]
+            done: dict[tuple[str, str], dict[str, Any]] = {}
+            for e in entries:
+                have = dict(held.get((vehicle, e.name), {}))
+                if (vehicle, e.name) in new:
+                    have.update(new[(vehicle, e.name)])
+                    save_chunk_estimates(self.cache, self.est_keys[chunk.index][(vehicle,
+                                                                                 e.name)],
+                                         e.name, have)
+                for c in cells:
+                    done[(e.name, c)] = have[c]
+            t = self._add("cache_write", t)
+            metrics, frames, failures, unreasonable = score_records(
+                dataset, ids, records, entries, done, cell_name)
+            t = self._add("score", t)
+            self.metrics.append(metrics)
+            self.part_metrics[vehicle].append(metrics)
+            self.failures.append(failures)
+            self.unreasonable.append(unreasonable)
+            path = _write_estimates(frames, self._part(vehicle) / ESTIMATES_DIR / name)
+            self.part_files[vehicle][f"{ESTIMATES_DIR}/{name}"] = file_sha256(path)
+            self._add("outputs", t)
+            self.progress.advance("estimate", len(entries) * len(records))
 
     # --- the per-vehicle part folders ------------------------------------------------------
     def _start_part(self, vehicle: str) -> None:
@@ -268,7 +300,7 @@ class Pipeline:
 
         t = time.perf_counter()
         part = self._part(vehicle)
-        recs = sorted((r for c in self.chunks if c.vehicle == vehicle for r in c.records),
+        recs = sorted((r for c in self.chunks for r in c.records if r.vehicle == vehicle),
                       key=lambda r: r.index)
         metrics = in_record_order(pd.concat(self.part_metrics[vehicle], ignore_index=True), recs)
         cells = [cell_name(r) for r in recs]
