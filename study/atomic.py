@@ -64,9 +64,20 @@ def write_bytes_atomic(data: bytes, path: str | Path) -> Path:
     return write_atomic(path, lambda tmp: tmp.write_bytes(data))
 
 
-def write_table_atomic(table: pa.Table, path: str | Path) -> Path:
-    """Write a pyarrow table as Parquet atomically."""
-    return write_atomic(path, lambda tmp: pq.write_table(table, tmp))
+def write_table_atomic(table: pa.Table, path: str | Path, **options) -> Path:
+    """Write a pyarrow table as Parquet atomically (``options``: of ``pq.write_table``)."""
+    return write_atomic(path, lambda tmp: pq.write_table(table, tmp, **options))
+
+
+def string_columns(table: pa.Table) -> list[str]:
+    """The table's string columns: the ones worth dictionary encoding in Parquet.
+
+    Float columns of estimates and samples hardly repeat: pyarrow's default dictionary
+    encoding of every column made those writes about 4 times slower and the files larger.
+    """
+    return [f.name for f in table.schema
+            if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)
+            or pa.types.is_dictionary(f.type)]
 
 
 def write_parquet_atomic(frame: pd.DataFrame, path: str | Path) -> Path:

@@ -38,6 +38,7 @@ import pyarrow.parquet as pq
 # The one atomic writer lives in study.atomic; re-exported here for existing callers.
 from study.atomic import (  # noqa: F401
     file_sha256,
+    string_columns,
     write_bytes_atomic,
     write_csv_atomic,
     write_parquet_atomic,
@@ -198,10 +199,13 @@ class StudyCache:
     def save_estimate(self, key: str, frame: pd.DataFrame, meta: dict[str, Any]) -> Path:
         """Write an estimate with its metadata (JSON in the parquet schema), then its check."""
         path = self.estimate_path(key)
-        table = pa.Table.from_pandas(frame, preserve_index=False)
+        # One thread: the client's cores are the workers' (a pool per small frame cost more
+        # than the conversion); dictionary encoding for the string columns only.
+        table = pa.Table.from_pandas(frame, preserve_index=False, nthreads=1)
         schema_meta = dict(table.schema.metadata or {})
         schema_meta[META_KEY] = json.dumps(_canonical(meta)).encode()
-        write_table_atomic(table.replace_schema_metadata(schema_meta), path)
+        write_table_atomic(table.replace_schema_metadata(schema_meta), path,
+                           use_dictionary=string_columns(table))
         self._write_check({"estimate": path}, self._check_path(path))
         return path
 

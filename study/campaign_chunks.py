@@ -418,31 +418,41 @@ def score_records(dataset, run_ids: Sequence[int], records: Sequence[Record], en
 
     runs = dataset.runs
     run_ids = list(run_ids)
-    if len(run_ids) != len(records):
-        raise ValueError(f"run_ids: expected one per record ({len(records)}), got "
-                         f"{len(run_ids)}")
+    if not run_ids or len(run_ids) != len(records):
+        raise ValueError(f"run_ids: expected one per record ({len(records)}, at least one), "
+                         f"got {len(run_ids)}")
     cells = pd.DataFrame({"cell": [cell_of(r) for r in records],
                           "run_id": runs["run_id"].to_numpy()[run_ids],
                           "speed_kmh": runs["speed_kmh"].to_numpy()[run_ids],
                           "mu": runs["mu"].to_numpy()[run_ids]})
-    slices = run_slices(dataset.samples, len(runs))
-    samples = {c: dataset.samples.iloc[slices[i]].reset_index(drop=True)
-               for c, i in zip(cells["cell"], run_ids, strict=True)}
-    truths = {c: truth_table(s) for c, s in samples.items()}
+    # The records' rows and the columns scoring reads, once: one truth table of them, sliced
+    # per record (it is row by row), and the envelope's channels as arrays (per-record
+    # frames of every column cost more than the metrics).
+    whole = run_slices(dataset.samples, len(runs))
+    rows_of = [np.arange(whole[i].start, whole[i].stop) for i in run_ids]
+    edges = np.cumsum([0, *(len(r) for r in rows_of)])
+    slices = {c: slice(int(a), int(b)) for c, a, b in zip(cells["cell"], edges[:-1], edges[1:],
+                                                         strict=True)}
+    read = [c for c in ("t", "true_vy", "true_sideslip", "true_vx", "vx", "ay", "yaw_rate")
+            if c in dataset.samples.columns]
+    samples = dataset.samples[read].iloc[np.concatenate(rows_of)].reset_index(drop=True)
+    truth = truth_table(samples)
+    truths = {c: truth.iloc[sl].reset_index(drop=True) for c, sl in slices.items()}
     metrics, estimates, failures = score_all(entries, cells, done, truths, WarmupPolicy(),
                                              ScoringPolicy())
     failed = set(zip(failures["estimator"], failures["cell"], strict=True))
+    channels = {c: samples[c].to_numpy() for c in ("t", "vx", "ay", "yaw_rate")}
     rows = []
     for e in entries:
-        for cell, s in samples.items():
+        for cell, sl in slices.items():
             res = done[(e.name, cell)]
             if res["error"] is not None or (e.name, cell) in failed:
                 continue
-            t = s["t"].to_numpy()
+            t = channels["t"][sl]
             dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.005
             rows.append({"estimator": e.name, "cell": cell, "fraction": unreasonable_fraction(
-                res["frame"]["vy"].to_numpy(), s["vx"].to_numpy(), s["ay"].to_numpy(),
-                s["yaw_rate"].to_numpy(), dt)})
+                res["frame"]["vy"].to_numpy(), channels["vx"][sl], channels["ay"][sl],
+                channels["yaw_rate"][sl], dt)})
     unreasonable = pd.DataFrame(rows, columns=["estimator", "cell", "fraction"])
     return metrics, estimates, failures, unreasonable
 

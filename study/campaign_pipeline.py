@@ -322,13 +322,12 @@ def _write_estimates(frame: pd.DataFrame, path: Path) -> Path:
     """A chunk's estimates as Parquet, atomically; dictionary encoding for the name columns only.
 
     The float columns do not repeat: dictionary-encoding them (pyarrow's default) made the
-    write about 4 times slower and the file larger (measured on a chunk's estimates).
+    write about 4 times slower and the file larger (measured on a chunk's estimates). One
+    conversion thread: the client shares the cores with the workers.
     """
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
-    from study.atomic import write_atomic
+    from study.atomic import string_columns, write_table_atomic
 
-    table = pa.Table.from_pandas(frame, preserve_index=False)
-    names = [c for c in ("estimator", "cell") if c in frame.columns]
-    return write_atomic(path, lambda tmp: pq.write_table(table, tmp, use_dictionary=names))
+    table = pa.Table.from_pandas(frame, preserve_index=False, nthreads=1)
+    return write_table_atomic(table, path, use_dictionary=string_columns(table))

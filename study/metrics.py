@@ -198,7 +198,14 @@ def nis_summary(nis: np.ndarray, dof: np.ndarray, confidence: float = CONFIDENCE
     lo, hi = chi2_mean_bounds(v.size, float(d.sum()), confidence)
     return {"nis_mean": float(np.mean(v)), "nis_dof_mean": float(np.mean(d)),
             "nis_bound_lo": lo, "nis_bound_hi": hi,
-            "nis_frac_above": float(np.mean(v > chi2.ppf(confidence, d)))}
+            "nis_frac_above": float(np.mean(v > _chi2_points(confidence, d)))}
+
+
+def _chi2_points(confidence: float, dof: np.ndarray) -> np.ndarray:
+    """``chi2.ppf(confidence, dof)`` per sample, computed once per distinct dof (a record has
+    a handful among thousands of samples; the quantile costs far more than the look-up)."""
+    values, inverse = np.unique(dof, return_inverse=True)
+    return np.asarray(chi2.ppf(confidence, values), dtype=float)[inverse.reshape(dof.shape)]
 
 
 def score(t: np.ndarray, true_vy: np.ndarray, true_sideslip: np.ndarray, vy: np.ndarray,

@@ -34,9 +34,29 @@ def truth_table(samples: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def score_all(entries, cells, done, truths, warmup,
-                                             scoring):
+def score_all(entries, cells, done, truths, warmup, scoring):
+    """The tidy metrics table, the estimates and the failures of every (estimator, cell).
+
+    Parameters
+    ----------
+    entries : sequence of EstimatorEntry
+    cells : DataFrame
+        ``cell``, ``speed_kmh`` [km/h], ``mu`` [1] of each cell.
+    done : mapping
+        (estimator, cell) -> an :func:`study.tasks.estimate_task` result.
+    truths : mapping
+        Cell -> :func:`truth_table` of its samples.
+    warmup : WarmupPolicy
+    scoring : ScoringPolicy
+
+    Returns
+    -------
+    metrics, estimates, failures : DataFrame
+        Tidy metrics (:data:`study.result.METRICS_COLUMNS`); every scored estimate with
+        ``estimator``, ``cell``, ``t`` first; the failed cells with their error.
+    """
     rows, frames, failures = [], [], []
+    labels: list[tuple[str, str, int]] = []  # (estimator, cell, rows) of each frame
     for e in entries:
         for cell, speed, mu in zip(cells["cell"], cells["speed_kmh"], cells["mu"],
                                    strict=True):
@@ -59,7 +79,8 @@ def score_all(entries, cells, done, truths, warmup,
                         exclude_s=warmup.exclude_s, speed_m_s=truth["speed"].to_numpy(),
                         min_speed_m_s=scoring.min_speed_m_s)
                     values["us_per_step"] = float(res["us_per_step"])
-                    frames.append(frame.assign(estimator=e.name, cell=cell))
+                    frames.append(frame)
+                    labels.append((e.name, cell, len(frame)))
                 except ValueError as exc:
                     error = f"{type(exc).__name__}: {exc}"
             if error is not None:
@@ -70,8 +91,20 @@ def score_all(entries, cells, done, truths, warmup,
                     rows.append({**base, "metric": m.name, "unit": METRIC_INFO[m.name].unit,
                                  "value": float(values[m.name]), "error": error or ""})
     metrics = pd.DataFrame(rows, columns=METRICS_COLUMNS)
-    estimates = (pd.concat(frames, ignore_index=True) if frames else
-                 pd.DataFrame(columns=["estimator", "cell", "t", "vy"]))
+    if frames:
+        # The labels as whole columns of the joined table: one assign per frame cost about
+        # as much as the scoring itself.
+        estimates = pd.concat(frames, ignore_index=True)
+        n = [k for *_, k in labels]
+        which = np.repeat(np.arange(len(labels)), n)
+        for col, pos in (("estimator", 0), ("cell", 1)):
+            # The column type assign gives a string; taken from one value per frame (a
+            # string column from an object array of every row costs as much again).
+            names = pd.Series([lab[pos] for lab in labels]).astype(
+                pd.DataFrame({col: [""]}).dtypes[col])
+            estimates[col] = names.take(which).array
+    else:
+        estimates = pd.DataFrame(columns=["estimator", "cell", "t", "vy"])
     front = ["estimator", "cell", "t"]
     estimates = estimates[front + [c for c in estimates.columns if c not in front]]
     return metrics, estimates, pd.DataFrame(

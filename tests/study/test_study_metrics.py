@@ -130,3 +130,45 @@ def test_speed_gate_leaves_out_standstill_and_reports_the_drift_there():
     with pytest.raises(ValueError, match="speed gate of 5 km/h leaves no sample"):
         m.score(t[:3], true_vy[:3], sideslip[:3], vy[:3], speed[:3], speed_m_s=speed[:3],
                 min_speed_m_s=5 / 3.6)
+
+
+def test_nis_threshold_per_sample_dof_matches_scipy_sample_by_sample():
+    # The 95 % point is looked up once per distinct dof; the fraction is the one of the
+    # per-sample quantiles, on a record whose dof changes (a channel drops out now and then).
+    rng = np.random.default_rng(4)
+    dof = rng.choice([1, 2, 3, 5], size=500)
+    nis = rng.chisquare(dof) * 1.3
+    want = np.mean(nis > np.array([chi2.ppf(0.95, d) for d in dof]))
+    assert m.nis_summary(nis, dof)["nis_frac_above"] == want
+    assert 0.05 < want < 0.5
+
+
+def test_score_all_labels_every_estimate_row_and_skips_failures():
+    import types
+
+    import pandas as pd
+
+    from study.config import ScoringPolicy, WarmupPolicy
+    from study.scoring import score_all, truth_table
+
+    t = np.arange(0.0, 4.0, 0.005)
+    samples = pd.DataFrame({"t": t, "true_vy": 0.1 * np.sin(t), "true_vx": np.full(t.size, 20.0),
+                            "vx": np.full(t.size, 20.0)})
+    truths = {c: truth_table(samples) for c in ("a", "b")}
+    cells = pd.DataFrame({"cell": ["a", "b"], "speed_kmh": [72.0, 72.0], "mu": [1.0, 0.5]})
+    entries = [types.SimpleNamespace(name="one"), types.SimpleNamespace(name="two")]
+    frame = pd.DataFrame({"t": t, "vy": 0.1 * np.sin(t) + 0.01})
+    with_var = frame.assign(vy_var=np.full(t.size, 1e-4))
+    ok = {"error": None, "us_per_step": 1.0}
+    done = {("one", "a"): ok | {"frame": frame}, ("one", "b"): ok | {"frame": with_var},
+            ("two", "a"): {"frame": None, "us_per_step": math.nan, "error": "boom"},
+            ("two", "b"): ok | {"frame": frame.assign(vy=frame["vy"] + 0.01)}}
+    _, est, failures = score_all(entries, cells, done, truths, WarmupPolicy(), ScoringPolicy())
+    assert list(failures[["estimator", "cell"]].itertuples(index=False, name=None)) == [
+        ("two", "a")]
+    assert list(est.columns) == ["estimator", "cell", "t", "vy", "vy_var"]
+    want = pd.concat([frame.assign(estimator="one", cell="a"),
+                      with_var.assign(estimator="one", cell="b"),
+                      frame.assign(vy=frame["vy"] + 0.01, estimator="two", cell="b")],
+                     ignore_index=True)
+    pd.testing.assert_frame_equal(est, want[list(est.columns)])
