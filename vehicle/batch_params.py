@@ -2,44 +2,52 @@
 
 The plant (:class:`vehicle.plant.Plant`) integrates a batch of runs with one set of array
 operations per step; what a step costs hardly depends on how many runs it holds (about
-0.36 ms per step for 1 run, 1.2 ms for 512 on the 2-core reference machine), so a campaign is
-only cheap if its records share batches. Its records differ in their truth vehicle by the
-perturbations of :mod:`vehicle.perturb` (payload and its position, tyre stiffness, tyre wear):
-those parameters are therefore taken per run, as arrays over the batch, and everything else
-(geometry, powertrain, brakes, the tyre's shape coefficients) is shared by the batch.
+0.3 ms per step for 1 run, 1.7 ms for 512 on the 2-core reference machine,
+``benchmarks/bench_batch.py``), so a campaign is only cheap if its records share batches:
+the cars of the fleet and their perturbed variants (:mod:`vehicle.perturb`). The plant
+therefore takes almost every parameter per run, as an array over the batch: masses,
+inertias and geometry, resistances, brakes, the tyres' load, stiffness, grip and relaxation,
+the engine map's values, final drive, inertias and driven axle. What a batch shares
+(:func:`batch_key`) is what decides the code path or a table's layout: the Ackermann
+fraction, the tyres' shape coefficients (their branches and cached combined-slip
+polynomials), the engine map's breakpoints, the gearbox, converter and shift schedule.
 
-Two parameter sets may share a batch when :func:`batch_key` gives the same key for both.
-Arithmetic is the same element by element whether a parameter is a shared float or one entry
-of a per-run array, so a run's record does not depend on the batch it was integrated in
-(tests/vehicle/test_batch_params.py checks this bit for bit).
+Two parameter sets may share a batch when :func:`batch_key` gives the same key for both (all
+presets of ``vehicle/data/presets`` do). Arithmetic is the same element by element whether a
+parameter is a shared float or one entry of a per-run array, so a run's record does not
+depend on the batch it was integrated in (tests/vehicle/test_batch_params.py checks this bit
+for bit).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from vehicle.params import TyreParams, VehicleParams
+from vehicle.params import VehicleParams
 
-__all__ = ["PER_RUN_TYRE_FIELDS", "PER_RUN_VEHICLE_FIELDS", "batch_key", "check_batch",
-           "derive", "per_run"]
+__all__ = ["PER_RUN_POWERTRAIN_FIELDS", "PER_RUN_TYRE_FIELDS", "SHARED_VEHICLE_FIELDS",
+           "batch_key", "check_batch", "per_run"]
 
-#: Vehicle fields that may differ within a batch (what :func:`vehicle.perturb.perturb` changes
-#: besides the tyres); ``name`` is ignored.
-PER_RUN_VEHICLE_FIELDS = ("mass_kg", "sprung_mass_kg", "yaw_inertia_kgm2", "roll_inertia_kgm2",
-                          "cog_to_front_axle_m", "cog_to_rear_axle_m")
-#: Tyre fields that may differ within a batch: the cornering-stiffness factor and the peak
-#: friction coefficients (the tyre law uses them in arithmetic only, never in a branch or in
-#: its cached combined-slip polynomials).
-PER_RUN_TYRE_FIELDS = ("pky1", "pdx1", "pdx2", "pdy1", "pdy2")
+#: Vehicle fields that must be equal within a batch (every other float field, and ``name``,
+#: may differ).
+SHARED_VEHICLE_FIELDS = ("ackermann_fraction",)
+#: Tyre fields that may differ within a batch: they enter the tyre law in arithmetic only,
+#: never in a branch or in its cached combined-slip polynomials.
+PER_RUN_TYRE_FIELDS = ("fnomin_n", "unloaded_radius_m", "relaxation_length_lateral_m",
+                       "relaxation_length_longitudinal_m", "pky1", "pky2", "pdx1", "pdx2",
+                       "pdy1", "pdy2")
+#: Powertrain fields that may differ within a batch (:class:`vehicle.powertrain.PowertrainBatch`).
+PER_RUN_POWERTRAIN_FIELDS = ("engine_torque_map_nm", "engine_inertia_kgm2", "final_drive_ratio",
+                             "driveline_inertia_kgm2", "driven_axle")
 
 
-def _tyre_key(t: TyreParams) -> tuple[Any, ...]:
-    return tuple(getattr(t, f.name) for f in dataclasses.fields(t)
-                 if f.name not in PER_RUN_TYRE_FIELDS)
+def _without(obj: Any, per_run_fields: Sequence[str]) -> tuple[Any, ...]:
+    return tuple(getattr(obj, f.name) for f in dataclasses.fields(obj)
+                 if f.name not in per_run_fields)
 
 
 def batch_key(vehicle: VehicleParams) -> tuple[Any, ...]:
@@ -52,15 +60,14 @@ def batch_key(vehicle: VehicleParams) -> tuple[Any, ...]:
     Returns
     -------
     tuple
-        Every field but ``name`` and :data:`PER_RUN_VEHICLE_FIELDS`, the tyres without
-        :data:`PER_RUN_TYRE_FIELDS`.
+        ``(name, value)`` of what a batch shares: :data:`SHARED_VEHICLE_FIELDS`, the tyres
+        without :data:`PER_RUN_TYRE_FIELDS`, the powertrain without
+        :data:`PER_RUN_POWERTRAIN_FIELDS`.
     """
-    key: list[Any] = []
-    for f in dataclasses.fields(vehicle):
-        if f.name == "name" or f.name in PER_RUN_VEHICLE_FIELDS:
-            continue
-        v = getattr(vehicle, f.name)
-        key.append((f.name, _tyre_key(v) if isinstance(v, TyreParams) else v))
+    key: list[Any] = [(name, getattr(vehicle, name)) for name in SHARED_VEHICLE_FIELDS]
+    key.append(("tyre_front", _without(vehicle.tyre_front, PER_RUN_TYRE_FIELDS)))
+    key.append(("tyre_rear", _without(vehicle.tyre_rear, PER_RUN_TYRE_FIELDS)))
+    key.append(("powertrain", _without(vehicle.powertrain, PER_RUN_POWERTRAIN_FIELDS)))
     return tuple(key)
 
 
@@ -75,10 +82,8 @@ def check_batch(vehicles: Sequence[VehicleParams]) -> None:
         for (name, a), (_, b) in zip(ref, key, strict=True):
             if a != b:
                 raise ValueError(
-                    f"vehicle[{i}].{name}: runs of one batch must share it (only "
-                    f"{', '.join(PER_RUN_VEHICLE_FIELDS)} and the tyres' "
-                    f"{', '.join(PER_RUN_TYRE_FIELDS)} may differ per run); got {b!r}, "
-                    f"vehicle[0] has {a!r}")
+                    f"vehicle[{i}].{name}: runs of one batch must share it (see "
+                    f"vehicle.batch_params.batch_key); got {b!r}, vehicle[0] has {a!r}")
 
 
 def per_run(values: Sequence[Any], column: bool = False) -> Any:
@@ -103,15 +108,3 @@ def per_run(values: Sequence[Any], column: bool = False) -> Any:
         return first
     out = np.stack([np.asarray(v, dtype=float) for v in values])
     return out[:, None] if column and out.ndim == 1 else out
-
-
-def derive(vehicles: Sequence[VehicleParams], fn: Callable[[VehicleParams], Any],
-           column: bool = False) -> Any:
-    """:func:`per_run` of ``fn(vehicle)`` over the runs (each distinct parameter set once)."""
-    cache: dict[int, Any] = {}
-    values = []
-    for v in vehicles:
-        if id(v) not in cache:
-            cache[id(v)] = fn(v)
-        values.append(cache[id(v)])
-    return per_run(values, column)

@@ -255,11 +255,10 @@ class _SteeringDriver:
                 index[id(v)] = len(self.vehicles)
                 self.vehicles.append(v)
         self.vehicle_index = np.array([index[id(v)] for v in per_run_sets], dtype=np.intp)
-        first = self.vehicles[0]
         self.g = gains or PreviewGains()
-        self.ratio = first.steering_ratio
+        self.ratio = per_run([v.steering_ratio for v in per_run_sets])
         self.lf = per_run([v.cog_to_front_axle_m for v in per_run_sets])
-        self.max_sw = first.max_steering_wheel_angle_rad
+        self.max_sw = per_run([v.max_steering_wheel_angle_rad for v in per_run_sets])
         self.sw = np.zeros(n)
         self.target = np.zeros(n)
         self._next_update = -np.inf

@@ -354,31 +354,37 @@ class LaneChangeProgram(_DrivenForward):
 
         self.n = len(scenarios)
         vehicles = _per_run_vehicles(vehicle, self.n)
-        first = vehicles[0]  # the outline and the course are shared (vehicle.batch_params)
         self.target = np.array([s.speed_m_s for s in scenarios])
-        self.course = Iso3888Course(first.width_m)
-        self.half_len = first.length_m / 2
-        self.half_w = first.width_m / 2
-        # The CoG moves with a payload: each run's car outline and planned path are its own.
-        offsets = [(v.cog_to_front_axle_m - v.cog_to_rear_axle_m) / 2 for v in vehicles]
-        self.centre_offset = per_run(offsets, column=True)
-        paths: dict[float, tuple[np.ndarray, np.ndarray]] = {}
-        for off in offsets:
-            if off not in paths:
-                paths[off] = plan_dlc_path(CarOutline(
-                    length_m=first.length_m, width_m=first.width_m, centre_ahead_of_cog_m=off))
+        # Each run's course (its lane widths follow the car's width), outline and planned path
+        # are its own car's: a batch may hold several cars and their payload variants (the
+        # CoG moves with a payload).
+        outlines = [CarOutline(length_m=v.length_m, width_m=v.width_m,
+                               centre_ahead_of_cog_m=(v.cog_to_front_axle_m
+                                                      - v.cog_to_rear_axle_m) / 2)
+                    for v in vehicles]
+        self.half_len = per_run([c.length_m / 2 for c in outlines], column=True)
+        self.half_w = per_run([c.width_m / 2 for c in outlines], column=True)
+        self.centre_offset = per_run([c.centre_ahead_of_cog_m for c in outlines], column=True)
+        paths: dict[CarOutline, tuple[np.ndarray, np.ndarray]] = {}
+        courses: dict[float, Iso3888Course] = {}
+        for c in outlines:
+            if c not in paths:
+                paths[c] = plan_dlc_path(c)
+            if c.width_m not in courses:
+                courses[c.width_m] = Iso3888Course(c.width_m)
         length = max(s.record_duration_s * s.speed_m_s for s in scenarios) + 50.0
         x = np.arange(-20.0, length, PATH_STEP_M)
         ys = np.zeros((self.n, x.size))
         cones = []
         for i, s in enumerate(scenarios):
-            px, py = paths[offsets[i]]
+            px, py = paths[outlines[i]]
+            course = courses[outlines[i].width_m]
             signs = {"left": [1.0], "right": [-1.0], "left_right": [1.0, -1.0]}[s.direction]
             run_cones = []
             for k, sign in enumerate(signs):
                 x0 = DLC_APPROACH_M + k * (sum(ISO3888_SECTIONS_M) + DLC_GAP_M)
                 ys[i] += sign * np.interp(x, px + x0, py, left=0.0, right=0.0)
-                run_cones.append(self.course.cones(x0, sign))
+                run_cones.append(course.cones(x0, sign))
             cones.append(np.concatenate(run_cones))
         n_cones = max(len(c) for c in cones)
         self.cones = np.full((self.n, n_cones, 2), np.nan)

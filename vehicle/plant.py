@@ -26,12 +26,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
 from vehicle.batch_params import check_batch, per_run
 from vehicle.params import GRAVITY_M_S2, TyreParams, VehicleParams
-from vehicle.powertrain import Powertrain
+from vehicle.powertrain import Powertrain, PowertrainBatch
 from vehicle.tyre import TyreBatch, tyre_forces
 
 WHEELS = ("fl", "fr", "rl", "rr")
@@ -104,9 +105,9 @@ class Plant:
     ----------
     params : VehicleParams or sequence of VehicleParams
         Vehicle, tyre, powertrain and brake parameters: shared by every run of a batch, or
-        one set per run (row) of the batch, which may then differ only in the parameters of
-        :mod:`vehicle.batch_params` (mass, inertia, CoG position, tyre stiffness and grip:
-        the perturbations of :mod:`vehicle.perturb`).
+        one set per run (row) of the batch. Per-run sets may be different cars and their
+        perturbed variants; they must share what :func:`vehicle.batch_params.batch_key`
+        names (the code paths and table layouts).
 
     Raises
     ------
@@ -126,60 +127,75 @@ class Plant:
         self.p = p  # the shared parameters (and, for one set, all of them)
         #: batch size the per-run parameters are for (None: any, the parameters are shared).
         self.n_runs = len(vehicles) if len(vehicles) > 1 else None
-        self.pt = Powertrain(p.powertrain)
-        self.wheel_y = np.array([p.track_front_m, -p.track_front_m,
-                                 p.track_rear_m, -p.track_rear_m]) / 2
         self.side = np.array([-1.0, 1.0, -1.0, 1.0])  # tyre mounting: -1 left, +1 right
-        self.front = np.array([True, True, False, False])
-        self.driven = self.front if p.powertrain.driven_axle == "front" else ~self.front
-        self.driven_idx = np.flatnonzero(self.driven)
-        self.free_idx = np.flatnonzero(~self.driven)
-        self.driven_share = self.driven / self.driven.sum()
-        # Mass properties and what follows from them: a float (or per-wheel array) shared by
-        # the batch, or an array over its runs (a column per wheel) where the runs differ.
-        per_vehicle = {id(v): _mass_properties(v) for v in vehicles}
+        # One tyre law call for all four wheels when every car has the same tyre on both
+        # axles (the common case, and the arithmetic the shipped datasets were made with);
+        # one per axle otherwise.
+        self.one_tyre = all(v.same_tyre_on_both_axles for v in vehicles)
+        # Everything the step reads from the parameters: a float (or per-wheel array) shared
+        # by the batch, or an array over its runs (a column per wheel) where the runs differ.
+        per_vehicle = {id(v): _run_properties(v, self.one_tyre) for v in vehicles}
         rows = [per_vehicle[id(v)] for v in vehicles]
         for name in rows[0]:
-            setattr(self, name, per_run([r[name] for r in rows]))
+            if name not in ("mass_matrix_inv", "driven_idx", "free_idx"):
+                setattr(self, name, per_run([r[name] for r in rows], column=name in _COLUMNS))
         self.mass_kg: float | np.ndarray
         self.sprung_mass_kg: float | np.ndarray
         self.yaw_inertia_kgm2: float | np.ndarray
         self.roll_inertia_kgm2: float | np.ndarray
         self.wheelbase_m: float | np.ndarray
+        self.cog_height_m: float | np.ndarray
+        self.track_front_m: float | np.ndarray
+        self.steering_ratio: float | np.ndarray
         self.h_roll_arm: float | np.ndarray
         self.cog_roll_lever_m: float | np.ndarray
+        self.drag_area_factor: float | np.ndarray
+        self.wheel_radius_m: float | np.ndarray
+        self.wheel_radius_col_m: float | np.ndarray
+        self.rolling_resistance_col: float | np.ndarray
+        self.max_brake_torque_col_nm: float | np.ndarray
+        self.engine_inertia_kgm2: float | np.ndarray
+        self.driveline_efficiency: float | np.ndarray
+        self.relax_long_m: float | np.ndarray
+        self.relax_lat_m: float | np.ndarray
         self.wheel_x: np.ndarray
+        self.wheel_y: np.ndarray
         self.fz_static: np.ndarray
         self.lat_geom: np.ndarray
+        self.k_roll: np.ndarray
+        self.c_roll: np.ndarray
+        self.track: np.ndarray
+        self.wheel_inertia: np.ndarray
+        self.brake_share: np.ndarray
+        self.driven_share: np.ndarray
         #: entries (0, 0), (0, 1), (1, 0), (1, 1) of the lateral/roll mass matrix's inverse.
         self.mass_matrix_inv: tuple[float | np.ndarray, ...] = tuple(
             per_run([r["mass_matrix_inv"][i] for r in rows]) for i in range(4))
-        self.k_roll = np.array([p.roll_stiffness_front_nm_rad, p.roll_stiffness_rear_nm_rad])
-        self.c_roll = np.array([p.roll_damping_front_nms_rad, p.roll_damping_rear_nms_rad])
-        self.track = np.array([p.track_front_m, p.track_rear_m])
-        self.wheel_inertia = np.where(
-            self.driven, p.wheel_inertia_kgm2 + p.powertrain.driveline_inertia_kgm2 / 2,
-            p.wheel_inertia_kgm2,
-        )
-        self.brake_share = np.array([p.brakes.front_fraction] * 2
-                                    + [1 - p.brakes.front_fraction] * 2) / 2
-        # One tyre law call for all four wheels when both axles have the same tyre (the common
-        # case, and the arithmetic the shipped datasets were made with); one per axle otherwise.
-        self.one_tyre = all(v.same_tyre_on_both_axles for v in vehicles)
+        # Driven and free wheels: column indices (2,), or per run (n, 2) when the batch mixes
+        # front- and rear-driven cars.
+        for name in ("driven_idx", "free_idx"):
+            first = rows[0][name]
+            same = all(np.array_equal(r[name], first) for r in rows)
+            setattr(self, name, first if same else np.stack([r[name] for r in rows]))
+        self.driven_idx: np.ndarray
+        self.free_idx: np.ndarray
+        self.k_roll_sum = np.sum(self.k_roll, axis=-1)
+        self.c_roll_sum = np.sum(self.c_roll, axis=-1)
+        if all(v.powertrain == p.powertrain for v in vehicles):
+            self.pt: Powertrain | PowertrainBatch = Powertrain(p.powertrain)
+        else:
+            self.pt = PowertrainBatch([v.powertrain for v in vehicles])
         tf, tr = p.tyre_front, p.tyre_rear
         self.tyre_front_law: TyreParams | TyreBatch = tf
         self.tyre_rear_law: TyreParams | TyreBatch = tr
         if any(v.tyre_front is not tf or v.tyre_rear is not tr for v in vehicles):
             self.tyre_front_law = TyreBatch([v.tyre_front for v in vehicles])
             self.tyre_rear_law = TyreBatch([v.tyre_rear for v in vehicles])
-        if self.one_tyre:
-            self.relax_long_m: float | np.ndarray = tf.relaxation_length_longitudinal_m
-            self.relax_lat_m: float | np.ndarray = tf.relaxation_length_lateral_m
-        else:
-            self.relax_long_m = np.array([tf.relaxation_length_longitudinal_m] * 2
-                                         + [tr.relaxation_length_longitudinal_m] * 2)
-            self.relax_lat_m = np.array([tf.relaxation_length_lateral_m] * 2
-                                        + [tr.relaxation_length_lateral_m] * 2)
+
+    def wheels(self, values: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Columns ``idx`` (:attr:`driven_idx` or :attr:`free_idx`) of per-wheel ``values``
+        (n, 4)."""
+        return values[:, idx] if idx.ndim == 1 else np.take_along_axis(values, idx, axis=1)
 
     def tyre_forces(self, kappa: np.ndarray, alpha: np.ndarray | float, fz: np.ndarray,
                     mu: np.ndarray | float, **kw) -> tuple[np.ndarray, np.ndarray]:
@@ -236,7 +252,7 @@ class Plant:
         if gravity is not None:
             g_px, g_py, g_n = (np.broadcast_to(np.asarray(g, dtype=float), (n,)) for g in gravity)
             ax0, ay0 = -g_px, -g_py  # specific force of a car at rest or cruising
-            dfz = self.mass_kg * ax0 * self.p.cog_height_m / self.wheelbase_m / 2
+            dfz = self.mass_kg * ax0 * self.cog_height_m / self.wheelbase_m / 2
             fz = self.fz_static * (g_n / GRAVITY_M_S2)[:, None] + np.array(
                 [-1.0, -1.0, 1.0, 1.0]) * dfz[:, None]
             slope = (-self.mass_kg * g_px, fz)
@@ -260,19 +276,24 @@ class Plant:
         """Wheel speeds, slips, engine speed and throttle of straight cruise in ``gear``;
         ``slope``: (the grade's resisting force in N, the wheel loads in N) on a tilted road."""
         p, pt = self.p, self.pt
-        R = p.wheel_radius_m
+        R = self.wheel_radius_col_m
         n = v.shape[0]
         fz = np.broadcast_to(self.fz_static, (n, 4))
-        drag = 0.5 * p.air_density_kg_m3 * p.drag_coefficient * p.frontal_area_m2 * v * v
+        drag = self.drag_area_factor * v * v
         if slope is not None:
             drag = drag + slope[0]
             fz = slope[1]
-        t_roll = p.rolling_resistance_coefficient * fz * R
+        t_roll = self.rolling_resistance_col * fz * R
         moving = v > 0
-        fx_free = np.where(moving[:, None], -t_roll / R, 0.0)[:, self.free_idx]
+        fx_free = self.wheels(np.where(moving[:, None], -t_roll / R, 0.0), self.free_idx)
         fx = np.zeros((n, 4))
-        fx[:, self.free_idx] = fx_free
-        fx[:, self.driven_idx] = ((drag - fx_free.sum(axis=1)) / len(self.driven_idx))[:, None]
+        driven_fx = ((drag - fx_free.sum(axis=1)) / self.driven_idx.shape[-1])[:, None]
+        if self.free_idx.ndim == 1:
+            fx[:, self.free_idx] = fx_free
+            fx[:, self.driven_idx] = driven_fx
+        else:
+            np.put_along_axis(fx, self.free_idx, fx_free, axis=1)
+            np.put_along_axis(fx, self.driven_idx, driven_fx, axis=1)
         fx = np.where(moving[:, None], fx, 0.0)
         kappa = np.zeros((n, 4))
         for _ in range(8):  # Newton on Fx(kappa) = fx; the tyre law is smooth near zero slip
@@ -282,10 +303,10 @@ class Plant:
         kappa = np.where(moving[:, None], kappa, 0.0)
         omega = v[:, None] * (1.0 + kappa) / R
         ratio = pt.ratio(gear)
-        wd = omega[:, self.driven_idx].mean(axis=1)
-        t_axle = ((fx + np.where(moving[:, None], t_roll / R, 0.0)) * R)[:, self.driven_idx].sum(
-            axis=1)
-        t_turbine = t_axle / (ratio * p.powertrain.driveline_efficiency)
+        wd = self.wheels(omega, self.driven_idx).mean(axis=1)
+        t_axle = self.wheels((fx + np.where(moving[:, None], t_roll / R, 0.0)) * R,
+                             self.driven_idx).sum(axis=1)
+        t_turbine = t_axle / (ratio * self.driveline_efficiency)
         turbine = ratio * wd
         # Converter: scan engine speeds for the one whose turbine torque matches.
         idle = p.powertrain.idle_speed_rad_s
@@ -315,11 +336,11 @@ class Plant:
     # ------------------------------------------------------------------ kinematics
     def road_wheel_angles(self, steering_wheel_angle: np.ndarray) -> np.ndarray:
         """Per-wheel steer angle (rad), shape (n, 4), Ackermann blended by its fraction."""
-        delta = steering_wheel_angle / self.p.steering_ratio
+        delta = steering_wheel_angle / self.steering_ratio
         out = np.zeros(delta.shape + (4,))
         f = self.p.ackermann_fraction
         if f > 0:
-            L, t = self.wheelbase_m, self.p.track_front_m
+            L, t = self.wheelbase_m, self.track_front_m
             tan_d = np.tan(delta)
             d_left = np.arctan2(L * tan_d, L - 0.5 * t * tan_d)
             d_right = np.arctan2(L * tan_d, L + 0.5 * t * tan_d)
@@ -344,8 +365,7 @@ class Plant:
         ``g_normal_m_s2`` (n,): gravity's component along the road normal on a tilted road
         (default: flat, ``g``); the filtered accelerations are then specific forces.
         """
-        p = self.p
-        dfz_long = self.mass_kg * s.ax_filt_m_s2 * p.cog_height_m / self.wheelbase_m / 2
+        dfz_long = self.mass_kg * s.ax_filt_m_s2 * self.cog_height_m / self.wheelbase_m / 2
         roll_moment = (self.k_roll * s.roll_rad[:, None]
                        + self.c_roll * s.roll_rate_rad_s[:, None])
         dfz_lat = (roll_moment + self.lat_geom * s.ay_filt_m_s2[:, None]) / self.track
@@ -392,8 +412,7 @@ class Plant:
             the road plane's x and y axes and along its normal, m/s^2. None: flat road (the
             equations are then exactly those of the flat plant).
         """
-        p = self.p
-        R = p.wheel_radius_m
+        R = self.wheel_radius_col_m
         delta = self.road_wheel_angles(steering_wheel_angle)
         cos_d, sin_d = np.cos(delta), np.sin(delta)
         if gravity is not None:
@@ -415,7 +434,7 @@ class Plant:
 
         # Body.
         v = s.vx_m_s
-        drag = 0.5 * p.air_density_kg_m3 * p.drag_coefficient * p.frontal_area_m2 * v * np.abs(v)
+        drag = self.drag_area_factor * v * np.abs(v)
         fx_sum = fx_b.sum(axis=1) - drag
         fy_sum = fy_b.sum(axis=1)
         mz = (self.wheel_x * fy_b - self.wheel_y * fx_b).sum(axis=1)
@@ -425,7 +444,7 @@ class Plant:
         rhs_lat = fy_sum - m * r * v
         if gravity is None:
             rhs_roll = (ms * h * r * v + ms * GRAVITY_M_S2 * h * np.sin(s.roll_rad)
-                        - self.k_roll.sum() * s.roll_rad - self.c_roll.sum() * s.roll_rate_rad_s)
+                        - self.k_roll_sum * s.roll_rad - self.c_roll_sum * s.roll_rate_rad_s)
         else:
             # Gravity acts on the whole mass in the plane; on the sprung mass, its in-plane
             # lateral part rolls the body about the roll axis (-ms h g_y: downhill side down)
@@ -433,7 +452,7 @@ class Plant:
             dvx = dvx + g_x
             rhs_lat = rhs_lat + m * g_y
             rhs_roll = (ms * h * r * v + ms * g_n * h * np.sin(s.roll_rad) - ms * h * g_y
-                        - self.k_roll.sum() * s.roll_rad - self.c_roll.sum() * s.roll_rate_rad_s)
+                        - self.k_roll_sum * s.roll_rad - self.c_roll_sum * s.roll_rate_rad_s)
         mi00, mi01, mi10, mi11 = self.mass_matrix_inv
         dvy = mi00 * rhs_lat + mi01 * rhs_roll
         droll_rate = mi10 * rhs_lat + mi11 * rhs_roll
@@ -455,28 +474,28 @@ class Plant:
 
         # Powertrain: engine -> converter -> gearbox -> open differential.
         ratio = self.pt.ratio(s.gear)
-        wd = s.wheel_speed_rad_s[:, self.driven_idx]
+        wd = self.wheels(s.wheel_speed_rad_s, self.driven_idx)
         w_driven = 0.5 * (wd[:, 0] + wd[:, 1])
         turbine = ratio * w_driven
         thr_eff = self.pt.effective_throttle(throttle, s.engine_speed_rad_s)
         t_engine = self.pt.engine_torque(thr_eff, s.engine_speed_rad_s)
         t_pump, t_turbine = self.pt.converter(s.engine_speed_rad_s, turbine)
-        eff = np.where(t_turbine >= 0, p.powertrain.driveline_efficiency,
-                       1.0 / p.powertrain.driveline_efficiency)
+        eff = np.where(t_turbine >= 0, self.driveline_efficiency,
+                       1.0 / self.driveline_efficiency)
         t_axle = t_turbine * ratio * eff
         t_drive = self.driven_share * t_axle[:, None]
 
         # Wheels: drive and tyre torque explicitly, brakes and rolling resistance as Coulomb
         # friction (applied after, limited to stopping the wheel).
-        t_brake = (brake[:, None] * p.brakes.max_brake_torque_nm * self.brake_share
-                   + p.rolling_resistance_coefficient * fz * R)
+        t_brake = (brake[:, None] * self.max_brake_torque_col_nm * self.brake_share
+                   + self.rolling_resistance_col * fz * R)
         w_free = s.wheel_speed_rad_s + dt * (t_drive - fx_w * R) / self.wheel_inertia
         w_new = np.sign(w_free) * np.maximum(np.abs(w_free) - dt * t_brake / self.wheel_inertia,
                                              0.0)
 
         # Advance everything but the slip states.
         s.engine_speed_rad_s = np.maximum(
-            s.engine_speed_rad_s + dt * (t_engine - t_pump) / p.powertrain.engine_inertia_kgm2,
+            s.engine_speed_rad_s + dt * (t_engine - t_pump) / self.engine_inertia_kgm2,
             0.0,
         )
         s.wheel_speed_rad_s = w_new
@@ -502,8 +521,8 @@ class Plant:
 
         # Gearbox decision for the next cycle (speed seen by the TCU: non-driven wheels).
         if tcu_due:
-            wn = s.wheel_speed_rad_s[:, self.free_idx]
-            v_tcu = 0.5 * (wn[:, 0] + wn[:, 1]) * R
+            wn = self.wheels(s.wheel_speed_rad_s, self.free_idx)
+            v_tcu = 0.5 * (wn[:, 0] + wn[:, 1]) * self.wheel_radius_m
             new_gear = self.pt.scheduled_gear(s.gear, v_tcu, throttle, s.time_since_shift_s)
             shifted = new_gear != s.gear
             s.time_since_shift_s = np.where(shifted, 0.0, s.time_since_shift_s + TCU_PERIOD_S)
@@ -528,9 +547,15 @@ class Plant:
                             road_wheel_angle_rad=delta)
 
 
-def _mass_properties(p: VehicleParams) -> dict[str, float | np.ndarray]:
-    """What the plant derives from a set's mass, inertia and CoG position (the parameters a
-    batch may hold per run, :mod:`vehicle.batch_params`)."""
+#: Per-run scalars that act on per-wheel arrays: stacked as columns (n, 1).
+_COLUMNS = ("wheel_radius_col_m", "rolling_resistance_col", "max_brake_torque_col_nm",
+            "relax_long_m", "relax_lat_m")
+
+
+def _run_properties(p: VehicleParams, one_tyre: bool) -> dict[str, Any]:
+    """What the plant reads from one parameter set (per run in a batch of several sets,
+    :mod:`vehicle.batch_params`); ``one_tyre``: the batch evaluates all four wheels with one
+    tyre-law call (relaxation lengths scalar, else per wheel)."""
     a, b = p.cog_to_front_axle_m, p.cog_to_rear_axle_m
     m, ms = p.mass_kg, p.sprung_mass_kg
     L = p.wheelbase_m
@@ -541,15 +566,48 @@ def _mass_properties(p: VehicleParams) -> dict[str, float | np.ndarray]:
     # Per-axle share of the sprung and unsprung mass for the lateral load transfer.
     ms_front, ms_rear = ms * b / L, ms * a / L
     mu_axle = 2 * p.unsprung_mass_per_wheel_kg
+    front = np.array([True, True, False, False])
+    driven = front if p.powertrain.driven_axle == "front" else ~front
+    tf, tr = p.tyre_front, p.tyre_rear
+    if one_tyre:
+        relax_long: float | np.ndarray = tf.relaxation_length_longitudinal_m
+        relax_lat: float | np.ndarray = tf.relaxation_length_lateral_m
+    else:
+        relax_long = np.array([tf.relaxation_length_longitudinal_m] * 2
+                              + [tr.relaxation_length_longitudinal_m] * 2)
+        relax_lat = np.array([tf.relaxation_length_lateral_m] * 2
+                             + [tr.relaxation_length_lateral_m] * 2)
     return {
         "mass_kg": m, "sprung_mass_kg": ms, "yaw_inertia_kgm2": p.yaw_inertia_kgm2,
         "roll_inertia_kgm2": p.roll_inertia_kgm2, "wheelbase_m": L,
+        "cog_height_m": p.cog_height_m, "track_front_m": p.track_front_m,
+        "steering_ratio": p.steering_ratio,
         "h_roll_arm": h_roll_arm, "cog_roll_lever_m": ms / m * h_roll_arm,
+        # (0.5 rho cd A, multiplied in this order, as the single-car plant always did.)
+        "drag_area_factor": 0.5 * p.air_density_kg_m3 * p.drag_coefficient * p.frontal_area_m2,
+        "wheel_radius_m": p.wheel_radius_m, "wheel_radius_col_m": p.wheel_radius_m,
+        "rolling_resistance_col": p.rolling_resistance_coefficient,
+        "max_brake_torque_col_nm": p.brakes.max_brake_torque_nm,
+        "engine_inertia_kgm2": p.powertrain.engine_inertia_kgm2,
+        "driveline_efficiency": p.powertrain.driveline_efficiency,
+        "relax_long_m": relax_long, "relax_lat_m": relax_lat,
         "wheel_x": np.array([a, a, -b, -b]),
+        "wheel_y": np.array([p.track_front_m, -p.track_front_m,
+                             p.track_rear_m, -p.track_rear_m]) / 2,
         "fz_static": np.array(p.static_axle_load_n).repeat(2) / 2,
         "lat_geom": np.array([
             ms_front * p.roll_centre_height_front_m + mu_axle * p.wheel_radius_m,
             ms_rear * p.roll_centre_height_rear_m + mu_axle * p.wheel_radius_m,
         ]),
+        "k_roll": np.array([p.roll_stiffness_front_nm_rad, p.roll_stiffness_rear_nm_rad]),
+        "c_roll": np.array([p.roll_damping_front_nms_rad, p.roll_damping_rear_nms_rad]),
+        "track": np.array([p.track_front_m, p.track_rear_m]),
+        "wheel_inertia": np.where(
+            driven, p.wheel_inertia_kgm2 + p.powertrain.driveline_inertia_kgm2 / 2,
+            p.wheel_inertia_kgm2),
+        "brake_share": np.array([p.brakes.front_fraction] * 2
+                                + [1 - p.brakes.front_fraction] * 2) / 2,
+        "driven_share": driven / driven.sum(),
+        "driven_idx": np.flatnonzero(driven), "free_idx": np.flatnonzero(~driven),
         "mass_matrix_inv": (inv[0, 0], inv[0, 1], inv[1, 0], inv[1, 1]),
     }

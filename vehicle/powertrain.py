@@ -82,17 +82,7 @@ class Powertrain:
         engine_speed : array
             Engine speed, rad/s.
         """
-        flat, (n_t, n_s), t0, t_scale, s0, s_scale = self._map
-        u = np.minimum(np.maximum((throttle - t0) * t_scale, 0.0), n_t - 1.000001)
-        v = np.minimum(np.maximum((engine_speed - s0) * s_scale, 0.0), n_s - 1.000001)
-        i = u.astype(np.intp)
-        j = v.astype(np.intp)
-        u -= i
-        v -= j
-        k = i * n_s + j
-        t00, t01 = flat[k], flat[k + 1]
-        t10, t11 = flat[k + n_s], flat[k + n_s + 1]
-        return (1 - u) * (t00 + v * (t01 - t00)) + u * (t10 + v * (t11 - t10))
+        return _bilinear(self._map, throttle, engine_speed, self._map[0].__getitem__)
 
     def effective_throttle(self, throttle: np.ndarray, engine_speed: np.ndarray) -> np.ndarray:
         """Driver throttle plus the idle governor, with fuel cut-off above the maximum speed."""
@@ -173,3 +163,67 @@ class Powertrain:
         v_up = up0 + np.asarray(throttle, dtype=float)[..., None] * (up1 - up0)
         v_kmh = np.asarray(speed_m_s) * KMH_PER_M_S
         return 1 + np.sum(v_kmh[..., None] > v_up, axis=-1)
+
+
+class PowertrainBatch:
+    """Per-run powertrains of a batch (one :class:`PowertrainParams` per run).
+
+    The runs may differ in their engine torque map values, final drive, engine and driveline
+    inertia and driven axle (:data:`vehicle.batch_params.PER_RUN_POWERTRAIN_FIELDS`); the map's
+    breakpoints, the gearbox, converter and shift schedule are shared, so every method but
+    :meth:`engine_torque` and :meth:`ratio` is the shared :class:`Powertrain`'s. Row ``i`` of
+    every array argument (its first axis) is run ``i``.
+
+    Parameters
+    ----------
+    params : sequence of PowertrainParams
+        One per run.
+    """
+
+    def __init__(self, params) -> None:
+        params = list(params)
+        index: dict[int, int] = {}
+        distinct: list[Powertrain] = []
+        for p in params:
+            if id(p) not in index:
+                index[id(p)] = len(distinct)
+                distinct.append(Powertrain(p))
+        self.shared = distinct[0]
+        self.p = self.shared.p
+        #: index of each run's powertrain in the stacked tables.
+        self.row = np.array([index[id(p)] for p in params], dtype=np.intp)
+        maps = [pt._map for pt in distinct]
+        if any(m[1:] != maps[0][1:] for m in maps):
+            raise ValueError("params: the engine maps of one batch must share their breakpoints")
+        self._flat = np.stack([m[0] for m in maps])  # (powertrains, grid points)
+        self._ratios = np.stack([pt._ratio_table for pt in distinct])
+
+    def engine_torque(self, throttle: np.ndarray, engine_speed: np.ndarray) -> np.ndarray:
+        """:meth:`Powertrain.engine_torque`, each run on its own map (first axis: runs)."""
+        def gather(k: np.ndarray) -> np.ndarray:
+            return self._flat[self.row.reshape((-1,) + (1,) * (k.ndim - 1)), k]
+
+        return _bilinear(self.shared._map, throttle, engine_speed, gather)
+
+    def ratio(self, gear: np.ndarray) -> np.ndarray:
+        """:meth:`Powertrain.ratio` of each run's engaged gear (integer array (n,))."""
+        return self._ratios[self.row, np.asarray(gear) + 1]
+
+    def __getattr__(self, name: str):
+        return getattr(self.shared, name)
+
+
+def _bilinear(grid, throttle: np.ndarray, engine_speed: np.ndarray, gather) -> np.ndarray:
+    """Bilinear interpolation on the regular map ``grid`` (:attr:`Powertrain._map`), clamped at
+    its edges; ``gather(k)`` reads the map at flat indices ``k``."""
+    _, (n_t, n_s), t0, t_scale, s0, s_scale = grid
+    u = np.minimum(np.maximum((throttle - t0) * t_scale, 0.0), n_t - 1.000001)
+    v = np.minimum(np.maximum((engine_speed - s0) * s_scale, 0.0), n_s - 1.000001)
+    i = u.astype(np.intp)
+    j = v.astype(np.intp)
+    u -= i
+    v -= j
+    k = i * n_s + j
+    t00, t01 = gather(k), gather(k + 1)
+    t10, t11 = gather(k + n_s), gather(k + n_s + 1)
+    return (1 - u) * (t00 + v * (t01 - t00)) + u * (t10 + v * (t11 - t10))

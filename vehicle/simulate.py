@@ -1,7 +1,7 @@
 """Batch simulation: many runs integrated together, recorded, turned into sensor streams.
 
-The runs of one car (its perturbed variants, :mod:`vehicle.batch_params`, included), whatever
-their manoeuvres and roads, are integrated as one batch with a fixed step
+Runs of any manoeuvres, roads, cars and perturbed variants (:mod:`vehicle.batch_params`) are
+integrated as one batch with a fixed step
 (:data:`DEFAULT_DT_S` = 1 ms, semi-implicit Euler, see :mod:`vehicle.plant`). The plant's ideal
 sensor signals are recorded at every step (1 kHz) and handed to
 :func:`vehicle.sensors.measure`, which produces the 200 Hz sensor channels; truth channels are
@@ -67,7 +67,7 @@ def simulate_batch(
     vehicle: VehicleParams | Sequence[VehicleParams],
     dt: float = DEFAULT_DT_S,
 ) -> BatchResult:
-    """Integrate one batch of runs: any manoeuvres, roads and perturbed variants of one car.
+    """Integrate one batch of runs: any manoeuvres, roads, cars and perturbed variants.
 
     Runs of different record lengths are integrated together up to the longest one; each
     run's record is valid up to its own ``record_duration_s`` (the plant is causal and every
@@ -78,8 +78,8 @@ def simulate_batch(
     scenarios : sequence of Scenario
         Runs to integrate together.
     vehicle : VehicleParams or sequence of VehicleParams
-        The plant's parameters, shared or one set per run; per-run sets may differ only in
-        the parameters of :mod:`vehicle.batch_params` (a ValueError names any other).
+        The plant's parameters, shared or one set per run; per-run sets must share what
+        :func:`vehicle.batch_params.batch_key` names (a ValueError names the parameter).
     dt : float
         Integration step, s; must divide the 200 Hz output interval.
 
@@ -209,20 +209,19 @@ def _simulate_chunk(
 ) -> tuple[list[dict[str, np.ndarray]], np.ndarray]:
     """Integrate a chunk and measure it; per-run column arrays (each run's own length)."""
     res = simulate_batch(scenarios, vehicle, dt)
-    shared = vehicle if isinstance(vehicle, VehicleParams) else vehicle[0]
+    vehicles = [vehicle] * len(scenarios) if isinstance(vehicle, VehicleParams) else vehicle
     per_run: list[dict[str, np.ndarray]] = [{} for _ in scenarios]
-    # Sensors are measured per record length so a run's noise never depends on its batch.
-    by_len: dict[float, list[int]] = {}
+    # Sensors are measured per record length (so a run's noise never depends on its batch)
+    # and per parameter set (the ESP's speed estimate reads the car's geometry).
+    groups: dict[tuple[float, int], list[int]] = {}
     for j, s in enumerate(scenarios):
-        by_len.setdefault(s.record_duration_s, []).append(j)
+        groups.setdefault((s.record_duration_s, id(vehicles[j])), []).append(j)
     every = round(1.0 / (OUTPUT_RATE_HZ * dt))
-    for duration, js in by_len.items():
+    for (duration, _), js in groups.items():
         n_out = _n_out(duration)
         n_ideal = (n_out - 1) * every + 1
         ideal = {k: v[js, :n_ideal] for k, v in res.ideal.items()}
-        # (The sensors use only parameters a batch shares: wheel radius, steering ratio,
-        # tracks, driven axle.)
-        t_out, chans = measure(ideal, res.t_ideal[:n_ideal], spec, shared,
+        t_out, chans = measure(ideal, res.t_ideal[:n_ideal], spec, vehicles[js[0]],
                                [scenarios[j].seed for j in js])
         if len(t_out) != n_out or not np.allclose(t_out, res.t[:n_out], atol=1e-9):
             raise RuntimeError("sensor output grid does not match the truth grid")
@@ -252,8 +251,9 @@ def simulate(
 ) -> Dataset:
     """Simulate scenarios and return the dataset (sensor streams and truth at 200 Hz).
 
-    Runs are grouped by car (perturbed variants together) and integrated in vectorized
-    batches of any manoeuvres and roads, split over worker processes. The result does not
+    Runs are integrated in vectorized batches of any manoeuvres, roads, cars and perturbed
+    variants (those :func:`vehicle.batch_params.batch_key` lets share one), split over worker
+    processes. The result does not
     depend on the grouping, chunking or number of workers: every run is integrated
     independently of the others in its batch, and its sensor noise depends only on its own
     seed.
@@ -308,8 +308,9 @@ def simulate(
         raise ValueError(f"workers: expected >= 1, got {workers}")
     if mp.current_process().daemon:  # e.g. inside a Dask or pool worker: no grandchildren
         workers = 1
-    # One batch holds the runs of one car (its perturbed variants included), whatever their
-    # manoeuvre and road: a step costs about as much for one run as for a hundred.
+    # One batch holds every run whose parameters may share one (the cars of the fleet and
+    # their perturbed variants), whatever their manoeuvre and road: a step costs about as
+    # much for one run as for a hundred.
     groups: dict[int, list[int]] = {}
     for i in range(len(scenarios)):
         groups.setdefault(kind_of[vehicle_of[i]], []).append(i)

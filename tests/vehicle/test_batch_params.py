@@ -1,7 +1,8 @@
 """One batch, many kinds of run: manoeuvres of every program family, flat and tilted roads,
-split and stepped friction, perturbed variants of one car. A run's record must not depend on
-the batch it is integrated in (that is what lets a campaign pack its records into few large
-batches): bit for bit the record it gets alone."""
+split and stepped friction, the cars of the fleet (front- and rear-driven, one with a tyre
+per axle) and perturbed variants. A run's record must not depend on the batch it is
+integrated in (that is what lets a campaign pack its records into few large batches): bit
+for bit the record it gets alone."""
 
 from __future__ import annotations
 
@@ -23,6 +24,9 @@ HEAVY = perturb(VP, Perturbation(payload_kg=300.0, payload_x_m=-0.8,
                                  cornering_stiffness_scale=0.8))
 WORN = perturb(VP, Perturbation(payload_kg=80.0, payload_x_m=0.5, friction_scale=0.85,
                                 cornering_stiffness_scale=1.2))
+SUV = load_vehicle("suv")  # rear-driven, another engine map and final drive
+SPORTS = load_vehicle("sports_rwd")  # a tyre per axle: the whole batch evaluates per axle
+CITY = perturb(load_vehicle("city_car"), Perturbation(payload_kg=150.0, payload_x_m=-0.3))
 
 # (scenario, truth vehicle): every program family, every road feature, three variants.
 RUNS = [
@@ -42,6 +46,11 @@ RUNS = [
               duration_s=3.0, seed=8, road=Road(mu_right=0.3)), VP),
     (Scenario(manoeuvre="random_steer", speed_kmh=50.0, mu=1.0, steering_wheel_angle_deg=50.0,
               duration_s=3.5, seed=9, road=Road(mu_step_to=0.4, mu_step_at_s=2.5)), WORN),
+    (Scenario(manoeuvre="dlc", speed_kmh=60.0, mu=1.0, duration_s=3.5, seed=10), SUV),
+    (Scenario(manoeuvre="sine_dwell", speed_kmh=80.0, mu=1.0, steering_wheel_angle_deg=80.0,
+              duration_s=3.5, seed=11, road=Road(bank_deg=-2.0)), SPORTS),
+    (Scenario(manoeuvre="launch", speed_kmh=30.0, mu=0.85, duration_s=3.5, seed=12), CITY),
+    (Scenario(manoeuvre="stop_and_go", speed_kmh=30.0, mu=1.0, duration_s=3.5, seed=13), SUV),
 ]
 
 
@@ -89,27 +98,31 @@ def test_simulate_packs_a_cars_variants_manoeuvres_and_roads_into_one_batch(monk
     ds = simulate([s for s, _ in runs], vehicle=[v for _, v in runs], workers=1)
     assert sizes == [len(runs)]
     assert ds.runs["run_id"].tolist() == list(range(len(runs)))
-    # Another car starts another batch; the runs keep their order in the dataset.
+    # Other cars share the batch; a car that differs in what a batch shares (here its
+    # steering geometry) starts another; the runs keep their order in the dataset.
     sizes.clear()
-    suv = load_vehicle("suv")
-    cars = [VP if i % 2 else suv for i in range(len(runs))]
+    ackermann = dataclasses.replace(SUV, ackermann_fraction=0.5)
+    cars = [(SUV, SPORTS, ackermann)[i % 3] for i in range(len(runs))]
     ds = simulate([s for s, _ in runs], vehicle=cars, workers=1)
-    assert sorted(sizes) == [3, 3]
+    assert sorted(sizes) == [2, 4]
     assert ds.runs["manoeuvre"].tolist() == [s.manoeuvre for s, _ in runs]
 
 
-def test_batch_key_separates_cars_and_keeps_variants_together():
-    assert batch_key(HEAVY) == batch_key(VP) == batch_key(WORN)
-    assert batch_key(load_vehicle("suv")) != batch_key(VP)
-    check_batch([VP, HEAVY, WORN])
+def test_the_fleet_and_its_variants_share_a_batch_key():
+    fleet = [load_vehicle(n) for n in ("sedan_d", "suv", "hatchback", "city_car", "sports_rwd")]
+    assert len({batch_key(v) for v in [*fleet, HEAVY, WORN, CITY]}) == 1
+    check_batch([*fleet, HEAVY, WORN])
 
 
-def test_a_batch_of_two_cars_is_refused_naming_the_parameter():
-    with pytest.raises(ValueError, match=r"vehicle\[1\]\.\w+: runs of one batch must share"):
-        Plant([VP, load_vehicle("suv")])
-    wide = dataclasses.replace(VP, track_front_m=VP.track_front_m + 0.1)
-    with pytest.raises(ValueError, match=r"vehicle\[1\]\.track_front_m"):
-        check_batch([VP, wide])
+def test_a_set_that_differs_in_a_shared_parameter_is_refused_naming_it():
+    steered = dataclasses.replace(VP, ackermann_fraction=0.5)
+    with pytest.raises(ValueError, match=r"vehicle\[1\]\.ackermann_fraction: runs of one batch"):
+        Plant([VP, steered])
+    gearbox = dataclasses.replace(VP, powertrain=dataclasses.replace(
+        VP.powertrain, gear_ratios=tuple(1.1 * g for g in VP.powertrain.gear_ratios)))
+    assert batch_key(gearbox) != batch_key(VP)
+    with pytest.raises(ValueError, match=r"vehicle\[2\]\.powertrain"):
+        check_batch([VP, HEAVY, gearbox])
 
 
 def test_per_run_parameters_are_shared_values_when_all_runs_agree():
