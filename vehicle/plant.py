@@ -185,12 +185,13 @@ class Plant:
             self.pt: Powertrain | PowertrainBatch = Powertrain(p.powertrain)
         else:
             self.pt = PowertrainBatch([v.powertrain for v in vehicles])
-        tf, tr = p.tyre_front, p.tyre_rear
-        self.tyre_front_law: TyreParams | TyreBatch = tf
-        self.tyre_rear_law: TyreParams | TyreBatch = tr
-        if any(v.tyre_front is not tf or v.tyre_rear is not tr for v in vehicles):
-            self.tyre_front_law = TyreBatch([v.tyre_front for v in vehicles])
-            self.tyre_rear_law = TyreBatch([v.tyre_rear for v in vehicles])
+        # One tyre-law call for the four wheels of every run: the shared tyre, or each run's
+        # front and rear tyres (a tyre per axle, or a batch of several cars or variants).
+        tf = p.tyre_front
+        self.tyre_law: TyreParams | TyreBatch = tf
+        if any(v.tyre_front is not tf or v.tyre_rear is not tf for v in vehicles):
+            self.tyre_law = TyreBatch.axles([v.tyre_front for v in vehicles],
+                                            [v.tyre_rear for v in vehicles])
 
     def wheels(self, values: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """Columns ``idx`` (:attr:`driven_idx` or :attr:`free_idx`) of per-wheel ``values``
@@ -200,18 +201,9 @@ class Plant:
     def tyre_forces(self, kappa: np.ndarray, alpha: np.ndarray | float, fz: np.ndarray,
                     mu: np.ndarray | float, **kw) -> tuple[np.ndarray, np.ndarray]:
         """:func:`vehicle.tyre.tyre_forces` of the four wheels (last axis FL, FR, RL, RR),
-        each axle with its own tyre; arguments as there (``mu`` broadcast against ``fz``)."""
-        if self.one_tyre:
-            return tyre_forces(kappa, alpha, fz, mu, self.tyre_front_law, self.side, **kw)
-        shape = np.broadcast(kappa, alpha, fz, mu).shape
-        kappa, alpha, fz, mu = (np.broadcast_to(v, shape) for v in (kappa, alpha, fz, mu))
-        fx, fy = np.empty(shape), np.empty(shape)
-        for cols, tyre in ((slice(0, 2), self.tyre_front_law),
-                           (slice(2, 4), self.tyre_rear_law)):
-            fx[..., cols], fy[..., cols] = tyre_forces(
-                kappa[..., cols], alpha[..., cols], fz[..., cols], mu[..., cols], tyre,
-                self.side[cols], **kw)
-        return fx, fy
+        each axle with its own tyre (one call, :class:`vehicle.tyre.TyreBatch`); arguments as
+        there (``mu`` broadcast against ``fz``)."""
+        return tyre_forces(kappa, alpha, fz, mu, self.tyre_law, self.side, **kw)
 
     # ------------------------------------------------------------------ initial state
     def steady_state(self, speed_m_s: np.ndarray) -> PlantState:

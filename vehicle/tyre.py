@@ -227,8 +227,12 @@ def _coef(p: TyreParams) -> _Coef:
 
 
 class TyreBatch:
-    """Per-run tyres of a batch: row ``i`` of every array argument of :func:`tyre_forces` (its
-    first axis) is evaluated with ``tyres[i]``.
+    """Per-run (and per-wheel) tyres of a batch for :func:`tyre_forces`.
+
+    ``TyreBatch(tyres)``: row ``i`` of every array argument (its first axis) is evaluated with
+    ``tyres[i]``. :meth:`axles` gives each run a front and a rear tyre, for arguments of shape
+    (n, 4) in the plant's wheel order (FL, FR, RL, RR), so a batch of cars with different
+    tyres, or a tyre per axle, still takes one call for all wheels.
 
     Only :data:`vehicle.batch_params.PER_RUN_TYRE_FIELDS` may differ between the tyres (they
     enter the law in arithmetic only; the rest decides its branches and cached polynomials).
@@ -245,32 +249,56 @@ class TyreBatch:
     """
 
     def __init__(self, tyres: Sequence[TyreParams]) -> None:
-        from vehicle.batch_params import PER_RUN_TYRE_FIELDS, per_run
-
         tyres = list(tyres)
-        if not tyres:
-            raise ValueError("tyres: expected at least one TyreParams")
-        first = tyres[0]
-        for i, t in enumerate(tyres):
+        self.n = len(tyres)
+        self.coef = _merge([[t] for t in tyres], "tyres")
+
+    @classmethod
+    def axles(cls, front: Sequence[TyreParams], rear: Sequence[TyreParams]) -> TyreBatch:
+        """Run ``i`` has ``front[i]`` on wheels FL, FR and ``rear[i]`` on RL, RR (the last
+        axis of the arguments, of length 4)."""
+        front, rear = list(front), list(rear)
+        if len(front) != len(rear):
+            raise ValueError(f"rear: expected one tyre per run ({len(front)}), got {len(rear)}")
+        out = object.__new__(cls)
+        out.n = len(front)
+        out.coef = _merge([[f, f, r, r] for f, r in zip(front, rear, strict=True)], "tyres")
+        return out
+
+
+def _merge(rows: list[list[TyreParams]], name: str) -> _Coef:
+    """One :class:`_Coef` whose numbers are arrays over ``rows`` (runs) and, where a run's
+    entries differ, its columns (wheels): (n, 1) or (n, k)."""
+    from vehicle.batch_params import PER_RUN_TYRE_FIELDS, per_run
+
+    if not rows:
+        raise ValueError(f"{name}: expected at least one TyreParams")
+    first = rows[0][0]
+    for i, row in enumerate(rows):
+        for t in row:
             if t is first:
                 continue
             for f in dataclasses.fields(TyreParams):
                 if f.name not in PER_RUN_TYRE_FIELDS and getattr(t, f.name) != getattr(first,
                                                                                         f.name):
                     raise ValueError(
-                        f"tyres[{i}].{f.name}: only {', '.join(PER_RUN_TYRE_FIELDS)} may differ "
-                        f"within a batch; got {getattr(t, f.name)!r}, tyres[0] has "
+                        f"{name}[{i}].{f.name}: only {', '.join(PER_RUN_TYRE_FIELDS)} may "
+                        f"differ within a batch; got {getattr(t, f.name)!r}, {name}[0] has "
                         f"{getattr(first, f.name)!r}")
-        coefs = [_coef(t) for t in tyres]
-        merged = object.__new__(_Coef)
-        for name in _Coef.__slots__:
-            values = [getattr(c, name) for c in coefs]
-            # The polynomials and the branch switches are shared (checked above); a number that
-            # differs becomes a column (n, 1) that broadcasts against the wheels' columns.
-            setattr(merged, name, values[0] if not isinstance(values[0], float)
-                    else per_run(values, column=True))
-        self.n = len(tyres)
-        self.coef = merged
+    coefs = [[_coef(t) for t in row] for row in rows]
+    merged = object.__new__(_Coef)
+    for slot in _Coef.__slots__:
+        values = [[getattr(c, slot) for c in row] for row in coefs]
+        if not isinstance(values[0][0], float):
+            # The polynomials and the branch switches are shared (checked above).
+            setattr(merged, slot, values[0][0])
+            continue
+        # A number that differs becomes a column (n, 1) that broadcasts against the wheels,
+        # or a row of wheels (n, k) where a run's wheels differ.
+        cols = all(len(set(v)) == 1 for v in values)
+        setattr(merged, slot, per_run([v[0] for v in values], column=True) if cols
+                else per_run([np.array(v) for v in values]))
+    return merged
 
 
 def _finite(name: str, x: ArrayLike) -> np.ndarray:
