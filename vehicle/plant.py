@@ -128,9 +128,8 @@ class Plant:
         #: batch size the per-run parameters are for (None: any, the parameters are shared).
         self.n_runs = len(vehicles) if len(vehicles) > 1 else None
         self.side = np.array([-1.0, 1.0, -1.0, 1.0])  # tyre mounting: -1 left, +1 right
-        # One tyre law call for all four wheels when every car has the same tyre on both
-        # axles (the common case, and the arithmetic the shipped datasets were made with);
-        # one per axle otherwise.
+        # Every car with the same tyre on both axles: the relaxation lengths are one number per
+        # run (else one per wheel).
         self.one_tyre = all(v.same_tyre_on_both_axles for v in vehicles)
         # Everything the step reads from the parameters: a float (or per-wheel array) shared
         # by the batch, or an array over its runs (a column per wheel) where the runs differ.
