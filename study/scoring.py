@@ -57,6 +57,14 @@ def score_all(entries, cells, done, truths, warmup, scoring):
     """
     rows, frames, failures = [], [], []
     labels: list[tuple[str, str, int]] = []  # (estimator, cell, rows) of each frame
+    arrays: dict[str, dict[str, np.ndarray]] = {}  # a cell's truth columns, read once
+
+    def truth_of(cell: str) -> dict[str, np.ndarray]:
+        if cell not in arrays:
+            truth = truths[cell]
+            arrays[cell] = {c: truth[c].to_numpy() for c in
+                            ("t", "true_vy", "true_sideslip", "vx", "speed")}
+        return arrays[cell]
     for e in entries:
         for cell, speed, mu in zip(cells["cell"], cells["speed_kmh"], cells["mu"],
                                    strict=True):
@@ -66,17 +74,16 @@ def score_all(entries, cells, done, truths, warmup, scoring):
             values: dict[str, float] = {}
             error = res["error"]
             if error is None:
-                frame, truth = res["frame"], truths[cell]
+                frame, truth = res["frame"], truth_of(cell)
                 vx = frame["vx"] if "vx" in frame.columns else truth["vx"]
                 try:
                     values = score(
-                        truth["t"].to_numpy(), truth["true_vy"].to_numpy(),
-                        truth["true_sideslip"].to_numpy(), frame["vy"].to_numpy(),
-                        np.asarray(vx, float),
+                        truth["t"], truth["true_vy"], truth["true_sideslip"],
+                        frame["vy"].to_numpy(), np.asarray(vx, float),
                         vy_var=frame["vy_var"].to_numpy() if "vy_var" in frame else None,
                         nis=frame["nis"].to_numpy() if "nis" in frame else None,
                         nis_dof=frame["nis_dof"].to_numpy() if "nis_dof" in frame else None,
-                        exclude_s=warmup.exclude_s, speed_m_s=truth["speed"].to_numpy(),
+                        exclude_s=warmup.exclude_s, speed_m_s=truth["speed"],
                         min_speed_m_s=scoring.min_speed_m_s)
                     values["us_per_step"] = float(res["us_per_step"])
                     frames.append(frame)
