@@ -248,7 +248,7 @@ def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progr
     else:
         address = scheduler
     try:
-        pipeline.run(address)
+        pipeline.run(address, expect_threads=n_workers)
     finally:
         if cluster is not None:
             cluster.close()

@@ -97,7 +97,18 @@ class Pipeline:
         return now
 
     # --- the loop ------------------------------------------------------------------------
-    def run(self, address: str) -> None:
+    def run(self, address: str, expect_threads: int = 1) -> None:
+        """Run every chunk on the cluster at ``address`` and write the part folders.
+
+        Parameters
+        ----------
+        address : str
+            The Dask scheduler.
+        expect_threads : int
+            Worker threads the plan was balanced for: waited for (at most
+            :data:`WAIT_WORKERS_S`) before the first task is placed, since tasks go to named
+            workers and one that registers late would get none of the first window.
+        """
         from collections import deque
 
         from distributed import Client, as_completed
@@ -118,6 +129,10 @@ class Pipeline:
         cached = deque(c for c in self.chunks if has[c.index])
         t_start = time.perf_counter()
         with Client(address, set_as_default=False) as client:
+            deadline = time.monotonic() + WAIT_WORKERS_S
+            while (sum(client.nthreads().values()) < expect_threads
+                   and time.monotonic() < deadline):
+                time.sleep(0.1)
             threads = {w: max(1, n) for w, n in client.nthreads().items()}
             n_workers = max(1, sum(threads.values()))
             self.stage_s["workers"] = n_workers
@@ -129,8 +144,13 @@ class Pipeline:
             def submit(chunk, dataset, held) -> None:
                 jobs = self._jobs(chunk, held)
                 work = chunk.work if dataset is None else ESTIMATE_COST_PER_S * chunk.simulated_s
-                # Loose placement: the scheduler may still move it (a worker that left).
-                worker = min(load, key=lambda w: load[w] / threads[w]) if load else None
+                # Among the workers there now: one that joined since is placed too; the tasks
+                # of one that left are moved by the scheduler (the placement is loose).
+                now = {w: max(1, n) for w, n in client.nthreads().items()}
+                threads.update(now)
+                for w in now:
+                    load.setdefault(w, 0.0)
+                worker = min(now, key=lambda w: load[w] / now[w]) if now else None
                 fut = client.submit(_chunk_task, *self._task_args(chunk, dataset, jobs),
                                     pure=False,
                                     workers=[worker] if worker else None,
@@ -312,6 +332,9 @@ class Pipeline:
                                         self.entries[vehicle], cells, files), part / MANIFEST)
         self._add("outputs", t)
 
+
+#: Most seconds a campaign waits for the workers its plan was balanced for to register.
+WAIT_WORKERS_S = 60.0
 
 #: A vehicle's estimates in its part folder: one parquet file per chunk in this folder
 #: (``pandas.read_parquet`` reads the folder as one table).
