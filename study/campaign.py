@@ -49,6 +49,7 @@ from study.campaign_draw import (  # noqa: F401 - the campaign API in one place
     Campaign,
     CampaignSpec,
     Record,
+    campaign_label,
     draw_records,
     fault_classes,
     is_campaign_file,
@@ -213,7 +214,8 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, *,
     with OutDirLock(out_dir):
         # The manifest first: the folder is ours from now on, so an interrupted campaign
         # resumes into it (the parts and the cache are already there).
-        write_text_atomic(json.dumps({"campaign": campaign.name, "source": campaign.source,
+        write_text_atomic(json.dumps({"campaign": campaign.name,
+                                      "source": campaign_label(campaign.source),
                                       "n_records": spec.n_records, "seed": spec.seed},
                                      indent=2, sort_keys=True), out_dir / MANIFEST)
         return _run(campaign, out_dir, names, workers=workers, scheduler=scheduler,
@@ -265,8 +267,8 @@ def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progr
                "plan_workers": n_workers,
                "stage_s": pipeline.stage_s,
                "cache_invalid": list(cache.invalid),
-               "scheduler": scheduler or f"LocalCluster({workers or 'all cores'})"},
-        provenance={"campaign": campaign.source, "seed": spec.seed,
+               "scheduler": scheduler or f"LocalCluster({workers or os.cpu_count() or 1})"},
+        provenance={"campaign": campaign_label(campaign.source), "seed": spec.seed,
                     "spec": to_mapping(spec)})
     from study.campaign_report import write_campaign_outputs
 

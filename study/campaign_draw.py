@@ -140,6 +140,26 @@ def load_campaign(path: str | Path) -> Campaign:
                     estimators=tuple(est) if est is not None else None, source=str(path))
 
 
+def campaign_label(source: str | Path) -> str:
+    """How a report names a campaign file so that it holds on another machine: a shipped
+    campaign as ``study/studies/<name>.toml``, any other file by the path it was given, each
+    with the SHA-256 of its bytes (``""``: no file)."""
+    from importlib import resources
+
+    from study.atomic import file_sha256
+
+    if not str(source):
+        return ""
+    path = Path(source)
+    shipped = Path(str(resources.files("study.studies")))
+    try:
+        shown = f"study/studies/{path.resolve().relative_to(shipped.resolve())}"
+    except ValueError:
+        shown = str(source)
+    digest = file_sha256(path) if path.is_file() else "n/a"
+    return f"{shown} (sha256 {digest})"
+
+
 def is_campaign_file(path: str | Path) -> bool:
     """Whether a TOML file is a campaign (has a ``[campaign]`` table)."""
     try:

@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from study.campaign_draw import campaign_label
+
 #: A record with less lateral velocity than this (RMS of true vy, m/s) cannot fail: there is
 #: nothing to estimate and any small error is a large normalised one.
 MIN_EXCITATION_M_S = 0.05
@@ -160,7 +162,7 @@ def render(result) -> str:
         "## Provenance",
         "",
         f"- toolkit {package_version()}, commit {git_commit()}, generated {now_utc()}",
-        f"- campaign file: {c.source}",
+        f"- campaign file: {campaign_label(c.source)}",
         f"- machine: {json.dumps(machine())}",
         "- spec: `" + json.dumps(result.provenance.get("spec", {}), sort_keys=True) + "`",
         "",

@@ -146,3 +146,20 @@ def test_cover_design_refuses_too_few_records():
     spec = CampaignSpec(n_records=3, design="cover", vehicles=("sedan_d", "suv"))
     with pytest.raises(ConfigError, match="n_records"):
         draw_records(spec)
+
+
+def test_a_report_names_the_campaign_file_as_it_holds_on_another_machine(tmp_path):
+    """A shipped campaign by its place in the package, another file by the path it was given,
+    each with its bytes' hash (the absolute path of this checkout meant nothing elsewhere)."""
+    from importlib import resources
+
+    from study.atomic import file_sha256
+    from study.campaign import campaign_label
+
+    shipped = resources.files("study.studies") / "robustness.toml"
+    assert campaign_label(shipped) == (f"study/studies/robustness.toml "
+                                       f"(sha256 {file_sha256(shipped)})")
+    mine = tmp_path / "mine.toml"
+    mine.write_text("[campaign]\nn_records = 2\n")
+    assert campaign_label(mine) == f"{mine} (sha256 {file_sha256(mine)})"
+    assert campaign_label("") == ""
