@@ -30,7 +30,8 @@ import numpy as np
 from vehicle.params import VehicleParams
 
 __all__ = ["PER_RUN_POWERTRAIN_FIELDS", "PER_RUN_TYRE_FIELDS", "SHARED_VEHICLE_FIELDS",
-           "batch_key", "check_batch", "per_run"]
+           "batch_key", "check_batch", "distinct", "per_run",
+           "per_run_vehicles"]
 
 #: Vehicle fields that must be equal within a batch (every other float field, and ``name``,
 #: may differ).
@@ -71,12 +72,36 @@ def batch_key(vehicle: VehicleParams) -> tuple[Any, ...]:
     return tuple(key)
 
 
+def per_run_vehicles(vehicle: VehicleParams | Sequence[VehicleParams], n: int
+                     ) -> list[VehicleParams]:
+    """One parameter set per run: ``vehicle`` repeated ``n`` times, or the sequence checked
+    to hold ``n`` sets (a ValueError names the counts)."""
+    vehicles = [vehicle] * n if isinstance(vehicle, VehicleParams) else list(vehicle)
+    if len(vehicles) != n:
+        raise ValueError(f"vehicle: expected one VehicleParams per run ({n}), got "
+                         f"{len(vehicles)}")
+    return vehicles
+
+
+def distinct(values: Sequence[Any]) -> tuple[list[Any], np.ndarray]:
+    """The distinct objects of a per-run sequence (by identity, first-seen order) and the
+    index of each run's in that list (intp array (n,))."""
+    index: dict[int, int] = {}
+    unique: list[Any] = []
+    for v in values:
+        if id(v) not in index:
+            index[id(v)] = len(unique)
+            unique.append(v)
+    return unique, np.array([index[id(v)] for v in values], dtype=np.intp)
+
+
 def check_batch(vehicles: Sequence[VehicleParams]) -> None:
     """Raise ValueError naming the first shared parameter that differs within ``vehicles``."""
-    first = vehicles[0]
-    ref = batch_key(first)
-    for i, v in enumerate(vehicles):
-        key = batch_key(v)
+    unique, row = distinct(vehicles)
+    keys = [batch_key(v) for v in unique]
+    ref = keys[0]
+    for i, j in enumerate(row.tolist()):
+        key = keys[j]
         if key == ref:
             continue
         for (name, a), (_, b) in zip(ref, key, strict=True):

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vehicle.batch_params import check_batch, per_run
+from vehicle.batch_params import distinct, per_run, per_run_vehicles
 from vehicle.config import check_range, param
 from vehicle.params import VehicleParams
 
@@ -235,7 +235,7 @@ class _SteeringDriver:
     """What both preview drivers hold: the gains, the car's steering geometry and the arm's
     state (held angle, target, time of the next control update).
 
-    ``vehicle`` is one parameter set for the batch or one per run (a batch of perturbed
+    ``vehicle`` is one parameter set for the batch or one per run (cars and their perturbed
     variants, :mod:`vehicle.batch_params`): the driver knows the car it drives, so each run's
     gains are designed for its own vehicle; :attr:`vehicles` lists the distinct sets and
     :attr:`vehicle_index` gives each run's.
@@ -243,18 +243,8 @@ class _SteeringDriver:
 
     def __init__(self, n: int, vehicle: VehicleParams | Sequence[VehicleParams],
                  gains: PreviewGains | None) -> None:
-        per_run_sets = [vehicle] * n if isinstance(vehicle, VehicleParams) else list(vehicle)
-        if len(per_run_sets) != n:
-            raise ValueError(f"vehicle: expected one VehicleParams per run ({n}), got "
-                             f"{len(per_run_sets)}")
-        check_batch(per_run_sets)
-        index: dict[int, int] = {}
-        self.vehicles: list[VehicleParams] = []
-        for v in per_run_sets:
-            if id(v) not in index:
-                index[id(v)] = len(self.vehicles)
-                self.vehicles.append(v)
-        self.vehicle_index = np.array([index[id(v)] for v in per_run_sets], dtype=np.intp)
+        per_run_sets = per_run_vehicles(vehicle, n)
+        self.vehicles, self.vehicle_index = distinct(per_run_sets)
         self.g = gains or PreviewGains()
         self.ratio = per_run([v.steering_ratio for v in per_run_sets])
         self.lf = per_run([v.cog_to_front_axle_m for v in per_run_sets])

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vehicle.batch_params import per_run
+from vehicle.batch_params import per_run, per_run_vehicles
 from vehicle.config import ConfigError
 from vehicle.course import (  # noqa: F401  (CONE_SPACING_M, ISO3888_OFFSET_M re-exported)
     CONE_SPACING_M,
@@ -353,7 +353,7 @@ class LaneChangeProgram(_DrivenForward):
         from vehicle.driver import PreviewPathFollower
 
         self.n = len(scenarios)
-        vehicles = _per_run_vehicles(vehicle, self.n)
+        vehicles = per_run_vehicles(vehicle, self.n)
         self.target = np.array([s.speed_m_s for s in scenarios])
         # Each run's course (its lane widths follow the car's width), outline and planned path
         # are its own car's: a batch may hold several cars and their payload variants (the
@@ -435,7 +435,7 @@ class CircleProgram(_DrivenForward):
         from vehicle.driver import CircleFollower
 
         self.n = len(scenarios)
-        vehicle = _per_run_vehicles(vehicle, self.n)
+        vehicle = per_run_vehicles(vehicle, self.n)
         self.final = np.array([s.speed_m_s for s in scenarios])
         self.ramp = np.array([s.speed_ramp_m_s2 for s in scenarios])
         self.start = np.minimum(CIRCLE_START_M_S, self.final)
@@ -458,15 +458,6 @@ class CircleProgram(_DrivenForward):
 
     def metadata(self) -> dict[str, np.ndarray]:
         return {"cone_hits": np.full(self.n, -1)}
-
-
-def _per_run_vehicles(vehicle: VehicleParams | Sequence[VehicleParams], n: int
-                      ) -> list[VehicleParams]:
-    vehicles = [vehicle] * n if isinstance(vehicle, VehicleParams) else list(vehicle)
-    if len(vehicles) != n:
-        raise ValueError(f"vehicle: expected one VehicleParams per run ({n}), got "
-                         f"{len(vehicles)}")
-    return vehicles
 
 
 class _Rows:
@@ -492,7 +483,7 @@ class MixedProgram:
     def __init__(self, scenarios: list[Scenario],
                  vehicle: VehicleParams | Sequence[VehicleParams]) -> None:
         self.n = len(scenarios)
-        vehicles = _per_run_vehicles(vehicle, self.n)
+        vehicles = per_run_vehicles(vehicle, self.n)
         rows: dict[str, list[int]] = {}
         for i, s in enumerate(scenarios):
             rows.setdefault(program_family(s), []).append(i)

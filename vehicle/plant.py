@@ -29,7 +29,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from vehicle.batch_params import check_batch, per_run
+from vehicle.batch_params import check_batch, distinct, per_run
 from vehicle.params import GRAVITY_M_S2, TyreParams, VehicleParams
 from vehicle.plant_params import COLUMNS, run_properties
 from vehicle.powertrain import Powertrain, PowertrainBatch
@@ -125,16 +125,15 @@ class Plant:
             check_batch(vehicles)
         p = vehicles[0]
         self.p = p  # the shared parameters (and, for one set, all of them)
-        #: batch size the per-run parameters are for (None: any, the parameters are shared).
-        self.n_runs = len(vehicles) if len(vehicles) > 1 else None
         self.side = np.array([-1.0, 1.0, -1.0, 1.0])  # tyre mounting: -1 left, +1 right
         # Every car with the same tyre on both axles: the relaxation lengths are one number per
         # run (else one per wheel).
         self.one_tyre = all(v.same_tyre_on_both_axles for v in vehicles)
         # Everything the step reads from the parameters: a float (or per-wheel array) shared
         # by the batch, or an array over its runs (a column per wheel) where the runs differ.
-        per_vehicle = {id(v): run_properties(v, self.one_tyre) for v in vehicles}
-        rows = [per_vehicle[id(v)] for v in vehicles]
+        unique, row = distinct(vehicles)
+        derived = [run_properties(v, self.one_tyre) for v in unique]
+        rows = [derived[i] for i in row]
         for name in rows[0]:
             if name not in ("mass_matrix_inv", "driven_idx", "free_idx"):
                 setattr(self, name, per_run([r[name] for r in rows], column=name in COLUMNS))
@@ -189,8 +188,8 @@ class Plant:
         tf = p.tyre_front
         self.tyre_law: TyreParams | TyreBatch = tf
         if any(v.tyre_front is not tf or v.tyre_rear is not tf for v in vehicles):
-            self.tyre_law = TyreBatch.axles([v.tyre_front for v in vehicles],
-                                            [v.tyre_rear for v in vehicles])
+            self.tyre_law = TyreBatch([v.tyre_front for v in vehicles],
+                                      [v.tyre_rear for v in vehicles])
 
     def wheels(self, values: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """Columns ``idx`` (:attr:`driven_idx` or :attr:`free_idx`) of per-wheel ``values``

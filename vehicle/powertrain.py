@@ -181,22 +181,19 @@ class PowertrainBatch:
     """
 
     def __init__(self, params) -> None:
-        params = list(params)
-        index: dict[int, int] = {}
-        distinct: list[Powertrain] = []
-        for p in params:
-            if id(p) not in index:
-                index[id(p)] = len(distinct)
-                distinct.append(Powertrain(p))
-        self.shared = distinct[0]
+        from vehicle.batch_params import distinct
+
+        unique, row = distinct(list(params))
+        powertrains = [Powertrain(p) for p in unique]
+        self.shared = powertrains[0]
         self.p = self.shared.p
         #: index of each run's powertrain in the stacked tables.
-        self.row = np.array([index[id(p)] for p in params], dtype=np.intp)
-        maps = [pt._map for pt in distinct]
+        self.row = row
+        maps = [pt._map for pt in powertrains]
         if any(m[1:] != maps[0][1:] for m in maps):
             raise ValueError("params: the engine maps of one batch must share their breakpoints")
         self._flat = np.stack([m[0] for m in maps])  # (powertrains, grid points)
-        self._ratios = np.stack([pt._ratio_table for pt in distinct])
+        self._ratios = np.stack([pt._ratio_table for pt in powertrains])
 
     def engine_torque(self, throttle: np.ndarray, engine_speed: np.ndarray) -> np.ndarray:
         """:meth:`Powertrain.engine_torque`, each run on its own map (first axis: runs)."""

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from vehicle.batch_params import batch_key
+from vehicle.batch_params import batch_key, per_run_vehicles
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES, WHEEL_SPEED_NAMES
 from vehicle.dataset import Dataset
 from vehicle.driver import SpeedController
@@ -95,11 +95,8 @@ def simulate_batch(
     duration = max(s.record_duration_s for s in scenarios)
     n_steps = int(round(duration / dt))
     n = len(scenarios)
-    if not isinstance(vehicle, VehicleParams):
-        vehicle = list(vehicle)
-        if len(vehicle) != n:
-            raise ValueError(f"vehicle: expected one VehicleParams per scenario ({n}), got "
-                             f"{len(vehicle)}")
+    if not isinstance(vehicle, VehicleParams):  # (one shared set keeps the single-car path)
+        vehicle = per_run_vehicles(vehicle, n)
     plant = Plant(vehicle)
     program = make_program(scenarios, vehicle)
     mu = np.array([s.mu for s in scenarios])

@@ -227,43 +227,31 @@ def _coef(p: TyreParams) -> _Coef:
 
 
 class TyreBatch:
-    """Per-run (and per-wheel) tyres of a batch for :func:`tyre_forces`.
-
-    ``TyreBatch(tyres)``: row ``i`` of every array argument (its first axis) is evaluated with
-    ``tyres[i]``. :meth:`axles` gives each run a front and a rear tyre, for arguments of shape
-    (n, 4) in the plant's wheel order (FL, FR, RL, RR), so a batch of cars with different
-    tyres, or a tyre per axle, still takes one call for all wheels.
+    """Per-run tyres of a batch for :func:`tyre_forces`: run ``i`` (row ``i`` of the first axis
+    of every array argument) has ``front[i]`` on wheels FL, FR and ``rear[i]`` on RL, RR (the
+    last axis, of length 4, in the plant's wheel order), so a batch of cars with different
+    tyres, or a tyre per axle, takes one call for all wheels.
 
     Only :data:`vehicle.batch_params.PER_RUN_TYRE_FIELDS` may differ between the tyres (they
     enter the law in arithmetic only; the rest decides its branches and cached polynomials).
 
     Parameters
     ----------
-    tyres : sequence of TyreParams
-        One per run.
+    front, rear : sequence of TyreParams
+        One per run each.
 
     Raises
     ------
     ValueError
-        If another field differs (the message names it and the run).
+        If another field differs (the message names it and the run), or the lengths differ.
     """
 
-    def __init__(self, tyres: Sequence[TyreParams]) -> None:
-        tyres = list(tyres)
-        self.n = len(tyres)
-        self.coef = _merge([[t] for t in tyres], "tyres")
-
-    @classmethod
-    def axles(cls, front: Sequence[TyreParams], rear: Sequence[TyreParams]) -> TyreBatch:
-        """Run ``i`` has ``front[i]`` on wheels FL, FR and ``rear[i]`` on RL, RR (the last
-        axis of the arguments, of length 4)."""
+    def __init__(self, front: Sequence[TyreParams], rear: Sequence[TyreParams]) -> None:
         front, rear = list(front), list(rear)
         if len(front) != len(rear):
             raise ValueError(f"rear: expected one tyre per run ({len(front)}), got {len(rear)}")
-        out = object.__new__(cls)
-        out.n = len(front)
-        out.coef = _merge([[f, f, r, r] for f, r in zip(front, rear, strict=True)], "tyres")
-        return out
+        self.n = len(front)
+        self.coef = _merge([[f, f, r, r] for f, r in zip(front, rear, strict=True)], "tyres")
 
 
 def _merge(rows: list[list[TyreParams]], name: str) -> _Coef:
@@ -366,7 +354,7 @@ def tyre_forces(
         Road friction (1), > 0; 1.0 is the road the tyre was measured on.
     p : TyreParams or TyreBatch
         Magic Formula coefficients; a :class:`TyreBatch` gives each row (first axis) of the
-        inputs its own tyre.
+        inputs its own front and rear tyre (last axis: the four wheels).
     side : array_like, default 1.0
         +1 for a right-side tyre, -1 for a left-side (mirrored) tyre.
     alpha_is_tangent : bool, default False

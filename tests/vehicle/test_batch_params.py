@@ -130,7 +130,7 @@ def test_per_run_parameters_are_shared_values_when_all_runs_agree():
     np.testing.assert_array_equal(per_run([1.0, 2.0]), [1.0, 2.0])
     assert per_run([1.0, 2.0], column=True).shape == (2, 1)
     plant = Plant([VP, VP])
-    assert plant.mass_kg == VP.mass_kg and plant.n_runs == 2
+    assert isinstance(plant.mass_kg, float) and plant.mass_kg == VP.mass_kg
     mixed = Plant([VP, HEAVY])
     np.testing.assert_array_equal(mixed.mass_kg, [VP.mass_kg, HEAVY.mass_kg])
     assert mixed.wheel_x.shape == (2, 4)
