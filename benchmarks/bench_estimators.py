@@ -4,10 +4,10 @@ per-step path, in the same process on the same 200 Hz stream.
 Run: ``python benchmarks/bench_estimators.py [--seconds 20] [--repeats 5] [--baselines]
 [--all]``.
 
-``run`` is the compiled batch path (the whole step looped in generated C, see
-:mod:`estimators.gaussian_batch`, :mod:`estimators.observers_batch`); the per-step path is
-:meth:`estimators.base.Estimator.run`, the loop over ``step`` that streaming uses (what ``run``
-was before the batch path). Both include ``reset`` and the stream's validation; the best of
+``run`` loops the estimator's one compiled step over the record in generated C
+(:mod:`estimators.scan`); the per-step path is the loop over ``step`` that streaming uses (the
+same compiled step, called once per sample). Both include ``reset`` and the stream's
+validation; the best of
 ``--repeats`` is reported. Issue 10's target: EKF ``run`` <= 2 us per sample. ``--baselines``
 adds filterpy's ExtendedKalmanFilter / UnscentedKalmanFilter with the CasADi model called
 naively per step (one call each for f, F, h, H; one per sigma point).
@@ -115,15 +115,9 @@ def main() -> None:
 
 
 def _backend(name: str) -> str:
-    """Which backend the estimator's compiled loop got ("c" or the "casadi" fallback)."""
-    from estimators import gaussian, kinematic, observers_batch
-
-    pools = {"kinematic": kinematic._SCAN.values(),
-             "luenberger": observers_batch._RUNNERS.values(),
-             "sliding_mode": observers_batch._RUNNERS.values()}
-    scans = list(pools[name]) if name in pools else [
-        r.scan for key, r in gaussian._BATCH_CACHE.items() if key[0]._kind == name]
-    return ",".join(sorted({s.backend for s in scans})) or "-"
+    """Which backend the estimator's compiled step got ("c" or the "casadi" fallback)."""
+    est = estimators.make(name).reset()
+    return est._scan().backend
 
 
 if __name__ == "__main__":

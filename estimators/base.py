@@ -29,6 +29,9 @@ OUTPUT_UNITS: dict[str, str] = {
     "yaw_rate": "rad/s",
     "vy_var": "m^2/s^2",  # variance of the vy estimate
 }
+#: Diagnostic columns ``run`` adds after the outputs for an estimator with ``tags.gives_nis``:
+#: the normalised innovation squared [1] and its degrees of freedom [1] after each sample.
+DIAGNOSTIC_COLUMNS: tuple[str, ...] = ("nis", "nis_dof")
 #: Non-channel columns a dataset's samples table may carry next to the channels.
 BOOKKEEPING_COLUMNS: tuple[str, ...] = ("run_id",)
 
@@ -76,7 +79,10 @@ class Estimator:
 
     Subclasses set :attr:`required_channels`, :attr:`outputs`, :attr:`tags` and
     :attr:`_parameter_constraints`, and implement :meth:`_reset` and :meth:`_step`; :meth:`step`
-    and :meth:`run` are shared, so ``run`` equals the ``step`` loop by construction.
+    and :meth:`run` are shared, so ``run`` equals the ``step`` loop by construction. An
+    estimator defined by one compiled symbolic step derives from
+    :class:`estimators.scan.ScanEstimator` instead, whose ``step`` and ``run`` evaluate that
+    one step.
 
     Optional hooks, with defaults here, that the study runner reads (override as needed):
 
@@ -164,6 +170,11 @@ class Estimator:
             return {}
         return {"nis": float(self.nis_), "nis_dof": float(self.nis_dof_)}  # type: ignore[attr-defined]
 
+    def run_columns(self) -> list[str]:
+        """The columns :meth:`run` returns: ``t``, the outputs, and with ``tags.gives_nis``
+        the :data:`DIAGNOSTIC_COLUMNS`."""
+        return ["t", *self.outputs, *(DIAGNOSTIC_COLUMNS if self.tags.gives_nis else ())]
+
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
         return f"{type(self).__name__}({args})"
@@ -250,7 +261,8 @@ class Estimator:
         Returns
         -------
         DataFrame
-            Column ``t`` and one column per output.
+            Column ``t``, one column per output and, with ``tags.gives_nis``, the columns
+            ``nis`` and ``nis_dof`` (:meth:`diagnostics` after each sample's ``step``).
 
         Raises
         ------
@@ -261,11 +273,17 @@ class Estimator:
         self.validate_params()  # before required_channels, which may read a parameter
         t, z = validate_stream(stream, self.required_channels)
         self.reset()
-        out = np.empty((len(t), len(self.outputs)))
+        nis = self.tags.gives_nis
+        columns = [*self.outputs, *DIAGNOSTIC_COLUMNS] if nis else list(self.outputs)
+        out = np.empty((len(t), len(columns)))
         advance = self._advance
+        n_out = len(self.outputs)
         for k, (tk, zk) in enumerate(zip(t.tolist(), z.tolist(), strict=True)):
-            out[k] = advance(tk, tuple(zk))
-        frame = pd.DataFrame(out, columns=list(self.outputs))
+            out[k, :n_out] = advance(tk, tuple(zk))
+            if nis:
+                diag = self.diagnostics()
+                out[k, n_out:] = diag["nis"], diag["nis_dof"]
+        frame = pd.DataFrame(out, columns=columns)
         frame.insert(0, "t", t)
         return frame
 
@@ -295,23 +313,6 @@ class Estimator:
         Return the outputs in :attr:`outputs` order.
         """
         raise NotImplementedError
-
-
-def compiled_run_applies(est: Estimator) -> bool:
-    """Whether a class's compiled batch ``run`` reproduces ``est``'s own Python step.
-
-    A compiled ``run`` mirrors the Python step logic of the class it was written for: the
-    nearest class in ``type(est)``'s MRO that names, in its own body, the methods it mirrors
-    (``compiled_step_logic``: its ``_step``, ``_reset``, ...). A subclass that redefines one of
-    them changes what ``step`` computes and the compiled path does not know it: such an
-    estimator must take the step loop (:meth:`Estimator.run`), so that ``run`` stays equal to
-    it as the interface promises.
-    """
-    cls = type(est)
-    owner = next((c for c in cls.__mro__ if "compiled_step_logic" in c.__dict__), None)
-    if owner is None:
-        return False
-    return all(getattr(cls, name) is getattr(owner, name) for name in owner.compiled_step_logic)
 
 
 def _finite_or_nan(value: Any) -> float:

@@ -246,6 +246,14 @@ CASADI_SYMBOL_EXPORT int {name}_scan(const casadi_real* carry0, const casadi_rea
   if (cur != carry) memcpy(carry, cur, {n_carry} * sizeof(casadi_real));
   return 0;
 }}
+/* One row: p = (carry, row, consts, carry_next, row_out); carry_next must not be carry. */
+CASADI_SYMBOL_EXPORT int {name}_once(casadi_real** p, casadi_int* iw, casadi_real* w) {{
+  const casadi_real* arg[{sz_arg}];
+  casadi_real* res[{sz_res}];
+  arg[0] = p[0]; arg[1] = p[1]; arg[2] = p[2];
+  res[0] = p[3]; res[1] = p[4];
+  return {name}(arg, res, iw, w, 0);
+}}
 """
 _SCANS: dict[str, ctypes.CDLL | None] = {}
 
@@ -309,6 +317,86 @@ class ScanFunction:
         if self._c_fn(*ptr, n, *ptr_out) != 0:
             raise FloatingPointError(f"{self.fn.name()}: generated code reported an error")
         return carry, outs
+
+
+class ScanWorkspace:
+    """One caller's buffers for short calls of a :class:`ScanFunction` (a streamed sample).
+
+    A call of :class:`ScanFunction` allocates its buffers and looks up their addresses, which
+    costs more than the step itself for one row; a workspace does both once, and calls the
+    step through the library's one-row entry point (``<name>_once``) with its arguments
+    prepared. The carry is double-buffered: :attr:`carry` is the current one. Not shared
+    between threads (ctypes releases the GIL during the call).
+
+    Attributes
+    ----------
+    rows : ndarray, shape (max_rows, n_row)
+        The rows of the next call (the first ``n`` of them).
+    consts : ndarray, shape (n_const,)
+        The constants.
+    outs : ndarray, shape (max_rows, n_out)
+        Each row's output after a call.
+    consts_of : ndarray or None
+        The array :attr:`consts` was last copied from (the caller's check).
+    """
+
+    def __init__(self, scan: ScanFunction, max_rows: int = 64) -> None:
+        self.scan = scan
+        self.max_rows = max_rows
+        self._carries = (np.zeros(scan.n_carry), np.zeros(scan.n_carry))
+        self._cur = 0
+        self.rows = np.zeros((max_rows, scan.n_row))
+        self.consts = np.zeros(scan.n_const)
+        self.outs = np.zeros((max_rows, scan.n_out))
+        self.consts_of: np.ndarray | None = None
+        self._once = None
+        if scan._lib is not None:
+            once = getattr(scan._lib, f"{scan.fn.name()}_once")
+            once.restype = ctypes.c_int
+            once.argtypes = [ctypes.c_void_p] * 3
+            self._iw = np.zeros(max(scan.fn.sz_iw(), 1), dtype=np.int64)
+            self._w = np.zeros(max(scan.fn.sz_w(), 1))
+            iw, w = ctypes.c_void_p(self._iw.ctypes.data), ctypes.c_void_p(self._w.ctypes.data)
+            n_row, n_out = scan.n_row * 8, scan.n_out * 8  # bytes per row
+            # Per row k and per parity: (carry in, row k, consts, carry out, output row k).
+            self._args = [[], []]
+            for k in range(max_rows):
+                for parity in (0, 1):
+                    ptrs = (ctypes.c_void_p * 5)(
+                        self._carries[parity].ctypes.data, self.rows.ctypes.data + k * n_row,
+                        self.consts.ctypes.data, self._carries[1 - parity].ctypes.data,
+                        self.outs.ctypes.data + k * n_out)
+                    self._args[parity].append((ptrs, iw, w))
+            self._once = once
+
+    @property
+    def carry(self) -> np.ndarray:
+        """The current carry (read by the next call, replaced by the carry after it)."""
+        return self._carries[self._cur]
+
+    def load(self, carry: np.ndarray) -> np.ndarray:
+        """Copy ``carry`` into the current carry buffer; returns that buffer."""
+        buf = self._carries[self._cur]
+        buf[:] = carry
+        return buf
+
+    def __call__(self, n: int) -> np.ndarray:
+        """Run the step over the first ``n`` rows; returns the carry after them."""
+        scan = self.scan
+        if self._once is None:
+            carry = casadi.DM(self._carries[self._cur])
+            for k in range(n):
+                carry, out = scan.fn(carry, self.rows[k], self.consts)
+                self.outs[k] = np.asarray(out).ravel()
+            self._cur = 1 - self._cur
+            self._carries[self._cur][:] = np.asarray(carry).ravel()
+            return self._carries[self._cur]
+        once = self._once
+        for k in range(n):
+            if once(*self._args[self._cur][k]) != 0:
+                raise FloatingPointError(f"{scan.fn.name()}: generated code reported an error")
+            self._cur = 1 - self._cur
+        return self._carries[self._cur]
 
 
 def compiled_scan(fn: casadi.Function) -> ScanFunction:
@@ -376,6 +464,20 @@ class Layout:
                                  f"expected {s.stop - s.start}")
             cols.append(part)
         return casadi.vertcat(*cols)
+
+    def values(self, parts: dict[str, object]) -> np.ndarray:
+        """One flat float vector from numeric values of every field (matrices column-major)."""
+        missing = set(self.slices) - set(parts)
+        if missing:
+            raise KeyError(f"Layout.values: fields {sorted(missing)} not given")
+        out = np.empty(self.size)
+        for name, s in self.slices.items():
+            part = np.asarray(parts[name], dtype=float).ravel(order="F")
+            if part.size != s.stop - s.start:
+                raise ValueError(f"Layout.values: field {name} has {part.size} entries, "
+                                 f"expected {s.stop - s.start}")
+            out[s] = part
+        return out
 
     def symbol(self, name: str) -> casadi.SX:
         """A symbolic vector of this layout's size."""

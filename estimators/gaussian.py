@@ -9,14 +9,15 @@ covariance hygiene and the divergence guard.
 The state includes the offsets of the yaw-rate and ay channels (:class:`estimators.model.State`
 ``YAW_RATE_BIAS``, ``AY_BIAS``; a 1.75 deg road bank puts 0.3 m/s^2 of gravity into ay).
 
-The whole step (propagation, gate, update, adaptation) is one symbolic CasADi graph, compiled
-to C once per parameter set (:mod:`estimators.codegen`): a step costs one call. The algebra is
-filterpy's (``filterpy.kalman.ExtendedKalmanFilter``, ``UnscentedKalmanFilter`` with
-``MerweScaledSigmaPoints``); the tests check the two agree step by step.
-
-``run`` goes further: everything a step does, the Python parts below included, is one symbolic
-function looped over the whole record in generated C (:mod:`estimators.gaussian_batch`); the
-tests check it equals the ``step`` loop (outputs, events, diagnostics).
+The filter's update (propagation, gate, update, adaptation) is one symbolic CasADi graph
+(:meth:`GaussianFilter.step_function`); its algebra is filterpy's
+(``filterpy.kalman.ExtendedKalmanFilter``, ``UnscentedKalmanFilter`` with
+``MerweScaledSigmaPoints``), and the tests check the two agree step by step. Everything else a
+sample meets (plausibility guard, motion gate, standstill, first sample, divergence guard, NIS
+and likelihood sums) is written around it once, symbolically, in
+:func:`estimators.gaussian_step.full_step`: the filter's one step, compiled to C once per
+parameter set, evaluated by ``step`` on one sample and looped over a record by ``run``
+(:mod:`estimators.scan`).
 
 Missing measurements: a channel without a finite reading gets mask 0. Its row of the predicted
 measurement covariance and of the cross covariance is zeroed and its innovation is 0, so its
@@ -42,14 +43,12 @@ Standstill and reverse (:mod:`estimators.robust`): vy is pulled to zero, vx foll
 measurement, the yaw rate is zero; at rest the offsets keep being estimated from the readings
 (the true yaw rate and ay are zero) by a scalar Kalman update per channel, with a noise estimate
 of its own (idle engine vibration is not the noise met while driving). Nothing is integrated
-through the model.
+through the model. A re-initialisation (divergence guard) keeps the offsets learnt so far.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
-from collections import Counter
 from collections.abc import Callable, Iterable
 from functools import lru_cache
 from pathlib import Path
@@ -59,15 +58,23 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 
-from estimators.base import Estimator, Tags, compiled_run_applies, validate_stream
-from estimators.codegen import compiled
-from estimators.kalman_update import gated_adaptive_update, leading_minors, packed
+from estimators.base import Tags
+from estimators.codegen import Layout, ScanFunction, compiled_scan
+from estimators.gaussian_step import (
+    CHANNELS,
+    CONSTS,
+    MAX_STEP_S,
+    OUT,
+    ROW,
+    carry_layout,
+    full_step,
+)
+from estimators.kalman_update import gated_adaptive_update, leading_minors
 from estimators.model import (
     DEFAULT_VEHICLE,
     N_U,
     N_X,
     N_Y,
-    Input,
     Output,
     SingleTrackModel,
     State,
@@ -75,21 +82,23 @@ from estimators.model import (
 )
 from estimators.noise import FilterNoise, available_noise, load_noise
 from estimators.params import SingleTrackParams, load_single_track
-from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
+from estimators.robust import (
+    GUARD_CHANNELS,
+    GUARD_START,
+    MOTION_CODE,
+    GuardLimits,
+    Motion,
+    record_guard_events,
+)
+from estimators.scan import ScanEstimator
+from estimators.tuning import tune_process_noise
 from estimators.validation import AnyOf, Boolean, InstanceOf, Interval, Nullable, PathLike, Tuple
+from vehicle.config import to_mapping
 
-_STEP_CACHE: dict[tuple, tuple[ca.Function, dict]] = {}
-#: Compiled full steps of the batch path (:mod:`estimators.gaussian_batch`), per graph.
-_BATCH_CACHE: dict[tuple, Any] = {}
-#: Longest interval [s] integrated in one Runge-Kutta step; longer gaps are split.
-MAX_STEP_S = 0.02
+#: Compiled full steps, per filter class and graph parameters.
+_SCANS: dict[tuple, ScanFunction] = {}
 #: Gate value that accepts everything (a finite stand-in for infinity in the compiled graph).
 NO_GATE = 1e30
-#: Std of vy [m/s] and of the yaw rate [rad/s] at rest (the car is not moving sideways).
-REST_STD = {State.VY: 0.02, State.YAW_RATE: 0.005}
-LOG_2PI = math.log(2.0 * math.pi)
-#: (state, output) pairs: each offset and the channel it shifts.
-BIAS_OF = ((State.YAW_RATE_BIAS, Output.YAW_RATE), (State.AY_BIAS, Output.AY))
 
 
 _LOADED: dict[tuple, Any] = {}
@@ -120,7 +129,7 @@ def _shipped_noise() -> tuple[str, ...]:
     return tuple(available_noise())
 
 
-class GaussianFilter(Estimator):
+class GaussianFilter(ScanEstimator):
     """Base of the EKF and the UKF; see the module docstring.
 
     Parameters
@@ -172,14 +181,11 @@ class GaussianFilter(Estimator):
         Rest, forward or reverse (:mod:`estimators.robust`).
     """
 
-    required_channels = ("steering_wheel_angle", "ax", "yaw_rate", "ay", "vx")
+    required_channels = CHANNELS
     outputs = ("vy", "vx", "yaw_rate", "vy_var")
     tags = Tags(gives_covariance=True, gives_nis=True)
-    #: The Python methods the compiled ``run`` mirrors
-    #: (:func:`~estimators.base.compiled_run_applies`).
-    compiled_step_logic: ClassVar[tuple[str, ...]] = (
-        "_step", "_reset", "_rest_step", "_initialise", "_outputs", "_adapt_weight",
-        "_gate_rejected", "_record_gate_rejection")
+    row_layout = ROW
+    out_layout = OUT
     _kind: ClassVar[str] = ""
     #: The step takes the estimated vx as an extra input after :class:`Input` (linear KF).
     _schedules_on_vx: ClassVar[bool] = False
@@ -278,8 +284,6 @@ class GaussianFilter(Estimator):
         """What the filter reads beyond its parameters, resolved: the noise file in use (the
         shipped tuning when ``noise`` is None) and the single-track parameters, so that
         editing either invalidates cached estimates."""
-        from vehicle.config import to_mapping
-
         return {"noise": to_mapping(self.resolved_noise()),
                 "vehicle": to_mapping(load_single_track(self.vehicle))}
 
@@ -306,8 +310,6 @@ class GaussianFilter(Estimator):
         truths : iterable of DataFrame, optional
             Ignored.
         """
-        from estimators.tuning import tune_process_noise
-
         self.validate_params()
         streams = list(streams)
         params = self.get_params()
@@ -326,273 +328,128 @@ class GaussianFilter(Estimator):
     def _reset(self) -> None:
         params = cached_load(load_single_track, self.vehicle)
         noise = self.resolved_noise()
-        model = single_track(params, self.mu_nominal, self.low_speed_m_s)
-        key = (type(self), self._graph_key())
-        if key not in _STEP_CACHE:
-            _STEP_CACHE[key] = packed(self.build_step(model))
-        self.fn_ = compiled(_STEP_CACHE[key][0])
-        self.layout_ = _STEP_CACHE[key][1]
-        lay = self.layout_
-        w = self.fn_.inputs[0][:, 0]
-        q = noise.process_noise if self.process_noise is None else self.process_noise
-        w[lay["q"]] = np.asarray(q, float)
-        std = noise.measurement_std if self.measurement_std is None else self.measurement_std
-        w[lay["r_var"]] = np.asarray(std, float) ** 2
-        lo, hi = (np.asarray(b, float) ** 2 for b in noise.std_bounds)
-        # An explicit prior outside the file's bounds widens them: the prior is always allowed.
-        w[lay["r_lo"]] = np.minimum(lo, w[lay["r_var"]])
-        w[lay["r_hi"]] = np.maximum(hi, w[lay["r_var"]])
-        w[lay["gate2"]] = noise.gate_sigma**2
+        self.ratio_ = params.steering_ratio
+        self.limits_ = GuardLimits.for_vehicle(params)
         self.adapt_tau_s_ = noise.adapt_time_constant_s
+        key = (type(self), self._graph_key())
+        if key not in _SCANS:
+            model = single_track(params, self.mu_nominal, self.low_speed_m_s)
+            step = self.build_step(model)
+            _SCANS[key] = compiled_scan(full_step(step, self.limits_, step.size1_in(2),
+                                                  self._schedules_on_vx, f"{self._kind}_full"))
+        self.scan_key_ = key
+        self.carry_layout_ = carry_layout(self._n_u())
+        super()._reset()
+
+    def _n_u(self) -> int:
+        """Inputs of the filter's step (the linear KF adds its scheduling speed)."""
+        return N_U + int(self._schedules_on_vx)
+
+    def carry_layout(self) -> Layout:
+        return self.carry_layout_
+
+    def _scan(self) -> ScanFunction:
+        return _SCANS[self.scan_key_]
+
+    def _start(self) -> tuple[np.ndarray, np.ndarray]:
+        noise = self.resolved_noise()
+        q = noise.process_noise if self.process_noise is None else self.process_noise
+        std = noise.measurement_std if self.measurement_std is None else self.measurement_std
+        r_var = np.asarray(std, float) ** 2
+        lo, hi = (np.asarray(b, float) ** 2 for b in noise.std_bounds)
         p0 = np.zeros(N_X)
         p0[[State.VX, State.VY, State.YAW_RATE]] = np.asarray(self.initial_std, float) ** 2
         p0[State.YAW_RATE_BIAS] = noise.initial_yaw_rate_bias_std_rad_s**2
         p0[State.AY_BIAS] = noise.initial_ay_bias_std_m_s2**2
-        self.p0_ = np.diag(p0).ravel(order="F")
-        w[lay["P"]] = self.p0_
-        w[lay["u"]] = 0.0
-        self.ratio_ = model.params.steering_ratio
-        self.guard_ = SampleGuard.for_vehicle(params)
-        self.gate_ = MotionGate()
-        self.started_ = False
-        self.resting_ = False
-        self.nis_ = 0.0
-        self.nis_dof_ = 0
-        self.nll_ = 0.0
-        self.nis_sum_ = 0.0
-        self.nis_dof_sum_ = 0
-        self.rejected_: Counter[str] = self.guard_.rejected
-        self.events_: list[tuple[float, str]] = self.guard_.events
-        self._gated_run = [False] * N_Y
-        self.n_adapted_ = [0] * N_Y
+        consts = CONSTS.values({
+            "q": np.asarray(q, float),
+            # An explicit prior outside the file's bounds widens them: the prior is always
+            # allowed.
+            "r_lo": np.minimum(lo, r_var), "r_hi": np.maximum(hi, r_var),
+            "gate2": noise.gate_sigma**2, "p0": np.diag(p0), "ratio": self.ratio_,
+            "tau": self.adapt_tau_s_, "max_abs_vy": self.max_abs_vy_m_s,
+            "adaptive": float(bool(self.adaptive))})
+        lay = self.carry_layout()
+        zeros = {name: np.zeros(s.stop - s.start) for name, s in lay.slices.items()}
         # At rest the readings are idle vibration, not the noise met while driving: a noise
-        # estimate of its own, used only for the offsets learnt at rest.
-        self.rest_r_var_ = w[lay["r_var"]].copy()
-        self.n_rest_ = [0] * N_Y
+        # estimate of its own (rest_r_var), used only for the offsets learnt at rest.
+        carry = lay.values({**zeros, **GUARD_START, "P": np.diag(p0), "r_var": r_var,
+                            "rest_r_var": r_var})
+        return carry, consts
 
-    @property
-    def innovation_(self) -> np.ndarray:
-        return self.fn_.outputs[0][self.layout_["out_innovation"], 0].copy()
+    def _record(self, t: float, z: np.ndarray, out: np.ndarray) -> None:
+        raw = {ch: float(z[CHANNELS.index(ch)]) for ch in GUARD_CHANNELS}
+        record_guard_events(self.limits_, self.events_, self.rejected_, t, raw, out, OUT)
+        meas = (CHANNELS.index("yaw_rate"), CHANNELS.index("ay"), CHANNELS.index("vx"))
+        rej, first = out[OUT["gate_rejected"]], out[OUT["gate_first"]]
+        for ch in range(N_Y):
+            if rej[ch] > 0:
+                name = Output(ch).name.lower()
+                self.rejected_[name] += 1
+                if first[ch] > 0:
+                    self.events_.append((t, f"{name} gated: innovation beyond the gate (value "
+                                            f"{float(z[meas[ch]]):.4g})"))
+        if out[OUT.index("reinit")] > 0:
+            vy = float(out[OUT.index("reinit_vy")])
+            minors = [float(v) for v in out[OUT["minors"]]]
+            self.events_.append((t, f"re-initialised: vy={vy!r}, minors={minors!r}"))
+
+    def _substeps(self, t: np.ndarray, z: np.ndarray, dt: np.ndarray
+                  ) -> tuple[np.ndarray, None]:
+        # A gap in the time stamps: prediction-only sub-steps of at most MAX_STEP_S.
+        return np.maximum(1, np.ceil(dt / MAX_STEP_S - 1e-9)).astype(np.int64), None
+
+    # --- the carried state, by name ---------------------------------------------------------
+    def _carried_float(self, name: str) -> float:
+        return float(self.carry_[self.carry_layout().index(name)])
 
     @property
     def x_(self) -> np.ndarray:
         """Current state estimate (see :class:`estimators.model.State`)."""
-        return self.fn_.inputs[0][self.layout_["x"], 0].copy()
+        return self.carried("x")
 
     @property
     def P_(self) -> np.ndarray:
         """Current covariance, shape (5, 5)."""
-        return self.fn_.inputs[0][self.layout_["P"], 0].reshape(N_X, N_X, order="F").copy()
+        return self.carried("P").reshape(N_X, N_X, order="F")
 
     @property
     def r_std_(self) -> np.ndarray:
-        return np.sqrt(self.fn_.inputs[0][self.layout_["r_var"], 0])
+        return np.sqrt(self.carried("r_var"))
+
+    @property
+    def innovation_(self) -> np.ndarray:
+        return self.carried("innovation")
 
     @property
     def motion_(self) -> Motion:
-        return self.gate_.motion
+        code = self._carried_float("motion")
+        return next(m for m, c in MOTION_CODE.items() if c == code)
 
-    def _step(self, t: float, dt: float, z: tuple[float, ...]) -> tuple[float, ...]:
-        swa, ax, yaw_rate, ay, vx = z
-        guard = self.guard_
-        vx = guard.vx(t, vx)
-        swa = guard.steering(t, swa)
-        ay = guard.ay(t, ay)
-        yaw_rate = guard.yaw_rate(t, yaw_rate, vx)
-        lay = self.layout_
-        w = self.fn_.inputs[0][:, 0]
-        w[lay["u_prev"]] = w[lay["u"]]
-        # A missing input is held at its last value.
-        if swa == swa:
-            w[lay["u"].start + Input.ROAD_WHEEL_ANGLE] = swa / self.ratio_
-        if ax == ax:
-            w[lay["u"].start + Input.AX] = ax
-        if self._schedules_on_vx:
-            # The scheduling speed, an extra input: the filtered vx (a gated state), not the raw
-            # reading, so a spike in the speed channel never reaches the matrices.
-            w[lay["u"].start + N_U] = w[lay["x"].start + State.VX]
-        meas = (yaw_rate, ay, vx)
-        motion = self.gate_.update(vx)
-        if not self.started_:  # first sample: start from what is measured
-            self._initialise(meas)
-            self.started_ = True
-            return self._outputs(w)
-        if motion is not Motion.FORWARD:
-            # Offsets are learnt at rest only: reversing, the true yaw rate and ay are not 0.
-            self._rest_step(t, dt, meas if motion is Motion.REST else (math.nan,) * 2 + (vx,))
-            self.resting_ = True
-            return self._outputs(w)
-        if self.resting_ and vx == vx:
-            # Moving off: vx starts from its reading (as at rest), not from the last rest value.
-            w[lay["x"].start + State.VX] = vx
-        self.resting_ = False
-        z0, m0 = lay["z"].start, lay["mask"].start
-        n_sub = max(1, math.ceil(dt / MAX_STEP_S - 1e-9))
-        w[lay["dt"]] = dt / n_sub
-        w[lay["mask"]] = 0.0
-        w[lay["lam"]] = 0.0
-        out = self.fn_.outputs[0][:, 0]
-        state, out_state = lay["state"], lay["out_state"]
-        for _ in range(n_sub - 1):  # a gap in the time stamps: predict only
-            self.fn_.call()
-            w[state] = out[out_state]
-        lam0 = lay["lam"].start
-        for i, v in enumerate(meas):
-            if v == v:  # not NaN (non-finite readings arrive as NaN)
-                w[z0 + i] = v
-                w[m0 + i] = 1.0
-                w[lam0 + i] = self._adapt_weight(i, dt)
-        self.fn_.call()
-        o = out.tolist()
-        self.nis_ = o[lay["out_nis"]]
-        acc = lay["out_accepted"].start
-        dof = 0
-        for i in range(N_Y):
-            if w[m0 + i] > 0:
-                if o[acc + i] > 0:
-                    dof += 1
-                    self._gated_run[i] = False
-                else:
-                    self._gate_rejected(t, i, meas[i])
-        self.nis_dof_ = dof
-        if dof:
-            # Negative log-likelihood of the accepted innovations (the tuning objective).
-            self.nll_ += 0.5 * (dof * LOG_2PI + o[lay["out_log_det_s"].start] + self.nis_)
-            self.nis_sum_ += self.nis_
-            self.nis_dof_sum_ += dof
-        mn = lay["out_minors"]
-        vy = o[lay["out_state"].start + State.VY]
-        if all(o[k] > 0 for k in range(mn.start, mn.stop)) and (
-            abs(vy) < self.max_abs_vy_m_s and all(map(math.isfinite, o))
-        ):
-            w[state] = out[out_state]
-            if self.adaptive:
-                w[lay["r_var"]] = out[lay["out_r_var_new"]]
-        else:
-            self.events_.append((t, f"re-initialised: vy={vy!r}, minors={o[mn]!r}"))
-            self._initialise(meas)
-        return self._outputs(w)
+    @property
+    def nis_(self) -> float:
+        return self._carried_float("nis")
 
-    def _adapt_weight(self, channel: int, dt: float) -> float:
-        """Sage-Husa weight of a channel's next reading: 1/k at first, then dt / tau."""
-        if not self.adaptive:
-            return 0.0
-        self.n_adapted_[channel] += 1
-        return max(1.0 / self.n_adapted_[channel], min(dt / self.adapt_tau_s_, 1.0))
+    @property
+    def nis_dof_(self) -> int:
+        return int(self._carried_float("nis_dof"))
 
-    def _gate_rejected(self, t: float, channel: int, value: float) -> None:
-        self._record_gate_rejection(t, channel, value, not self._gated_run[channel])
-        self._gated_run[channel] = True
+    @property
+    def nis_sum_(self) -> float:
+        return self._carried_float("nis_sum")
 
-    def _record_gate_rejection(self, t: float, channel: int, value: float,
-                               first: bool) -> None:
-        """Count a gate rejection; the ``first`` of a run of them is also an event."""
-        name = Output(channel).name.lower()
-        self.rejected_[name] += 1
-        if first:
-            self.events_.append((t, f"{name} gated: innovation beyond the gate (value "
-                                    f"{value:.4g})"))
+    @property
+    def nis_dof_sum_(self) -> int:
+        return int(self._carried_float("nis_dof_sum"))
 
-    # --- the compiled batch path -----------------------------------------------------------
-    def run(self, stream: pd.DataFrame) -> pd.DataFrame:
-        """Reset, then estimate over a whole stream in one compiled loop.
+    @property
+    def nll_(self) -> float:
+        return self._carried_float("nll")
 
-        Equal to the :meth:`step` loop (outputs, ``events_``, ``rejected_``, diagnostics and
-        the state streaming continues from), but the whole step runs in generated C
-        (:mod:`estimators.gaussian_batch`). See :meth:`estimators.base.Estimator.run`.
-        Afterwards ``run_diagnostics_`` holds, per sample, what :meth:`diagnostics` gives
-        after that sample's ``step`` (columns ``nis``, ``nis_dof``), so a caller that records
-        the NIS needs no step loop. A subclass that redefines the Python step logic
-        (:attr:`compiled_step_logic`) takes the step loop instead and leaves no
-        ``run_diagnostics_``.
-        """
-        if not compiled_run_applies(self):
-            self.__dict__.pop("run_diagnostics_", None)
-            return Estimator.run(self, stream)
-        self.validate_params()
-        t, z = validate_stream(stream, self.required_channels)
-        self.reset()
-        out, diag = self._run_compiled(t, z)
-        frame = pd.DataFrame(out, columns=list(self.outputs))
-        frame.insert(0, "t", t)
-        self.run_diagnostics_ = pd.DataFrame(diag, columns=["nis", "nis_dof"])
-        return frame
+    @property
+    def started_(self) -> bool:
+        return self._carried_float("started") > 0
 
-    def _run_compiled(self, t: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Advance over samples ``t``, ``z`` (after :meth:`reset` or earlier steps).
-
-        Returns the outputs and the (nis, nis_dof) after each sample.
-        """
-        from estimators import gaussian_batch
-
-        key = (type(self), self._graph_key())
-        if key not in _BATCH_CACHE:
-            params = cached_load(load_single_track, self.vehicle)
-            model = single_track(params, self.mu_nominal, self.low_speed_m_s)
-            _BATCH_CACHE[key] = gaussian_batch.BatchRunner(self, self.build_step(model))
-        return gaussian_batch.run_compiled(self, _BATCH_CACHE[key], t, z, MAX_STEP_S)
-
-    def _rest_step(self, t: float, dt: float, meas: tuple[float, float, float]) -> None:
-        """At rest or reversing: no model; vy -> 0, offsets from the readings (if any)."""
-        lay = self.layout_
-        w = self.fn_.inputs[0][:, 0]
-        x0, p0 = lay["x"].start, lay["P"].start
-        p = w[lay["P"]].reshape(N_X, N_X, order="F").copy()
-        w[x0 + State.VY] *= rest_decay(dt)
-        w[x0 + State.YAW_RATE] = 0.0
-        if meas[Output.VX] == meas[Output.VX]:
-            w[x0 + State.VX] = meas[Output.VX]
-        # The motion states decouple from the offsets: their uncertainty is that of rest.
-        keep = p[State.YAW_RATE_BIAS:, State.YAW_RATE_BIAS:].copy()
-        p[:, :] = 0.0
-        p[State.YAW_RATE_BIAS:, State.YAW_RATE_BIAS:] = keep
-        p[State.VX, State.VX] = w[lay["r_var"].start + Output.VX]
-        for s, std in REST_STD.items():
-            p[s, s] = std**2
-        q = w[lay["q"]]
-        r_var = self.rest_r_var_
-        gate2 = w[lay["gate2"].start]
-        for b, o in BIAS_OF:
-            p[b, b] += q[b] * dt
-            z = meas[o]
-            if z != z:
-                continue
-            nu = z - w[x0 + b]  # the true yaw rate and ay are zero at rest
-            s = p[b, b] + r_var[o]
-            if nu * nu > gate2 * s:
-                self._gate_rejected(t, int(o), z)
-                contribution = gate2 * s  # clipped at the gate, as in the moving step
-            else:
-                self._gated_run[o] = False
-                k = p[b, b] / s
-                w[x0 + b] += k * nu
-                p[b, b] *= 1.0 - k
-                contribution = (z - w[x0 + b]) ** 2 + p[b, b]  # residual^2 + H P+ H'
-            if self.adaptive:
-                self.n_rest_[o] += 1
-                lam = max(1.0 / self.n_rest_[o], min(dt / self.adapt_tau_s_, 1.0))
-                matched = (1 - lam) * r_var[o] + lam * contribution
-                lo, hi = w[lay["r_lo"].start + o], w[lay["r_hi"].start + o]
-                r_var[o] = min(max(matched, lo), hi)
-        w[p0:p0 + N_X * N_X] = p.ravel(order="F")
-        self.nis_, self.nis_dof_ = 0.0, 0
-
-    def _initialise(self, meas: tuple[float, float, float]) -> None:
-        lay = self.layout_
-        w = self.fn_.inputs[0][:, 0]
-        x = w[lay["x"]].copy()
-        yaw_rate, _, vx = meas
-        x[State.VX] = vx if vx == vx else 0.0
-        x[State.VY] = 0.0
-        x[State.YAW_RATE] = yaw_rate - x[State.YAW_RATE_BIAS] if yaw_rate == yaw_rate else 0.0
-        if not self.started_:
-            x[State.YAW_RATE_BIAS] = x[State.AY_BIAS] = 0.0
-        # A re-initialisation keeps the offsets learnt so far (they did not diverge with vy).
-        w[lay["x"]] = x
-        w[lay["P"]] = self.p0_
-
-    def _outputs(self, w: np.ndarray) -> tuple[float, ...]:
-        lay = self.layout_
-        x0, p0 = lay["x"].start, lay["P"].start
-        return (float(w[x0 + State.VY]), float(w[x0 + State.VX]),
-                float(w[x0 + State.YAW_RATE]), float(w[p0 + State.VY * (N_X + 1)]))
+    @property
+    def resting_(self) -> bool:
+        return self._carried_float("resting") > 0

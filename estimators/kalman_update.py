@@ -59,30 +59,3 @@ def gated_adaptive_update(x_prior, p_prior, y_pred, p_yy, p_xy, z, mask, r_var, 
 def leading_minors(p) -> ca.SX:
     """The leading principal minors of ``p``: all > 0 iff ``p`` is positive definite."""
     return ca.vertcat(*[ca.det(p[:k, :k]) for k in range(1, p.shape[0] + 1)])
-
-
-def packed(fn: ca.Function) -> tuple[ca.Function, dict[str, slice | int]]:
-    """``fn`` with all inputs stacked into one vector and all outputs into another.
-
-    One flat buffer each way makes a call from Python nearly free. Returns the packed function
-    and its layout: input name -> slice, ``"out_" + output name`` -> slice (``out_nis`` an
-    index), plus ``state`` / ``out_state``, the slices of ``x`` and ``P`` together.
-    """
-    layout: dict[str, slice | int] = {}
-    pieces, offset = [], 0
-    w = ca.SX.sym("w", sum(fn.numel_in(i) for i in range(fn.n_in())))
-    for i in range(fn.n_in()):
-        n = fn.numel_in(i)
-        layout[fn.name_in(i)] = slice(offset, offset + n)
-        pieces.append(ca.reshape(w[offset:offset + n], *fn.size_in(i)))
-        offset += n
-    outs = fn.call(pieces)
-    offset = 0
-    for i in range(fn.n_out()):
-        n = fn.numel_out(i)
-        layout["out_" + fn.name_out(i)] = slice(offset, offset + n)
-        offset += n
-    layout["out_nis"] = layout["out_nis"].start
-    layout["state"] = slice(layout["x"].start, layout["P"].stop)
-    layout["out_state"] = slice(layout["out_x_new"].start, layout["out_P_new"].stop)
-    return ca.Function(fn.name(), [w], [ca.vertcat(*[ca.vec(o) for o in outs])]), layout

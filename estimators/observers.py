@@ -11,25 +11,53 @@ fastest closed-loop pole.
 The offsets are observable through the tyre model (at a given steering history the model fixes
 the yaw rate and ay, so what remains is offset); their observer poles are placed slow
 (``bias_pole_1_s``) so that transient model error is not taken for an offset. Samples are
-checked by :class:`estimators.robust.SampleGuard`; at rest and reversing the observer does not
-integrate (vy is pulled to zero, the yaw rate is zero) and the offsets follow the readings with
-the same slow pole, as an ESP learns its sensor offsets at standstill.
+checked by :func:`estimators.robust.guard_symbolic`; at rest and reversing the observer does
+not integrate (vy is pulled to zero, the yaw rate is zero) and the offsets follow the readings
+with the same slow pole, as an ESP learns its sensor offsets at standstill.
+
+The step -- sample guard, start on the first yaw-rate reading, Euler sub-steps of the observer
+while driving forward, divergence restart, rest/reverse branch with offset learning, held
+inputs, motion gate -- is one symbolic CasADi function (:mod:`estimators.scan`): ``step``
+evaluates it on one sample, ``run`` loops it over the record in generated C. The gain schedule
+is a table lookup on the held speed (the last reading of ``vx`` that passed the guard), known
+before the step: the interpolated matrices enter each sample's row
+(:meth:`ScheduledObserver.matrices_along`). A sample whose interval needs ``n_sub`` Euler
+sub-steps becomes ``n_sub`` rows, the last one (``final`` = 1) doing everything after the
+integration.
 """
 
 from __future__ import annotations
 
-import math
 from functools import lru_cache
 from pathlib import Path
-from typing import ClassVar
+from types import SimpleNamespace
 
+import casadi as ca
+import control
 import numpy as np
-import pandas as pd
 
-from estimators.base import Estimator, Tags, compiled_run_applies, validate_stream
+from estimators.base import Tags
+from estimators.codegen import Layout, ScanFunction, compiled_scan
 from estimators.model import DEFAULT_VEHICLE, single_track
 from estimators.params import SingleTrackParams, load_single_track
-from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
+from estimators.robust import (
+    FINITE_MAX,
+    GUARD_CARRY,
+    GUARD_CHANNELS,
+    GUARD_FLAGS,
+    GUARD_START,
+    MAX_SPEED_M_S,
+    MOTION_CODE,
+    REST_VY_TIME_CONSTANT_S,
+    GuardLimits,
+    Motion,
+    all_of,
+    gate_symbolic,
+    guard_flagged,
+    guard_symbolic,
+    record_guard_events,
+)
+from estimators.scan import ScanEstimator, row_layout
 from estimators.validation import AnyOf, InstanceOf, Interval, PathLike
 
 #: Speed grid of the schedule [m/s].
@@ -58,8 +86,6 @@ def gain_schedule(vehicle: SingleTrackParams, mu_nominal: float, low_speed_m_s: 
     A, B, C, D, L, pole_max : ndarray
         Shapes (n, 4, 4), (n, 4), (n, 2, 4), (n, 2), (n, 4, 2), (n,).
     """
-    import control
-
     model = single_track(vehicle, mu_nominal, low_speed_m_s)
     rows: list[list[np.ndarray]] = [[], [], [], [], [], []]
     for v in SPEED_GRID_M_S:
@@ -72,7 +98,112 @@ def gain_schedule(vehicle: SingleTrackParams, mu_nominal: float, low_speed_m_s: 
     return tuple(np.asarray(r) for r in rows)
 
 
-class ScheduledObserver(Estimator):
+#: The readings of a row, in :attr:`ScheduledObserver.required_channels` order.
+CHANNELS = ("steering_wheel_angle", "yaw_rate", "ay", "vx")
+ROW = row_layout(len(CHANNELS), {"A": N_S * N_S, "B": N_S, "C": N_M * N_S, "D": N_M,
+                                 "L": N_S * N_M})
+CARRY = Layout({"x": N_S, "started": 1, "held_delta": 1, "held_speed": 1, **GUARD_CARRY})
+CONSTS = Layout({"ratio": 1, "bias_pole": 1, "rho": N_M, "phi": N_M, "sliding": 1,
+                 "max_angle": 1, "max_rate": 1, "ay_limit": 1})
+OUT = Layout({"y": 2, "flagged": 1, **GUARD_FLAGS, "restart": 1, "diverged": N_S})
+
+
+def full_step(max_abs_vy_m_s: float, name: str) -> ca.Function:
+    """The symbolic full step ``(carry, row, consts) -> (carry_next, row_out)``.
+
+    Everything vehicle-specific (schedule, guard limits, steering ratio) is an input, so one
+    compiled library serves every vehicle.
+    """
+    carry_sym, row_sym, const_sym = CARRY.symbol("carry"), ROW.symbol("row"), CONSTS.symbol("c")
+    c, r, k = CARRY.split(carry_sym), ROW.split(row_sym), CONSTS.split(const_sym)
+    t, dt, h, final = r["t"], r["dt"], r["h"], r["final"]
+    value = {ch: r["value"][i] for i, ch in enumerate(CHANNELS)}
+    ok = {ch: r["ok"][i] for i, ch in enumerate(CHANNELS)}
+    limits = SimpleNamespace(max_angle=k["max_angle"], max_rate=k["max_rate"],
+                             ay_limit=k["ay_limit"])
+    passed, guard_next, gflags = guard_symbolic(limits, c, t, value, ok)
+    r_ok, ay_ok = passed["yaw_rate"], passed["ay"]
+    r_meas, ay_meas = value["yaw_rate"], value["ay"]
+    # numpy's matrices are row-major: reshape the row-major flat entries.
+    a = ca.reshape(r["A"], N_S, N_S).T
+    b = r["B"]
+    cm = ca.reshape(r["C"], N_S, N_M).T
+    d = r["D"]
+    gain = ca.reshape(r["L"], N_M, N_S).T
+    x = c["x"]
+    delta = c["held_delta"]
+    integrate = ca.logic_and(ca.logic_and(c["started"], dt > 0),
+                             c["motion"] == MOTION_CODE[Motion.FORWARD])
+    have = [r_ok, ay_ok]
+    y = [ca.if_else(r_ok, r_meas, 0.0), ca.if_else(ay_ok, ay_meas, 0.0)]
+    pred = cm @ x
+    e = ca.vertcat(*[ca.if_else(have[i], y[i] - pred[i] - d[i] * delta, 0.0)
+                     for i in range(N_M)])
+    switching = e + k["rho"] * ca.tanh(e / k["phi"])
+    corr = ca.if_else(k["sliding"], switching, e)
+    x_euler = x + h * (a @ x + b * delta + gain @ corr)
+    x_int = ca.if_else(integrate, x_euler, x)
+    # After the last sub-step: the divergence restart.
+    finite = all_of(*[ca.fabs(x_int[i]) <= FINITE_MAX for i in range(x_int.numel())])
+    healthy = ca.logic_and(finite, ca.fabs(x_int[VY]) < max_abs_vy_m_s)
+    restart = ca.logic_and(integrate, ca.logic_not(healthy))
+    x_restart = ca.vertcat(0.0, ca.if_else(r_ok, r_meas, 0.0), 0.0, 0.0)
+    x_moved = ca.if_else(restart, x_restart, x_int)
+    # Rest or reverse (dt > 0, started, not forward): nothing integrated, offsets at rest.
+    resting = ca.logic_and(ca.logic_and(c["started"], dt > 0), ca.logic_not(integrate))
+    at_rest = c["motion"] == MOTION_CODE[Motion.REST]
+    gain_rest = ca.if_else(at_rest, 1.0 - ca.exp(-dt * k["bias_pole"]), 0.0)
+    xr = ca.SX(x)
+    xr[VY] = x[VY] * ca.exp(-dt / REST_VY_TIME_CONSTANT_S)
+    xr[R] = 0.0
+    xr[R_BIAS] = ca.if_else(r_ok, x[R_BIAS] + gain_rest * (r_meas - x[R_BIAS]), x[R_BIAS])
+    xr[AY_BIAS] = ca.if_else(ay_ok, x[AY_BIAS] + gain_rest * (ay_meas - x[AY_BIAS]),
+                             x[AY_BIAS])
+    # Not started: the first yaw-rate reading starts the state.
+    xs = ca.SX(x)
+    xs[R] = ca.if_else(r_ok, r_meas, x[R])
+    x_final = ca.if_else(c["started"], ca.if_else(resting, xr, x_moved), xs)
+    started = ca.logic_or(c["started"], r_ok)
+    vx_ok = passed["vx"]
+    done = {**c, **guard_next}
+    done.update(x=x_final, started=started,
+                held_delta=ca.if_else(passed["steering_wheel_angle"],
+                                      value["steering_wheel_angle"] / k["ratio"], delta),
+                held_speed=ca.if_else(vx_ok, value["vx"], c["held_speed"]),
+                motion=gate_symbolic(c["motion"], value["vx"], vx_ok))
+    sub = dict(c, x=x_int)
+    carry_next = ca.if_else(final, CARRY.join(done), CARRY.join(sub))
+    row_out = OUT.join({"y": ca.vertcat(x_final[VY], x_final[R]),
+                        "flagged": ca.logic_and(final, ca.logic_or(guard_flagged(gflags),
+                                                                   restart)), **gflags,
+                        "restart": restart, "diverged": x_int})
+    return ca.Function(name, [carry_sym, row_sym, const_sym], [carry_next, row_out],
+                       ["carry", "row", "consts"], ["carry_next", "row_out"])
+
+
+_RUNNERS: dict[float, ScanFunction] = {}
+
+
+def runner(max_abs_vy_m_s: float) -> ScanFunction:
+    """The compiled step (one per divergence bound, for every vehicle)."""
+    key = float(max_abs_vy_m_s)
+    if key not in _RUNNERS:
+        _RUNNERS[key] = compiled_scan(full_step(max_abs_vy_m_s, "observer_full"))
+    return _RUNNERS[key]
+
+
+def held_speeds(vx: np.ndarray, held0: float) -> np.ndarray:
+    """The held speed [m/s] before each sample: the last guarded ``vx`` reading before it."""
+    good = np.isfinite(vx) & ~(np.abs(np.nan_to_num(vx)) > MAX_SPEED_M_S)
+    idx = np.where(good, np.arange(len(vx)), -1)
+    last = np.maximum.accumulate(idx)
+    before = np.empty(len(vx), dtype=np.int64)
+    before[0] = -1
+    before[1:] = last[:-1]
+    return np.where(before >= 0, vx[np.maximum(before, 0)], held0)
+
+
+class ScheduledObserver(ScanEstimator):
     """Shared machinery of the Luenberger and sliding-mode observers.
 
     Parameters
@@ -95,16 +226,16 @@ class ScheduledObserver(Estimator):
         Rejected samples (start of each run) and restarts.
     rejected_ : Counter
         Channel -> number of samples rejected by the plausibility check.
+    x_ : ndarray, shape (4,)
+        Current state (vy [m/s], yaw rate [rad/s], yaw-rate offset [rad/s], ay offset
+        [m/s^2]).
     """
 
-    required_channels = ("steering_wheel_angle", "yaw_rate", "ay", "vx")
+    required_channels = CHANNELS
     outputs = ("vy", "yaw_rate")
     tags = Tags()
-    #: The Python methods the compiled ``run`` mirrors
-    #: (:func:`~estimators.base.compiled_run_applies`): a subclass that redefines one of them
-    #: takes the step loop.
-    compiled_step_logic: ClassVar[tuple[str, ...]] = (
-        "_step", "_reset", "correction", "matrices_at", "matrices_along", "switching_terms")
+    row_layout = ROW
+    out_layout = OUT
     _parameter_constraints = {
         "vehicle": AnyOf(PathLike(), InstanceOf(SingleTrackParams)),
         "mu_nominal": Interval(0, 1.5, closed="right"),
@@ -129,112 +260,87 @@ class ScheduledObserver(Estimator):
         self.table_ = gain_schedule(params, float(self.mu_nominal), float(self.low_speed_m_s),
                                     float(self.pole_factor), float(self.bias_pole_1_s))
         self.dv_ = float(SPEED_GRID_M_S[1] - SPEED_GRID_M_S[0])
+        # One flat row per grid speed: A, B, C, D, L (row-major, the row layout's order) and
+        # the largest pole, so one interpolation serves them all.
+        self.flat_table_ = np.concatenate([m.reshape(len(SPEED_GRID_M_S), -1)
+                                           for m in self.table_], axis=1)
         self.ratio_ = params.steering_ratio
-        self.x_ = np.zeros(N_S)
-        self.started_ = False  # set by the first yaw-rate reading
-        self.held_ = [0.0, 0.0]  # road-wheel angle [rad], vx [m/s]
-        self.guard_ = SampleGuard.for_vehicle(params)
-        self.gate_ = MotionGate()
-        self.events_: list[tuple[float, str]] = self.guard_.events
-        self.rejected_ = self.guard_.rejected
+        self.limits_ = GuardLimits.for_vehicle(params)
+        super()._reset()
+
+    def carry_layout(self) -> Layout:
+        return CARRY
+
+    def _scan(self) -> ScanFunction:
+        return runner(MAX_ABS_VY_M_S)
+
+    def _start(self) -> tuple[np.ndarray, np.ndarray]:
+        carry = CARRY.values({"x": np.zeros(N_S), "started": 0.0, "held_delta": 0.0,
+                              "held_speed": 0.0, **GUARD_START})
+        consts = np.zeros(CONSTS.size)
+        consts[CONSTS.index("ratio")] = self.ratio_
+        consts[CONSTS.index("bias_pole")] = self.bias_pole_1_s
+        consts[CONSTS.index("max_angle")] = self.limits_.max_angle
+        consts[CONSTS.index("max_rate")] = self.limits_.max_rate
+        consts[CONSTS.index("ay_limit")] = self.limits_.ay_limit
+        terms = self.switching_terms()
+        consts[CONSTS["phi"]] = 1.0  # unused without a switching term, but never a 0 divisor
+        if terms is not None:
+            consts[CONSTS["rho"]], consts[CONSTS["phi"]] = terms
+            consts[CONSTS.index("sliding")] = 1.0
+        return carry, consts
+
+    def _substeps(self, t: np.ndarray, z: np.ndarray, dt: np.ndarray
+                  ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        held0 = float(self.carry_[CARRY.index("held_speed")])
+        speed = held_speeds(z[:, CHANNELS.index("vx")], held0) if len(t) > 1 else (held0,)
+        schedule = self.schedule_along(np.asarray(speed, float))
+        n_sub = np.maximum(1, np.ceil(dt * schedule[:, -1] / EULER_MARGIN)).astype(np.int64)
+        return n_sub, schedule[:, :-1]
+
+    def _record(self, t: float, z: np.ndarray, out: np.ndarray) -> None:
+        raw = {ch: float(z[CHANNELS.index(ch)]) for ch in GUARD_CHANNELS}
+        record_guard_events(self.limits_, self.events_, self.rejected_, t, raw, out, OUT)
+        if out[OUT.index("restart")] > 0:
+            state = [float(v) for v in out[OUT["diverged"]]]
+            self.events_.append((t, f"restarted: state {state!r}"))
+
+    @property
+    def x_(self) -> np.ndarray:
+        return self.carried("x")
 
     @property
     def vy_(self) -> float:
         """Current lateral-velocity estimate [m/s]."""
-        return float(self.x_[VY])
+        return float(self.carry_[CARRY["x"].start + VY])
 
-    @vy_.setter
-    def vy_(self, value: float) -> None:
-        self.x_[VY] = value
+    @property
+    def held_(self) -> list[float]:
+        """Held inputs: road-wheel angle [rad], speed [m/s] (zero-order hold)."""
+        return [float(self.carry_[CARRY.index("held_delta")]),
+                float(self.carry_[CARRY.index("held_speed")])]
 
-    def matrices_at(self, vx: float) -> tuple[np.ndarray, ...]:
-        """``A, B, C, D, L, pole_max`` interpolated at speed ``vx`` [m/s]."""
-        s = min(max(vx, 0.0) / self.dv_, len(SPEED_GRID_M_S) - 1.000001)
-        i = int(s)
-        f = s - i
-        return tuple(m[i] + f * (m[i + 1] - m[i]) for m in self.table_)
+    @property
+    def started_(self) -> bool:
+        """Whether a yaw-rate reading has started the state."""
+        return bool(self.carry_[CARRY.index("started")] > 0)
 
-    def matrices_along(self, speeds: np.ndarray) -> tuple[np.ndarray, ...]:
-        """:meth:`matrices_at` for many speeds [m/s] at once (the same arithmetic).
+    def schedule_along(self, speeds: np.ndarray) -> np.ndarray:
+        """The gain schedule interpolated linearly at ``speeds`` [m/s] (clipped to the grid).
 
-        Returns ``A, B, C, D, L, pole_max`` with a leading axis over ``speeds``.
+        Returns
+        -------
+        ndarray, shape (n, 39)
+            Per speed: ``A`` (4 x 4), ``B`` (4), ``C`` (2 x 4), ``D`` (2), ``L`` (4 x 2), all
+            row-major, then the largest closed-loop |pole| [1/s].
         """
-        s = np.minimum(np.maximum(np.asarray(speeds, float), 0.0) / self.dv_,
-                       len(SPEED_GRID_M_S) - 1.000001)
+        s = np.minimum(np.maximum(speeds, 0.0) / self.dv_, len(SPEED_GRID_M_S) - 1.000001)
         i = s.astype(np.int64)
-        f = s - i
-        return tuple(m[i] + f.reshape(f.shape + (1,) * (m.ndim - 1)) * (m[i + 1] - m[i])
-                     for m in self.table_)
-
-    def correction(self, e: np.ndarray) -> np.ndarray:
-        """Output-error signal (yaw_rate, ay) fed through ``L`` (identity for Luenberger)."""
-        return e
+        f = (s - i)[:, None]
+        m = self.flat_table_
+        return m[i] + f * (m[i + 1] - m[i])
 
     def switching_terms(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """``(rho, phi)`` of a switching term ``rho tanh(e / phi)`` in :meth:`correction`,
-        None without one (the compiled batch path's form of :meth:`correction`)."""
+        """``(rho, phi)`` of a switching term ``rho tanh(e / phi)`` added to the output error
+        (per channel: yaw rate, ay), None without one (Luenberger)."""
         return None
-
-    def run(self, stream: pd.DataFrame) -> pd.DataFrame:
-        """Reset, then estimate over a whole stream in one compiled loop.
-
-        Equal to the :meth:`step` loop (outputs, ``events_``, ``rejected_`` and the state
-        streaming continues from); see :mod:`estimators.observers_batch` and
-        :meth:`estimators.base.Estimator.run`.
-        """
-        from estimators import observers_batch
-
-        if not compiled_run_applies(self):
-            return Estimator.run(self, stream)
-        self.validate_params()
-        t, z = validate_stream(stream, self.required_channels)
-        self.reset()
-        out = observers_batch.run_compiled(self, t, z, EULER_MARGIN, MAX_ABS_VY_M_S)
-        frame = pd.DataFrame(out, columns=list(self.outputs))
-        frame.insert(0, "t", t)
-        return frame
-
-    def _step(self, t: float, dt: float, z: tuple[float, ...]) -> tuple[float, ...]:
-        swa, r_meas, ay_meas, vx = z
-        guard = self.guard_
-        vx = guard.vx(t, vx)
-        swa = guard.steering(t, swa)
-        ay_meas = guard.ay(t, ay_meas)
-        r_meas = guard.yaw_rate(t, r_meas, vx)
-        delta, speed = self.held_
-        x = self.x_
-        if not self.started_:  # the first yaw-rate reading starts the state
-            if r_meas == r_meas:
-                x[R] = r_meas
-                self.started_ = True
-        elif dt > 0 and self.gate_.motion is Motion.FORWARD:
-            a, b, c, d, gain, pmax = self.matrices_at(speed)
-            n_sub = max(1, math.ceil(dt * float(pmax) / EULER_MARGIN))
-            h = dt / n_sub
-            y = np.array([r_meas, ay_meas])
-            have = y == y  # missing channels: innovation 0, predict only
-            y = np.where(have, y, 0.0)
-            for _ in range(n_sub):
-                e = np.where(have, y - c @ x - d * delta, 0.0)
-                x = x + h * (a @ x + b * delta + gain @ self.correction(e))
-            if not (np.all(np.isfinite(x)) and abs(x[VY]) < MAX_ABS_VY_M_S):
-                self.events_.append((t, f"restarted: state {x.tolist()!r}"))
-                x = np.array([0.0, r_meas if r_meas == r_meas else 0.0, 0.0, 0.0])
-            self.x_ = x
-        elif dt > 0:  # rest or reverse: nothing integrated
-            x[VY] *= rest_decay(dt)
-            x[R] = 0.0
-            # Offsets are learnt at rest only: reversing, the true yaw rate and ay are not 0.
-            k = 0.0 if self.gate_.motion is Motion.REVERSE else 1.0 - math.exp(
-                -dt * self.bias_pole_1_s)
-            if r_meas == r_meas:  # at rest the true yaw rate and ay are zero
-                x[R_BIAS] += k * (r_meas - x[R_BIAS])
-            if ay_meas == ay_meas:
-                x[AY_BIAS] += k * (ay_meas - x[AY_BIAS])
-        # Inputs for the next interval (zero-order hold); missing ones keep their last value.
-        if swa == swa:
-            self.held_[0] = swa / self.ratio_
-        if vx == vx:
-            self.held_[1] = vx
-        self.gate_.update(vx)
-        return (float(self.x_[VY]), float(self.x_[R]))

@@ -1,16 +1,19 @@
 """What every estimator does with real driving: input plausibility and standstill.
 
-One shared module, so that every estimator rejects the same samples and treats rest the same:
+One shared module, so that every estimator rejects the same samples and treats rest the same.
+Both are symbolic CasADi expressions, part of each estimator's one compiled step
+(:mod:`estimators.scan`):
 
-* :class:`SampleGuard` checks each sample against the vehicle's physics and returns the channels
-  that fail as missing (NaN): a steering-wheel angle beyond ``max_steering_wheel_angle_rad``, a
-  steering rate beyond ``max_steering_rate_rad_s`` (against the last accepted angle, so a
-  genuine step is accepted again once the rate allows it), a lateral acceleration beyond the
-  friction limit ``FRICTION_MARGIN x peak_friction x g``, a yaw rate beyond what that
-  acceleration allows at the current speed (``|r| <= margin mu g / max(|vx|, 2 m/s)``), a speed
-  beyond ``MAX_SPEED_M_S``. A logger that writes 27,900 deg of steering on a few samples is thus
-  "no steering measurement" on those samples; it never enters a model.
-* :class:`MotionGate` tells rest, forward driving and reversing apart from ``vx`` with
+* :func:`guard_symbolic` checks each sample against the vehicle's physics
+  (:class:`GuardLimits`) and passes the channels that fail as missing: a steering-wheel angle
+  beyond ``max_steering_wheel_angle_rad``, a steering rate beyond ``max_steering_rate_rad_s``
+  (against the last accepted angle, so a genuine step is accepted again once the rate allows
+  it), a lateral acceleration beyond the friction limit ``FRICTION_MARGIN x peak_friction x g``,
+  a yaw rate beyond what that acceleration allows at the current speed
+  (``|r| <= margin mu g / max(|vx|, 2 m/s)``), a speed beyond ``MAX_SPEED_M_S``. A logger that
+  writes 27,900 deg of steering on a few samples is thus "no steering measurement" on those
+  samples; it never enters a model.
+* :func:`gate_symbolic` tells rest, forward driving and reversing apart from ``vx`` with
   hysteresis. At rest and in reverse the lateral states are not integrated: ``vy`` is pulled to
   zero (:data:`REST_VY_TIME_CONSTANT_S`), which is what a car at rest does, while the idle
   accelerometer (4 m/s^2 of engine vibration, peaks of 15 m/s^2) would send any integrator
@@ -18,18 +21,19 @@ One shared module, so that every estimator rejects the same samples and treats r
   travel, reversing happens at parking speeds where |vy| is small, and the estimate resumes
   continuously from ~0 when forward driving resumes.
 
-Both also exist as symbolic CasADi expressions (:func:`gate_symbolic`, :func:`guard_symbolic`)
-for the compiled batch paths of the classical estimators; the tests check that the two forms
-agree sample by sample. The rejection messages are formatted here once (:meth:`SampleGuard.why`)
-for both.
+The rejection messages are formatted here once (:meth:`GuardLimits.why`,
+:func:`record_guard_events`) from the flags the compiled step returns.
 """
 
 from __future__ import annotations
 
 import math
 from collections import Counter
+from dataclasses import dataclass
 from enum import Enum
 from typing import Any
+
+import casadi as ca
 
 from estimators.params import G_M_S2, SingleTrackParams
 
@@ -43,7 +47,7 @@ REST_VY_TIME_CONSTANT_S = 0.2
 FRICTION_MARGIN = 1.5
 #: Speed [m/s] below which the yaw-rate bound stops growing as 1/|vx|.
 YAW_BOUND_MIN_SPEED_M_S = 2.0
-#: Peak friction [1] assumed by :meth:`SampleGuard.generic`.
+#: Peak friction [1] assumed by :meth:`GuardLimits.generic`.
 GENERIC_PEAK_FRICTION = 1.2
 #: Largest plausible |vx| [m/s] (360 km/h).
 MAX_SPEED_M_S = 100.0
@@ -64,92 +68,43 @@ class Motion(Enum):
 FINITE_MAX = 1.7976931348623157e308
 #: The numeric code of each motion state in the compiled paths.
 MOTION_CODE = {Motion.REST: 0.0, Motion.FORWARD: 1.0, Motion.REVERSE: -1.0}
-#: Channels of the guard, in the order :class:`SampleGuard` checks them in a sample.
+#: Channels of the guard, in the order :func:`guard_symbolic` checks them in a sample.
 GUARD_CHANNELS = ("vx", "steering_wheel_angle", "ay", "yaw_rate")
 
 
-class MotionGate:
-    """Rest / forward / reverse from the measured ``vx``, with hysteresis.
-
-    Starts at rest; a missing ``vx`` keeps the last state.
-    """
-
-    def __init__(self) -> None:
-        self.motion = Motion.REST
-
-    def update(self, vx: float) -> Motion:
-        """The motion state after a ``vx`` reading [m/s] (NaN: no reading)."""
-        if vx == vx:
-            speed = abs(vx)
-            if self.motion is Motion.REST:
-                if speed > GO_SPEED_M_S:
-                    self.motion = Motion.FORWARD if vx > 0 else Motion.REVERSE
-            elif speed < STOP_SPEED_M_S:
-                self.motion = Motion.REST
-            elif (vx > 0) != (self.motion is Motion.FORWARD):
-                # Through zero between two samples without a sample below STOP (a gap).
-                self.motion = Motion.FORWARD if vx > 0 else Motion.REVERSE
-        return self.motion
-
-
-def rest_decay(dt: float) -> float:
-    """Factor [1] by which vy shrinks over ``dt`` [s] at rest."""
-    return math.exp(-dt / REST_VY_TIME_CONSTANT_S)
-
-
-class SampleGuard:
-    """Plausibility check of one sample against the vehicle's physics.
+@dataclass(frozen=True)
+class GuardLimits:
+    """The plausibility limits of one vehicle, and the reasons a rejection is given.
 
     Parameters
     ----------
-    max_steering_wheel_angle_rad, max_steering_rate_rad_s : float
-        Steering limits [rad, rad/s] (:class:`estimators.params.SingleTrackParams`).
-    peak_friction : float
-        Tyres' peak friction coefficient [1] on a dry road.
-
-    Attributes
-    ----------
-    rejected : Counter
-        Channel name -> number of samples rejected.
-    events : list of (float, str)
-        ``(t, reason)`` at the start of every run of rejected samples of a channel.
+    max_angle : float
+        Largest plausible |steering-wheel angle| [rad].
+    max_rate : float
+        Largest plausible steering-wheel rate [rad/s].
+    ay_limit : float
+        Largest plausible |ay| [m/s^2]: ``FRICTION_MARGIN x peak friction x g``.
     """
 
-    def __init__(self, max_steering_wheel_angle_rad: float, max_steering_rate_rad_s: float,
-                 peak_friction: float) -> None:
-        self.max_angle = max_steering_wheel_angle_rad
-        self.max_rate = max_steering_rate_rad_s
-        self.ay_limit = FRICTION_MARGIN * peak_friction * G_M_S2
-        self.rejected: Counter[str] = Counter()
-        self.events: list[tuple[float, str]] = []
-        self._last_swa: tuple[float, float] | None = None  # (t, angle) last accepted
-        self._failing: set[str] = set()
+    max_angle: float
+    max_rate: float
+    ay_limit: float
 
     @classmethod
-    def for_vehicle(cls, vehicle: SingleTrackParams) -> SampleGuard:
-        """The guard with a vehicle's steering limits and tyre friction."""
+    def for_vehicle(cls, vehicle: SingleTrackParams) -> GuardLimits:
+        """The limits of a vehicle's steering and tyre friction."""
         return cls(vehicle.max_steering_wheel_angle_rad, vehicle.max_steering_rate_rad_s,
-                   vehicle.peak_friction)
+                   FRICTION_MARGIN * vehicle.peak_friction * G_M_S2)
 
     @classmethod
-    def generic(cls) -> SampleGuard:
+    def generic(cls) -> GuardLimits:
         """Limits that hold for any road car, for estimators without vehicle parameters.
 
         Peak friction 1.2 (road tyres on a dry road stay below it); steering limits of
         :class:`estimators.params.SingleTrackParams`' defaults (720 deg, 2000 deg/s).
         """
-        return cls(math.radians(720.0), math.radians(2000.0), GENERIC_PEAK_FRICTION)
-
-    def _reject(self, t: float, channel: str, why: str) -> float:
-        self.record(t, channel, why, channel not in self._failing)
-        self._failing.add(channel)
-        return math.nan
-
-    def record(self, t: float, channel: str, why: str, first: bool) -> None:
-        """Count a rejection of ``channel`` at ``t``; ``first`` of a run: also an event."""
-        self.rejected[channel] += 1
-        if first:
-            self.events.append((t, f"{channel} rejected: {why}"))
+        return cls(math.radians(720.0), math.radians(2000.0),
+                   FRICTION_MARGIN * GENERIC_PEAK_FRICTION * G_M_S2)
 
     def why(self, channel: str, value: float, *, step: tuple[float, float] | None = None,
             limit: float = math.nan) -> str:
@@ -168,59 +123,8 @@ class SampleGuard:
             return f"|{value:.4g}| rad/s > {limit:.4g} rad/s"
         return f"|{value:.4g}| m/s > {MAX_SPEED_M_S} m/s"
 
-    def restore(self, last_swa: tuple[float, float] | None, failing: set[str]) -> None:
-        """Set the guard's memory (last accepted steering, channels failing) after a batch."""
-        self._last_swa = last_swa
-        self._failing = set(failing)
 
-    @property
-    def memory(self) -> tuple[tuple[float, float] | None, frozenset[str]]:
-        """(last accepted (t [s], steering angle [rad]) or None, channels in a rejected run)."""
-        return self._last_swa, frozenset(self._failing)
-
-    def steering(self, t: float, swa: float) -> float:
-        """``swa`` [rad], or NaN if implausible."""
-        if swa != swa:
-            return swa
-        if abs(swa) > self.max_angle:
-            return self._reject(t, "steering_wheel_angle", self.why("steering_wheel_angle", swa))
-        if self._last_swa is not None:
-            t0, swa0 = self._last_swa
-            allowed = self.max_rate * (t - t0) + STEERING_JITTER_RAD
-            if abs(swa - swa0) > allowed:
-                return self._reject(t, "steering_wheel_angle", self.why(
-                    "steering_wheel_angle", swa, step=(swa - swa0, t - t0)))
-        self._last_swa = (t, swa)
-        self._failing.discard("steering_wheel_angle")
-        return swa
-
-    def ay(self, t: float, ay: float) -> float:
-        """``ay`` [m/s^2], or NaN beyond the friction limit."""
-        if ay == ay and abs(ay) > self.ay_limit:
-            return self._reject(t, "ay", self.why("ay", ay))
-        self._failing.discard("ay")
-        return ay
-
-    def yaw_rate(self, t: float, r: float, vx: float) -> float:
-        """``r`` [rad/s], or NaN beyond what the friction limit allows at speed ``vx``."""
-        if r != r:
-            return r
-        speed = abs(vx) if vx == vx else 0.0
-        limit = self.ay_limit / max(speed, YAW_BOUND_MIN_SPEED_M_S)
-        if abs(r) > limit:
-            return self._reject(t, "yaw_rate", self.why("yaw_rate", r, limit=limit))
-        self._failing.discard("yaw_rate")
-        return r
-
-    def vx(self, t: float, vx: float) -> float:
-        """``vx`` [m/s], or NaN beyond :data:`MAX_SPEED_M_S`."""
-        if vx == vx and abs(vx) > MAX_SPEED_M_S:
-            return self._reject(t, "vx", self.why("vx", vx))
-        self._failing.discard("vx")
-        return vx
-
-
-# --- symbolic forms, for the compiled batch paths ------------------------------------------
+# --- the symbolic guard and gate ---------------------------------------------------------
 #: Fields a compiled estimator carries for its guard and gate (:func:`guard_symbolic`).
 GUARD_CARRY = {"motion": 1, "has_last_swa": 1, "t_last_swa": 1, "last_swa": 1, "failing": 4}
 #: Per-sample flags :func:`guard_symbolic` returns (one per :data:`GUARD_CHANNELS` each, then
@@ -231,8 +135,6 @@ GUARD_FLAGS = {"guard_rejected": 4, "guard_first": 4, "swa_rate": 1, "t_last_swa
 
 def all_of(*conds: Any) -> Any:
     """Symbolic logical AND of one or more CasADi conditions."""
-    import casadi as ca
-
     out = conds[0]
     for c in conds[1:]:
         out = ca.logic_and(out, c)
@@ -240,12 +142,13 @@ def all_of(*conds: Any) -> Any:
 
 
 def gate_symbolic(motion: Any, vx: Any, vx_ok: Any) -> Any:
-    """:meth:`MotionGate.update` on a motion code (:data:`MOTION_CODE`), symbolically.
+    """The motion state after a ``vx`` reading, on a motion code (:data:`MOTION_CODE`).
+
+    Rest / forward / reverse with hysteresis: at rest until ``|vx| > GO_SPEED_M_S``, moving
+    until ``|vx| < STOP_SPEED_M_S``; a missing reading keeps the last state.
 
     ``vx`` [m/s] is read only where ``vx_ok`` is 1 (a reading that passed the guard).
     """
-    import casadi as ca
-
     speed = ca.fabs(vx)
     sign = ca.if_else(vx > 0, 1.0, -1.0)
     from_rest = ca.if_else(speed > GO_SPEED_M_S, sign, 0.0)
@@ -255,13 +158,13 @@ def gate_symbolic(motion: Any, vx: Any, vx_ok: Any) -> Any:
     return ca.if_else(vx_ok, ca.if_else(motion == 0.0, from_rest, moving), motion)
 
 
-def guard_symbolic(guard: SampleGuard, carry: dict[str, Any], t: Any, value: dict[str, Any],
+def guard_symbolic(guard: GuardLimits | Any, carry: dict[str, Any], t: Any, value: dict[str, Any],
                    ok: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
-    """:class:`SampleGuard`'s checks of one sample, symbolically.
+    """The plausibility checks of one sample, symbolically (see the module docstring).
 
     Parameters
     ----------
-    guard : SampleGuard
+    guard : GuardLimits or namespace
         The limits: its ``max_angle``, ``max_rate`` and ``ay_limit`` (numbers, constants of
         the graph, or symbols, inputs of it).
     carry : dict
@@ -281,8 +184,6 @@ def guard_symbolic(guard: SampleGuard, carry: dict[str, Any], t: Any, value: dic
     flags : dict
         The :data:`GUARD_FLAGS` of the sample.
     """
-    import casadi as ca
-
     failing = [carry["failing"][i] for i in range(4)]
     vx, swa, ay, r = (value[c] for c in GUARD_CHANNELS)
     vx_in, swa_in, ay_in, r_in = (ok[c] for c in GUARD_CHANNELS)
@@ -299,8 +200,8 @@ def guard_symbolic(guard: SampleGuard, carry: dict[str, Any], t: Any, value: dic
     limit = guard.ay_limit / ca.fmax(speed, YAW_BOUND_MIN_SPEED_M_S)
     rej_r = ca.logic_and(r_in, ca.fabs(r) > limit)
     rejected = [rej_vx, rej_swa, rej_ay, rej_r]
-    # A missing steering angle or yaw rate leaves its run of rejections open; a missing vx or
-    # ay closes it (the Python guard returns early only for those two).
+    # A missing steering angle or yaw rate leaves its run of rejections open (a dropout inside
+    # a glitch is still the glitch); a missing vx or ay closes it.
     failing_next = [rej_vx, ca.if_else(swa_in, rej_swa, failing[1]), rej_ay,
                     ca.if_else(r_in, rej_r, failing[3])]
     first = [ca.logic_and(rej, ca.logic_not(f)) for rej, f in zip(rejected, failing,
@@ -321,33 +222,20 @@ def guard_symbolic(guard: SampleGuard, carry: dict[str, Any], t: Any, value: dic
     return passed, carry_next, flags
 
 
-def guard_carry_of(guard: SampleGuard, gate: MotionGate) -> dict[str, list[float]]:
-    """The :data:`GUARD_CARRY` values of a Python guard and gate."""
-    last, failing = guard.memory
-    return {"motion": [MOTION_CODE[gate.motion]],
-            "has_last_swa": [0.0 if last is None else 1.0],
-            "t_last_swa": [0.0 if last is None else last[0]],
-            "last_swa": [0.0 if last is None else last[1]],
-            "failing": [1.0 if c in failing else 0.0 for c in GUARD_CHANNELS]}
+#: The :data:`GUARD_CARRY` values at a stream's start: at rest, no steering accepted yet, no
+#: channel in a run of rejections.
+GUARD_START = {"motion": MOTION_CODE[Motion.REST], "has_last_swa": 0.0, "t_last_swa": 0.0,
+               "last_swa": 0.0, "failing": (0.0, 0.0, 0.0, 0.0)}
 
 
-def restore_guard(guard: SampleGuard, gate: MotionGate, carry: Any, layout: Any) -> None:
-    """Set a Python guard and gate from the :data:`GUARD_CARRY` fields of a flat carry."""
-    code = float(carry[layout.index("motion")])
-    gate.motion = next(m for m, c in MOTION_CODE.items() if c == code)
-    last = None
-    if carry[layout.index("has_last_swa")] > 0:
-        last = (float(carry[layout.index("t_last_swa")]), float(carry[layout.index("last_swa")]))
-    failing = {c for c, f in zip(GUARD_CHANNELS, carry[layout["failing"]], strict=True) if f > 0}
-    guard.restore(last, failing)
-
-
-def replay_guard_events(guard: SampleGuard, t: float, raw: dict[str, float],
-                        flags: Any, layout: Any) -> None:
+def record_guard_events(limits: GuardLimits, events: list[tuple[float, str]],
+                        rejected: Counter[str], t: float, raw: dict[str, float], flags: Any,
+                        layout: Any) -> None:
     """Record one sample's guard rejections (counts and events) from its compiled flags.
 
     ``raw``: channel -> the reading as given; ``flags``: the sample's output row, whose
-    :data:`GUARD_FLAGS` fields are at ``layout``'s slices.
+    :data:`GUARD_FLAGS` fields are at ``layout``'s slices. A rejection is counted in
+    ``rejected``; the first of a run of rejections of a channel is also an event.
     """
     rej = flags[layout["guard_rejected"]]
     first = flags[layout["guard_first"]]
@@ -360,5 +248,13 @@ def replay_guard_events(guard: SampleGuard, t: float, raw: dict[str, float],
                         t - float(flags[layout.index("t_last_swa_before")]))
             if channel == "yaw_rate":
                 limit = float(flags[layout.index("yaw_limit")])
-            guard.record(t, channel, guard.why(channel, raw[channel], step=step, limit=limit),
-                         bool(first[i] > 0))
+            rejected[channel] += 1
+            if first[i] > 0:
+                events.append((t, f"{channel} rejected: "
+                                  f"{limits.why(channel, raw[channel], step=step, limit=limit)}"))
+
+
+def guard_flagged(flags: dict[str, Any]) -> Any:
+    """Symbolic: 1 where the guard rejected any channel of the sample."""
+    rej = flags["guard_rejected"]
+    return ca.logic_or(ca.logic_or(rej[0], rej[1]), ca.logic_or(rej[2], rej[3]))

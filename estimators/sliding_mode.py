@@ -32,8 +32,6 @@ class SlidingModeObserver(ScheduledObserver):
         See :class:`estimators.observers.ScheduledObserver`.
     """
 
-    # The compiled run knows the switching correction (estimators.observers_batch).
-    compiled_step_logic = ScheduledObserver.compiled_step_logic
     _parameter_constraints = {
         **ScheduledObserver._parameter_constraints,
         "switching_gain": Tuple(2, Interval(0, None, closed="left")),
@@ -50,13 +48,5 @@ class SlidingModeObserver(ScheduledObserver):
         self.switching_gain = switching_gain
         self.boundary_layer = boundary_layer
 
-    def _reset(self) -> None:
-        super()._reset()
-        self.rho_ = np.asarray(self.switching_gain, float)
-        self.phi_ = np.asarray(self.boundary_layer, float)
-
-    def correction(self, e: np.ndarray) -> np.ndarray:
-        return e + self.rho_ * np.tanh(e / self.phi_)
-
     def switching_terms(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.rho_, self.phi_
+        return (np.asarray(self.switching_gain, float), np.asarray(self.boundary_layer, float))

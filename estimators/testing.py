@@ -144,14 +144,21 @@ def _sensors(stream: pd.DataFrame) -> pd.DataFrame:
     return stream[["t", *SENSOR_NAMES]]
 
 
-def _step_loop(est: Estimator, stream: pd.DataFrame, drop: tuple[range, str] | None = None):
+def _step_loop(est: Estimator, stream: pd.DataFrame, drop: tuple[range, str] | None = None,
+               diagnostics: bool = False):
+    """The outputs of the ``step`` loop (with ``diagnostics`` and ``tags.gives_nis``, each
+    step's NIS and its dof too: :meth:`Estimator.run_columns` after ``t``), rows: samples."""
     est.reset()
     rows = []
     for k, rec in enumerate(stream.to_dict("records")):
         if drop is not None and k in drop[0]:
             rec.pop(drop[1])
         out = est.step(rec)
-        rows.append([out[name] for name in est.outputs])
+        row = [out[name] for name in est.outputs]
+        if diagnostics and est.tags.gives_nis:
+            diag = est.diagnostics()
+            row += [diag["nis"], diag["nis_dof"]]
+        rows.append(row)
     return np.asarray(rows, dtype=float)
 
 
@@ -218,14 +225,14 @@ def check_run_equals_step_loop(est: Estimator) -> None:
     name = "run_equals_step_loop"
     stream = _sensors(synthetic_stream())
     ready = _prepared(est)
-    ran = _values(ready.run(stream), ready)
-    looped = _step_loop(ready, stream)
+    ran = ready.run(stream)[ready.run_columns()[1:]].to_numpy(dtype=float)
+    looped = _step_loop(ready, stream, diagnostics=True)
     if not _close_to_step(ready, ran, looped):
         diff = np.nanmax(np.abs(ran - looped)) if ran.shape == looped.shape else math.nan
         _fail(name, f"run and step loop differ by {diff:.3g} (tolerance: atol "
                     f"{ready.tags.run_matches_step_atol:g}, rtol "
                     f"{ready.tags.run_matches_step_rtol:g} from tags)")
-    again = _values(ready.run(stream), ready)
+    again = ready.run(stream)[ready.run_columns()[1:]].to_numpy(dtype=float)
     if not np.array_equal(ran, again, equal_nan=True):
         _fail(name, "a second run on the same object differs (reset does not reset)")
 
@@ -241,12 +248,13 @@ def check_deterministic(est: Estimator) -> None:
 
 
 def check_output_frame(est: Estimator) -> None:
-    """``run`` returns ``t`` plus the outputs, all finite on a nominal stream."""
+    """``run`` returns ``t``, the outputs (and the NIS columns of an estimator with
+    ``tags.gives_nis``), all finite on a nominal stream."""
     name = "output_frame"
     stream = _sensors(synthetic_stream())
     out = _prepared(est).run(stream)
-    if list(out.columns) != ["t", *est.outputs] or len(out) != len(stream):
-        _fail(name, f"expected columns {['t', *est.outputs]} x {len(stream)} rows, got "
+    if list(out.columns) != est.run_columns() or len(out) != len(stream):
+        _fail(name, f"expected columns {est.run_columns()} x {len(stream)} rows, got "
                     f"{list(out.columns)} x {len(out)}")
     if not np.array_equal(out["t"].to_numpy(), stream["t"].to_numpy()):
         _fail(name, "output time stamps differ from the stream's")

@@ -296,27 +296,6 @@ def select_estimators(
 
 
 # --- the unit of work ---------------------------------------------------------------------
-def _has_nis(est: Any) -> bool:
-    """Whether an estimator exposes the NIS of its last step (filterpy's ``nis_``)."""
-    return hasattr(est, "nis_") and hasattr(est, "nis_dof_")
-
-
-def _step_loop(est: Any, stream: pd.DataFrame) -> pd.DataFrame:
-    """The estimate from the public ``step`` loop, with the NIS and its dof of every step."""
-    cols = ["t", *est.required_channels]
-    rows = stream[cols].to_numpy(dtype=float).tolist()
-    out = np.empty((len(rows), len(est.outputs) + 2))
-    est.reset()
-    for k, row in enumerate(rows):
-        res = est.step(dict(zip(cols, row, strict=True)))
-        out[k, :-2] = [res[o] for o in est.outputs]
-        out[k, -2] = est.nis_
-        out[k, -1] = est.nis_dof_
-    frame = pd.DataFrame(out, columns=[*est.outputs, "nis", "nis_dof"])
-    frame.insert(0, "t", stream["t"].to_numpy(dtype=float))
-    return frame
-
-
 def estimate_task(entry: EstimatorEntry, stream: pd.DataFrame) -> dict[str, Any]:
     """Run one estimator over one stream, timed; failures come back as results.
 
@@ -385,22 +364,12 @@ def _estimate(entry: EstimatorEntry, stream: pd.DataFrame,
             warm = (est, result["provenance"])
         else:
             est, result["provenance"] = warm[0], dict(warm[1])
-        nis = _has_nis(est)
-        # A filter whose run() leaves the per-sample NIS (``run_diagnostics_``, the compiled
-        # batch path) is run once over the whole stream. Otherwise, with a NIS to record, the
-        # estimate comes from the step loop (equal to run() by the interface's contract) and
-        # run() is timed on a head of the stream only.
-        nis_from_run = nis and hasattr(est, "run_diagnostics_")
-        timed = stream.iloc[:TIMED_SAMPLES] if nis and not nis_from_run else stream
+        # run() returns the diagnostics the estimator declares (the NIS columns with
+        # tags.gives_nis): one call, timed over the whole stream.
         start = time.perf_counter()
-        frame = est.run(timed)
+        frame = est.run(stream)
         elapsed = time.perf_counter() - start
-        result["us_per_step"] = elapsed / max(len(timed), 1) * 1e6
-        if nis_from_run:
-            frame = frame.assign(nis=est.run_diagnostics_["nis"].to_numpy(),
-                                 nis_dof=est.run_diagnostics_["nis_dof"].to_numpy())
-        elif nis:
-            frame = _step_loop(est, stream)
+        result["us_per_step"] = elapsed / max(len(stream), 1) * 1e6
         if "vy" not in frame.columns or len(frame) != len(stream):
             raise RuntimeError(f"run() returned columns {list(frame.columns)} and {len(frame)} "
                                f"rows for a stream of {len(stream)} samples")

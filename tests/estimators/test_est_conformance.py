@@ -61,13 +61,42 @@ class _BuildsInInit(KinematicIntegrator):
         self.state_ = 0.0
 
 
-class _PassesNaN(KinematicIntegrator):
+class _PyKinematic(Estimator):
+    """Kinematic integration as a plain-Python step (the base class's own step loop), for
+    the broken variants below that change its ``_step``."""
+
+    required_channels = ("ay", "yaw_rate", "vx")
+    outputs = ("vy",)
+    _parameter_constraints = {"vy_initial": Interval(None, None, closed="neither")}
+
+    def __init__(self, vy_initial: float = 0.0) -> None:
+        self.vy_initial = vy_initial
+
+    def _reset(self):
+        self.vy_ = float(self.vy_initial)
+        self.held_ = [0.0, 0.0, 0.0]
+
+    def _step(self, t, dt, z):
+        ay, r, vx = self.held_
+        if vx > 0.5:  # not integrated at rest
+            self.vy_ += dt * (ay - r * vx)
+        for i, v in enumerate(z):
+            if v == v:
+                self.held_[i] = v
+        return (self.vy_,)
+
+
+def test_the_plain_python_reference_conforms():
+    check_estimator(_PyKinematic())
+
+
+class _PassesNaN(_PyKinematic):
     def _step(self, t, dt, z):
         self.vy_ += dt * (z[0] - z[1] * z[2])
         return (self.vy_,)
 
 
-class _DividesBySpeed(KinematicIntegrator):
+class _DividesBySpeed(_PyKinematic):
     def _step(self, t, dt, z):
         (vy,) = super()._step(t, dt, z)
         return (vy + 0.0 * np.float64(self.held_[1]) / np.float64(self.held_[2]),)
@@ -76,7 +105,7 @@ class _DividesBySpeed(KinematicIntegrator):
 _COUNTER = itertools.count()
 
 
-class _Random(KinematicIntegrator):
+class _Random(_PyKinematic):
     # Consistent within one object, different between two with the same parameters.
     def _reset(self):
         super()._reset()
@@ -145,7 +174,7 @@ class _KeyErrorOnT(KinematicIntegrator):
         return super().step({**sample, "t": t})
 
 
-class _NaNWithoutReadings(KinematicIntegrator):
+class _NaNWithoutReadings(_PyKinematic):
     # NaN until the first reading arrives (a stream that starts with nothing measured).
     def _reset(self):
         super()._reset()
@@ -157,7 +186,7 @@ class _NaNWithoutReadings(KinematicIntegrator):
         return (vy if self.seen_ else math.nan,)
 
 
-class _BadNis(KinematicIntegrator):
+class _BadNis(_PyKinematic):
     tags = estimators.Tags(gives_nis=True)
 
     def _reset(self):
@@ -227,11 +256,12 @@ def test_conformance_error_is_an_assertion():
     assert issubclass(ConformanceError, AssertionError)
 
 
-def test_check_estimator_names_an_unexpected_exception_inside_a_check():
-    class _Crashes(KinematicIntegrator):
-        def _step(self, t, dt, z):
-            raise KeyError("deep inside")
+class _Crashes(_PyKinematic):
+    def _step(self, t, dt, z):
+        raise KeyError("deep inside")
 
+
+def test_check_estimator_names_an_unexpected_exception_inside_a_check():
     with pytest.raises(ConformanceError, match="^clone: raised KeyError"):
         check_estimator(_Crashes())
 

@@ -6,7 +6,6 @@ import pytest
 from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter, UnscentedKalmanFilter
 
 from estimators.ekf import EKF
-from estimators.gaussian import packed
 from estimators.model import single_track
 from estimators.ukf import UKF
 
@@ -173,10 +172,3 @@ def test_time_gap_is_split_into_predictions(nominal):
     assert np.all(np.isfinite(out.to_numpy()))
     err = out["vy"].to_numpy() - gap["true_vy"].to_numpy()
     assert np.sqrt(np.mean(err**2)) < 0.1
-
-
-def test_packed_layout_round_trips():
-    fn = EKF().step_function(*_linear_model()[:2])
-    fast, layout = packed(fn)
-    assert fast.numel_in(0) == sum(fn.numel_in(i) for i in range(fn.n_in()))
-    assert layout["state"] == slice(0, 12)  # x (3) and P (3 x 3) of the test model

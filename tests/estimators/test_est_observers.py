@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from estimators import observers
 from estimators.luenberger import LuenbergerObserver
 from estimators.observers import SPEED_GRID_M_S, gain_schedule
 from estimators.params import load_single_track
@@ -24,12 +25,17 @@ def test_error_dynamics_have_the_placed_poles(speed):
 
 @pytest.mark.parametrize("cls", [LuenbergerObserver, SlidingModeObserver])
 def test_observer_converges_from_a_wrong_start(cls, nominal):
+    records = nominal.to_dict("records")
     est = cls(vehicle=ORACLE).reset()
-    est.vy_ = 1.0  # a 1 m/s initial error (state set directly, as a test only)
-    errs = []
-    for rec in nominal.to_dict("records"):
-        out = est.step(rec)
-        errs.append(out["vy"] - rec["true_vy"])
-    errs = np.abs(np.asarray(errs))
-    # Slowest placed pole at 15 m/s is about 2 x 9 = 18 1/s: after 1 s the start is forgotten.
-    assert errs[200:].max() < 0.1
+    est.step(records[0])
+    # A 1 m/s initial error (the carried state set directly, as a test only).
+    est.carry_[observers.CARRY["x"].start + observers.VY] += 1.0
+    wrong = np.array([0.0] + [est.step(rec)["vy"] for rec in records[1:]])
+    right = cls(vehicle=ORACLE).run(nominal)["vy"].to_numpy()
+    gap = np.abs(wrong - right)
+    assert gap[1:20].max() > 0.5  # the error was there, and the state carries it
+    # Slowest placed lateral pole at 15 m/s is about 2 x 9 = 18 1/s: after 1 s the start is
+    # forgotten but for the part the slow offset states (0.2 1/s) took up (measured 1.6-1.8 %),
+    # which keeps shrinking.
+    assert gap[200:].max() < 0.03
+    assert gap[-1] < 0.7 * gap[200]

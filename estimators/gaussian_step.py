@@ -1,53 +1,49 @@
-"""The compiled batch ``run`` of the Gaussian filters (:mod:`estimators.gaussian`).
+"""The whole step of the Gaussian filters (:mod:`estimators.gaussian`), as one symbolic function.
 
-The whole step of :meth:`estimators.gaussian.GaussianFilter._step` -- sample guard, motion gate
-with hysteresis, first-sample initialisation, rest step with its offset learning and gate,
-propagation and gated adaptive update, divergence guard, NIS and likelihood sums, event flags --
-is one symbolic CasADi function of ``(carry, row, consts)``, looped over a whole record in
-generated C (:func:`estimators.codegen.compiled_scan`): a record costs one call from Python.
+Sample guard, motion gate with hysteresis, first-sample initialisation, rest step with its
+offset learning and gate, propagation and gated adaptive update, divergence guard, NIS and
+likelihood sums, event flags: one CasADi function of ``(carry, row, consts)``
+(:mod:`estimators.scan`), the only definition of what a filter does with a sample. ``step``
+evaluates it on one sample's rows, ``run`` loops it over the record in generated C.
 
 Rows are the samples, each preceded by ``n_sub - 1`` prediction-only rows where the time step is
-longer than :data:`estimators.gaussian.MAX_STEP_S` (``final`` = 0 on those), exactly the
-sub-steps the per-step path makes. Non-finite readings arrive as value 0 with flag 0, so no NaN
-enters the graph. Messages are not numbers: the graph returns per-sample flags (and the values
-the messages quote), and :func:`replay` turns them into the same ``rejected_`` counts and
-``events_`` the per-step path records, in the same order.
+longer than :data:`MAX_STEP_S` (``final`` = 0 on those). Non-finite readings arrive as value 0
+with flag 0, so no NaN enters the graph. Messages are not numbers: the graph returns per-sample
+flags (and the values the messages quote), from which the filter records its ``rejected_``
+counts and ``events_``.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import casadi as ca
-import numpy as np
 
-from estimators.codegen import Layout, ScanFunction, compiled_scan
+from estimators.codegen import Layout
 from estimators.model import N_U, N_X, N_Y, Input, Output, State
 from estimators.robust import (
     FINITE_MAX,
     GUARD_CARRY,
-    GUARD_CHANNELS,
     GUARD_FLAGS,
     MOTION_CODE,
     REST_VY_TIME_CONSTANT_S,
+    GuardLimits,
     Motion,
-    SampleGuard,
     all_of,
     gate_symbolic,
-    guard_carry_of,
+    guard_flagged,
     guard_symbolic,
-    replay_guard_events,
-    restore_guard,
 )
+from estimators.scan import row_layout
 
-if TYPE_CHECKING:
-    from estimators.gaussian import GaussianFilter
-
+#: Longest interval [s] integrated in one Runge-Kutta step; longer gaps are split.
+MAX_STEP_S = 0.02
+#: Std of vy [m/s] and of the yaw rate [rad/s] at rest (the car is not moving sideways).
+REST_STD = {State.VY: 0.02, State.YAW_RATE: 0.005}
 #: The readings of a row, in :attr:`GaussianFilter.required_channels` order.
 CHANNELS = ("steering_wheel_angle", "ax", "yaw_rate", "ay", "vx")
-ROW = Layout({"t": 1, "dt": 1, "dt_sub": 1, "final": 1, "value": 5, "ok": 5})
-OUT = Layout({"y": 4, **GUARD_FLAGS, "gate_rejected": N_Y, "gate_first": N_Y,
+ROW = row_layout(len(CHANNELS))
+OUT = Layout({"y": 4, "flagged": 1, **GUARD_FLAGS, "gate_rejected": N_Y, "gate_first": N_Y,
               "reinit": 1, "reinit_vy": 1, "minors": N_X, "nis": 1, "nis_dof": 1})
 
 
@@ -67,7 +63,7 @@ def _not(c):
     return ca.logic_not(c)
 
 
-def full_step(step: ca.Function, guard: SampleGuard, n_u: int, schedules_on_vx: bool,
+def full_step(step: ca.Function, guard: GuardLimits, n_u: int, schedules_on_vx: bool,
               name: str) -> ca.Function:
     """The symbolic full step ``(carry, row, consts) -> (carry_next, row_out)``.
 
@@ -77,7 +73,7 @@ def full_step(step: ca.Function, guard: SampleGuard, n_u: int, schedules_on_vx: 
     lay = carry_layout(n_u)
     carry_sym, row_sym, const_sym = lay.symbol("carry"), ROW.symbol("row"), CONSTS.symbol("c")
     c, r, k = lay.split(carry_sym), ROW.split(row_sym), CONSTS.split(const_sym)
-    t, dt, dt_sub, final = r["t"], r["dt"], r["dt_sub"], r["final"]
+    t, dt, dt_sub, final = r["t"], r["dt"], r["h"], r["final"]
     value = {ch: r["value"][i] for i, ch in enumerate(CHANNELS)}
     ok = {ch: r["ok"][i] for i, ch in enumerate(CHANNELS)}
     passed, guard_next, gflags = guard_symbolic(guard, c, t, value, ok)
@@ -128,8 +124,8 @@ def full_step(step: ca.Function, guard: SampleGuard, n_u: int, schedules_on_vx: 
     pb[State.YAW_RATE_BIAS:, State.YAW_RATE_BIAS:] = p[State.YAW_RATE_BIAS:,
                                                        State.YAW_RATE_BIAS:]
     pb[State.VX, State.VX] = c["r_var"][Output.VX]
-    pb[State.VY, State.VY] = 0.02**2
-    pb[State.YAW_RATE, State.YAW_RATE] = 0.005**2
+    for s, std in REST_STD.items():
+        pb[s, s] = std**2
     rest_r = ca.SX(c["rest_r_var"])
     n_rest = ca.SX(c["n_rest"])
     gated_b = ca.SX(c["gated_run"])
@@ -205,153 +201,15 @@ def full_step(step: ca.Function, guard: SampleGuard, n_u: int, schedules_on_vx: 
                    p_next[State.VY, State.VY])
     in_motion = all_of(started, forward)
     in_rest = all_of(started, _not(forward))
+    rejected = ca.if_else(in_motion, rej_c, ca.if_else(in_rest, rej_b, zeros_y))
+    reinit = ca.logic_and(in_motion, _not(healthy))
     row_out = OUT.join({
-        "y": y, **gflags,
-        "gate_rejected": ca.if_else(in_motion, rej_c, ca.if_else(in_rest, rej_b, zeros_y)),
+        "y": y, "flagged": ca.logic_or(ca.logic_or(guard_flagged(gflags), reinit),
+                                       ca.logic_or(ca.logic_or(rejected[0], rejected[1]),
+                                                   rejected[2])), **gflags,
+        "gate_rejected": rejected,
         "gate_first": ca.if_else(in_motion, first_c, ca.if_else(in_rest, first_b, zeros_y)),
-        "reinit": ca.logic_and(in_motion, _not(healthy)), "reinit_vy": x_new[State.VY],
+        "reinit": reinit, "reinit_vy": x_new[State.VY],
         "minors": minors, "nis": new["nis"], "nis_dof": new["nis_dof"]})
     return ca.Function(name, [carry_sym, row_sym, const_sym], [carry_next, row_out],
                        ["carry", "row", "consts"], ["carry_next", "row_out"])
-
-
-def expand_rows(t: np.ndarray, z: np.ndarray, dt0: float, max_step_s: float) -> np.ndarray:
-    """The rows of a record: each sample, preceded by its prediction-only sub-steps.
-
-    ``t`` [s] and ``z`` (readings in :data:`CHANNELS` order, NaN where missing) as from
-    :func:`estimators.base.validate_stream`; ``dt0`` is the first sample's time step (0 at a
-    stream's start).
-    """
-    dt = np.empty(len(t))
-    dt[0] = dt0
-    dt[1:] = np.diff(t)
-    # The per-step path's count: max(1, ceil(dt / MAX_STEP_S - 1e-9)).
-    n_sub = np.maximum(1, np.ceil(dt / max_step_s - 1e-9)).astype(np.int64)
-    rows = np.empty((len(t), ROW.size))
-    rows[:, ROW.index("t")] = t
-    rows[:, ROW.index("dt")] = dt
-    rows[:, ROW.index("dt_sub")] = dt / n_sub
-    rows[:, ROW.index("final")] = 1.0
-    ok = np.isfinite(z)
-    rows[:, ROW["value"]] = np.where(ok, z, 0.0)
-    rows[:, ROW["ok"]] = ok
-    if np.all(n_sub == 1):
-        return rows
-    rep = np.repeat(np.arange(len(t)), n_sub)
-    expanded = rows[rep]
-    # The last copy of each sample is the sample; the ones before it its sub-steps.
-    last = np.cumsum(n_sub) - 1
-    expanded[:, ROW.index("final")] = 0.0
-    expanded[last, ROW.index("final")] = 1.0
-    return expanded
-
-
-class BatchRunner:
-    """The compiled full step of one filter configuration (built once per graph)."""
-
-    def __init__(self, est: GaussianFilter, step: ca.Function) -> None:
-        n_u = step.size1_in(2)
-        self.carry = carry_layout(n_u)
-        self.n_u = n_u
-        self.scan: ScanFunction = compiled_scan(full_step(
-            step, est.guard_, n_u, est._schedules_on_vx, f"{est._kind}_full"))
-
-
-def carry_of(est: GaussianFilter) -> np.ndarray:
-    """The flat carry of a filter's current (per-step path) state."""
-    lay_c = carry_layout(est.layout_["u"].stop - est.layout_["u"].start)
-    w = est.fn_.inputs[0][:, 0]
-    lay = est.layout_
-    parts = {
-        "x": w[lay["x"]], "P": w[lay["P"]], "u": w[lay["u"]], "r_var": w[lay["r_var"]],
-        "rest_r_var": est.rest_r_var_, "n_adapted": est.n_adapted_, "n_rest": est.n_rest_,
-        **guard_carry_of(est.guard_, est.gate_), "started": [float(est.started_)],
-        "resting": [float(est.resting_)], "gated_run": [float(g) for g in est._gated_run],
-        "nll": [est.nll_], "nis_sum": [est.nis_sum_], "nis_dof_sum": [est.nis_dof_sum_],
-        "nis": [est.nis_], "nis_dof": [est.nis_dof_], "innovation": est.innovation_,
-        "in_sub": [0.0], "sched_speed": [0.0]}
-    carry = np.empty(lay_c.size)
-    for name, s in lay_c.slices.items():
-        carry[s] = np.asarray(parts[name], float)
-    return carry
-
-
-def consts_of(est: GaussianFilter) -> np.ndarray:
-    """The constants of a filter's run (noise, bounds, gate, initial covariance, limits)."""
-    w = est.fn_.inputs[0][:, 0]
-    lay = est.layout_
-    consts = np.empty(CONSTS.size)
-    consts[CONSTS["q"]] = w[lay["q"]]
-    consts[CONSTS["r_lo"]] = w[lay["r_lo"]]
-    consts[CONSTS["r_hi"]] = w[lay["r_hi"]]
-    consts[CONSTS.index("gate2")] = w[lay["gate2"].start]
-    consts[CONSTS["p0"]] = est.p0_
-    consts[CONSTS.index("ratio")] = est.ratio_
-    consts[CONSTS.index("tau")] = est.adapt_tau_s_
-    consts[CONSTS.index("max_abs_vy")] = est.max_abs_vy_m_s
-    consts[CONSTS.index("adaptive")] = float(bool(est.adaptive))
-    return consts
-
-
-def restore(est: GaussianFilter, carry: np.ndarray, lay_c: Layout) -> None:
-    """Load a carry into the filter's per-step state, so streaming can go on from it."""
-    w = est.fn_.inputs[0][:, 0]
-    lay = est.layout_
-    for name in ("x", "P", "u", "r_var"):
-        w[lay[name]] = carry[lay_c[name]]
-    est.fn_.outputs[0][lay["out_innovation"], 0] = carry[lay_c["innovation"]]
-    est.rest_r_var_ = carry[lay_c["rest_r_var"]].copy()
-    est.n_adapted_ = [int(v) for v in carry[lay_c["n_adapted"]]]
-    est.n_rest_ = [int(v) for v in carry[lay_c["n_rest"]]]
-    restore_guard(est.guard_, est.gate_, carry, lay_c)
-    est.started_ = bool(carry[lay_c.index("started")] > 0)
-    est.resting_ = bool(carry[lay_c.index("resting")] > 0)
-    est._gated_run = [bool(v > 0) for v in carry[lay_c["gated_run"]]]
-    est.nll_ = float(carry[lay_c.index("nll")])
-    est.nis_sum_ = float(carry[lay_c.index("nis_sum")])
-    est.nis_dof_sum_ = int(carry[lay_c.index("nis_dof_sum")])
-    est.nis_ = float(carry[lay_c.index("nis")])
-    est.nis_dof_ = int(carry[lay_c.index("nis_dof")])
-
-
-def replay(est: GaussianFilter, t: np.ndarray, z: np.ndarray, outs: np.ndarray) -> None:
-    """Record the rejections and events of a batch (the samples' rows only) on ``est``."""
-    flagged = np.flatnonzero(
-        outs[:, OUT["guard_rejected"]].any(axis=1) | outs[:, OUT["gate_rejected"]].any(axis=1)
-        | (outs[:, OUT.index("reinit")] > 0))
-    column = {ch: CHANNELS.index(ch) for ch in GUARD_CHANNELS}
-    meas_col = (CHANNELS.index("yaw_rate"), CHANNELS.index("ay"), CHANNELS.index("vx"))
-    for i in flagged.tolist():
-        row, tk = outs[i], float(t[i])
-        raw = {ch: float(z[i, column[ch]]) for ch in GUARD_CHANNELS}
-        replay_guard_events(est.guard_, tk, raw, row, OUT)
-        rej, first = row[OUT["gate_rejected"]], row[OUT["gate_first"]]
-        for ch in range(N_Y):
-            if rej[ch] > 0:
-                est._record_gate_rejection(tk, ch, float(z[i, meas_col[ch]]), bool(first[ch] > 0))
-        if row[OUT.index("reinit")] > 0:
-            vy = float(row[OUT.index("reinit_vy")])
-            minors = [float(v) for v in row[OUT["minors"]]]
-            est.events_.append((tk, f"re-initialised: vy={vy!r}, minors={minors!r}"))
-
-
-def run_compiled(est: GaussianFilter, runner: BatchRunner, t: np.ndarray, z: np.ndarray,
-                 max_step_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Advance ``est`` over samples ``t``, ``z`` with ``runner``'s compiled loop.
-
-    Returns the outputs (one row per sample) and the (nis, nis_dof) after each sample; leaves
-    ``est`` in the state the ``step`` loop would (events and counts included).
-    """
-    if est.t_prev_ is not None and not t[0] > est.t_prev_:
-        raise ValueError(f"time stamps must be finite and strictly increasing: got "
-                         f"t={float(t[0])!r} after t={est.t_prev_!r}")
-    dt0 = 0.0 if est.t_prev_ is None else float(t[0]) - est.t_prev_
-    rows = expand_rows(t, z, dt0, max_step_s)
-    carry, outs = runner.scan(carry_of(est), rows, consts_of(est))
-    if len(rows) != len(t):
-        outs = outs[rows[:, ROW.index("final")] > 0]
-    replay(est, t, z, outs)
-    restore(est, carry, runner.carry)
-    est.t_prev_ = float(t[-1])
-    nis = np.column_stack([outs[:, OUT.index("nis")], outs[:, OUT.index("nis_dof")]])
-    return outs[:, OUT["y"]], nis
