@@ -178,6 +178,79 @@ class IdleVibration(_Fault):
 
 
 @dataclass(frozen=True, kw_only=True)
+class DrivingVibration(_Fault):
+    """Vibration on an unfiltered accelerometer at every speed: heavy-tailed white noise.
+
+    Each sample gets ``clip(s z, -peak, peak)`` with ``z`` a normal scale mixture: with
+    probability ``burst_fraction`` from N(0, ``burst_scale``^2), else from N(0, 1); ``s`` makes
+    the unclipped noise's standard deviation ``std``. The clip lowers the measured standard
+    deviation a little (defaults: 3.91 instead of 4.00 m/s^2, see
+    :func:`driving_vibration_std`).
+
+    Why this model (DESIGN.md, "What real driving does"): one research logger reads ay with
+    sigma about 4 m/s^2 at rest *and* while driving, so the noise does not follow the speed (unlike
+    :class:`IdleVibration`, which is gated at rest); its RMS on a 0.9 g handling drive is
+    7-10 m/s^2, what a 0.9 g manoeuvre signal plus an independent 4 m/s^2 noise gives
+    (sqrt(5^2 + 4^2) to sqrt(9^2 + 4^2) for a signal RMS of 5 to 9 m/s^2); and it peaks at
+    15 m/s^2 at rest and 19.6 m/s^2 driving, 15 above a signal near 5 m/s^2. A single normal law
+    of sigma 4 reaches 15 (3.75 sigma) only once in ~5,600 samples, so a 10 s record would
+    rarely show the peaks the logs show in every run; engine and driveline vibration is the
+    normal core, and road impacts (joints, kerbs, rough asphalt on a handling track) are short
+    bursts several times larger: a scale mixture, white (one draw per 200 Hz sample, as the
+    unfiltered logger's samples are uncorrelated at that rate). With the defaults 0.36 % of
+    the samples reach the ``peak`` clip (the sensor's range in the log), about 7 in a
+    10 s record.
+    """
+
+    kind: str = "driving_vibration"
+
+    channel: str = "ay"
+    std: float = param("m/s^2", gt=0, le=50, default=4.0,
+                       doc="standard deviation of the unclipped noise")
+    peak: float = param("m/s^2", gt=0, le=200, default=15.0, doc="clip (sensor range)")
+    burst_fraction: float = param("1", ge=0, lt=1, default=0.02,
+                                  doc="share of samples drawn from the burst component")
+    burst_scale: float = param("1", ge=1, le=100, default=3.0,
+                               doc="burst standard deviation / core standard deviation")
+
+    def validate(self, prefix: str = "") -> None:
+        super().validate(prefix)
+        _check_channel(self.channel, ("ax", "ay"), prefix)
+
+    @property
+    def core_std(self) -> float:
+        """Standard deviation of the core component [m/s^2] (the bursts' is this times
+        ``burst_scale``)."""
+        p, k = self.burst_fraction, self.burst_scale
+        return self.std / math.sqrt(1.0 - p + p * k * k)
+
+    def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """``n`` samples of the noise [m/s^2] from ``rng``."""
+        z = rng.standard_normal(n)
+        burst = rng.random(n) < self.burst_fraction
+        scale = np.where(burst, self.burst_scale * self.core_std, self.core_std)
+        return np.clip(scale * z, -self.peak, self.peak)
+
+
+def driving_vibration_std(f: DrivingVibration) -> float:
+    """Standard deviation [m/s^2] of :class:`DrivingVibration`'s noise after the clip.
+
+    For ``X ~ N(0, s^2)`` clipped at ``c`` (``a = c / s``):
+    ``E[clip(X)^2] = s^2 (2 Phi(a) - 1 - 2 a phi(a)) + 2 c^2 (1 - Phi(a))``; the mixture's is the
+    weighted sum over its two components.
+    """
+    def second_moment(s: float, c: float) -> float:
+        a = c / s
+        phi = math.exp(-0.5 * a * a) / math.sqrt(2.0 * math.pi)
+        cdf = 0.5 * (1.0 + math.erf(a / math.sqrt(2.0)))
+        return s * s * (2.0 * cdf - 1.0 - 2.0 * a * phi) + 2.0 * c * c * (1.0 - cdf)
+
+    p, s = f.burst_fraction, f.core_std
+    return math.sqrt((1.0 - p) * second_moment(s, f.peak)
+                     + p * second_moment(f.burst_scale * s, f.peak))
+
+
+@dataclass(frozen=True, kw_only=True)
 class VxWander(_Fault):
     """The ESP's speed wanders about zero at rest: a smooth random signal (noise through two
     first-order low-passes at ``corner_hz``) scaled so its largest excursion in the record is
@@ -210,7 +283,8 @@ class WheelSpeedQuantisation(_Fault):
 
 _KIND_OF = {"Spike": "spike", "Dropout": "dropout", "Stuck": "stuck", "Offset": "offset",
             "Misalignment": "misalignment", "IdleVibration": "idle_vibration",
-            "VxWander": "vx_wander", "WheelSpeedQuantisation": "wheel_speed_quantisation"}
+            "DrivingVibration": "driving_vibration", "VxWander": "vx_wander",
+            "WheelSpeedQuantisation": "wheel_speed_quantisation"}
 FAULT_KINDS: dict[str, type[_Fault]] = {
     "spike": Spike,
     "dropout": Dropout,
@@ -218,11 +292,12 @@ FAULT_KINDS: dict[str, type[_Fault]] = {
     "offset": Offset,
     "misalignment": Misalignment,
     "idle_vibration": IdleVibration,
+    "driving_vibration": DrivingVibration,
     "vx_wander": VxWander,
     "wheel_speed_quantisation": WheelSpeedQuantisation,
 }
-Fault = Spike | Dropout | Stuck | Offset | Misalignment | IdleVibration | VxWander | \
-    WheelSpeedQuantisation
+Fault = Spike | Dropout | Stuck | Offset | Misalignment | IdleVibration | DrivingVibration | \
+    VxWander | WheelSpeedQuantisation
 
 
 def fault_kind(fault: _Fault) -> str:
@@ -342,6 +417,9 @@ def apply_faults(
             for i, rng in enumerate(rngs):
                 z = np.clip(f.std * rng.standard_normal(n_out), -f.peak, f.peak)
                 out[f.channel][i] += np.where(rest[i], z, 0.0)
+        elif isinstance(f, DrivingVibration):
+            for i, rng in enumerate(rngs):  # at every speed: no gate
+                out[f.channel][i] += f.draw(rng, n_out)
         elif isinstance(f, VxWander):
             rest = np.abs(out["vx"]) < f.rest_speed_m_s
             dt = float(t[1] - t[0])

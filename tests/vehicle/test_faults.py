@@ -15,6 +15,7 @@ import pytest
 from vehicle.channels import SENSOR_NAMES, WHEEL_SPEED_NAMES
 from vehicle.config import ConfigError, to_mapping
 from vehicle.faults import (
+    DrivingVibration,
     Dropout,
     IdleVibration,
     Misalignment,
@@ -24,6 +25,7 @@ from vehicle.faults import (
     VxWander,
     WheelSpeedQuantisation,
     apply_faults,
+    driving_vibration_std,
 )
 from vehicle.params import load_vehicle
 from vehicle.sensors import load_sensor_spec, measure, sensor_spec_from_mapping
@@ -143,6 +145,82 @@ def test_idle_vibration_only_at_rest_with_its_std_and_peak():
     assert np.std(rest) == pytest.approx(4.0 * 0.999, rel=5 / math.sqrt(2 * rest.size))
 
 
+def test_driving_vibration_std_and_peak_on_a_long_record():
+    f = DrivingVibration()
+    noise = apply_faults(T, channels(), [f], SEEDS)["ay"]  # true ay 0: the output is noise
+    n = noise.size  # 8 runs x 300 s at 200 Hz
+    # The mixture's 4th moment is larger than a normal's: the std's standard error is
+    # sqrt(kurtosis - 1) / (2 sqrt(n)) relative, with kurtosis estimated from the draw.
+    kurt = np.mean(noise**4) / np.mean(noise**2) ** 2
+    std = driving_vibration_std(f)
+    assert 3.85 < std < 4.0  # the clip takes a little of the 4 m/s^2
+    assert np.std(noise) == pytest.approx(std, rel=5 * math.sqrt(kurt - 1) / (2 * math.sqrt(n)))
+    assert np.mean(noise) == pytest.approx(0.0, abs=5 * std / math.sqrt(n))
+    # Peaks: every run reaches the clip, nothing beyond it; the share at the clip is the
+    # mixture's P(|X| >= 15) within 5 binomial standard deviations.
+    assert np.all(np.abs(noise).max(axis=1) == f.peak)
+    s = f.core_std
+    p_clip = ((1 - f.burst_fraction) * math.erfc(f.peak / s / math.sqrt(2))
+              + f.burst_fraction * math.erfc(f.peak / (f.burst_scale * s) / math.sqrt(2)))
+    at_clip = np.mean(np.abs(noise) >= f.peak)
+    assert at_clip == pytest.approx(p_clip, abs=5 * math.sqrt(p_clip / n))
+    # Heavier-tailed than a normal of the same std (kurtosis 3): the bursts.
+    assert kurt > 3.5
+
+
+def test_driving_vibration_at_rest_and_at_speed_alike():
+    c = channels(vx=0.0)
+    c["vx"][:, T.size // 2:] = 30.0  # second half at 108 km/h
+    c["ay"][:, T.size // 2:] = 5.0
+    out = apply_faults(T, c, [DrivingVibration()], SEEDS)["ay"]
+    rest, moving = out[:, : T.size // 2], out[:, T.size // 2:] - 5.0
+    # Same law in both halves: the stds agree within 5 standard errors of their difference.
+    se = np.std(rest) * math.sqrt(2.0 / rest.size) * 2
+    assert abs(np.std(rest) - np.std(moving)) < 5 * se
+    assert np.abs(moving).max() == 15.0 and np.abs(rest).max() == 15.0
+    assert np.mean(moving) == pytest.approx(0.0, abs=0.05)  # added to the signal, unbiased
+
+
+def test_driving_vibration_seed_streams_are_independent():
+    f = DrivingVibration()
+    out = apply_faults(T, channels(), [f], SEEDS)["ay"]
+    # Runs of different seeds: sample correlations of independent series, |r| < 5 / sqrt(n).
+    r = np.corrcoef(out)
+    off = r[~np.eye(N_RUNS, dtype=bool)]
+    assert np.abs(off).max() < 5 / math.sqrt(T.size)
+    # A run's noise is its own alone or in any batch, and depends on its seed only.
+    one = apply_faults(T, {k: v[5:6] for k, v in channels().items()}, [f], SEEDS[5:6])["ay"]
+    assert np.array_equal(one[0], out[5])
+    # The layer's position in the list selects its sub-stream: a second copy is not the first.
+    two = apply_faults(T, channels(), [f, f], SEEDS)["ay"]
+    second = two - out
+    assert abs(np.corrcoef(out[0], second[0])[0, 1]) < 5 / math.sqrt(T.size)
+    # Consecutive samples are uncorrelated (white).
+    lag1 = np.mean([np.corrcoef(x[:-1], x[1:])[0, 1] for x in out])
+    assert abs(lag1) < 5 / math.sqrt(out.size)
+    # Only the chosen channel changes.
+    assert np.all(apply_faults(T, channels(), [f], SEEDS)["ax"] == 0)
+
+
+def test_driving_vibration_validation_names_key_unit_range_value():
+    with pytest.raises(ConfigError, match=r"^std: expected > 0 and <= 50 \[m/s\^2\], got -1\.0$"):
+        DrivingVibration(std=-1.0)
+    with pytest.raises(ConfigError, match=r"burst_fraction: expected >= 0 and < 1 \[1\], got 1\.5"):
+        DrivingVibration(burst_fraction=1.5)
+    with pytest.raises(ConfigError, match=r"burst_scale: expected >= 1"):
+        DrivingVibration(burst_scale=0.5)
+    with pytest.raises(ConfigError, match="channel: expected one of ax, ay, got 'yaw_rate'"):
+        DrivingVibration(channel="yaw_rate")
+    base = to_mapping(load_sensor_spec())
+    base.pop("faults")
+    with pytest.raises(ConfigError, match=r"^faults\[0\]\.peak: expected > 0 and <= 200 "
+                       r"\[m/s\^2\], got 0\.0$"):
+        sensor_spec_from_mapping({**base, "faults": [{"kind": "driving_vibration",
+                                                      "peak": 0.0}]})
+    spec = sensor_spec_from_mapping({**base, "faults": [{"kind": "driving_vibration"}]})
+    assert sensor_spec_from_mapping(to_mapping(spec)) == spec
+
+
 def test_vx_wander_amplitude_at_rest():
     c = channels(vx=0.0)
     out = apply_faults(T, c, [VxWander()], SEEDS)["vx"]
@@ -200,7 +278,10 @@ def test_faulty_spec_ships_every_kind_and_measure_applies_it():
     from vehicle.faults import FAULT_KINDS, fault_kind
 
     spec = load_sensor_spec("faulty")
-    assert {fault_kind(f) for f in spec.faults} == set(FAULT_KINDS)
+    # driving_vibration is left out: it would swamp every faulty record's ay, and a new class
+    # would redraw the shipped campaigns' records (their fault classes come from this spec);
+    # the limit study puts it on one record of its own.
+    assert {fault_kind(f) for f in spec.faults} == set(FAULT_KINDS) - {"driving_vibration"}
     # Without faults measure's output is the same arrays as before; with them it differs.
     vp = load_vehicle()
     t = np.arange(0, 20.001, 0.001)
