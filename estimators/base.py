@@ -28,6 +28,8 @@ OUTPUT_UNITS: dict[str, str] = {
     "vx": "m/s",
     "yaw_rate": "rad/s",
     "vy_var": "m^2/s^2",  # variance of the vy estimate
+    "mu": "1",  # road friction estimate
+    "mu_var": "1",  # variance of the mu estimate
 }
 #: Non-channel columns a dataset's samples table may carry next to the channels.
 BOOKKEEPING_COLUMNS: tuple[str, ...] = ("run_id",)

@@ -31,7 +31,6 @@ unreasonable outputs.
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from collections.abc import Mapping, Sequence
@@ -39,7 +38,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
 from study.campaign_draw import (  # noqa: F401 - the campaign API in one place
@@ -55,6 +53,11 @@ from study.campaign_draw import (  # noqa: F401 - the campaign API in one place
     is_campaign_file,
     load_campaign,
     variant_perturbations,
+)
+from study.metrics import (  # noqa: F401 - the envelope lives with the metrics
+    ENVELOPE_FLOOR_M_S,
+    ENVELOPE_MAX_SIDESLIP_RAD,
+    unreasonable_fraction,
 )
 from vehicle.config import to_mapping
 
@@ -114,39 +117,6 @@ class CampaignResult:
 def cell_name(rec: Record) -> str:
     """A record's cell name in the metrics: ``r<index>``."""
     return f"r{rec.index:05d}"
-
-
-#: The envelope of physically reasonable lateral velocity (see :func:`unreasonable_fraction`).
-ENVELOPE_FLOOR_M_S = 0.5
-ENVELOPE_MAX_SIDESLIP_RAD = math.radians(20.0)
-
-
-def unreasonable_fraction(vy: np.ndarray, vx: np.ndarray, ay: np.ndarray, yaw_rate: np.ndarray,
-                          dt: float) -> float:
-    """Fraction of samples whose estimated vy no car could have, given the measured motion.
-
-    Two bounds, both from the sensor channels the estimator saw, either violated counts:
-
-    * geometric: ``|vy| <= 0.5 m/s + tan(20 deg) |vx|`` (a sideslip beyond 20 deg is a spin,
-      not driving; the floor covers parking manoeuvres);
-    * kinematic: vy changes only through ``dvy/dt = ay - r vx``; over the record,
-      ``|vy(t)| <= 0.5 m/s + int_0^t |ay - r vx| dt'`` (measured channels, NaN as 0).
-
-    Parameters
-    ----------
-    vy : ndarray
-        Estimated lateral velocity [m/s].
-    vx, ay, yaw_rate : ndarray
-        Measured speed [m/s], lateral acceleration [m/s^2], yaw rate [rad/s].
-    dt : float
-        Sample interval [s].
-    """
-    excite = np.nan_to_num(np.abs(ay - yaw_rate * vx), nan=0.0)
-    budget = ENVELOPE_FLOOR_M_S + np.cumsum(excite) * dt
-    geometric = ENVELOPE_FLOOR_M_S + math.tan(ENVELOPE_MAX_SIDESLIP_RAD) * np.nan_to_num(
-        np.abs(vx), nan=0.0)
-    bad = (np.abs(vy) > np.minimum(budget, geometric)) | ~np.isfinite(vy)
-    return float(np.mean(bad)) if bad.size else 0.0
 
 
 def _local_cluster(workers: int | None):

@@ -470,3 +470,7 @@ def export(
     except CheckpointError as exc:
         raise fail(exc) from None
     console.print(f"{name} -> {path} ({path.stat().st_size / 1024:.0f} KiB)", highlight=False)
+
+
+if __name__ == "__main__":  # `python -m study.cli ...` runs the CLI (it did nothing before)
+    app()

@@ -36,6 +36,19 @@ type the Monte Carlo campaign draws) is a ``road`` table of the ``[[scenario]]``
     mu = 1.0
     steering_wheel_angle_deg = 40
     road = { bank_deg = 3.0, grade_deg = -2.0 }   # or a [scenario.road] table
+
+A ``[[scenario]]`` may also name its own car (``vehicle``: the plant, and for the estimators
+that car's identified single-track set) and add sensor fault layers to the study's sensor spec
+(``faults``: :mod:`vehicle.faults` tables, as a sensor spec's ``[[faults]]``), e.g. the
+``limit`` study's rear-driven car and its vibration record beside a clean twin::
+
+    [[scenario]]
+    name = "dlc70_mu0.5_vibration"
+    manoeuvre = "dlc"
+    speed_kmh = 70
+    mu = 0.5
+    seed = 3002                                   # the clean twin's seed: the same base noise
+    faults = [{ kind = "driving_vibration" }]
 """
 
 from __future__ import annotations
@@ -48,6 +61,7 @@ from pathlib import Path
 from typing import Any
 
 from vehicle.config import ConfigError, from_mapping, load_toml, param
+from vehicle.faults import fault_from_mapping
 from vehicle.manoeuvres import DIRECTIONS, KINDS, Scenario
 from vehicle.road import FLAT_ROAD, Road
 
@@ -101,6 +115,12 @@ class ScenarioSpec:
     radius_m: float = param("m", gt=5, le=1000, default=40.0)
     speed_ramp_m_s2: float = param("m/s^2", gt=0, le=2, default=0.2)
     road: Road = param("", default=FLAT_ROAD, doc="the cell's road (vehicle.road.Road)")
+    vehicle: str = param("", default="",
+                         doc="the cell's car (preset or TOML path), for the plant and the "
+                             "estimators; empty: the study's")
+    faults: tuple[Any, ...] = param("", default=(),
+                                    doc="fault layers (vehicle.faults tables) on this cell's "
+                                        "sensors, after the study's sensor spec's own")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -185,6 +205,8 @@ class Cell:
 
     name: str
     scenario: Scenario
+    vehicle: str = ""  # empty: the study's
+    faults: tuple[Any, ...] = ()  # vehicle.faults layers added to the study's sensor spec
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -248,6 +270,20 @@ class Study:
     def seeds(self) -> list[int]:
         return [c.scenario.seed for c in self.cells]
 
+    def cell_vehicle(self, cell: Cell) -> str:
+        """The plant vehicle of a cell (its own, else the study's)."""
+        return cell.vehicle or self.vehicle
+
+    def cell_estimator_vehicle(self, cell: Cell) -> str:
+        """The vehicle the estimators of a cell get: a cell's own car names both plant and
+        estimator vehicle (a preset name gives the estimators that car's identified set)."""
+        return cell.vehicle or self.estimator_vehicle
+
+    @property
+    def uniform(self) -> bool:
+        """Whether every cell has the study's vehicle and no faults of its own."""
+        return all(not c.vehicle and not c.faults for c in self.cells)
+
 
 def cell_name(speed_kmh: float, mu: float) -> str:
     """Default cell name, e.g. ``v30_mu0.85``."""
@@ -270,17 +306,21 @@ def _grid_cells(g: GridSpec) -> list[Cell]:
     return cells
 
 
-def _listed_cells(specs: tuple[ScenarioSpec, ...]) -> list[Cell]:
+def _listed_cells(specs: tuple[ScenarioSpec, ...], base: Path | None = None) -> list[Cell]:
     cells = []
     for i, s in enumerate(specs):
         # Field by field, not asdict: the road stays the validated Road it was parsed into.
         kw = {f.name: getattr(s, f.name) for f in dataclasses.fields(s)}
         name = kw.pop("name") or cell_name(s.speed_kmh, s.mu)
+        vehicle, fault_tables = kw.pop("vehicle"), kw.pop("faults")
         try:
             sc = Scenario(**kw)
         except ConfigError as exc:
             raise ConfigError(f"scenario[{i}].{exc}") from None
-        cells.append(Cell(name=name, scenario=sc))
+        faults = tuple(fault_from_mapping(f, path=f"scenario[{i}].faults[{k}]")
+                       for k, f in enumerate(fault_tables))
+        cells.append(Cell(name=name, scenario=sc, vehicle=_resolve_path(vehicle, base),
+                          faults=faults))
     names = [c.name for c in cells]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
@@ -390,7 +430,8 @@ def study_from_mapping(data: dict[str, Any], *, source: str = "", base_dir: Path
             raise ConfigError("grid: give either [grid] or [[scenario]] tables, not both")
         if raw.grid is None and not raw.scenario:
             raise ConfigError("grid: missing; give a [grid] table or [[scenario]] tables")
-        cells = _grid_cells(raw.grid) if raw.grid is not None else _listed_cells(raw.scenario)
+        cells = (_grid_cells(raw.grid) if raw.grid is not None
+                 else _listed_cells(raw.scenario, base_dir))
         variants = _estimator_variants(raw.estimator_variants, base_dir)
         if raw.estimators is not None:
             from study.tasks import check_estimator_names

@@ -15,10 +15,24 @@ interval of the time-averaged value assuming independent samples (Bar-Shalom et 
 *Estimation with Applications to Tracking and Navigation*, 5.4); successive samples of one
 record are correlated, so they are optimistic (narrow): read them together with the fraction of
 samples above the per-sample 95 % chi-square point, which should be near 5 %.
+
+At the limit of adhesion (issue 18):
+
+* road friction: an estimator that outputs ``mu`` (and optionally ``mu_var``) is scored
+  against the truth's ``mu`` on the samples where the tyres are highly utilised
+  (:func:`tyre_utilisation` > :data:`HIGH_UTILISATION`), the only ones where friction is
+  observable: ``mu_rmse_high_util``, ``mu_nees_high_util``, ``n_high_util``;
+* physically unreasonable estimates: the campaign's kinematic envelope
+  (:func:`unreasonable_fraction`), for every study;
+* spins: ``true_spin`` (the truth's |sideslip| from the direction of travel exceeds
+  :data:`SPIN_SIDESLIP_DEG` on a scored sample) and ``spin_events`` (the estimator's
+  ``events_`` entries that mention "spin").
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,8 +92,30 @@ METRICS: tuple[MetricInfo, ...] = (
     MetricInfo("n_samples", "1", "samples scored", False, "{:.0f}"),
     MetricInfo("max_abs_vy_below_gate", "m/s", "largest |vy| estimated below the speed gate",
                False),
+    MetricInfo("unreasonable_fraction", "1", "share of samples outside the kinematic envelope",
+               fmt="{:.4f}"),
+    MetricInfo("unreasonable_samples", "1", "samples outside the kinematic envelope", fmt="{:.0f}"),
+    MetricInfo("mu_rmse_high_util", "1", "RMSE of μ̂ where the tyre utilisation > 0.7"),
+    MetricInfo("mu_nees_high_util", "1", "mean NEES of μ̂ where the tyre utilisation > 0.7",
+               False, "{:.3g}"),
+    MetricInfo("n_high_util", "1", "scored samples with tyre utilisation > 0.7", False,
+               "{:.0f}"),
+    MetricInfo("true_spin", "1", "the truth spins (|sideslip| > 30 deg): 1, else 0", False,
+               "{:.0f}"),
+    MetricInfo("spin_events", "1", "estimator events that flag a spin", False, "{:.0f}"),
 )
 METRIC_INFO: dict[str, MetricInfo] = {m.name: m for m in METRICS}
+
+
+#: The envelope of physically reasonable lateral velocity (see :func:`unreasonable_fraction`).
+ENVELOPE_FLOOR_M_S = 0.5
+ENVELOPE_MAX_SIDESLIP_RAD = math.radians(20.0)
+#: Tyre utilisation above which mu-hat is scored [1] (see :func:`tyre_utilisation`).
+HIGH_UTILISATION = 0.7
+#: A sideslip from the direction of travel beyond this is a spin [deg].
+SPIN_SIDESLIP_DEG = 30.0
+#: Gravity [m/s^2] of the utilisation.
+GRAVITY_M_S2 = 9.81
 
 
 def _pair(truth: np.ndarray, estimate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -211,7 +247,11 @@ def _chi2_points(confidence: float, dof: np.ndarray) -> np.ndarray:
 def score(t: np.ndarray, true_vy: np.ndarray, true_sideslip: np.ndarray, vy: np.ndarray,
           vx: np.ndarray, *, vy_var: np.ndarray | None = None, nis: np.ndarray | None = None,
           nis_dof: np.ndarray | None = None, exclude_s: float = 0.0,
-          speed_m_s: np.ndarray | None = None, min_speed_m_s: float = 0.0) -> dict[str, float]:
+          speed_m_s: np.ndarray | None = None, min_speed_m_s: float = 0.0,
+          mu_hat: np.ndarray | None = None, mu_var: np.ndarray | None = None,
+          true_mu: np.ndarray | None = None, utilisation: np.ndarray | None = None,
+          envelope: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+          events: Sequence[tuple[float, str]] | None = None) -> dict[str, float]:
     """Every accuracy and consistency metric of one estimate over one record.
 
     Parameters
@@ -231,6 +271,17 @@ def score(t: np.ndarray, true_vy: np.ndarray, true_sideslip: np.ndarray, vy: np.
     min_speed_m_s : float
         Speed gate: samples with ``|speed_m_s| < min_speed_m_s`` are not scored [m/s]; the
         largest |vy| estimated on them is ``max_abs_vy_below_gate`` (NaN if there is none).
+    mu_hat, mu_var : ndarray, optional
+        The estimator's road friction and its variance [1]; scored (:func:`mu_summary`) on
+        the scored samples where ``utilisation`` > :data:`HIGH_UTILISATION`, with
+        ``true_mu`` and ``utilisation`` [1].
+    envelope : (vx, ay, yaw_rate), optional
+        Measured speed [m/s], lateral acceleration [m/s^2] and yaw rate [rad/s] of every
+        sample: ``unreasonable_fraction`` and ``unreasonable_samples`` of the whole record
+        (:func:`unreasonable_mask`; no warm-up or gate, as the campaign report's).
+    events : sequence of (t, message), optional
+        The estimator's ``events_``: ``spin_events`` counts those whose message mentions
+        "spin".
 
     Returns
     -------
@@ -263,4 +314,152 @@ def score(t: np.ndarray, true_vy: np.ndarray, true_sideslip: np.ndarray, vy: np.
         out.update(nees_summary(tv, ev, np.asarray(vy_var, float)[keep]))
     if nis is not None and nis_dof is not None:
         out.update(nis_summary(np.asarray(nis, float)[keep], np.asarray(nis_dof, float)[keep]))
+    beta = travel_sideslip_deg(np.asarray(true_sideslip, float)[keep])
+    if np.isfinite(beta).any():
+        out["true_spin"] = float(np.nanmax(beta) > SPIN_SIDESLIP_DEG)
+    if mu_hat is not None and true_mu is not None and utilisation is not None:
+        out.update(mu_summary(np.asarray(true_mu, float)[keep], np.asarray(mu_hat, float)[keep],
+                              None if mu_var is None else np.asarray(mu_var, float)[keep],
+                              np.asarray(utilisation, float)[keep]))
+    if envelope is not None:
+        dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+        bad = unreasonable_mask(vy, *envelope, dt)
+        out["unreasonable_fraction"] = float(np.mean(bad))
+        out["unreasonable_samples"] = float(bad.sum())
+    if events is not None:
+        out["spin_events"] = float(sum("spin" in str(msg).lower() for _, msg in events))
+    return out
+
+
+def unreasonable_mask(vy: np.ndarray, vx: np.ndarray, ay: np.ndarray, yaw_rate: np.ndarray,
+                      dt: float) -> np.ndarray:
+    """Samples whose estimated vy no car could have, given the measured motion (True: out).
+
+    Two bounds, both from the sensor channels the estimator saw, either violated counts:
+
+    * geometric: ``|vy| <= 0.5 m/s + tan(20 deg) |vx|`` (a sideslip beyond 20 deg is a spin,
+      not driving; the floor covers parking manoeuvres);
+    * kinematic: vy changes only through ``dvy/dt = ay - r vx``; over the record,
+      ``|vy(t)| <= 0.5 m/s + int_0^t |ay - r vx| dt'`` (measured channels, NaN as 0).
+
+    A non-finite vy is out. On a record where the car truly spins, a correct estimate beyond
+    20 deg counts as out too: read it with ``true_spin``.
+
+    Parameters
+    ----------
+    vy : ndarray
+        Estimated lateral velocity [m/s].
+    vx, ay, yaw_rate : ndarray
+        Measured speed [m/s], lateral acceleration [m/s^2], yaw rate [rad/s].
+    dt : float
+        Sample interval [s].
+    """
+    vy = np.asarray(vy, dtype=float)
+    vx = np.asarray(vx, dtype=float)
+    excite = np.nan_to_num(np.abs(np.asarray(ay, float) - np.asarray(yaw_rate, float) * vx),
+                           nan=0.0)
+    budget = ENVELOPE_FLOOR_M_S + np.cumsum(excite) * dt
+    geometric = ENVELOPE_FLOOR_M_S + math.tan(ENVELOPE_MAX_SIDESLIP_RAD) * np.nan_to_num(
+        np.abs(vx), nan=0.0)
+    with np.errstate(invalid="ignore"):
+        return (np.abs(vy) > np.minimum(budget, geometric)) | ~np.isfinite(vy)
+
+
+def unreasonable_fraction(vy: np.ndarray, vx: np.ndarray, ay: np.ndarray, yaw_rate: np.ndarray,
+                          dt: float) -> float:
+    """Fraction [1] of samples outside the envelope of :func:`unreasonable_mask` (same
+    parameters); 0 for an empty record."""
+    bad = unreasonable_mask(vy, vx, ay, yaw_rate, dt)
+    return float(np.mean(bad)) if bad.size else 0.0
+
+
+def _segment_gradient(x: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """dx/dt per segment of increasing ``t`` (a table of several records restarts its clock:
+    no difference is taken across a restart)."""
+    out = np.full(x.shape, np.nan)
+    cuts = np.flatnonzero(np.diff(t) <= 0) + 1
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, t.size], strict=True):
+        if b - a >= 2:
+            out[a:b] = np.gradient(x[a:b], t[a:b])
+    return out
+
+
+def tyre_utilisation(t: np.ndarray, true_vx: np.ndarray, true_vy: np.ndarray,
+                     true_yaw_rate: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    """Mean tyre utilisation of the car [1]: horizontal acceleration over what friction allows.
+
+    ``u = sqrt(ax^2 + ay^2) / (mu g)`` with the body-frame acceleration of the CoG from the
+    truth's velocities, ``ax = dvx/dt - r vy``, ``ay = dvy/dt + r vx`` (central differences
+    in time). On a flat road the tyres' horizontal forces sum to ``m a`` (less aerodynamic
+    drag and rolling resistance, a few per cent), so ``u`` is the friction share the axles use
+    on average: 1 when every tyre is at its peak; a single tyre's utilisation is higher with
+    load transfer. Bank and grade add a gravity component the tyres carry, left out here.
+
+    Parameters
+    ----------
+    t : ndarray
+        Time [s].
+    true_vx, true_vy : ndarray
+        True body-frame velocities of the CoG [m/s].
+    true_yaw_rate : ndarray
+        True yaw rate [rad/s].
+    mu : ndarray
+        True road friction under the car [1] (the truth's ``mu`` channel).
+
+    Returns
+    -------
+    ndarray
+        Utilisation per sample [1]; NaN where ``mu`` is not positive or an input is missing.
+    """
+    t = np.asarray(t, dtype=float)
+    vx, vy = np.asarray(true_vx, float), np.asarray(true_vy, float)
+    r = np.asarray(true_yaw_rate, float)
+    mu = np.asarray(mu, float)
+    ax = _segment_gradient(vx, t) - r * vy
+    ay = _segment_gradient(vy, t) + r * vx
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(mu > 0, np.hypot(ax, ay) / (mu * GRAVITY_M_S2), np.nan)
+
+
+def travel_sideslip_deg(true_sideslip: np.ndarray) -> np.ndarray:
+    """|Sideslip| from the direction of travel [deg], 0..90: reversing (sideslip near
+    +-180 deg) is travel along the body axis, not a spin."""
+    b = np.abs(np.degrees(np.asarray(true_sideslip, dtype=float)))
+    b = np.mod(b, 360.0)
+    b = np.minimum(b, 360.0 - b)
+    return np.minimum(b, 180.0 - b)
+
+
+def mu_summary(true_mu: np.ndarray, mu_hat: np.ndarray, mu_var: np.ndarray | None,
+               utilisation: np.ndarray) -> dict[str, float]:
+    """Scores of a friction estimate on the highly utilised samples.
+
+    Parameters
+    ----------
+    true_mu, mu_hat : ndarray
+        True and estimated road friction [1].
+    mu_var : ndarray or None
+        The estimator's variance of mu-hat [1].
+    utilisation : ndarray
+        Tyre utilisation [1] (:func:`tyre_utilisation`); samples above
+        :data:`HIGH_UTILISATION` are scored.
+
+    Returns
+    -------
+    dict
+        ``n_high_util``, and where it is > 0 ``mu_rmse_high_util`` and (with ``mu_var``)
+        ``mu_nees_high_util``; NaN otherwise.
+    """
+    m, e = _pair(true_mu, mu_hat)
+    util = np.asarray(utilisation, dtype=float)
+    high = (util > HIGH_UTILISATION) & np.isfinite(m) & np.isfinite(e)
+    out = {"n_high_util": float(high.sum()), "mu_rmse_high_util": float("nan")}
+    if mu_var is not None:
+        out["mu_nees_high_util"] = float("nan")
+    if high.any():
+        out["mu_rmse_high_util"] = rmse(m[high], e[high])
+        if mu_var is not None:
+            var = np.asarray(mu_var, dtype=float)[high]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                out["mu_nees_high_util"] = float(np.mean((m[high] - e[high]) ** 2 / var))
     return out

@@ -16,9 +16,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from study import figures
+from study import figures, limit_figures
 from study.cache import write_text_atomic
 from study.figures import is_grid
+from study.limit_report import section as limit_section
 from study.metrics import METRIC_INFO
 from study.runner import NullProgress, ProgressHook, StudyResult
 from study.tasks import TIMED_SAMPLES
@@ -430,6 +431,7 @@ def render(result: StudyResult, figure_files: dict[str, Any], report_s: float = 
                        "estimator"), ("nrmse", "Normalised RMSE")):
         if key in figure_files:
             out += [f"![{title}]({figure_files[key]})", ""]
+    out += limit_section(result, figure_files.get("limit", []))
     if len(result.failures):
         out += ["## Failures", "", "| estimator | cell | error |", "|---|---|---|"]
         for e, c, err in zip(result.failures["estimator"], result.failures["cell"],
@@ -485,6 +487,9 @@ def write_report(result: StudyResult, out_dir: str | Path,
 
     run_tasks(figures.draw, [(kind, arg, result, fig_dir / name) for kind, arg, name, _ in plan],
               on_done, workers=workers)
+    files["limit"] = [(f"At the limit: {cell}", Path(limit_figures.draw(
+        result, cell, fig_dir / name)).relative_to(out).as_posix())
+        for cell, name in limit_figures.plan(result)]
     text = render(result, files, report_s=time.perf_counter() - t0)
     path = write_text_atomic(text, out / "report.md")
     progress.advance("report")

@@ -122,6 +122,8 @@ def run_study(
         scheduler=scheduler,
         progress=progress, study_name=study.name, variants=study.estimator_variants,
         study_defaults={"vehicle": study.estimator_vehicle, "sensor_spec": study.sensors},
+        cell_estimator_vehicles=None if study.uniform else {
+            c.name: study.cell_estimator_vehicle(c) for c in study.cells},
         provenance={"study": study.source, "study_sha256": study.source_sha256,
                     "study_description": study.description, "seeds": study.seeds,
                     "dataset_key": key, "vehicle": study.vehicle, "sensors": study.sensors},
@@ -176,6 +178,7 @@ def run_on_dataset(
     study_name: str = "dataset",
     study_defaults: Mapping[str, Any] | None = None,
     provenance: Mapping[str, Any] | None = None,
+    cell_estimator_vehicles: Mapping[str, str] | None = None,
 ) -> StudyResult:
     """Run estimators on an already-built dataset (simulated or imported logs) and score them.
 
@@ -216,6 +219,10 @@ def run_on_dataset(
         otherwise (default: the dataset's ``attrs``).
     provenance : mapping, optional
         Extra provenance entries for the report.
+    cell_estimator_vehicles : mapping, optional
+        Cell name -> the ``vehicle`` its estimators get instead of ``study_defaults``'
+        (a study whose cells have cars of their own); the report's estimator list and
+        provenance are those of the default vehicle, plus ``cell_estimator_vehicles``.
 
     Returns
     -------
@@ -238,6 +245,20 @@ def run_on_dataset(
     defaults = {k: v for k, v in defaults.items() if v is not None}
     entries, skipped = select_estimators(estimators, params, channels=channels,
                                          study_defaults=defaults, variants=variants)
+    # Each cell's entries: those of the default vehicle, or of the cell's own car.
+    own = {c: v for c, v in (cell_estimator_vehicles or {}).items()
+           if v != defaults.get("vehicle")}
+    entries_of_vehicle = {v: select_estimators(estimators, params, channels=channels,
+                                               study_defaults={**defaults, "vehicle": v},
+                                               variants=variants)[0]
+                          for v in dict.fromkeys(own.values())}
+    for v, group in entries_of_vehicle.items():
+        if [e.name for e in group] != [e.name for e in entries]:
+            raise ValueError(f"cell_estimator_vehicles: the estimators selected for {v!r} "
+                             f"differ from the study's: {[e.name for e in group]}")
+
+    def entries_for(cell: str) -> list[EstimatorEntry]:
+        return entries_of_vehicle[own[cell]] if cell in own else entries
     ds_hash = dataset.attrs.get("hash") or dataset_hash(dataset)
 
     groups = dict(tuple(dataset.samples.groupby("run_id", sort=False)))
@@ -249,12 +270,17 @@ def run_on_dataset(
 
     # Keys and cache look-up; the rest becomes tasks.
     built = {e.name: e.build() for e in entries}  # __init__ only stores: cheap
+    idents: dict[int, Any] = {}
     keys: dict[tuple[str, str], str] = {}
-    for e in entries:
-        ident = estimator_identity(e, built[e.name])
-        for cell, run_id in zip(cells["cell"], cells["run_id"], strict=True):
+    entry_at: dict[tuple[str, str], EstimatorEntry] = {}
+    for cell, run_id in zip(cells["cell"], cells["run_id"], strict=True):
+        for e in entries_for(cell):
+            if id(e) not in idents:
+                idents[id(e)] = estimator_identity(e, built[e.name] if e in entries
+                                                   else e.build())
+            entry_at[(e.name, cell)] = e
             keys[(e.name, cell)] = cache_mod.digest(
-                {"estimator": ident, "dataset": ds_hash, "run_id": int(run_id)})
+                {"estimator": idents[id(e)], "dataset": ds_hash, "run_id": int(run_id)})
     done: dict[tuple[str, str], dict[str, Any]] = {}
     todo: list[tuple[str, str]] = []
     for pair, key in keys.items():
@@ -262,16 +288,16 @@ def run_on_dataset(
         if entry is not None:
             frame, meta = entry
             done[pair] = {"frame": frame, "us_per_step": meta.get("us_per_step", np.nan),
-                          "error": None, "provenance": meta.get("provenance", {})}
+                          "error": None, "provenance": meta.get("provenance", {}),
+                          "events": meta.get("events")}
         else:
             todo.append(pair)
     n_cached = len(done)
-    entry_of = {e.name: e for e in entries}
     # Longest streams first, filters with a covariance (the costliest) first among equals:
     # the slowest tasks start early and the workers finish together.
     todo.sort(key=lambda p: (-len(streams[p[1]]),
-                             not getattr(entry_of[p[0]].cls, "tags", None)
-                             or not entry_of[p[0]].cls.tags.gives_covariance))
+                             not getattr(entry_at[p].cls, "tags", None)
+                             or not entry_at[p].cls.tags.gives_covariance))
     progress.start("estimate", len(keys))
     progress.advance("estimate", n_cached)
 
@@ -281,20 +307,26 @@ def run_on_dataset(
             cache.save_estimate(keys[pair], res["frame"],
                                 {"estimator": pair[0], "cell": pair[1],
                                  "us_per_step": res["us_per_step"],
-                                 "provenance": res["provenance"]})
+                                 "provenance": res["provenance"],
+                                 # The estimator's events_ (where the task returns them):
+                                 # the spin flags the report counts.
+                                 **({"events": [list(e) for e in res["events"]]}
+                                    if res.get("events") is not None else {})})
         done[pair] = res
         progress.advance("estimate", 1)
 
     t_est = time.perf_counter()
     from study.execute import run_tasks
 
-    run_tasks(estimate_task, [(entry_of[e], streams[c]) for e, c in todo], on_done,
+    run_tasks(estimate_task, [(entry_at[p], streams[p[1]]) for p in todo], on_done,
               workers=workers, scheduler=scheduler)
     t_est = time.perf_counter() - t_est
 
     metrics, estimates, failures = score_all(entries, cells, done, truths, warmup,
                                              scoring)
     prov = run_provenance(entries, built, done, ds_hash, dataset, provenance, workers, scheduler)
+    if own:
+        prov["cell_estimator_vehicles"] = dict(own)
     result = StudyResult(name=study_name, cells=cells, estimators=entries, skipped=skipped,
                          metrics=metrics, estimates=estimates,
                          truth=pd.concat([t.assign(cell=c) for c, t in truths.items()],

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from study.metrics import METRIC_INFO, METRICS, score
+from study.metrics import METRIC_INFO, METRICS, score, tyre_utilisation
 from study.result import FAILED_METRICS, METRICS_COLUMNS
 
 
@@ -31,6 +31,18 @@ def truth_table(samples: pd.DataFrame) -> pd.DataFrame:
         true_vx = samples["true_vx"].to_numpy(dtype=float)
         speed = np.where(np.isfinite(true_vx), true_vx, speed)
     out["speed"] = speed
+    # What the limit metrics read: the true friction and tyre utilisation, and the measured
+    # channels of the kinematic envelope (NaN where the data lacks them).
+    n = len(samples)
+
+    def col(name: str) -> np.ndarray:
+        return (samples[name].to_numpy(dtype=float) if name in samples.columns
+                else np.full(n, np.nan))
+    out["mu"] = col("mu")
+    out["utilisation"] = tyre_utilisation(out["t"].to_numpy(dtype=float), col("true_vx"),
+                                          col("true_vy"), col("true_yaw_rate"), out["mu"])
+    out["ay"] = col("ay")
+    out["yaw_rate"] = col("yaw_rate")
     return out
 
 
@@ -63,7 +75,8 @@ def score_all(entries, cells, done, truths, warmup, scoring):
         if cell not in arrays:
             truth = truths[cell]
             arrays[cell] = {c: truth[c].to_numpy() for c in
-                            ("t", "true_vy", "true_sideslip", "vx", "speed")}
+                            ("t", "true_vy", "true_sideslip", "vx", "speed", "mu",
+                             "utilisation", "ay", "yaw_rate") if c in truth.columns}
         return arrays[cell]
     for e in entries:
         for cell, speed, mu in zip(cells["cell"], cells["speed_kmh"], cells["mu"],
@@ -84,7 +97,13 @@ def score_all(entries, cells, done, truths, warmup, scoring):
                         nis=frame["nis"].to_numpy() if "nis" in frame else None,
                         nis_dof=frame["nis_dof"].to_numpy() if "nis_dof" in frame else None,
                         exclude_s=warmup.exclude_s, speed_m_s=truth["speed"],
-                        min_speed_m_s=scoring.min_speed_m_s)
+                        min_speed_m_s=scoring.min_speed_m_s,
+                        mu_hat=frame["mu"].to_numpy() if "mu" in frame else None,
+                        mu_var=frame["mu_var"].to_numpy() if "mu_var" in frame else None,
+                        true_mu=truth.get("mu"), utilisation=truth.get("utilisation"),
+                        envelope=(truth["vx"], truth["ay"], truth["yaw_rate"])
+                        if "ay" in truth and "yaw_rate" in truth else None,
+                        events=res.get("events"))
                     values["us_per_step"] = float(res["us_per_step"])
                     frames.append(frame)
                     labels.append((e.name, cell, len(frame)))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -113,6 +114,9 @@ def simulate_cached(study: Study, cache: cache_mod.StudyCache, *, workers: int |
     progress = progress or NullProgress()
     vp = load_vehicle(study.vehicle)
     spec = load_sensor_spec(study.sensors)
+    if not study.uniform:
+        return _simulate_cells(study, cache, spec, workers=workers, scheduler=scheduler,
+                               progress=progress)
     key = cache_mod.dataset_key(study.scenarios, vp, spec, DEFAULT_DT_S)
     progress.start("simulate", len(study.cells))
     cached = cache.load_dataset(key)  # None: absent, or damaged (discarded and reported)
@@ -125,6 +129,61 @@ def simulate_cached(study: Study, cache: cache_mod.StudyCache, *, workers: int |
     else:
         ds = simulate_distributed(study.scenarios, vp, spec, scheduler,
                                   progress=lambda k: progress.advance("simulate", k))
+    ds.attrs.update(vehicle_source=study.vehicle, sensors_source=study.sensors)
+    cache.save_dataset(key, ds)
+    return ds, key, True
+
+
+def _simulate_cells(study: Study, cache: cache_mod.StudyCache, spec, *, workers, scheduler,
+                    progress: ProgressHook):
+    """:func:`simulate_cached` for a study whose cells have cars or faults of their own.
+
+    Cells are simulated in groups of one (vehicle, faults), each group with the study's sensor
+    spec plus the group's fault layers (so a faulty cell's base sensor noise is its clean
+    twin's of the same seed), and merged in cell order; the cache key is that of the groups.
+    """
+    from vehicle.dataset import Dataset
+    from vehicle.params import load_vehicle
+    from vehicle.simulate import DEFAULT_DT_S, simulate
+
+    groups: dict[tuple[str, tuple], list[int]] = {}
+    for i, c in enumerate(study.cells):
+        groups.setdefault((study.cell_vehicle(c), c.faults), []).append(i)
+    plan = []
+    for (vehicle, faults), idx in groups.items():
+        vp = load_vehicle(vehicle)
+        g_spec = dataclasses.replace(spec, faults=(*spec.faults, *faults))
+        scenarios = [study.cells[i].scenario for i in idx]
+        plan.append((idx, scenarios, vp, g_spec,
+                     cache_mod.dataset_key(scenarios, vp, g_spec, DEFAULT_DT_S)))
+    key = cache_mod.digest({"cells": [(idx, k) for idx, *_, k in plan]})
+    progress.start("simulate", len(study.cells))
+    cached = cache.load_dataset(key)
+    if cached is not None:
+        progress.advance("simulate", len(study.cells))
+        return cached, key, False
+    runs, samples, attrs = [], [], {}
+    for idx, scenarios, vp, g_spec, _ in plan:
+        if scheduler is None:
+            ds = simulate(scenarios, vehicle=vp, sensors=g_spec, workers=workers,
+                          progress=lambda k: progress.advance("simulate", k))
+        else:
+            ds = simulate_distributed(scenarios, vp, g_spec, scheduler,
+                                      progress=lambda k: progress.advance("simulate", k))
+        ids = np.asarray(idx, dtype=np.int64)
+        r, s_ = ds.runs.copy(), ds.samples.copy()
+        r["run_id"] = ids[r["run_id"].to_numpy()]
+        s_["run_id"] = ids[s_["run_id"].to_numpy()]
+        r["vehicle"] = vp.name
+        r["faults"] = ",".join(getattr(f, "kind", "") for f in g_spec.faults) or "none"
+        runs.append(r)
+        samples.append(s_)
+        attrs = attrs or dict(ds.attrs)
+    run_tab = pd.concat(runs).sort_values("run_id", kind="stable").reset_index(drop=True)
+    sample_tab = (pd.concat(samples).sort_values("run_id", kind="stable")
+                  .reset_index(drop=True))
+    attrs["vehicle"] = ",".join(dict.fromkeys(vp.name for _, _, vp, *_ in plan))
+    ds = Dataset(runs=run_tab, samples=sample_tab, attrs=attrs)
     ds.attrs.update(vehicle_source=study.vehicle, sensors_source=study.sensors)
     cache.save_dataset(key, ds)
     return ds, key, True
