@@ -28,6 +28,8 @@ OUTPUT_UNITS: dict[str, str] = {
     "vx": "m/s",
     "yaw_rate": "rad/s",
     "vy_var": "m^2/s^2",  # variance of the vy estimate
+    "mu": "1",  # road friction estimate
+    "mu_var": "1",  # variance of the mu estimate
 }
 #: Diagnostic columns ``run`` adds after the outputs for an estimator with ``tags.gives_nis``:
 #: the normalised innovation squared [1] and its degrees of freedom [1] after each sample.
