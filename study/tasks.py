@@ -351,7 +351,7 @@ def _estimate(entry: EstimatorEntry, stream: pd.DataFrame,
     """One stream's result, and (instance, its provenance) for the next stream (None after a
     failure: the next stream builds a new one)."""
     result: dict[str, Any] = {"frame": None, "us_per_step": math.nan, "error": None,
-                              "provenance": {}}
+                              "provenance": {}, "events": None}
     try:
         if warm is None:
             est = entry.build()
@@ -381,6 +381,8 @@ def _estimate(entry: EstimatorEntry, stream: pd.DataFrame,
                 f"non-finite vy ({vy[k]!r}) from t = {frame['t'].iloc[k]:.3f} s, in "
                 f"{int(bad.sum())} of {len(vy)} samples")
         result["frame"] = frame.reset_index(drop=True)
+        # What the estimator recorded on the way (rejections, restarts, spins): JSON-able.
+        result["events"] = [[float(tk), str(msg)] for tk, msg in getattr(est, "events_", [])]
     except Exception as exc:  # reported in the estimator's cells; the study goes on
         result["error"] = f"{type(exc).__name__}: {exc}"
         result["frame"] = None
