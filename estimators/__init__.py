@@ -11,6 +11,7 @@ Importing this package imports neither CasADi nor torch; an estimator's module i
 
 from estimators.base import Estimator, NotResetError, Tags, clone
 from estimators.registry import (
+    EstimatorNameClashError,
     UnknownEstimatorError,
     available,
     get_class,
@@ -22,6 +23,7 @@ from estimators.validation import InvalidParameterError, UnknownParameterError
 
 __all__ = [
     "Estimator",
+    "EstimatorNameClashError",
     "InvalidParameterError",
     "NotResetError",
     "Tags",

@@ -2,7 +2,10 @@
 
 The group is ``lateral_velocity.estimators`` (:data:`GROUP`); the older, un-namespaced group
 ``estimators`` (:data:`LEGACY_GROUP`) is still read, so plug-ins registered there keep working.
-A name in both resolves to the namespaced one. Ours are registered in ``pyproject.toml``
+A name in both resolves to the namespaced one (a package moving to the new group), unless two
+different distributions registered it. Two different estimators registered under one name
+(by two plug-ins, or by one in each group) are a clash: :func:`get_class` refuses the name,
+naming both, instead of picking one silently. Ours are registered in ``pyproject.toml``
 exactly as a third-party package registers its own, so an installed plug-in appears in
 :func:`available` without touching this repository (reinstall a package after editing its entry
 points: ``pip install -e .``). Listing names reads package metadata only; an estimator's module
@@ -30,10 +33,44 @@ class UnknownEstimatorError(KeyError):
         return str(self.args[0])
 
 
+class EstimatorNameClashError(LookupError):
+    """Two installed distributions register different estimators under one name."""
+
+
+def _origin(ep: EntryPoint) -> str:
+    dist = getattr(ep, "dist", None)
+    by = f" (distribution {dist.metadata['Name']})" if dist is not None else ""
+    return f"{ep.value!r} in group {ep.group!r}{by}"
+
+
+def _dist_name(ep: EntryPoint) -> str | None:
+    dist = getattr(ep, "dist", None)
+    return None if dist is None else dist.metadata["Name"]
+
+
+def _scan() -> tuple[dict[str, EntryPoint], dict[str, tuple[EntryPoint, EntryPoint]]]:
+    """Name -> entry point, and name -> the two entry points of each clash."""
+    eps: dict[str, EntryPoint] = {}
+    clashes: dict[str, tuple[EntryPoint, EntryPoint]] = {}
+    for group in (LEGACY_GROUP, GROUP):
+        seen: dict[str, EntryPoint] = {}
+        for ep in entry_points(group=group):
+            prev = seen.get(ep.name)
+            if prev is not None and prev.value != ep.value:  # two targets in one group
+                clashes.setdefault(ep.name, (prev, ep))
+            seen[ep.name] = ep
+        for name, ep in seen.items():
+            old = eps.get(name)
+            # Across groups the namespaced one wins, unless another distribution set it.
+            if (old is not None and old.value != ep.value and _dist_name(old) is not None
+                    and _dist_name(ep) is not None and _dist_name(old) != _dist_name(ep)):
+                clashes.setdefault(name, (old, ep))
+            eps[name] = ep
+    return eps, clashes
+
+
 def _entry_points() -> dict[str, EntryPoint]:
-    eps = {ep.name: ep for ep in entry_points(group=LEGACY_GROUP)}
-    eps.update({ep.name: ep for ep in entry_points(group=GROUP)})
-    return eps
+    return _scan()[0]
 
 
 def available() -> list[str]:
@@ -59,8 +96,21 @@ def plugins() -> list[str]:
 
 
 def get_class(name: str) -> type:
-    """The estimator class registered as ``name`` (imports its module)."""
-    eps = _entry_points()
+    """The estimator class registered as ``name`` (imports its module).
+
+    Raises
+    ------
+    UnknownEstimatorError
+        No estimator has that name (the message lists the known ones).
+    EstimatorNameClashError
+        Two different estimators are registered under that name (the message names both).
+    """
+    eps, clashes = _scan()
+    if name in clashes:
+        first, second = clashes[name]
+        raise EstimatorNameClashError(
+            f"estimator name {name!r} is registered twice: {_origin(first)} and "
+            f"{_origin(second)}; uninstall one of the two packages or rename its entry point")
     if name not in eps:
         known = ", ".join(sorted(eps)) or "(none: is the package installed?)"
         raise UnknownEstimatorError(f"unknown estimator {name!r}; known estimators: {known}")

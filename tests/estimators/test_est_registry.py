@@ -78,3 +78,45 @@ def test_listing_imports_nothing_heavy():
         "print(heavy); assert not heavy, heavy; assert names"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def _by(ep, dist_name):
+    from types import SimpleNamespace
+
+    return ep._for(SimpleNamespace(metadata={"Name": dist_name}))
+
+
+def test_a_name_registered_by_two_plugins_is_an_error_naming_both(monkeypatch):
+    from importlib.metadata import EntryPoint
+
+    import estimators.registry as registry
+
+    current = [_by(EntryPoint("dup", "plug_a.est:A", GROUP), "plug-a"),
+               _by(EntryPoint("dup", "plug_b.est:B", GROUP), "plug-b"),
+               _by(EntryPoint("solo", "estimators.kinematic:KinematicIntegrator", GROUP), "c")]
+    monkeypatch.setattr(registry, "entry_points",
+                        lambda group: {LEGACY_GROUP: [], GROUP: current}[group])
+    assert registry.available() == ["dup", "solo"]
+    with pytest.raises(estimators.EstimatorNameClashError) as info:
+        registry.get_class("dup")
+    msg = str(info.value)
+    for part in ("'dup'", "plug_a.est:A", "plug-a", "plug_b.est:B", "plug-b"):
+        assert part in msg
+    assert registry.get_class("solo").__name__ == "KinematicIntegrator"  # others still work
+
+
+def test_one_name_in_both_groups_by_two_distributions_is_a_clash(monkeypatch):
+    from importlib.metadata import EntryPoint
+
+    import estimators.registry as registry
+
+    legacy = [_by(EntryPoint("dup", "old_pkg:Old", LEGACY_GROUP), "old-pkg")]
+    moved = [_by(EntryPoint("moved", "pkg:New", LEGACY_GROUP), "pkg")]
+    current = [_by(EntryPoint("dup", "new_pkg:New", GROUP), "new-pkg"),
+               _by(EntryPoint("moved", "pkg:Newer", GROUP), "pkg")]
+    monkeypatch.setattr(registry, "entry_points",
+                        lambda group: {LEGACY_GROUP: legacy + moved, GROUP: current}[group])
+    with pytest.raises(estimators.EstimatorNameClashError, match="old_pkg:Old.*new_pkg:New"):
+        registry.get_class("dup")
+    # One distribution in both groups is a package moving to the namespaced group: no clash.
+    assert registry._scan()[1].keys() == {"dup"}
