@@ -19,7 +19,12 @@ from typing import Any, ClassVar, Self
 import numpy as np
 import pandas as pd
 
-from estimators.validation import Constraint, validate_parameters
+from estimators.validation import (
+    Constraint,
+    FileParameter,
+    file_parameters,
+    validate_parameters,
+)
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES
 
 #: Output names an estimator may return, with their SI units.
@@ -81,7 +86,11 @@ class Estimator:
     Optional hooks, with defaults here, that the study runner reads (override as needed):
 
     - :meth:`info` -- provenance (checkpoint hash, training data, ...), a JSON-able dict;
-    - :meth:`identity` -- content hashes of files the estimator reads (cache identity);
+    - :meth:`file_parameters` -- the parameters declared as files
+      (:class:`~estimators.validation.FileParameter`): the study fills its vehicle and sensor
+      files into them by kind;
+    - :meth:`identity` -- the contents of the files the estimator reads (cache identity); by
+      default those of every declared file parameter;
     - :meth:`parameter_count` -- number of learned parameters, or ``None``;
     - :meth:`diagnostics` -- per-step diagnostics after the last ``step``; with
       ``tags.gives_nis`` it holds ``nis`` and ``nis_dof``.
@@ -124,6 +133,15 @@ class Estimator:
         """
         validate_parameters(type(self), self._parameter_constraints, self.get_params())
 
+    @classmethod
+    def file_parameters(cls) -> dict[str, FileParameter]:
+        """The constructor parameters declared as files, name -> declaration (its ``kind``).
+
+        Read from :attr:`_parameter_constraints`: a parameter whose constraint is a
+        :class:`~estimators.validation.FileParameter` (also inside ``Nullable``/``AnyOf``).
+        """
+        return file_parameters(cls._parameter_constraints)
+
     # --- optional hooks (defaults) ---------------------------------------------------------
     def info(self) -> dict[str, Any]:
         """Provenance of the estimator beyond its parameters (e.g. a checkpoint's hash).
@@ -137,15 +155,27 @@ class Estimator:
         return {}
 
     def identity(self) -> dict[str, Any]:
-        """Content hashes of what the estimator reads beyond its parameters (files it loads by
-        name, e.g. a parameter file), so that editing them invalidates cached estimates.
+        """What the estimator reads beyond its parameters, resolved, so that editing a file it
+        names invalidates cached estimates.
+
+        By default the contents of every declared file parameter (:meth:`file_parameters`,
+        :meth:`~estimators.validation.FileParameter.contents`: the loaded parameter set where
+        the declaration has a loader, else the files' SHA-256), by parameter name; ``None``
+        values are left out. A subclass that reads more (a default file chosen when a
+        parameter is ``None``, another estimator) adds to ``super().identity()``.
 
         Returns
         -------
         dict
-            JSON-able; part of each estimate's cache key in the study runner. Empty by default.
+            JSON-able; part of each estimate's cache key in the study runner.
+
+        Raises
+        ------
+        Exception
+            A declared file that does not load (the loader's message).
         """
-        return {}
+        return {name: decl.contents(value) for name, decl in self.file_parameters().items()
+                if (value := getattr(self, name)) is not None}
 
     def parameter_count(self) -> int | None:
         """Number of learned (trained or tuned) parameters, ``None`` if it does not apply."""

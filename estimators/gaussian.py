@@ -73,10 +73,10 @@ from estimators.model import (
     State,
     single_track,
 )
-from estimators.noise import FilterNoise, available_noise, load_noise
-from estimators.params import SingleTrackParams, load_single_track
+from estimators.noise import FilterNoise, available_noise, load_noise, noise_file
+from estimators.params import SingleTrackParams, load_single_track, vehicle_file
 from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
-from estimators.validation import AnyOf, Boolean, InstanceOf, Interval, Nullable, PathLike, Tuple
+from estimators.validation import Boolean, Interval, Nullable, Tuple
 
 _STEP_CACHE: dict[tuple, tuple[ca.Function, dict]] = {}
 #: Compiled full steps of the batch path (:mod:`estimators.gaussian_batch`), per graph.
@@ -184,9 +184,9 @@ class GaussianFilter(Estimator):
     #: The step takes the estimated vx as an extra input after :class:`Input` (linear KF).
     _schedules_on_vx: ClassVar[bool] = False
     _parameter_constraints = {
-        "vehicle": AnyOf(PathLike(), InstanceOf(SingleTrackParams)),
+        "vehicle": vehicle_file(),
         "mu_nominal": Interval(0, 1.5, closed="right"),
-        "noise": Nullable(AnyOf(PathLike(), InstanceOf(FilterNoise))),
+        "noise": Nullable(noise_file()),
         # Spectral densities may be 0 (a state without process noise), never negative.
         "process_noise": Nullable(Tuple(N_X, Interval(0, None, closed="left"))),
         # 0 would make the innovation covariance singular when a channel is missing.
@@ -275,13 +275,9 @@ class GaussianFilter(Estimator):
                 float(self.low_speed_m_s))
 
     def identity(self) -> dict[str, Any]:
-        """What the filter reads beyond its parameters, resolved: the noise file in use (the
-        shipped tuning when ``noise`` is None) and the single-track parameters, so that
-        editing either invalidates cached estimates."""
-        from vehicle.config import to_mapping
-
-        return {"noise": to_mapping(self.resolved_noise()),
-                "vehicle": to_mapping(load_single_track(self.vehicle))}
+        """The declared files' contents (the single-track parameters), and the noise file in
+        use: the shipped tuning when ``noise`` is None."""
+        return {**super().identity(), "noise": noise_file().contents(self.resolved_noise())}
 
     def resolved_noise(self) -> FilterNoise:
         """The noise file in use: learnt by :meth:`fit`, else ``noise``, else the shipped one."""

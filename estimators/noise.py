@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from estimators.validation import FileParameter
 from vehicle.config import ConfigError, from_mapping, load_toml, param
 
 _DATA_PACKAGE = "estimators.data.tuning"
@@ -104,3 +105,12 @@ def load_noise(noise: str | Path | FilterNoise = "default") -> FilterNoise:
         return from_mapping(FilterNoise, load_toml(path))
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
+
+
+def noise_file() -> FileParameter:
+    """The declaration of an estimator parameter that names a noise/tuning file.
+
+    Accepts a shipped name, a TOML path or a :class:`FilterNoise`; the cache identity is the
+    loaded file (:func:`load_noise`).
+    """
+    return FileParameter("noise", load=load_noise, loaded=FilterNoise)

@@ -28,9 +28,9 @@ import pandas as pd
 
 from estimators.base import Estimator, Tags, compiled_run_applies, validate_stream
 from estimators.model import DEFAULT_VEHICLE, single_track
-from estimators.params import SingleTrackParams, load_single_track
+from estimators.params import SingleTrackParams, load_single_track, vehicle_file
 from estimators.robust import Motion, MotionGate, SampleGuard, rest_decay
-from estimators.validation import AnyOf, InstanceOf, Interval, PathLike
+from estimators.validation import Interval
 
 #: Speed grid of the schedule [m/s].
 SPEED_GRID_M_S = np.arange(0.0, 70.0 + 1e-9, 0.5)
@@ -106,7 +106,7 @@ class ScheduledObserver(Estimator):
     compiled_step_logic: ClassVar[tuple[str, ...]] = (
         "_step", "_reset", "correction", "matrices_at", "matrices_along", "switching_terms")
     _parameter_constraints = {
-        "vehicle": AnyOf(PathLike(), InstanceOf(SingleTrackParams)),
+        "vehicle": vehicle_file(),
         "mu_nominal": Interval(0, 1.5, closed="right"),
         # Below 1 the observer is slower than the open-loop model; 0 or less is not an observer.
         "pole_factor": Interval(0, None, closed="neither"),

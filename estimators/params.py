@@ -34,6 +34,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from estimators.validation import FileParameter
 from vehicle.config import ConfigError, from_mapping, load_toml, param, to_mapping
 
 #: Standard gravity [m/s^2].
@@ -156,6 +157,16 @@ def load_single_track(vehicle: str | Path | SingleTrackParams) -> SingleTrackPar
     return single_track_from_mapping(data, origin=str(path))
 
 
+def vehicle_file() -> FileParameter:
+    """The declaration of an estimator parameter that names its single-track vehicle file.
+
+    Accepts a shipped name, a TOML path or a :class:`SingleTrackParams`; the study fills its
+    ``estimator_vehicle`` into every parameter so declared, and the cache identity is the
+    loaded set (:func:`load_single_track`).
+    """
+    return FileParameter("vehicle", load=load_single_track, loaded=SingleTrackParams)
+
+
 def single_track_to_toml(params: SingleTrackParams, header: str = "") -> str:
     """TOML text of ``params`` (round-trips through :func:`load_single_track`)."""
     lines = [f"# {line}" if line else "#" for line in header.splitlines()]
@@ -176,4 +187,5 @@ __all__ = [
     "load_single_track",
     "single_track_from_mapping",
     "single_track_to_toml",
+    "vehicle_file",
 ]

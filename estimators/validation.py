@@ -23,10 +23,14 @@ from __future__ import annotations
 import math
 import numbers
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+
+from estimators.checkpoint_io import file_sha256
+from vehicle.config import to_mapping
 
 Closed = Literal["both", "left", "right", "neither"]
 
@@ -359,6 +363,105 @@ def PathLike() -> InstanceOf:  # noqa: N802 - reads like the other constraint co
     return InstanceOf(str, os.PathLike)
 
 
+class FileParameter(Constraint):
+    """A parameter that names a file of one kind: the estimator's declared input file.
+
+    It accepts what such a parameter takes: a shipped name or a path (``str`` or
+    ``os.PathLike``), or the object the file loads into (``loaded``). The declaration is the
+    contract with whoever runs the estimator: the study fills its ``estimator_vehicle`` into
+    every parameter declared ``kind="vehicle"`` (and its sensor file into ``"sensor_spec"``),
+    whatever the parameter's name, and :meth:`estimators.base.Estimator.identity` hashes what
+    :meth:`contents` gives, so that editing the file invalidates cached estimates.
+
+    Parameters
+    ----------
+    kind : str
+        What the file is: ``"vehicle"`` (single-track parameters), ``"noise"`` (a filter
+        tuning), ``"checkpoint"`` (a learned model), ``"sensor_spec"``, or a plug-in's own.
+    load : callable, optional
+        Name, path or loaded object -> the validated object (e.g.
+        :func:`estimators.params.load_single_track`); its fields are the file's identity,
+        so a reformatted file (a comment, key order) keeps its cached estimates.
+    loaded : type or tuple of type
+        Types of the already-loaded object the parameter also accepts.
+    files : callable, optional
+        Name or path -> the paths of the files it stands for (a checkpoint's weights and
+        metadata); their bytes are the identity. Without ``load`` and ``files`` the identity
+        is the bytes of the named file.
+
+    >>> FileParameter("checkpoint").describe()
+    'a checkpoint file (a shipped name or a path)'
+    """
+
+    def __init__(self, kind: str, *, load: Callable[[Any], Any] | None = None,
+                 loaded: type | tuple[type, ...] = (),
+                 files: Callable[[Any], Sequence[os.PathLike | str]] | None = None) -> None:
+        if not isinstance(kind, str) or not kind:
+            raise ValueError(f"FileParameter: kind must be a non-empty str, got {kind!r}")
+        if load is not None and files is not None:
+            raise ValueError("FileParameter: give load or files, not both")
+        self.kind = kind
+        self.load = load
+        self.loaded = loaded if isinstance(loaded, tuple) else (loaded,)
+        self.files = files
+
+    def is_satisfied_by(self, value: Any) -> bool:
+        return isinstance(value, (str, os.PathLike, *self.loaded))
+
+    def describe(self) -> str:
+        text = f"a {self.kind} file (a shipped name or a path)"
+        return text + "".join(f" or a {t.__name__}" for t in self.loaded)
+
+    def invalid_values(self) -> tuple[Any, ...]:
+        return tuple(v for v in (object(), 12345, 1.5, None) if not self.is_satisfied_by(v))
+
+    def example(self) -> Any:
+        return "text"
+
+    def contents(self, value: Any) -> Any:
+        """What ``value`` stands for, JSON-able: the identity of the file it names.
+
+        Returns
+        -------
+        object
+            The loaded object's fields (with ``load``, or a ``loaded`` object), else
+            ``{file name: SHA-256}`` of the named file(s).
+
+        Raises
+        ------
+        Exception
+            Whatever the loader raises for a file that does not load (unknown name, bad
+            field): the estimator fails with that message where it is used.
+        """
+        if isinstance(value, self.loaded) or self.load is not None:
+            obj = value if isinstance(value, self.loaded) else self.load(value)
+            return to_mapping(obj)
+        paths = [Path(p) for p in self.files(value)] if self.files is not None else [Path(value)]
+        return {p.name: file_sha256(p) for p in paths if p.is_file()}
+
+
+def file_parameters(constraints: Mapping[str, Constraint]) -> dict[str, FileParameter]:
+    """The parameters declared as files (:class:`FileParameter`, also inside
+    :class:`Nullable` or :class:`AnyOf`), by parameter name."""
+    out: dict[str, FileParameter] = {}
+    for name, constraint in constraints.items():
+        found = _find_file(constraint)
+        if found is not None:
+            out[name] = found
+    return out
+
+
+def _find_file(constraint: Constraint) -> FileParameter | None:
+    if isinstance(constraint, FileParameter):
+        return constraint
+    if isinstance(constraint, Nullable):
+        return _find_file(constraint.inner)
+    if isinstance(constraint, AnyOf):
+        return next((f for c in constraint.constraints if (f := _find_file(c)) is not None),
+                    None)
+    return None
+
+
 def validate_parameters(owner: object, constraints: Mapping[str, Constraint],
                         params: Mapping[str, Any]) -> None:
     """Check every parameter in ``params`` that has a constraint.
@@ -410,7 +513,7 @@ def _outside(iv: Interval, st):
 
 
 __all__ = [
-    "AnyOf", "Boolean", "Constraint", "InstanceOf", "Interval", "InvalidParameterError",
-    "Nullable", "Options", "PathLike", "SequenceOf", "Tuple", "UnknownParameterError",
-    "invalid_strategy", "validate_parameters",
+    "AnyOf", "Boolean", "Constraint", "FileParameter", "InstanceOf", "Interval",
+    "InvalidParameterError", "Nullable", "Options", "PathLike", "SequenceOf", "Tuple",
+    "UnknownParameterError", "file_parameters", "invalid_strategy", "validate_parameters",
 ]

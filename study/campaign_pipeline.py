@@ -16,9 +16,8 @@ from typing import Any
 
 import pandas as pd
 
-from study.campaign import cell_name, in_record_order
 from study.campaign_chunks import chunk_task as _chunk_task
-from study.campaign_draw import variant_perturbations
+from study.campaign_draw import cell_name, in_record_order, variant_perturbations
 from vehicle.config import to_mapping
 
 
@@ -41,7 +40,6 @@ class Pipeline:
                  progress) -> None:
         from study.cache import digest
         from study.campaign_chunks import chunk_dataset_key, chunk_estimate_key
-        from study.identity import estimator_identity
         from study.outdir import check_out_dir
         from study.tasks import select_estimators
         from vehicle.channels import SENSOR_NAMES
@@ -69,7 +67,7 @@ class Pipeline:
                                            study_defaults={"vehicle": vehicle,
                                                            "sensor_spec": spec.sensors})
             self.entries[vehicle] = entries
-            idents[vehicle] = {e.name: estimator_identity(e, e.build()) for e in entries}
+            idents[vehicle] = {e.name: e.identity for e in entries}
             check_out_dir(self._part(vehicle), "run")
         vkeys = {k: digest(to_mapping(vp)) for k, vp in self.truth.items()}
         self.keys: dict[int, str] = {}

@@ -198,7 +198,7 @@ def list_cmd() -> None:
 
     from estimators.registry import available, get_class
     from study.config import available_studies, load_study
-    from study.tasks import parameter_count
+    from study.provenance import parameter_count
 
     out = Console()
     t = Table(title="estimators")
@@ -217,7 +217,7 @@ def list_cmd() -> None:
             n_par = parameter_count(est)
         except Exception as exc:  # e.g. a learned estimator without its weights
             channels = f"(unknown: {type(exc).__name__}: {exc})"
-            n_par = parameter_count(cls)
+            n_par = None
         t.add_row(name, doc[0] if doc else "", channels, "" if n_par is None else f"{n_par:,}")
     out.print(t)
     s = Table(title="studies")

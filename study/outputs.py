@@ -7,29 +7,27 @@ the manifest, atomically and only into a folder that may be written
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from study import cache as cache_mod
+from study.execute import default_workers
 from study.outdir import MANIFEST, check_out_dir
+from study.provenance import git_commit, machine, now_utc, package_version
 from study.result import StudyResult
 
 
-def run_provenance(entries, built, done, ds_hash, dataset, extra, workers, scheduler):
-    from study.execute import default_workers
-    from study.provenance import git_commit, machine, now_utc, package_version
-    from study.tasks import parameter_count
-
+def run_provenance(entries, done, ds_hash, dataset, extra, workers, scheduler):
+    """The provenance record of a run: code, machine, data, and each (resolved) estimator."""
     est_info = {}
     for e in entries:
-        est = built[e.name]
         info = {"class": f"{e.cls.__module__}.{e.cls.__qualname__}",
-                "params": est.get_params() if hasattr(est, "get_params") else e.params,
-                "oracle": bool(e.oracle)}
+                "params": e.resolved_params, "oracle": bool(e.oracle)}
         runtime = next((r["provenance"] for (n, _), r in done.items()
                         if n == e.name and r.get("provenance")), {})
         if runtime:
             info["provenance"] = runtime
-        n_par = parameter_count(est)
+        n_par = e.parameter_count
         if n_par is not None:
             info["parameter_count"] = n_par
         est_info[e.name] = info
@@ -49,8 +47,6 @@ def write_outputs(result: StudyResult, out_dir: str | Path) -> list[Path]:
     (:func:`study.outdir.check_out_dir`); the manifest (:data:`study.outdir.MANIFEST`) marks
     the folder as a study output folder.
     """
-    import json
-
     out = check_out_dir(out_dir, "run")
     files = [cache_mod.write_csv_atomic(result.metrics, out / "metrics.csv"),
              cache_mod.write_parquet_atomic(result.metrics, out / "metrics.parquet"),

@@ -287,31 +287,29 @@ _VEHICLE_FIELDS = ("mass_kg", "yaw_inertia_kgm2", "cog_to_front_axle_m", "cog_to
 
 
 def estimator_vehicle_table(result: StudyResult) -> str | None:
-    """One column per single-track set the estimators were given, one row per field."""
-    from estimators.params import load_single_track
+    """One column per single-track set the estimators were given, one row per field.
 
+    Read from each entry's declared vehicle files, as resolved for the cache identity (not
+    parsed again).
+    """
     sets: dict[str, Any] = {}
     users: dict[str, list[str]] = {}
     for e in result.estimators:
-        ref = (e.params or {}).get("vehicle")
-        if ref is None:
-            continue
-        try:
-            p = load_single_track(ref)
-        except Exception:  # noqa: BLE001 - a plant file or a broken one: the cells say why
-            continue
-        key = str(ref)
-        sets[key] = p
-        users.setdefault(key, []).append(e.name)
+        for ref, fields in e.declared_files("vehicle").values():
+            if not isinstance(fields, dict) or not all(f in fields for f in _VEHICLE_FIELDS):
+                continue  # not a single-track set: the estimator's own kind of vehicle file
+            key = str(ref) if isinstance(ref, str | Path) else f"{e.name} (given as an object)"
+            sets[key] = fields
+            users.setdefault(key, []).append(e.name)
     if not sets:
         return None
     keys = list(sets)
     lines = ["| field | " + " | ".join(f"`{Path(k).name}`" for k in keys) + " |",
              "|---|" + "---:|" * len(keys)]
     for f in _VEHICLE_FIELDS:
-        lines.append(f"| {f} | " + " | ".join(f"{getattr(sets[k], f):.6g}" for k in keys) + " |")
+        lines.append(f"| {f} | " + " | ".join(f"{sets[k][f]:.6g}" for k in keys) + " |")
     lines.append("| used by | " + " | ".join(", ".join(users[k]) for k in keys) + " |")
-    lines.append("| source | " + " | ".join(sets[k].source or "(not stated)" for k in keys)
+    lines.append("| source | " + " | ".join(sets[k].get("source") or "(not stated)" for k in keys)
                  + " |")
     return "\n".join(lines)
 

@@ -33,8 +33,8 @@ import numpy as np
 import pandas as pd
 
 from study import cache as cache_mod
+from study import execute
 from study.config import ScoringPolicy, Study, WarmupPolicy, cell_name
-from study.identity import estimator_identity
 from study.outdir import check_out_dir
 from study.outputs import run_provenance, write_outputs
 from study.result import (  # noqa: F401  (re-exported: the runner's public types)
@@ -53,7 +53,6 @@ from study.simulation import (  # noqa: F401  (re-exported)
 from study.tasks import (
     EstimatorEntry,
     EstimatorVariant,
-    check_estimator_names,
     check_workers,
     estimate_task,
     select_estimators,
@@ -63,6 +62,7 @@ from study.training_check import (  # noqa: F401  (re-exported)
     training_grid_reference,
 )
 from vehicle.channels import SENSOR_NAMES
+from vehicle.dataset import dataset_hash
 
 
 def run_study(
@@ -104,24 +104,22 @@ def run_study(
     t0 = time.perf_counter()
     names = list(estimators) if estimators is not None else (
         list(study.estimators) if study.estimators is not None else None)
-    # Everything that can be checked is checked before minutes of simulation.
+    # Everything that can be checked is checked before minutes of simulation: the estimators
+    # are resolved here, once (a simulated stream carries every sensor channel).
     check_workers(workers)
     check_out_dir(out_dir, "run")
-    if names is not None:
-        check_estimator_names([n.name if isinstance(n, EstimatorEntry) else n for n in names],
-                              extra=[*study.estimator_variants,
-                                     *(n.name for n in names if isinstance(n, EstimatorEntry))])
+    entries, skipped = select_estimators(
+        names, study.estimator_params, channels=SENSOR_NAMES, variants=study.estimator_variants,
+        study_defaults={"vehicle": study.estimator_vehicle, "sensor_spec": study.sensors})
     cache = cache_mod.StudyCache(cache_dir or default_cache_dir(out_dir))
     ds, key, simulated = simulate_cached(study, cache, workers=workers, scheduler=scheduler,
                                          progress=progress)
     t_sim = time.perf_counter() - t0
     cells = [c.name for c in study.cells]
     result = run_on_dataset(
-        ds, names, out_dir, cell_names=cells, params=study.estimator_params,
-        warmup=study.warmup, scoring=study.scoring, cache_dir=cache.root, workers=workers,
-        scheduler=scheduler,
-        progress=progress, study_name=study.name, variants=study.estimator_variants,
-        study_defaults={"vehicle": study.estimator_vehicle, "sensor_spec": study.sensors},
+        ds, entries, out_dir, cell_names=cells, warmup=study.warmup, scoring=study.scoring,
+        cache_dir=cache.root, workers=workers, scheduler=scheduler, progress=progress,
+        study_name=study.name, skipped=skipped,
         provenance={"study": study.source, "study_sha256": study.source_sha256,
                     "study_description": study.description, "seeds": study.seeds,
                     "dataset_key": key, "vehicle": study.vehicle, "sensors": study.sensors},
@@ -176,6 +174,7 @@ def run_on_dataset(
     study_name: str = "dataset",
     study_defaults: Mapping[str, Any] | None = None,
     provenance: Mapping[str, Any] | None = None,
+    skipped: Mapping[str, str] | None = None,
 ) -> StudyResult:
     """Run estimators on an already-built dataset (simulated or imported logs) and score them.
 
@@ -216,13 +215,14 @@ def run_on_dataset(
         otherwise (default: the dataset's ``attrs``).
     provenance : mapping, optional
         Extra provenance entries for the report.
+    skipped : mapping, optional
+        Estimator name -> why it was left out, where ``estimators`` were resolved before
+        (:func:`run_study` resolves them before simulating).
 
     Returns
     -------
     StudyResult
     """
-    from vehicle.dataset import dataset_hash
-
     t0 = time.perf_counter()
     check_workers(workers)
     check_out_dir(out_dir, "run")
@@ -236,8 +236,9 @@ def run_on_dataset(
     defaults.setdefault("vehicle", dataset.attrs.get("vehicle"))
     defaults.setdefault("sensor_spec", dataset.attrs.get("sensors"))
     defaults = {k: v for k, v in defaults.items() if v is not None}
-    entries, skipped = select_estimators(estimators, params, channels=channels,
-                                         study_defaults=defaults, variants=variants)
+    entries, left_out = select_estimators(estimators, params, channels=channels,
+                                          study_defaults=defaults, variants=variants)
+    skipped = {**(skipped or {}), **left_out}
     ds_hash = dataset.attrs.get("hash") or dataset_hash(dataset)
 
     groups = dict(tuple(dataset.samples.groupby("run_id", sort=False)))
@@ -248,10 +249,9 @@ def run_on_dataset(
         truths[cell] = truth_table(s)
 
     # Keys and cache look-up; the rest becomes tasks.
-    built = {e.name: e.build() for e in entries}  # __init__ only stores: cheap
     keys: dict[tuple[str, str], str] = {}
     for e in entries:
-        ident = estimator_identity(e, built[e.name])
+        ident = e.identity
         for cell, run_id in zip(cells["cell"], cells["run_id"], strict=True):
             keys[(e.name, cell)] = cache_mod.digest(
                 {"estimator": ident, "dataset": ds_hash, "run_id": int(run_id)})
@@ -286,15 +286,13 @@ def run_on_dataset(
         progress.advance("estimate", 1)
 
     t_est = time.perf_counter()
-    from study.execute import run_tasks
-
-    run_tasks(estimate_task, [(entry_of[e], streams[c]) for e, c in todo], on_done,
+    execute.run_tasks(estimate_task, [(entry_of[e], streams[c]) for e, c in todo], on_done,
               workers=workers, scheduler=scheduler)
     t_est = time.perf_counter() - t_est
 
     metrics, estimates, failures = score_all(entries, cells, done, truths, warmup,
                                              scoring)
-    prov = run_provenance(entries, built, done, ds_hash, dataset, provenance, workers, scheduler)
+    prov = run_provenance(entries, done, ds_hash, dataset, provenance, workers, scheduler)
     result = StudyResult(name=study_name, cells=cells, estimators=entries, skipped=skipped,
                          metrics=metrics, estimates=estimates,
                          truth=pd.concat([t.assign(cell=c) for c, t in truths.items()],

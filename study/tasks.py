@@ -2,8 +2,11 @@
 
 An :class:`EstimatorEntry` is a name, a class and the constructor's keyword arguments; it is
 picklable (the class travels by reference), so a task runs the same in this process, in a local
-worker process or on a Dask worker. Estimators that learn (``tags.needs_fit``) are used as
-shipped: nothing here calls ``fit``.
+worker process or on a Dask worker. It is resolved once per run, by :func:`select_estimators`:
+what scoring, the cache, provenance and the report need of the estimator (its cache identity,
+its ``info()``, its parameter count, the files it declares) is read from it once and kept on
+the entry. Estimators that learn (``tags.needs_fit``) are used as shipped: nothing here calls
+``fit``.
 """
 
 from __future__ import annotations
@@ -12,16 +15,21 @@ import math
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from estimators.registry import available, get_class
+from study.identity import estimator_identity
+from study.provenance import estimator_provenance, parameter_count
 from vehicle.channels import SENSOR_NAMES
 from vehicle.config import ConfigError
 
-#: Parameters filled in from the study when an estimator has them and the study leaves them
-#: out: the estimators model the same car and sensor set that is simulated.
+#: Kinds of declared file parameters (:class:`estimators.validation.FileParameter`) the study
+#: fills in when the estimator's parameters leave them out: the estimators model the same car
+#: and sensor set that is simulated. Every parameter declared so gets it, whatever its name.
 STUDY_DEFAULTS = ("vehicle", "sensor_spec")
 #: Samples of the untimed warm-up run before the timed one.
 WARM_SAMPLES = 50
@@ -60,56 +68,61 @@ class EstimatorEntry:
         doc = (self.cls.__doc__ or "").strip().splitlines()
         return doc[0].strip() if doc else ""
 
+    # --- read once per entry (kept with it, pickled with it to the workers) ----------------
+    @cached_property
+    def instance(self) -> Any:
+        """The entry's own instance, for reading its hooks (tasks build their own to run).
 
+        Raises whatever the constructor raises.
+        """
+        return self.build()
 
-#: Names of the count of learned parameters, as an attribute or a key of the provenance.
-PARAMETER_COUNT_NAMES = ("parameter_count", "n_parameters", "num_parameters")
-
-
-def parameter_count(obj: Any) -> int | None:
-    """Number of learned parameters where a class or instance tells it, else None.
-
-    Looks for an attribute (or no-argument method) named as in :data:`PARAMETER_COUNT_NAMES`,
-    then, for an instance, for such a key in :func:`estimator_provenance`.
-    """
-    for attr in PARAMETER_COUNT_NAMES:
-        value = getattr(obj, attr, None)
-        if callable(value):
-            try:
-                value = value()
-            except Exception:
-                continue
-        if isinstance(value, int | np.integer) and not isinstance(value, bool):
-            return int(value)
-    if not isinstance(obj, type):
-        info = estimator_provenance(obj)
-        for key in PARAMETER_COUNT_NAMES:
-            if isinstance(info.get(key), int | np.integer):
-                return int(info[key])
-    return None
-
-
-#: Methods an estimator may have that describe its origin (checkpoint hash, training data).
-PROVENANCE_METHODS = ("provenance", "info")
-
-
-def estimator_provenance(est: Any) -> dict[str, Any]:
-    """What an estimator says about its origin (e.g. a checkpoint hash), if it says anything.
-
-    Read generically: the first of :data:`PROVENANCE_METHODS` the object has, called without
-    arguments, if it returns a mapping; anything else is skipped.
-    """
-    for name in PROVENANCE_METHODS:
-        fn = getattr(est, name, None)
-        if not callable(fn):
-            continue
+    def _built(self) -> Any:
         try:
-            out = fn()
-        except Exception as exc:  # provenance must never stop a study
-            return {"provenance_error": f"{type(exc).__name__}: {exc}"}
-        if isinstance(out, Mapping):
-            return dict(out)
-    return {}
+            return self.instance
+        except Exception:  # noqa: BLE001 - the estimator fails in its cells with the message
+            return None
+
+    @cached_property
+    def identity(self) -> dict[str, Any]:
+        """Everything its estimates depend on but the stream (:func:`estimator_identity`)."""
+        return estimator_identity(self, self._built())
+
+    @cached_property
+    def resolved_params(self) -> dict[str, Any]:
+        """Every constructor parameter, defaults included (``get_params()``)."""
+        est = self._built()
+        return est.get_params() if hasattr(est, "get_params") else dict(self.params)
+
+    @cached_property
+    def parameter_count(self) -> int | None:
+        """Learned parameters (:func:`study.provenance.parameter_count`), or None."""
+        est = self._built()
+        return None if est is None else parameter_count(est)
+
+    def declared_files(self, kind: str) -> dict[str, tuple[Any, Any]]:
+        """Parameter name -> (value, contents) of each parameter declared a file of ``kind``.
+
+        The contents are those of the cache identity (the loaded parameter set for a vehicle
+        file, :meth:`estimators.validation.FileParameter.contents`); a file that does not load
+        is left out (the estimator fails in its cells with the message).
+        """
+        decl = self.cls.file_parameters() if hasattr(self.cls, "file_parameters") else {}
+        hooks = self.identity.get("identity")
+        out = {}
+        for name, d in decl.items():
+            value = self.resolved_params.get(name)
+            if d.kind == kind and value is not None and isinstance(hooks, dict) and (
+                    name in hooks):
+                out[name] = (value, hooks[name])
+        return out
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The instance may hold loaded weights: a worker builds its own.
+        return {k: v for k, v in self.__dict__.items() if k != "instance"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
 
 
 def parse_estimator_names(text: str, option: str = "--estimators") -> list[str]:
@@ -148,8 +161,6 @@ def check_estimator_names(names: Sequence[str], option: str = "estimators",
     ------
     ConfigError
     """
-    from estimators.registry import available
-
     names = list(names)
     if not names:
         raise ConfigError(f"{option}: empty list; expected at least one estimator name (see "
@@ -221,14 +232,16 @@ def select_estimators(
     channels : iterable of str
         Sensor channels the streams carry.
     study_defaults : mapping, optional
-        Values for :data:`STUDY_DEFAULTS` parameters the estimator has and its parameters
-        omit.
+        File kind (:data:`STUDY_DEFAULTS`) -> value, for every parameter the estimator declares
+        a file of that kind (:meth:`estimators.base.Estimator.file_parameters`) and its
+        parameters omit.
     variants : mapping, optional
         Label -> :class:`EstimatorVariant`.
 
     Returns
     -------
     entries : list of EstimatorEntry
+        Resolved: each one's instance, identity and provenance are read here, once.
     skipped : dict
         Name -> why it was not selected (only when ``names`` is None).
 
@@ -238,14 +251,16 @@ def select_estimators(
         An explicitly named estimator is empty, repeated, unknown, cannot be imported, or
         needs a channel the streams lack.
     """
-    from estimators.registry import available, get_class
-
     params = params or {}
     variants = dict(variants or {})
     defaults = dict(study_defaults or {})
     have = set(channels)
     explicit = names is not None
-    if explicit:
+    if explicit and all(isinstance(n, EstimatorEntry) for n in names):
+        # Ready entries carry their class: nothing to look up; only a name given twice.
+        check_estimator_names([n.name for n in names], extra=[n.name for n in names])
+        todo: list[str | EstimatorEntry] = list(names)
+    elif explicit:
         check_estimator_names([n.name if isinstance(n, EstimatorEntry) else n for n in names],
                               extra=[*variants, *(n.name for n in names
                                                   if isinstance(n, EstimatorEntry))])
@@ -270,18 +285,19 @@ def select_estimators(
                                       f"{type(exc).__name__}: {exc}") from None
                 skipped[name] = f"cannot be loaded ({type(exc).__name__}: {exc})"
                 continue
-        accepted = cls._param_names() if hasattr(cls, "_param_names") else []
-        for key in STUDY_DEFAULTS:
-            if key in accepted and key not in kw and key in defaults:
-                kw[key] = defaults[key]
-        entry = EstimatorEntry(name=name, cls=cls, params=kw, oracle=oracle)
+        files = cls.file_parameters() if hasattr(cls, "file_parameters") else {}
+        for key, decl in files.items():
+            if decl.kind in STUDY_DEFAULTS and key not in kw and decl.kind in defaults:
+                kw[key] = defaults[decl.kind]
+        entry = (item if isinstance(item, EstimatorEntry) and kw == item.params
+                 else EstimatorEntry(name=name, cls=cls, params=kw, oracle=oracle))
         try:
             # From an instance: an estimator may derive its channels from its parameters
             # (e.g. a checkpoint's inputs).
-            required = tuple(entry.build().required_channels)
+            required = tuple(entry.instance.required_channels)
         except Exception as exc:
             if explicit:  # asked for by name: its failure is reported in each of its cells
-                entries.append(entry)
+                entries.append(_resolved(entry))
                 continue
             skipped[name] = f"cannot be built ({type(exc).__name__}: {exc})"
             continue
@@ -291,8 +307,15 @@ def select_estimators(
                 raise ConfigError(f"estimators: {name!r} {_missing_note(missing)}")
             skipped[name] = _missing_note(missing)
             continue
-        entries.append(entry)
+        entries.append(_resolved(entry))
     return entries, skipped
+
+
+def _resolved(entry: EstimatorEntry) -> EstimatorEntry:
+    """``entry`` with what every later stage reads of it read now, once."""
+    for name in ("identity", "resolved_params", "parameter_count"):
+        getattr(entry, name)
+    return entry
 
 
 # --- the unit of work ---------------------------------------------------------------------

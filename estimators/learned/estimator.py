@@ -25,7 +25,7 @@ from estimators.learned.checkpoint import LearnedCheckpoint, load, paths
 from estimators.learned.features import PHYSICS_OUTPUTS, FeatureSpec, feature_rows
 from estimators.learned.networks import NumpyNet
 from estimators.lstm.windows import Normalization
-from estimators.validation import PathLike
+from estimators.validation import FileParameter
 
 #: ``run`` evaluates this many windows at a time (bounds memory on long logs).
 _CHUNK = 16384
@@ -130,7 +130,7 @@ class WindowNetEstimator(Estimator):
 
     outputs = ("vy", "vy_var")
     tags = Tags(gives_covariance=True, run_matches_step_atol=1e-10, run_matches_step_rtol=1e-8)
-    _parameter_constraints = {"checkpoint": PathLike()}
+    _parameter_constraints = {"checkpoint": FileParameter("checkpoint", files=paths)}
 
     def __init__(self, checkpoint: str | os.PathLike = "hybrid") -> None:
         self.checkpoint = checkpoint
@@ -166,12 +166,10 @@ class WindowNetEstimator(Estimator):
         return int(self._model().metadata["parameter_count"])
 
     def identity(self) -> dict[str, Any]:
-        """Hashes of the checkpoint's files and the physics estimator's own identity (a hybrid's
-        output follows the EKF's shipped tuning too), for the study's cache key."""
-        import hashlib
-
-        out: dict[str, Any] = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
-                               for p in paths(self.checkpoint) if p.is_file()}
+        """Hashes of the checkpoint's files (the declared file) and the physics estimator's own
+        identity (a hybrid's output follows the EKF's shipped tuning too), for the study's
+        cache key."""
+        out = super().identity()
         phys = self._physics(self._model())
         if phys is not None:
             out["physics"] = {"estimator": type(phys).__name__, "params": repr(phys.get_params()),

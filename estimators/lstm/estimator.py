@@ -26,10 +26,10 @@ from estimators.lstm.inference import Float32StreamState, Float32Windows, NumpyL
 from estimators.validation import (
     AnyOf,
     Boolean,
+    FileParameter,
     InstanceOf,
     Interval,
     Nullable,
-    PathLike,
     SequenceOf,
 )
 from vehicle.channels import BASIC_NAMES, SENSOR_NAMES
@@ -147,7 +147,7 @@ class LSTMEstimator(Estimator):
     tags = Tags(needs_fit=False, run_matches_step_atol=RUN_STEP_ATOL_M_S,
                 run_matches_step_rtol=0.0)
     _parameter_constraints = {
-        "checkpoint": Nullable(PathLike()),
+        "checkpoint": Nullable(FileParameter("checkpoint", files=checkpoint_paths)),
         # A set name or comma list (str) or channel names; resolve_channels checks the names.
         "channels": Nullable(AnyOf(InstanceOf(str), SequenceOf(InstanceOf(str)))),
         "seq_len": Nullable(Interval(1, None, type=int)),

@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import estimators
 from estimators.model import N_X
+from estimators.params import SingleTrackParams, load_single_track
 from estimators.validation import (
     AnyOf,
     Boolean,
+    FileParameter,
     InstanceOf,
     Interval,
     InvalidParameterError,
@@ -40,6 +43,9 @@ CONSTRAINTS = [
     SequenceOf(InstanceOf(str)),
     Nullable(Tuple(2, Interval(0, None))),
     AnyOf(InstanceOf(str), SequenceOf(InstanceOf(str))),
+    FileParameter("checkpoint"),
+    FileParameter("vehicle", load=str, loaded=SingleTrackParams),
+    Nullable(FileParameter("noise")),
 ]
 
 
@@ -99,6 +105,22 @@ def test_invalid_parameter_error_is_a_value_error():
     assert issubclass(InvalidParameterError, ValueError)
     assert issubclass(UnknownParameterError, InvalidParameterError)
     assert issubclass(UnknownParameterError, TypeError)
+
+
+def test_a_file_parameter_accepts_what_the_old_constraints_did():
+    # A vehicle parameter took AnyOf(PathLike(), InstanceOf(SingleTrackParams)) before.
+    vehicle = estimators.get_class("ekf")._parameter_constraints["vehicle"]
+    assert vehicle.kind == "vehicle"
+    for v in ("sedan_d", Path("car.toml"), load_single_track("sedan_d")):
+        assert vehicle.is_satisfied_by(v)
+    for v in (None, 3, True, 1.5, object()):
+        assert not vehicle.is_satisfied_by(v)
+    assert vehicle.describe() == ("a vehicle file (a shipped name or a path) or a "
+                                  "SingleTrackParams")
+    with pytest.raises(ValueError, match="kind"):
+        FileParameter("")
+    with pytest.raises(ValueError, match="load or files"):
+        FileParameter("x", load=str, files=lambda v: [v])
 
 
 def test_bad_constraint_definitions_are_refused():

@@ -12,11 +12,15 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from estimators.base import Estimator
+from estimators.params import load_single_track, vehicle_file
+from estimators.validation import FileParameter
 from study.config import load_study
 from study.identity import estimator_identity
 from study.runner import run_study
-from study.tasks import EstimatorEntry
+from study.tasks import EstimatorEntry, select_estimators
 from tests.study.conftest import TINY_CELLS
+from vehicle.sensor_spec import SensorSpec, load_sensor_spec
 
 ACCURACY = ["rmse_vy", "mae_vy", "max_abs_error_vy", "rmse_sideslip_deg", "nrmse_vy"]
 
@@ -117,16 +121,33 @@ def test_identity_follows_vehicle_and_noise_files(tmp_path):
     assert _identity("ekf", vehicle=str(veh), noise=str(noise)) != after_vehicle
 
 
-def test_identity_follows_a_sensor_spec_file(tmp_path):
-    from study.identity import resolved_contents
+class _Sensed(Estimator):
+    """A plug-in that declares a sensor-spec file (its parameter is not named sensor_spec)."""
 
+    required_channels = ("yaw_rate",)
+    _parameter_constraints = {"sensors_file": FileParameter("sensor_spec", load=load_sensor_spec,
+                                                            loaded=SensorSpec)}
+
+    def __init__(self, sensors_file="default") -> None:
+        self.sensors_file = sensors_file
+
+    def _step(self, t, dt, z):
+        return (0.0,)
+
+
+def test_identity_follows_a_declared_sensor_spec_file(tmp_path):
     src = Path(__file__).resolve().parents[2] / "vehicle/data/sensors/default.toml"
     sens = tmp_path / "sensors.toml"
     sens.write_text(src.read_text())
-    before = resolved_contents({"sensor_spec": str(sens)})
+    entry = EstimatorEntry("sensed", _Sensed, {"sensors_file": str(sens)})
+    before = estimator_identity(entry, entry.build())
     text = src.read_text()
     sens.write_text(text.replace("noise_std = 0.0008726646259971648", "noise_std = 0.002", 1))
-    assert resolved_contents({"sensor_spec": str(sens)}) != before
+    assert estimator_identity(entry, entry.build()) != before
+    # The study fills its sensor file into the declared parameter, whatever its name.
+    (filled,), _ = select_estimators([EstimatorEntry("sensed", _Sensed)],
+                                     study_defaults={"sensor_spec": str(sens)})
+    assert filled.params == {"sensors_file": str(sens)}
 
 
 def test_identity_follows_the_checkpoint_json_and_weights(tmp_path):
@@ -207,3 +228,55 @@ def test_identity_follows_a_single_track_vehicle_file(tmp_path):
     assert _identity("ekf", vehicle=str(st)) == before
     st.write_text(src.read_text().replace("mass_kg = 1530.0", "mass_kg = 1600.0"))
     assert _identity("ekf", vehicle=str(st)) != before
+
+
+class CarReader(Estimator):
+    """A plug-in whose single-track vehicle parameter is called ``car`` (declared a vehicle
+    file): ``vy`` is ``1e-4 mass_kg x yaw_rate``, so an edited mass shows in the estimate."""
+
+    required_channels = ("yaw_rate",)
+    _parameter_constraints = {"car": vehicle_file()}
+
+    def __init__(self, car="sedan_d_oracle") -> None:
+        self.car = car
+
+    def _reset(self) -> None:
+        self.mass_ = load_single_track(self.car).mass_kg
+
+    def _step(self, t, dt, z):
+        return (1e-4 * self.mass_ * (z[0] if z[0] == z[0] else 0.0),)
+
+
+PLUGIN_STUDY = """
+name = "tiny_car"
+estimators = ["kinematic"]
+estimator_vehicle = "car.toml"
+""" + TINY_CELLS
+
+
+def test_a_plugin_vehicle_parameter_named_car_gets_the_study_vehicle_and_fresh_estimates(
+        primed_cache, tmp_path):
+    # issue 20: the study hands estimator_vehicle to the parameter declared a vehicle file,
+    # whatever its name, and the cache key follows that file's contents.
+    src = Path(__file__).resolve().parents[2] / "estimators/data/vehicles/sedan_d.toml"
+    car = tmp_path / "car.toml"
+    car.write_text(src.read_text())
+    path = tmp_path / "tiny_car.toml"
+    path.write_text(textwrap.dedent(PLUGIN_STUDY))
+    study = load_study(path)
+    plugin = [EstimatorEntry("car_reader", CarReader)]
+    first = run_study(study, tmp_path / "out", estimators=plugin, cache_dir=primed_cache,
+                      workers=1)
+    (entry,) = first.estimators
+    assert entry.params == {"car": str(car.resolve())}
+    assert first.stats["estimated"] == 2 and first.stats["cached"] == 0
+    again = run_study(study, tmp_path / "out", estimators=plugin, cache_dir=primed_cache,
+                      workers=1)
+    assert again.stats["estimated"] == 0 and again.stats["cached"] == 2
+    car.write_text(src.read_text().replace("mass_kg = 1530.0", "mass_kg = 1700.0"))
+    edited = run_study(study, tmp_path / "out", estimators=plugin, cache_dir=primed_cache,
+                       workers=1)
+    assert edited.stats["estimated"] == 2 and edited.stats["cached"] == 0
+    vy = [r.estimates.loc[r.estimates["estimator"] == "car_reader", "vy"].abs().max()
+          for r in (first, edited)]
+    assert vy[1] == pytest.approx(vy[0] * 1700.0 / 1530.0)
