@@ -45,6 +45,9 @@ from study.atomic import (  # noqa: F401
     write_table_atomic,
     write_text_atomic,
 )
+from vehicle import dataset as dataset_io
+from vehicle.config import to_mapping
+from vehicle.dataset import META_FILE, RUNS_FILE, SAMPLES_FILE
 
 META_KEY = b"study"
 #: Modules of ``vehicle`` a simulated dataset does not depend on (file I/O, named grids: the
@@ -96,8 +99,6 @@ def source_hash(module_name: str, exclude: tuple[str, ...] = ()) -> str:
 
 def dataset_key(scenarios: Sequence[Any], vehicle: Any, sensors: Any, dt: float) -> str:
     """Cache key of a simulated dataset (see the module docstring)."""
-    from vehicle.config import to_mapping
-
     return digest({"scenarios": [s.as_row() for s in scenarios], "vehicle": to_mapping(vehicle),
                    "sensors": to_mapping(sensors), "dt": dt,
                    "simulator": source_hash("vehicle", NOT_SIMULATOR)})
@@ -155,8 +156,6 @@ class StudyCache:
         return self.root / "datasets" / key
 
     def _dataset_files(self, key: str) -> dict[str, Path]:
-        from vehicle.dataset import META_FILE, RUNS_FILE, SAMPLES_FILE
-
         d = self.dataset_dir(key)
         return {n: d / n for n in (RUNS_FILE, SAMPLES_FILE, META_FILE)}
 
@@ -165,16 +164,12 @@ class StudyCache:
 
     def save_dataset(self, key: str, ds: Any) -> Path:
         """Write a dataset entry (``vehicle.dataset.save_dataset``), then its content check."""
-        from vehicle.dataset import save_dataset
-
-        folder = save_dataset(ds, self.dataset_dir(key))
+        folder = dataset_io.save_dataset(ds, self.dataset_dir(key))
         self._write_check(self._dataset_files(key), self._check_path(folder))
         return folder
 
     def load_dataset(self, key: str) -> Any | None:
         """The dataset of ``key``, or None (a miss) if absent or damaged (then discarded)."""
-        from vehicle.dataset import load_dataset
-
         folder = self.dataset_dir(key)
         if not folder.is_dir():
             return None
@@ -182,7 +177,7 @@ class StudyCache:
         why = self._verify(self._dataset_files(key), check)
         if why is None:
             try:
-                return load_dataset(folder)
+                return dataset_io.load_dataset(folder)
             except Exception as exc:  # parse errors of any kind: a miss, never fatal
                 why = f"unreadable ({type(exc).__name__}: {exc})"
         self._discard([folder, check], why)

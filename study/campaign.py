@@ -31,7 +31,6 @@ unreasonable outputs.
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from collections.abc import Mapping, Sequence
@@ -39,9 +38,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
+from study import cache as cache_mod
+from study.atomic import write_text_atomic
+from study.cache import dataset_key, digest
+from study.campaign_chunks import CHUNK_SIMULATED_S, apply_record_faults, plan_chunks
 from study.campaign_draw import (  # noqa: F401 - the campaign API in one place
     DEFAULT_MANOEUVRES,
     MANOEUVRES,
@@ -50,29 +52,33 @@ from study.campaign_draw import (  # noqa: F401 - the campaign API in one place
     CampaignSpec,
     Record,
     campaign_label,
+    cell_name,
     draw_records,
     fault_classes,
+    in_record_order,
     is_campaign_file,
     load_campaign,
     variant_perturbations,
 )
+from study.campaign_pipeline import Pipeline
+from study.campaign_report import write_campaign_outputs
+from study.outdir import MANIFEST, OutDirLock, check_out_dir
+from study.runner import NullProgress, simulate_distributed
+from study.tasks import check_estimator_names, check_workers
 from vehicle.config import to_mapping
+from vehicle.dataset import Dataset
+from vehicle.sensors import load_sensor_spec
+from vehicle.simulate import DEFAULT_DT_S, simulate
 
 
 # --- simulation ------------------------------------------------------------------------------
 def _group_key(records: Sequence[Record], vp, sensors, faults: Mapping[str, Any]) -> str:
-    from study.cache import dataset_key, digest
-    from vehicle.config import to_mapping
-    from vehicle.simulate import DEFAULT_DT_S
-
     base = dataset_key([r.scenario for r in records], vp, sensors, DEFAULT_DT_S)
     return digest({"dataset": base, "faults": [
         (r.fault, to_mapping(faults[r.fault]) if r.fault else None) for r in records]})
 
 
 def _apply_record_faults(ds, records: Sequence[Record], faults: Mapping[str, Any]) -> None:
-    from study.campaign_chunks import apply_record_faults
-
     apply_record_faults(ds, [faults[r.fault] if r.fault else None for r in records],
                         [r.scenario.seed for r in records])
 
@@ -80,9 +86,6 @@ def _apply_record_faults(ds, records: Sequence[Record], faults: Mapping[str, Any
 def simulate_group(records: Sequence[Record], vp, sensors, faults: Mapping[str, Any], cache,
                    *, scheduler: str | None, workers: int | None):
     """Simulate one (vehicle, variant) group, apply each record's fault; cached by content."""
-    from study.runner import simulate_distributed
-    from vehicle.simulate import simulate
-
     key = _group_key(records, vp, sensors, faults)
     ds = cache.load_dataset(key)
     if ds is not None:
@@ -109,44 +112,6 @@ class CampaignResult:
     failures: pd.DataFrame
     stats: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
-
-
-def cell_name(rec: Record) -> str:
-    """A record's cell name in the metrics: ``r<index>``."""
-    return f"r{rec.index:05d}"
-
-
-#: The envelope of physically reasonable lateral velocity (see :func:`unreasonable_fraction`).
-ENVELOPE_FLOOR_M_S = 0.5
-ENVELOPE_MAX_SIDESLIP_RAD = math.radians(20.0)
-
-
-def unreasonable_fraction(vy: np.ndarray, vx: np.ndarray, ay: np.ndarray, yaw_rate: np.ndarray,
-                          dt: float) -> float:
-    """Fraction of samples whose estimated vy no car could have, given the measured motion.
-
-    Two bounds, both from the sensor channels the estimator saw, either violated counts:
-
-    * geometric: ``|vy| <= 0.5 m/s + tan(20 deg) |vx|`` (a sideslip beyond 20 deg is a spin,
-      not driving; the floor covers parking manoeuvres);
-    * kinematic: vy changes only through ``dvy/dt = ay - r vx``; over the record,
-      ``|vy(t)| <= 0.5 m/s + int_0^t |ay - r vx| dt'`` (measured channels, NaN as 0).
-
-    Parameters
-    ----------
-    vy : ndarray
-        Estimated lateral velocity [m/s].
-    vx, ay, yaw_rate : ndarray
-        Measured speed [m/s], lateral acceleration [m/s^2], yaw rate [rad/s].
-    dt : float
-        Sample interval [s].
-    """
-    excite = np.nan_to_num(np.abs(ay - yaw_rate * vx), nan=0.0)
-    budget = ENVELOPE_FLOOR_M_S + np.cumsum(excite) * dt
-    geometric = ENVELOPE_FLOOR_M_S + math.tan(ENVELOPE_MAX_SIDESLIP_RAD) * np.nan_to_num(
-        np.abs(vx), nan=0.0)
-    bad = (np.abs(vy) > np.minimum(budget, geometric)) | ~np.isfinite(vy)
-    return float(np.mean(bad)) if bad.size else 0.0
 
 
 def _local_cluster(workers: int | None):
@@ -196,11 +161,6 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, *,
         work (default :data:`study.campaign_chunks.CHUNK_SIMULATED_S`, the memory bound); no
         record's result depends on it.
     """
-    from study.atomic import write_text_atomic
-    from study.campaign_chunks import CHUNK_SIMULATED_S
-    from study.outdir import MANIFEST, OutDirLock, check_out_dir
-    from study.tasks import check_estimator_names, check_workers
-
     t0 = time.perf_counter()
     spec = campaign.spec
     chunk_simulated_s = CHUNK_SIMULATED_S if chunk_simulated_s is None else chunk_simulated_s
@@ -225,12 +185,6 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, *,
 
 def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progress, t0,
          chunk_simulated_s):
-    from study import cache as cache_mod
-    from study.campaign_chunks import plan_chunks
-    from study.campaign_pipeline import Pipeline
-    from study.runner import NullProgress
-    from vehicle.sensors import load_sensor_spec
-
     spec = campaign.spec
     cache = cache_mod.StudyCache(cache_dir or out_dir / ".cache")
     progress = progress or NullProgress()
@@ -270,7 +224,6 @@ def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progr
                "scheduler": scheduler or f"LocalCluster({workers or os.cpu_count() or 1})"},
         provenance={"campaign": campaign_label(campaign.source), "seed": spec.seed,
                     "spec": to_mapping(spec)})
-    from study.campaign_report import write_campaign_outputs
 
     result.stats["wall_s"] = time.perf_counter() - t0
     write_campaign_outputs(result, out_dir)
@@ -279,28 +232,8 @@ def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progr
     return result
 
 
-def in_record_order(frame: pd.DataFrame, records: Sequence[Record]) -> pd.DataFrame:
-    """Rows by vehicle (first drawn first), estimator (first seen first), then record index.
-
-    Chunks finish in any order and hold records sorted by length; the tables do not show it.
-    Rows of one (estimator, record) keep their order (the metric order of the tidy table).
-    """
-    if frame.empty:
-        return frame.reset_index(drop=True)
-    vehicle_rank = {v: i for i, v in enumerate(dict.fromkeys(r.vehicle for r in records))}
-    of_cell = {cell_name(r): (vehicle_rank[r.vehicle], r.index) for r in records}
-    est_rank = {e: i for i, e in enumerate(dict.fromkeys(frame["estimator"]))}
-    keys = pd.DataFrame({"v": [of_cell[c][0] for c in frame["cell"]],
-                         "e": frame["estimator"].map(est_rank).to_numpy(),
-                         "r": [of_cell[c][1] for c in frame["cell"]]})
-    order = keys.sort_values(["v", "e", "r"], kind="stable").index
-    return frame.iloc[order].reset_index(drop=True)
-
-
 def _concat(parts):
     """One dataset of a vehicle's groups, run ids renumbered in order."""
-    from vehicle.dataset import Dataset
-
     runs, samples, offset = [], [], 0
     for group, ds in parts:
         r = ds.runs.copy()

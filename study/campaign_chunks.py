@@ -31,7 +31,16 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from study.cache import NOT_SIMULATOR, digest, source_hash
 from study.campaign_draw import Record
+from study.config import ScoringPolicy, WarmupPolicy
+from study.provenance import now_utc
+from study.scoring import score_all, truth_table
+from study.tasks import estimate_streams
+from vehicle.channels import SENSOR_NAMES
+from vehicle.config import to_mapping
+from vehicle.faults import apply_faults
+from vehicle.simulate import DEFAULT_DT_S, simulate
 
 #: Most *padded* simulated seconds in one chunk (records x the chunk's longest record): the
 #: simulator integrates a batch up to its longest record, and ``simulate`` peaks at about
@@ -51,6 +60,39 @@ STEP_COST_RUNS = 100.0
 #: second against 4.24 ms per cost unit (``benchmarks/bench_campaign.py --records 1000``,
 #: per-vehicle chunks). Part of a chunk's modelled work (:attr:`Chunk.work`).
 ESTIMATE_COST_PER_S = 0.7
+
+
+#: The envelope of physically reasonable lateral velocity (see :func:`unreasonable_fraction`).
+ENVELOPE_FLOOR_M_S = 0.5
+ENVELOPE_MAX_SIDESLIP_RAD = math.radians(20.0)
+
+
+def unreasonable_fraction(vy: np.ndarray, vx: np.ndarray, ay: np.ndarray, yaw_rate: np.ndarray,
+                          dt: float) -> float:
+    """Fraction of samples whose estimated vy no car could have, given the measured motion.
+
+    Two bounds, both from the sensor channels the estimator saw, either violated counts:
+
+    * geometric: ``|vy| <= 0.5 m/s + tan(20 deg) |vx|`` (a sideslip beyond 20 deg is a spin,
+      not driving; the floor covers parking manoeuvres);
+    * kinematic: vy changes only through ``dvy/dt = ay - r vx``; over the record,
+      ``|vy(t)| <= 0.5 m/s + int_0^t |ay - r vx| dt'`` (measured channels, NaN as 0).
+
+    Parameters
+    ----------
+    vy : ndarray
+        Estimated lateral velocity [m/s].
+    vx, ay, yaw_rate : ndarray
+        Measured speed [m/s], lateral acceleration [m/s^2], yaw rate [rad/s].
+    dt : float
+        Sample interval [s].
+    """
+    excite = np.nan_to_num(np.abs(ay - yaw_rate * vx), nan=0.0)
+    budget = ENVELOPE_FLOOR_M_S + np.cumsum(excite) * dt
+    geometric = ENVELOPE_FLOOR_M_S + math.tan(ENVELOPE_MAX_SIDESLIP_RAD) * np.nan_to_num(
+        np.abs(vx), nan=0.0)
+    bad = (np.abs(vy) > np.minimum(budget, geometric)) | ~np.isfinite(vy)
+    return float(np.mean(bad)) if bad.size else 0.0
 
 
 @dataclass(frozen=True)
@@ -242,10 +284,6 @@ def chunk_dataset_key(chunk: Chunk, vehicle_keys: Mapping[int, str], sensors: An
     fault_keys : mapping
         Fault class -> digest of its full specification.
     """
-    from study.cache import NOT_SIMULATOR, digest, source_hash
-    from vehicle.config import to_mapping
-    from vehicle.simulate import DEFAULT_DT_S
-
     return digest({"scenarios": [r.scenario.as_row() for r in chunk.records],
                    "vehicles": [vehicle_keys[(r.vehicle, r.variant)] for r in chunk.records],
                    "faults": [fault_keys[r.fault] if r.fault else None for r in chunk.records],
@@ -260,8 +298,6 @@ def chunk_estimate_key(identity: Mapping[str, Any], dataset_key: str, vehicle: s
     (:func:`study.identity.estimator_identity`): an estimator that reads no vehicle file
     (``kinematic``) has the same identity for every car, and a chunk holds records of several.
     """
-    from study.cache import digest
-
     return digest({"estimator": identity, "chunk_dataset": dataset_key, "vehicle": vehicle})
 
 
@@ -311,9 +347,6 @@ def apply_record_faults(ds, faults: Sequence[Any | None], seeds: Sequence[int]) 
 
     In place; each sensor column is copied once, however many runs carry a fault.
     """
-    from vehicle.channels import SENSOR_NAMES
-    from vehicle.faults import apply_faults
-
     if not any(f is not None for f in faults):
         return
     run_id = ds.samples["run_id"].to_numpy()
@@ -367,10 +400,6 @@ def chunk_task(scenarios: Sequence[Any], vehicles: Sequence[Any], sensors: Any,
         order, one :func:`study.tasks.estimate_task` result per job run id), ``simulate_s``
         and ``estimate_s`` (this worker's wall time of each stage [s]).
     """
-    from study.tasks import estimate_streams
-    from vehicle.channels import SENSOR_NAMES
-    from vehicle.simulate import simulate
-
     t0 = time.perf_counter()
     fresh = dataset is None
     if fresh:
@@ -410,12 +439,8 @@ def score_records(dataset, run_ids: Sequence[int], records: Sequence[Record], en
     -------
     metrics, estimates, failures, unreasonable : DataFrame
         As :func:`study.scoring.score_all` gives them; ``unreasonable`` has ``estimator``,
-        ``cell``, ``fraction`` (:func:`study.campaign.unreasonable_fraction`).
+        ``cell``, ``fraction`` (:func:`unreasonable_fraction`).
     """
-    from study.campaign import unreasonable_fraction
-    from study.config import ScoringPolicy, WarmupPolicy
-    from study.scoring import score_all, truth_table
-
     runs = dataset.runs
     run_ids = list(run_ids)
     if not run_ids or len(run_ids) != len(records):
@@ -459,8 +484,6 @@ def score_records(dataset, run_ids: Sequence[int], records: Sequence[Record], en
 
 def manifest_text(name: str, entries, cells: Sequence[str], files: Mapping[str, str]) -> str:
     """The manifest of a vehicle's part folder (as :func:`study.outputs.write_outputs`)."""
-    from study.provenance import now_utc
-
     return json.dumps({"study": name, "estimators": [e.name for e in entries],
                        "cells": list(cells), "started": now_utc(), "files": dict(files)},
                       indent=2, sort_keys=True)

@@ -11,14 +11,21 @@ and :func:`draw_records` with the same file gives the same records on any machin
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
+from study.atomic import file_sha256
 from vehicle.config import ConfigError, from_mapping, load_toml, param
+from vehicle.faults import fault_kind
+from vehicle.manoeuvres import Scenario
 from vehicle.perturb import Perturbation, PerturbationSpec, sample_perturbations
+from vehicle.road import Road
+from vehicle.sensors import load_sensor_spec
 
 #: Manoeuvres a campaign can draw (``vehicle.manoeuvres.KINDS``); the default draws the first
 #: nine. On request only: ``everyday`` (3 min), the ISO 4138 ``circle`` (a slow speed ramp) and
@@ -146,8 +153,6 @@ def campaign_label(source: str | Path) -> str:
     with the SHA-256 of its bytes (``""``: no file)."""
     from importlib import resources
 
-    from study.atomic import file_sha256
-
     if not str(source):
         return ""
     path = Path(source)
@@ -171,9 +176,6 @@ def is_campaign_file(path: str | Path) -> bool:
 # --- drawing ---------------------------------------------------------------------------------
 def fault_classes(sensors: str = "faulty") -> dict[str, Any]:
     """Fault classes: ``kind:channel`` -> fault, from a sensor spec's ``[[faults]]``."""
-    from vehicle.faults import fault_kind
-    from vehicle.sensors import load_sensor_spec
-
     out: dict[str, Any] = {}
     for f in load_sensor_spec(sensors).faults:
         name = fault_kind(f)
@@ -210,9 +212,6 @@ def _road(rng: np.random.Generator, spec: CampaignSpec, feature: str | None) -> 
 
 def _scenario(manoeuvre: str, rng: np.random.Generator, spec: CampaignSpec, seed: int,
               road_feature: str | None = None):
-    from vehicle.manoeuvres import Scenario
-    from vehicle.road import Road
-
     speed = float(rng.uniform(spec.speed_kmh_min, spec.speed_kmh_max))
     mu = float(rng.uniform(spec.mu_min, spec.mu_max))
     direction = str(rng.choice(["left", "right"]))
@@ -292,3 +291,26 @@ def variant_perturbations(spec: CampaignSpec, vehicle: str) -> list[Perturbation
     draws = sample_perturbations(spec.variants_per_vehicle, seed=(spec.seed * 7919 + name_seed)
                                  % 2**31, spec=spec.perturbation)
     return [Perturbation(), *draws[1:]]
+
+
+def cell_name(rec: Record) -> str:
+    """A record's cell name in the metrics: ``r<index>``."""
+    return f"r{rec.index:05d}"
+
+
+def in_record_order(frame: pd.DataFrame, records: Sequence[Record]) -> pd.DataFrame:
+    """Rows by vehicle (first drawn first), estimator (first seen first), then record index.
+
+    Chunks finish in any order and hold records sorted by length; the tables do not show it.
+    Rows of one (estimator, record) keep their order (the metric order of the tidy table).
+    """
+    if frame.empty:
+        return frame.reset_index(drop=True)
+    vehicle_rank = {v: i for i, v in enumerate(dict.fromkeys(r.vehicle for r in records))}
+    of_cell = {cell_name(r): (vehicle_rank[r.vehicle], r.index) for r in records}
+    est_rank = {e: i for i, e in enumerate(dict.fromkeys(frame["estimator"]))}
+    keys = pd.DataFrame({"v": [of_cell[c][0] for c in frame["cell"]],
+                         "e": frame["estimator"].map(est_rank).to_numpy(),
+                         "r": [of_cell[c][1] for c in frame["cell"]]})
+    order = keys.sort_values(["v", "e", "r"], kind="stable").index
+    return frame.iloc[order].reset_index(drop=True)

@@ -16,9 +16,32 @@ from typing import Any
 
 import pandas as pd
 
+from study.atomic import (
+    file_sha256,
+    string_columns,
+    write_csv_atomic,
+    write_parquet_atomic,
+    write_table_atomic,
+    write_text_atomic,
+)
+from study.cache import digest
+from study.campaign_chunks import (
+    ESTIMATE_COST_PER_S,
+    chunk_dataset_key,
+    chunk_estimate_key,
+    load_chunk_estimates,
+    manifest_text,
+    save_chunk_estimates,
+    score_records,
+)
 from study.campaign_chunks import chunk_task as _chunk_task
 from study.campaign_draw import cell_name, in_record_order, variant_perturbations
+from study.outdir import MANIFEST, check_out_dir
+from study.tasks import select_estimators
+from vehicle.channels import SENSOR_NAMES
 from vehicle.config import to_mapping
+from vehicle.params import load_vehicle
+from vehicle.perturb import perturb
 
 
 class Pipeline:
@@ -38,14 +61,6 @@ class Pipeline:
 
     def __init__(self, campaign, out_dir: Path, names, cache, sensors, faults, chunks,
                  progress) -> None:
-        from study.cache import digest
-        from study.campaign_chunks import chunk_dataset_key, chunk_estimate_key
-        from study.outdir import check_out_dir
-        from study.tasks import select_estimators
-        from vehicle.channels import SENSOR_NAMES
-        from vehicle.params import load_vehicle
-        from vehicle.perturb import perturb
-
         spec = campaign.spec
         self.campaign, self.out_dir, self.cache = campaign, out_dir, cache
         self.sensors, self.chunks, self.progress = sensors, chunks, progress
@@ -110,8 +125,6 @@ class Pipeline:
         from collections import deque
 
         from distributed import Client, as_completed
-
-        from study.campaign_chunks import ESTIMATE_COST_PER_S
 
         n_est = sum(len(self.entries[r.vehicle]) for c in self.chunks for r in c.records)
         self.progress.start("simulate", sum(len(c.records) for c in self.chunks))
@@ -235,8 +248,6 @@ class Pipeline:
     # --- per chunk -------------------------------------------------------------------------
     def _load(self, chunk):
         """The chunk's cached dataset (None if damaged) and its cached estimates."""
-        from study.campaign_chunks import load_chunk_estimates
-
         t = time.perf_counter()
         dataset = self.cache.load_dataset(self.keys[chunk.index])
         held = {}
@@ -249,9 +260,6 @@ class Pipeline:
 
     def _finish(self, chunk, dataset, held, jobs, estimates) -> None:
         """Cache the chunk's new estimates; score each vehicle's records, write its part."""
-        from study.atomic import file_sha256
-        from study.campaign_chunks import save_chunk_estimates, score_records
-
         new: dict[tuple[str, str], dict[str, Any]] = {}
         for (vehicle, e, ids), results in zip(jobs, estimates, strict=True):
             new[(vehicle, e.name)] = dict(zip((cell_name(chunk.records[i]) for i in ids),
@@ -290,10 +298,6 @@ class Pipeline:
     def _start_part(self, vehicle: str) -> None:
         import shutil
 
-        from study.atomic import write_text_atomic
-        from study.campaign_chunks import manifest_text
-        from study.outdir import MANIFEST
-
         part = self._part(vehicle)
         part.mkdir(parents=True, exist_ok=True)
         # The manifest first (the folder is ours), then a clean estimates folder: chunk files
@@ -307,15 +311,6 @@ class Pipeline:
         est.mkdir()
 
     def _end_part(self, vehicle: str) -> None:
-        from study.atomic import (
-            file_sha256,
-            write_csv_atomic,
-            write_parquet_atomic,
-            write_text_atomic,
-        )
-        from study.campaign_chunks import manifest_text
-        from study.outdir import MANIFEST
-
         t = time.perf_counter()
         part = self._part(vehicle)
         recs = sorted((r for c in self.chunks for r in c.records if r.vehicle == vehicle),
@@ -347,8 +342,6 @@ def _write_estimates(frame: pd.DataFrame, path: Path) -> Path:
     conversion thread: the client shares the cores with the workers.
     """
     import pyarrow as pa
-
-    from study.atomic import string_columns, write_table_atomic
 
     table = pa.Table.from_pandas(frame, preserve_index=False, nthreads=1)
     return write_table_atomic(table, path, use_dictionary=string_columns(table))

@@ -7,7 +7,8 @@ What it states, per estimator, over the campaign's records:
 * the failure rate per fault class: a record *fails* when the estimator is no better than
   saying vy = 0 (normalised RMSE >= 1) on a record with lateral excitation (RMS of true vy
   >= 0.05 m/s), or returned no estimate;
-* the rate of physically unreasonable outputs (:func:`study.campaign.unreasonable_fraction`);
+* the rate of physically unreasonable outputs
+  (:func:`study.campaign_chunks.unreasonable_fraction`);
 * the worst records, with everything that replays each (campaign file, seed, record index and
   the drawn scenario).
 """
@@ -21,7 +22,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from study.atomic import write_csv_atomic, write_text_atomic
 from study.campaign_draw import campaign_label
+from study.outdir import check_out_dir
+from study.provenance import git_commit, machine, now_utc, package_version
 
 #: A record with less lateral velocity than this (RMS of true vy, m/s) cannot fail: there is
 #: nothing to estimate and any small error is a large normalised one.
@@ -124,8 +128,6 @@ def _md(frame: pd.DataFrame, digits: int = 3) -> str:
 
 def render(result) -> str:
     """The campaign report as markdown."""
-    from study.provenance import git_commit, machine, now_utc, package_version
-
     c = result.campaign
     st = result.stats
     summary = summary_table(result)
@@ -172,9 +174,6 @@ def render(result) -> str:
 
 def write_campaign_outputs(result, out_dir: str | Path) -> list[Path]:
     """``metrics.csv``, ``records.csv``, ``summary.csv`` and ``report.md``, atomically."""
-    from study.atomic import write_csv_atomic, write_text_atomic
-    from study.outdir import check_out_dir
-
     out = check_out_dir(out_dir, "run")
     return [write_csv_atomic(result.metrics, out / "metrics.csv"),
             write_csv_atomic(result.records, out / "records.csv"),

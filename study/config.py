@@ -47,6 +47,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from estimators.registry import UnknownEstimatorError, available, get_class
+from study.tasks import EstimatorVariant, check_estimator_names
 from vehicle.config import ConfigError, from_mapping, load_toml, param
 from vehicle.manoeuvres import DIRECTIONS, KINDS, Scenario
 from vehicle.road import FLAT_ROAD, Road
@@ -298,8 +300,6 @@ def _tuples(value: Any) -> Any:
 
 def check_estimator_name(name: str, key: str) -> type:
     """The registered class for ``name``; :class:`ConfigError` naming ``key`` if unknown."""
-    from estimators.registry import UnknownEstimatorError, get_class
-
     try:
         return get_class(name)
     except UnknownEstimatorError as exc:
@@ -323,8 +323,6 @@ def _estimator_params(raw: dict | None) -> dict[str, dict[str, Any]]:
 
 
 def _estimator_variants(raw: dict | None, base: Path | None) -> dict[str, Any]:
-    from study.tasks import EstimatorVariant
-
     out: dict[str, Any] = {}
     for label, table in (raw or {}).items():
         key = f"estimator_variants.{label}"
@@ -353,8 +351,6 @@ def _estimator_variants(raw: dict | None, base: Path | None) -> dict[str, Any]:
 
 
 def _registered() -> set[str]:
-    from estimators.registry import available
-
     return set(available())
 
 
@@ -393,8 +389,6 @@ def study_from_mapping(data: dict[str, Any], *, source: str = "", base_dir: Path
         cells = _grid_cells(raw.grid) if raw.grid is not None else _listed_cells(raw.scenario)
         variants = _estimator_variants(raw.estimator_variants, base_dir)
         if raw.estimators is not None:
-            from study.tasks import check_estimator_names
-
             check_estimator_names(raw.estimators, "estimators", extra=variants)
         params = _estimator_params(raw.estimator_params)
         vehicle = _resolve_path(raw.vehicle, base_dir)

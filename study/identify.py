@@ -20,16 +20,20 @@ import sys
 from pathlib import Path
 
 from estimators.identify import identify_single_track
-from estimators.params import SingleTrackParams, single_track_to_toml
+from estimators.params import G_M_S2, SingleTrackParams, single_track_to_toml
+from study.atomic import write_text_atomic
+from study.cache import dataset_key
+from vehicle.dataset import load_dataset
+from vehicle.grids import grid
 from vehicle.params import VehicleParams, load_vehicle
+from vehicle.sensors import load_sensor_spec
+from vehicle.simulate import DEFAULT_DT_S, simulate
 
 _VEHICLES_DIR = Path(__file__).resolve().parent.parent / "estimators" / "data" / "vehicles"
 
 
 def measured_base(p: VehicleParams) -> SingleTrackParams:
     """What is measured on the car, plus generic starting values for what is fitted."""
-    from estimators.params import G_M_S2
-
     a, b = p.cog_to_front_axle_m, p.cog_to_rear_axle_m
     w = p.mass_kg * G_M_S2
     return SingleTrackParams(
@@ -75,16 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     vp = load_vehicle(args.vehicle)
     base = measured_base(vp)
     if args.data:
-        from vehicle.dataset import load_dataset
-
         ds = load_dataset(args.data)
         what = f"dataset {args.data} (hash {ds.attrs.get('hash', '?')})"
     else:
-        from study.cache import dataset_key
-        from vehicle.grids import grid
-        from vehicle.sensors import load_sensor_spec
-        from vehicle.simulate import DEFAULT_DT_S, simulate
-
         scenarios = grid(args.grid)
         spec = load_sensor_spec("default")
         ds = simulate(scenarios, vehicle=vp, sensors=spec, workers=args.workers)
@@ -104,8 +101,6 @@ def main(argv: list[str] | None = None) -> int:
     if out is None:
         print(text, end="")
     else:
-        from study.atomic import write_text_atomic
-
         write_text_atomic(text, out)
         print(f"wrote {out}")
     return 0

@@ -16,12 +16,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from study import figures
+from estimators.learned.checkpoint import data_dir
+from study import execute, figures
 from study.cache import write_text_atomic
 from study.figures import is_grid
 from study.metrics import METRIC_INFO
 from study.runner import NullProgress, ProgressHook, StudyResult
 from study.tasks import TIMED_SAMPLES
+from vehicle.params import load_vehicle
+from vehicle.sensors import CHANNEL_SPEC_FIELDS, load_sensor_spec
 
 #: Metrics with one summary table each (rows mu, columns speed), in report order.
 TABLE_METRICS = ("rmse_vy", "mae_vy", "max_abs_error_vy", "rmse_sideslip_deg", "nrmse_vy",
@@ -197,8 +200,6 @@ def _vehicle_text(vehicle: str | None) -> str:
     if not vehicle:
         return "not recorded"
     try:
-        from vehicle.params import load_vehicle
-
         v = load_vehicle(vehicle)
     except Exception as exc:  # a log dataset may name a vehicle this toolkit lacks
         return f"{vehicle} ({type(exc).__name__}: {exc})"
@@ -212,8 +213,6 @@ def _sensor_table(sensors: str | None) -> str:
     if not sensors:
         return "not recorded"
     try:
-        from vehicle.sensors import CHANNEL_SPEC_FIELDS, load_sensor_spec
-
         spec = load_sensor_spec(sensors)
     except Exception as exc:
         return f"{sensors} ({type(exc).__name__}: {exc})"
@@ -327,8 +326,6 @@ def lovo_table(csv: str | Path | None = None) -> str | None:
     file is missing.
     """
     if csv is None:
-        from estimators.learned.checkpoint import data_dir
-
         csv = data_dir() / "lovo.csv"
     csv = Path(csv)
     if not csv.is_file():
@@ -462,8 +459,6 @@ def write_report(result: StudyResult, out_dir: str | Path,
     Path
         The report file.
     """
-    from study.execute import run_tasks
-
     t0 = time.perf_counter()
     progress = progress or NullProgress()
     out = Path(out_dir)
@@ -481,8 +476,9 @@ def write_report(result: StudyResult, out_dir: str | Path,
             files[kind] = rel
         progress.advance("report")
 
-    run_tasks(figures.draw, [(kind, arg, result, fig_dir / name) for kind, arg, name, _ in plan],
-              on_done, workers=workers)
+    execute.run_tasks(figures.draw,
+                      [(kind, arg, result, fig_dir / name) for kind, arg, name, _ in plan],
+                      on_done, workers=workers)
     text = render(result, files, report_s=time.perf_counter() - t0)
     path = write_text_atomic(text, out / "report.md")
     progress.advance("report")

@@ -10,8 +10,12 @@ import numpy as np
 import pandas as pd
 
 from study import cache as cache_mod
+from study import execute
 from study.config import Study
 from study.result import NullProgress, ProgressHook
+from vehicle.params import load_vehicle
+from vehicle.sensors import load_sensor_spec
+from vehicle.simulate import DEFAULT_DT_S, Dataset, simulate
 
 
 def default_cache_dir(out_dir: str | Path) -> Path:
@@ -21,8 +25,6 @@ def default_cache_dir(out_dir: str | Path) -> Path:
 
 # --- simulation --------------------------------------------------------------------------
 def _simulate_part(scenarios: list, vehicle, sensors) -> Any:
-    from vehicle.simulate import simulate
-
     return simulate(scenarios, vehicle=vehicle, sensors=sensors, workers=1)
 
 
@@ -49,9 +51,6 @@ def simulate_distributed(scenarios: Sequence[Any], vehicle, sensors, scheduler: 
     progress : callable, optional
         Called with the number of runs just finished.
     """
-    from study.execute import run_tasks
-    from vehicle.simulate import Dataset
-
     scenarios = list(scenarios)
     if parts is None:
         from distributed import Client
@@ -72,9 +71,10 @@ def simulate_distributed(scenarios: Sequence[Any], vehicle, sensors, scheduler: 
     if per_run and len(vehicle) != len(scenarios):
         raise ValueError(f"vehicle: expected one VehicleParams per scenario ({len(scenarios)}),"
                          f" got {len(vehicle)}")
-    run_tasks(_simulate_part, [([scenarios[j] for j in idx],
-                                [vehicle[j] for j in idx] if per_run else vehicle, sensors)
-                               for idx in index], on_done, scheduler=scheduler)
+    execute.run_tasks(_simulate_part, [([scenarios[j] for j in idx],
+                                        [vehicle[j] for j in idx] if per_run else vehicle,
+                                        sensors) for idx in index],
+                      on_done, scheduler=scheduler)
     runs, samples = [], []
     for i, idx in enumerate(index):
         ds = results[i]
@@ -106,10 +106,6 @@ def simulate_cached(study: Study, cache: cache_mod.StudyCache, *, workers: int |
     simulated : bool
         Whether it was simulated now.
     """
-    from vehicle.params import load_vehicle
-    from vehicle.sensors import load_sensor_spec
-    from vehicle.simulate import DEFAULT_DT_S, simulate
-
     progress = progress or NullProgress()
     vp = load_vehicle(study.vehicle)
     spec = load_sensor_spec(study.sensors)

@@ -14,6 +14,13 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
+from estimators.learned.estimator import WindowNetEstimator
+from estimators.lstm.checkpoint import save_checkpoint
+from estimators.registry import make
+from study.fingerprint import CHECKPOINT_KEY, data_fingerprint
+from study.provenance import git_commit
+from vehicle.dataset import dataset_hash, load_dataset
+
 
 def package_version() -> str:
     """The installed toolkit's version (``unknown`` when run from a bare source tree)."""
@@ -59,10 +66,7 @@ def train_checkpoint(data: str | Path, out: str | Path, config: Any, *, command:
     estimators.lstm.train.TrainingError
         Training cannot run.
     """
-    from estimators.lstm.checkpoint import save_checkpoint
     from estimators.lstm.train import train as run_training
-    from study.fingerprint import CHECKPOINT_KEY, data_fingerprint
-    from vehicle.dataset import dataset_hash, load_dataset
 
     data, out = Path(data), Path(out)
     t0 = time.perf_counter()
@@ -97,8 +101,6 @@ def combined_samples(folders: list[str | Path]) -> tuple[Any, str, list[dict[str
     import hashlib
 
     import pandas as pd
-
-    from vehicle.dataset import dataset_hash, load_dataset
 
     if not folders:
         raise ValueError("data: at least one dataset folder is needed, got none")
@@ -154,8 +156,6 @@ def train_learned_checkpoint(data: list[str | Path], out: str | Path, config_ref
         training-data fingerprint.
     """
     from estimators.learned.train import fit_checkpoint, load_config
-    from study.fingerprint import CHECKPOINT_KEY, data_fingerprint
-    from study.provenance import git_commit
 
     config = load_config(config_ref, **(overrides or {}))
     samples, digest, sources = combined_samples(list(data))
@@ -207,10 +207,6 @@ def validation_scores(candidates: dict[str, str], data: list[str | Path], *,
     """
     import numpy as np
     import pandas as pd
-
-    from estimators.learned.estimator import WindowNetEstimator
-    from estimators.registry import make
-    from vehicle.dataset import load_dataset
 
     rows = []
     for folder in data:

@@ -9,15 +9,20 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from estimators.lstm.checkpoint import read_metadata
 from study import cache as cache_mod
 from study.config import Study
+from study.fingerprint import CHECKPOINT_KEY, compare_fingerprints, data_fingerprint
+from vehicle.dataset import dataset_hash
+from vehicle.grids import grid
+from vehicle.params import load_vehicle
+from vehicle.sensors import load_sensor_spec
+from vehicle.simulate import DEFAULT_DT_S, simulate
 
 
 def _training_fingerprint(prov: Mapping[str, Any]) -> dict[str, Any] | None:
     """A learned estimator's training-data fingerprint: from its ``info()``, else from the
     JSON of the checkpoint it names."""
-    from study.fingerprint import CHECKPOINT_KEY
-
     fp = prov.get(CHECKPOINT_KEY)
     if isinstance(fp, Mapping):
         return dict(fp)
@@ -25,8 +30,6 @@ def _training_fingerprint(prov: Mapping[str, Any]) -> dict[str, Any] | None:
     if not ref:
         return None
     try:
-        from estimators.lstm.checkpoint import read_metadata
-
         fp = read_metadata(ref).get(CHECKPOINT_KEY)
     except Exception:  # another kind of checkpoint, or torch-free install: no fingerprint
         return None
@@ -45,13 +48,6 @@ def training_grid_reference(study: Study, cache: cache_mod.StudyCache, grid_name
         (:func:`study.fingerprint.data_fingerprint`).
     """
     import json
-
-    from study.fingerprint import data_fingerprint
-    from vehicle.dataset import dataset_hash
-    from vehicle.grids import grid
-    from vehicle.params import load_vehicle
-    from vehicle.sensors import load_sensor_spec
-    from vehicle.simulate import DEFAULT_DT_S, simulate
 
     vp, spec = load_vehicle(study.vehicle), load_sensor_spec(study.sensors)
     scenarios = grid(grid_name)
@@ -91,8 +87,6 @@ def check_training_data(study: Study, cache: cache_mod.StudyCache,
         per estimator, ``{"trained_on": hash, "matches": bool, "by": "fingerprint" or
         "hash", "detail": the largest difference, if any}``.
     """
-    from study.fingerprint import compare_fingerprints
-
     learned = {}
     for name, info in estimator_info.items():
         prov = info.get("provenance") if isinstance(info, Mapping) else None

@@ -27,6 +27,15 @@ import time
 from pathlib import Path
 from typing import Any
 
+from study import cache as cache_mod
+from study.campaign import _concat, simulate_group
+from study.campaign_draw import draw_records, fault_classes, load_campaign, variant_perturbations
+from vehicle.config import to_mapping
+from vehicle.dataset import save_dataset
+from vehicle.params import load_vehicle
+from vehicle.perturb import perturb
+from vehicle.sensors import load_sensor_spec
+
 #: Folder of the shipped data campaigns (``NAME.toml``).
 DATASETS_DIR = Path(__file__).parent / "datasets"
 
@@ -65,20 +74,6 @@ def simulate_data_campaign(ref: str | Path, out: str | Path, *, workers: int | N
         index, the truth variant and the fault class of every run; its attributes the campaign
         file and seed.
     """
-    from study import cache as cache_mod
-    from study.campaign import _concat, simulate_group
-    from study.campaign_draw import (
-        draw_records,
-        fault_classes,
-        load_campaign,
-        variant_perturbations,
-    )
-    from vehicle.config import to_mapping
-    from vehicle.dataset import save_dataset
-    from vehicle.params import load_vehicle
-    from vehicle.perturb import perturb
-    from vehicle.sensors import load_sensor_spec
-
     path = data_campaign_path(ref)
     campaign = load_campaign(path)
     spec = campaign.spec

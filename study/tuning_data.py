@@ -12,24 +12,23 @@ import argparse
 
 import numpy as np
 
+from study.outdir import check_out_dir
+from vehicle.dataset import save_dataset
+from vehicle.grids import grid
+from vehicle.simulate import simulate
+
 N_RUNS = 55
 SEED = 0
 
 
 def tuning_scenarios() -> list:
     """The training-grid runs used for tuning, in grid order."""
-    from vehicle.grids import grid
-
     sc = grid("train")
     idx = np.sort(np.random.default_rng(SEED).choice(len(sc), N_RUNS, replace=False))
     return [sc[i] for i in idx]
 
 
 def main(argv: list[str] | None = None) -> None:
-    from study.outdir import check_out_dir
-    from vehicle.dataset import save_dataset
-    from vehicle.simulate import simulate
-
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", help="dataset folder to write (new or empty)")
     ap.add_argument("--workers", type=int, default=None)

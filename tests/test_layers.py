@@ -20,7 +20,9 @@ PACKAGES = ("vehicle", "estimators", "study")
 
 #: The parameter/contract layer of ``vehicle``: what ``estimators`` may import. A new vehicle
 #: module is forbidden to the estimators until it is listed here (the allow-list is the point:
-#: the plant, tyres, sensors, driver, manoeuvres and powertrain stay out).
+#: the plant, tyres, sensors, driver, manoeuvres and powertrain stay out). The shared contract
+#: is the channels (``vehicle.channels``) and the parameter types: ``vehicle.config`` is how a
+#: parameter type is declared and read (units, ranges, TOML), ``vehicle.params`` the types.
 ESTIMATORS_MAY_USE = frozenset({
     "vehicle", "vehicle.channels", "vehicle.config", "vehicle.params",
     # The sensor-spec types (issue 13 item 1) and the fault layers they are built from.
@@ -135,6 +137,14 @@ def _cases():
 def test_module_keeps_to_its_layer(path):
     found = violations(ROOT, path)
     assert not found, "\n".join(map(str, found))
+
+
+def test_the_typed_configuration_layer_imports_nothing_of_the_toolkit():
+    # vehicle.config is the contract's parameter-type machinery: importing it must not load
+    # another layer, nor any other vehicle module.
+    found = [name for _, name in imports_of(ROOT, ROOT / "vehicle/config.py")
+             if _top(name) in PACKAGES]
+    assert found == []
 
 
 def test_every_package_is_scanned():

@@ -1,5 +1,13 @@
 """Typed, validated configuration: frozen dataclasses built from TOML mappings.
 
+Part of the shared contract between the layers, with :mod:`vehicle.channels` (the channels):
+this module is how every *parameter type* of the toolkit is declared and read (``param``
+fields with unit and range, :func:`from_mapping` / :func:`to_mapping`, :func:`load_toml`,
+:class:`ConfigError`), so ``estimators`` and ``study`` define their own parameter files with
+it (``estimators.params``, ``estimators.noise``) without touching the simulator. It imports
+nothing of the toolkit (``tests/test_layers.py`` holds it to that and lists it in the
+contract the estimators may use).
+
 Every parameter set of the toolkit (vehicle, tyre, powertrain, sensors) is a frozen dataclass
 whose fields carry their unit and admissible range in ``dataclasses.field(metadata=...)``.
 :func:`from_mapping` builds such a dataclass from a plain mapping (a parsed TOML table),

@@ -18,6 +18,7 @@ import numpy as np
 from vehicle.batch_params import distinct, per_run, per_run_vehicles
 from vehicle.config import check_range, param
 from vehicle.params import VehicleParams
+from vehicle.tyre import cornering_stiffness
 
 
 def _clip(x, lo, hi):
@@ -159,8 +160,6 @@ class PreviewGains:
 
 def axle_cornering_stiffness_n_rad(vehicle: VehicleParams) -> tuple[float, float]:
     """(front, rear) axle cornering stiffness (N/rad) at the static loads."""
-    from vehicle.tyre import cornering_stiffness
-
     front, rear = vehicle.static_axle_load_n
     tyre_f = getattr(vehicle, "tyre_front", None) or vehicle.tyre
     tyre_r = getattr(vehicle, "tyre_rear", None) or vehicle.tyre

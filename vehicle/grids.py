@@ -7,10 +7,16 @@ Seeds: run ``i`` of a grid gets ``base_seed + i``, so a grid is reproducible fro
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
+import numpy as np
+
+from vehicle import profiles
 from vehicle.config import ConfigError
 from vehicle.manoeuvres import Scenario
-from vehicle.params import VehicleParams
+from vehicle.params import VehicleParams, load_vehicle
+from vehicle.profiles import steady_state_steering_wheel_angle_rad
+from vehicle.simulate import simulate_batch
 
 #: Reference training grid (reference 3.4.1): J-turn hold angles, speeds, friction values.
 TRAIN_ANGLES_DEG = (40.0, 60.0, 90.0, 100.0, 120.0)
@@ -20,6 +26,33 @@ TRAIN_MU = (0.3, 0.5, 0.85, 1.0)
 TEST_SPEEDS_KMH = (30.0, 50.0, 70.0)
 TEST_MU = (0.3, 0.5, 0.85, 1.0)
 JTURN_RATE_DEG_S = 400.0
+
+
+#: FMVSS 126 slowly increasing steer: 80 km/h, 13.5 deg/s; the 0.3 g angle comes from a linear
+#: fit of the steering-wheel angle against ay between 0.1 g and 0.375 g.
+SIS_SPEED_KMH = 80.0
+SIS_RATE_DEG_S = 13.5
+SIS_FIT_G = (0.1, 0.375)
+
+
+@lru_cache(maxsize=16)
+def slowly_increasing_steer_angle_rad(vehicle: VehicleParams, ay_g: float = 0.3,
+                                      mu: float = 1.0) -> float:
+    """Steering-wheel angle (rad) that gives ``ay_g`` (in g) in the plant's slowly increasing
+    steer at 80 km/h (FMVSS 126 S6.3: 13.5 deg/s, a linear fit of angle against ay over
+    0.1-0.375 g, evaluated at ``ay_g``). Simulates about 8 s once per vehicle (cached)."""
+    s = Scenario(manoeuvre="jturn", speed_kmh=SIS_SPEED_KMH, mu=mu,
+                 steering_wheel_angle_deg=120.0, steering_rate_deg_s=SIS_RATE_DEG_S,
+                 duration_s=profiles.RUN_IN_S + 6.0)
+    res = simulate_batch([s], vehicle)
+    sw = res.diagnostics["steering_wheel_angle"][0]
+    ay = res.diagnostics["ay_m_s2"][0] / 9.81
+    band = (ay >= SIS_FIT_G[0]) & (ay <= SIS_FIT_G[1])
+    if band.sum() < 10:
+        raise ValueError(f"vehicle: the slowly increasing steer did not reach "
+                         f"{SIS_FIT_G[1]} g (peak {ay.max():.3f} g)")
+    slope, offset = np.polyfit(ay[band], sw[band], 1)
+    return float(slope * ay_g + offset)
 
 
 def jturn_grid(
@@ -67,12 +100,6 @@ def standard_grid(vehicle: VehicleParams | str = "sedan_d", mu: float = 1.0,
     steady-state circular driving on 40 m, speed raised at 0.2 m/s^2 from 20 to 65 km/h
     (8.1 m/s^2); reversing at 1.5 m/s (5.4 km/h) with the wheel turned 360 deg at 200 deg/s.
     """
-    from vehicle.params import load_vehicle
-    from vehicle.profiles import (
-        slowly_increasing_steer_angle_rad,
-        steady_state_steering_wheel_angle_rad,
-    )
-
     vp = load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle
 
     def angle_deg(speed_kmh: float, ay: float) -> float:

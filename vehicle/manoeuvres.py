@@ -22,11 +22,13 @@ plan-view rectangle at any instant checked (every 10 ms).
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from vehicle import profiles
 from vehicle.batch_params import per_run, per_run_vehicles
 from vehicle.config import ConfigError
 from vehicle.course import (  # noqa: F401  (CONE_SPACING_M, ISO3888_OFFSET_M re-exported)
@@ -38,10 +40,11 @@ from vehicle.course import (  # noqa: F401  (CONE_SPACING_M, ISO3888_OFFSET_M re
     Iso3888Course,
     plan_dlc_path,
 )
+from vehicle.driver import CircleFollower, PreviewPathFollower
 from vehicle.params import VehicleParams
+from vehicle.profiles import REVERSE_MAX_KMH, RUN_IN_S
 from vehicle.road import FLAT_ROAD, Road, road_from_mapping
 
-RUN_IN_S = 2.0
 #: Manoeuvre kinds. ``jturn`` (ISO 7401 step steer when ramped at 200-500 deg/s), ``sine``,
 #: ``dlc``, ``launch`` and the standard manoeuvres of :mod:`vehicle.profiles`.
 KINDS = ("jturn", "sine", "dlc", "launch", "sine_dwell", "slalom", "random_steer",
@@ -90,7 +93,7 @@ class Scenario:
     duration_s : float, optional
         Record length including the run-in; default depends on the manoeuvre (12 s for a
         J-turn, run-in + 1.5 periods + 4 s for a sine, the course length over the speed for
-        a DLC, 20 s for a launch; :func:`vehicle.profiles.default_duration_s` for the others).
+        a DLC, 20 s for a launch; the profiles' own lengths for the others).
     seed : int
         Seed of every random draw for this run (sensor noise and offsets, random steering).
     deceleration_m_s2 : float
@@ -128,8 +131,6 @@ class Scenario:
         if not (0.0 < self.speed_kmh <= 200.0):
             raise ConfigError(f"speed_kmh: expected 0 < speed <= 200 [km/h], got {self.speed_kmh}")
         if self.manoeuvre == "reverse":
-            from vehicle.profiles import REVERSE_MAX_KMH
-
             if self.speed_kmh > REVERSE_MAX_KMH:
                 raise ConfigError(f"speed_kmh: expected 0 < speed <= {REVERSE_MAX_KMH:g} [km/h] "
                                   f"for 'reverse' (parking speed), got {self.speed_kmh}")
@@ -177,9 +178,7 @@ class Scenario:
             ramp = max(self.speed_m_s - CIRCLE_START_M_S, 0.0) / self.speed_ramp_m_s2
             return round(RUN_IN_S + CIRCLE_SETTLE_S + ramp + 1.0, 3)
         if self.manoeuvre != "dlc":
-            from vehicle.profiles import default_duration_s
-
-            return default_duration_s(self)
+            return _profile_duration_s(self)
         n_dlc = 2 if self.direction == "left_right" else 1
         length = DLC_APPROACH_M + n_dlc * sum(ISO3888_SECTIONS_M) + DLC_RUNOUT_M
         length += DLC_GAP_M * (n_dlc - 1)
@@ -198,6 +197,30 @@ class Scenario:
         return row
 
 
+def _profile_duration_s(s: Scenario) -> float:
+    """Default record length (s, run-in included) of the :mod:`vehicle.profiles` manoeuvres."""
+    v = s.speed_m_s
+    if s.manoeuvre == "sine_dwell":
+        return round(RUN_IN_S + profiles.sine_dwell_period_s() + 3.0, 3)
+    if s.manoeuvre == "slalom":
+        return round(RUN_IN_S + 4.0 / s.frequency_hz + 2.0, 3)
+    if s.manoeuvre == "random_steer":
+        return 30.0
+    if s.manoeuvre == "stop_and_go":
+        return round(RUN_IN_S + 2 * profiles.stop_and_go_cycle_s(v) + profiles.STAND_S, 3)
+    if s.manoeuvre == "brake_in_turn":
+        ramp = s.steering_wheel_angle_deg / s.steering_rate_deg_s
+        return round(RUN_IN_S + ramp + profiles.TURN_SETTLE_S + v / s.deceleration_m_s2 + 2.0,
+                     3)
+    if s.manoeuvre == "everyday":
+        return 180.0
+    if s.manoeuvre == "reverse":
+        rest = profiles.reverse_phases_s(v, math.radians(s.steering_wheel_angle_deg),
+                                         math.radians(s.steering_rate_deg_s))[-1]
+        return round(RUN_IN_S + float(rest) + profiles.STAND_S, 3)
+    raise ValueError(f"manoeuvre: no default duration for {s.manoeuvre!r}")
+
+
 def _sign(direction: str) -> float:
     return 1.0 if direction.startswith("left") else -1.0
 
@@ -211,8 +234,6 @@ class OpenLoopProgram:
 
     def __init__(self, scenarios: list[Scenario],
                  vehicle: VehicleParams | Sequence[VehicleParams] | None = None) -> None:
-        from vehicle import profiles
-
         kind = np.array([s.manoeuvre for s in scenarios])
         self.jturn = (kind == "jturn") | (kind == "brake_in_turn")
         self.sine = kind == "sine"
@@ -233,7 +254,7 @@ class OpenLoopProgram:
             self.table_steer = np.zeros((len(scenarios), n_tab))
             self.table_target = np.zeros((len(scenarios), n_tab))
             for i, s in enumerate(scenarios):
-                amp = np.radians(s.steering_wheel_angle_deg)
+                amp = math.radians(s.steering_wheel_angle_deg)
                 if s.manoeuvre == "random_steer":
                     w = profiles.random_steer_profile(s.seed, s.record_duration_s, amp,
                                                       s.frequency_hz)
@@ -286,8 +307,6 @@ class OpenLoopProgram:
 
     def _standard(self, t: float, tm: float, sw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Steering and target speed of the :mod:`vehicle.profiles` manoeuvres."""
-        from vehicle import profiles
-
         target = self.target
         if self.sine_dwell.any():
             sw = np.where(self.sine_dwell, profiles.sine_dwell_steer(tm, self.amp), sw)
@@ -350,8 +369,6 @@ class LaneChangeProgram(_DrivenForward):
 
     def __init__(self, scenarios: list[Scenario],
                  vehicle: VehicleParams | Sequence[VehicleParams]) -> None:
-        from vehicle.driver import PreviewPathFollower
-
         self.n = len(scenarios)
         vehicles = per_run_vehicles(vehicle, self.n)
         self.target = np.array([s.speed_m_s for s in scenarios])
@@ -432,8 +449,6 @@ class CircleProgram(_DrivenForward):
 
     def __init__(self, scenarios: list[Scenario],
                  vehicle: VehicleParams | Sequence[VehicleParams]) -> None:
-        from vehicle.driver import CircleFollower
-
         self.n = len(scenarios)
         vehicle = per_run_vehicles(vehicle, self.n)
         self.final = np.array([s.speed_m_s for s in scenarios])

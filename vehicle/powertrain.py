@@ -13,6 +13,7 @@ from functools import cached_property
 
 import numpy as np
 
+from vehicle.batch_params import distinct
 from vehicle.params import PowertrainParams
 
 KMH_PER_M_S = 3.6
@@ -181,8 +182,6 @@ class PowertrainBatch:
     """
 
     def __init__(self, params) -> None:
-        from vehicle.batch_params import distinct
-
         unique, row = distinct(list(params))
         powertrains = [Powertrain(p) for p in unique]
         self.shared = powertrains[0]

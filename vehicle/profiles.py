@@ -8,11 +8,11 @@ angle (rad, before the direction's sign) and the target speed of the driver's sp
   0.75 periods) the wheel is held for :data:`DWELL_S`, then the last quarter period brings it
   back to 0, where it stays. ``A`` is a multiple of the angle that gives 0.3 g in a slowly
   increasing steer at 80 km/h, measured in the plant
-  (:func:`slowly_increasing_steer_angle_rad`). As the standard asks (FMVSS 126 S7.9, UN R140),
-  the driver releases the throttle when the steering starts (:func:`throttle_release_s`): the
-  speed controller's throttle is replaced by 0 from then on and no brake is applied, so the
-  car coasts in gear through the manoeuvre. The yaw-rate criteria are
-  :func:`sine_dwell_yaw_ratios`.
+  (:func:`vehicle.grids.slowly_increasing_steer_angle_rad`). As the standard asks (FMVSS 126
+  S7.9, UN R140), the driver releases the throttle when the steering starts
+  (:func:`throttle_release_s`): the speed controller's throttle is replaced by 0 from then on
+  and no brake is applied, so the car coasts in gear through the manoeuvre. The yaw-rate
+  criteria are :func:`sine_dwell_yaw_ratios`.
 * ``jturn`` ramped at 200-500 deg/s to the angle for 4 m/s^2 steady state is the ISO 7401 step
   steer (:func:`vehicle.grids.standard_grid`).
 * ``slalom``: ``A sin(2 pi f tm)`` for the whole record (a cone slalom driven open loop).
@@ -42,13 +42,13 @@ sensor model's streams, so a run's profile is the same in any batch.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from vehicle.driver import understeer_gradient_rad_s2_m
+
 if TYPE_CHECKING:
-    from vehicle.manoeuvres import Scenario
     from vehicle.params import VehicleParams
 
 SINE_DWELL_FREQUENCY_HZ = 0.7
@@ -64,7 +64,8 @@ PROFILE_STEP_S = 0.01
 #: ``everyday``: speed (m/s) above which the random steering shrinks as 1/v^2, so its lateral
 #: acceleration stays about that of a town-speed turn.
 EVERYDAY_TURN_SPEED_M_S = 8.0
-RUN_IN_S = 2.0  # same as vehicle.manoeuvres.RUN_IN_S (kept here to avoid an import cycle)
+#: Straight run-in before every manoeuvre starts (s); :mod:`vehicle.manoeuvres` uses this one.
+RUN_IN_S = 2.0
 #: Target speed (m/s) asked of the speed controller while the car should stand: slightly
 #: negative so the controller presses the brake firmly enough to hold the car against the
 #: drivetrain's idle creep (the throttle is 0 for any negative error; brakes cannot reverse).
@@ -133,29 +134,6 @@ def throttle_release_s(manoeuvre: str) -> float:
     return RUN_IN_S if manoeuvre == "sine_dwell" else math.inf
 
 
-def default_duration_s(s: Scenario) -> float:
-    """Default record length (s, run-in included) of the manoeuvres defined here."""
-    v = s.speed_m_s
-    if s.manoeuvre == "sine_dwell":
-        return round(RUN_IN_S + sine_dwell_period_s() + 3.0, 3)
-    if s.manoeuvre == "slalom":
-        return round(RUN_IN_S + 4.0 / s.frequency_hz + 2.0, 3)
-    if s.manoeuvre == "random_steer":
-        return 30.0
-    if s.manoeuvre == "stop_and_go":
-        return round(RUN_IN_S + 2 * stop_and_go_cycle_s(v) + STAND_S, 3)
-    if s.manoeuvre == "brake_in_turn":
-        ramp = s.steering_wheel_angle_deg / s.steering_rate_deg_s
-        return round(RUN_IN_S + ramp + TURN_SETTLE_S + v / s.deceleration_m_s2 + 2.0, 3)
-    if s.manoeuvre == "everyday":
-        return 180.0
-    if s.manoeuvre == "reverse":
-        rest = reverse_phases_s(v, math.radians(s.steering_wheel_angle_deg),
-                                math.radians(s.steering_rate_deg_s))[-1]
-        return round(RUN_IN_S + float(rest) + STAND_S, 3)
-    raise ValueError(f"manoeuvre: no default duration for {s.manoeuvre!r}")
-
-
 def steady_state_steering_wheel_angle_rad(vehicle: VehicleParams, speed_m_s: float,
                                           ay_m_s2: float) -> float:
     """Steering-wheel angle (rad) for a steady lateral acceleration ``ay_m_s2`` at
@@ -163,44 +141,12 @@ def steady_state_steering_wheel_angle_rad(vehicle: VehicleParams, speed_m_s: flo
     :func:`vehicle.driver.understeer_gradient_rad_s2_m`, static axle stiffnesses). The plant
     understeers more (sedan_d at 80 km/h: K 1.25e-3 rad/(m/s^2) at 0.6 m/s^2 against 1.13e-3
     from the formula, growing with ay), so for the sine with dwell the grid measures the angle
-    in the plant instead (:func:`slowly_increasing_steer_angle_rad`)."""
-    from vehicle.driver import understeer_gradient_rad_s2_m
-
+    in the plant instead (:func:`vehicle.grids.slowly_increasing_steer_angle_rad`)."""
     v = float(speed_m_s)
     if not v > 0:
         raise ValueError(f"speed_m_s: expected > 0 [m/s], got {speed_m_s}")
     k = understeer_gradient_rad_s2_m(vehicle)
     return vehicle.steering_ratio * (vehicle.wheelbase_m + k * v * v) * ay_m_s2 / (v * v)
-
-
-#: FMVSS 126 slowly increasing steer: 80 km/h, 13.5 deg/s; the 0.3 g angle comes from a linear
-#: fit of the steering-wheel angle against ay between 0.1 g and 0.375 g.
-SIS_SPEED_KMH = 80.0
-SIS_RATE_DEG_S = 13.5
-SIS_FIT_G = (0.1, 0.375)
-
-
-@lru_cache(maxsize=16)
-def slowly_increasing_steer_angle_rad(vehicle: VehicleParams, ay_g: float = 0.3,
-                                      mu: float = 1.0) -> float:
-    """Steering-wheel angle (rad) that gives ``ay_g`` (in g) in the plant's slowly increasing
-    steer at 80 km/h (FMVSS 126 S6.3: 13.5 deg/s, a linear fit of angle against ay over
-    0.1-0.375 g, evaluated at ``ay_g``). Simulates about 8 s once per vehicle (cached)."""
-    from vehicle.manoeuvres import Scenario
-    from vehicle.simulate import simulate_batch
-
-    s = Scenario(manoeuvre="jturn", speed_kmh=SIS_SPEED_KMH, mu=mu,
-                 steering_wheel_angle_deg=120.0, steering_rate_deg_s=SIS_RATE_DEG_S,
-                 duration_s=RUN_IN_S + 6.0)
-    res = simulate_batch([s], vehicle)
-    sw = res.diagnostics["steering_wheel_angle"][0]
-    ay = res.diagnostics["ay_m_s2"][0] / 9.81
-    band = (ay >= SIS_FIT_G[0]) & (ay <= SIS_FIT_G[1])
-    if band.sum() < 10:
-        raise ValueError(f"vehicle: the slowly increasing steer did not reach "
-                         f"{SIS_FIT_G[1]} g (peak {ay.max():.3f} g)")
-    slope, offset = np.polyfit(ay[band], sw[band], 1)
-    return float(slope * ay_g + offset)
 
 
 def sine_dwell_steer(tm: np.ndarray | float, amplitude: np.ndarray | float) -> np.ndarray:

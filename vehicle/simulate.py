@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from vehicle import __version__
 from vehicle.batch_params import batch_key, per_run_vehicles
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES, WHEEL_SPEED_NAMES
 from vehicle.dataset import Dataset
@@ -358,7 +359,6 @@ def simulate(
     for name in ("t", *SENSOR_NAMES, *TRUTH_NAMES):
         data[name] = np.concatenate([columns[i][name] for i in range(len(scenarios))])
     samples = pd.DataFrame(data)
-    from vehicle import __version__
 
     # Per-run truth vehicles (perturbations) keep their nominal car's name.
     names = ",".join(dict.fromkeys(v.name for v in vehicles))

@@ -87,6 +87,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
+from vehicle.batch_params import PER_RUN_TYRE_FIELDS, per_run
 from vehicle.params import TyreParams
 
 __all__ = [
@@ -257,8 +258,6 @@ class TyreBatch:
 def _merge(rows: list[list[TyreParams]], name: str) -> _Coef:
     """One :class:`_Coef` whose numbers are arrays over ``rows`` (runs) and, where a run's
     entries differ, its columns (wheels): (n, 1) or (n, k)."""
-    from vehicle.batch_params import PER_RUN_TYRE_FIELDS, per_run
-
     if not rows:
         raise ValueError(f"{name}: expected at least one TyreParams")
     first = rows[0][0]

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from study.logs.units import STANDARD_GRAVITY_M_S2
-from vehicle.config import param
+from vehicle.config import ConfigError, param
 
 ACTIONS = ("mark_missing", "keep", "refuse")
 #: Unit factors recognised in the consistency ratios, with what they mean.
@@ -68,8 +68,6 @@ class CheckPolicy:
     max_ay_g: float = param("g", gt=0, le=20, default=2.0)
 
     def __post_init__(self) -> None:
-        from vehicle.config import ConfigError
-
         for name in ("range", "rate", "units", "time_unit"):
             value = getattr(self, name)
             if value not in ACTIONS:

@@ -18,12 +18,19 @@ from typing import Any
 
 import pandas as pd
 
+from estimators.params import load_single_track
 from study.atomic import write_text_atomic
+from study.config import ScoringPolicy
 from study.logs.channel_map import ChannelMap, load_map
 from study.logs.errors import LogError, LogWarning
 from study.logs.importer import LogImport, import_logs
-from study.tasks import EstimatorEntry
+from study.oracle import oracle_single_track
+from study.outdir import check_out_dir
+from study.report import write_report
+from study.runner import run_on_dataset
+from study.tasks import EstimatorEntry, check_workers, select_estimators
 from vehicle.channels import SENSOR_NAMES
+from vehicle.config import ConfigError, from_mapping
 from vehicle.params import load_vehicle
 
 DEFAULT_VEHICLE = "sedan_d"
@@ -110,9 +117,6 @@ def _estimators_vehicle(vehicle: str, estimator_vehicle: str | Path | None, vp: 
     set is derived from the plant file (:func:`study.oracle.oracle_single_track`: its tyre law
     at the static axle loads), and the report says so.
     """
-    from estimators.params import load_single_track
-    from vehicle.config import ConfigError
-
     if estimator_vehicle is not None:
         load_single_track(estimator_vehicle)  # a bad file is refused here, before any work
         return str(estimator_vehicle), str(estimator_vehicle), ""
@@ -120,8 +124,6 @@ def _estimators_vehicle(vehicle: str, estimator_vehicle: str | Path | None, vp: 
         load_single_track(vehicle)
         return vehicle, vehicle, ""
     except ConfigError:
-        from study.oracle import oracle_single_track
-
         params = oracle_single_track(vp)
         label = f"single-track parameters derived from {vehicle}"
         return params, label, (f"the model-based estimators use {label} (its tyre law at the "
@@ -178,13 +180,6 @@ def run_logs(
     vehicle.config.ConfigError
         A bad map, vehicle file, estimator selection or output folder.
     """
-    from study.config import ScoringPolicy
-    from study.outdir import check_out_dir
-    from study.report import write_report
-    from study.runner import run_on_dataset
-    from study.tasks import check_workers, select_estimators
-    from vehicle.config import ConfigError, from_mapping
-
     check_workers(workers)
     out = check_out_dir(out_dir, "run")
     scoring = ScoringPolicy()

@@ -12,9 +12,9 @@ from study.campaign import (
     draw_records,
     fault_classes,
     load_campaign,
-    unreasonable_fraction,
     variant_perturbations,
 )
+from study.campaign_chunks import unreasonable_fraction
 from vehicle.config import ConfigError
 
 

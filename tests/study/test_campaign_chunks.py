@@ -183,8 +183,8 @@ def test_cross_car_chunk_uses_each_records_own_vehicle_file(cross_car):
     # The EKF reads its vehicle file: a record of the chunk of both cars, estimated again
     # here from the cached dataset with its own car's entry, gives the part folder's
     # estimates; the other car's entry gives other numbers.
-    from study.campaign import cell_name
     from study.campaign_chunks import run_slices
+    from study.campaign_draw import cell_name
     from study.outdir import MANIFEST
     from study.tasks import estimate_streams, select_estimators
     from vehicle.channels import SENSOR_NAMES

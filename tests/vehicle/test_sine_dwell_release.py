@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
+from vehicle.grids import slowly_increasing_steer_angle_rad
 from vehicle.manoeuvres import RUN_IN_S, Scenario
 from vehicle.params import GRAVITY_M_S2, load_vehicle
 from vehicle.profiles import (
     sine_dwell_steer,
     sine_dwell_yaw_ratios,
-    slowly_increasing_steer_angle_rad,
     throttle_release_s,
 )
 from vehicle.simulate import simulate_batch

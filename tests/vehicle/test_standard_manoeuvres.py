@@ -196,7 +196,7 @@ def test_iso4138_constant_speed_understeer_gradient_and_the_03g_angle():
     ramp: above it, by less than 0.3 s of ramp.
     """
     from vehicle.driver import understeer_gradient_rad_s2_m
-    from vehicle.profiles import slowly_increasing_steer_angle_rad
+    from vehicle.grids import slowly_increasing_steer_angle_rad
 
     angles = np.array([4.0, 8.0, 16.0, 24.0])
     sc = [Scenario(manoeuvre="jturn", speed_kmh=80.0, mu=1.0, steering_wheel_angle_deg=a,
