@@ -39,7 +39,7 @@ import numpy as np
 from estimators.base import Tags
 from estimators.codegen import Layout, ScanFunction, compiled_scan
 from estimators.model import DEFAULT_VEHICLE, single_track
-from estimators.params import SingleTrackParams, load_single_track
+from estimators.params import SingleTrackParams, load_single_track, vehicle_file
 from estimators.robust import (
     FINITE_MAX,
     GUARD_CARRY,
@@ -58,7 +58,7 @@ from estimators.robust import (
     record_guard_events,
 )
 from estimators.scan import ScanEstimator, row_layout
-from estimators.validation import AnyOf, InstanceOf, Interval, PathLike
+from estimators.validation import Interval
 
 #: Speed grid of the schedule [m/s].
 SPEED_GRID_M_S = np.arange(0.0, 70.0 + 1e-9, 0.5)
@@ -237,7 +237,7 @@ class ScheduledObserver(ScanEstimator):
     row_layout = ROW
     out_layout = OUT
     _parameter_constraints = {
-        "vehicle": AnyOf(PathLike(), InstanceOf(SingleTrackParams)),
+        "vehicle": vehicle_file(),
         "mu_nominal": Interval(0, 1.5, closed="right"),
         # Below 1 the observer is slower than the open-loop model; 0 or less is not an observer.
         "pole_factor": Interval(0, None, closed="neither"),

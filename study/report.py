@@ -16,13 +16,16 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from study import figures, limit_figures
+from estimators.learned.checkpoint import data_dir
+from study import execute, figures, limit_figures
 from study.cache import write_text_atomic
 from study.figures import is_grid
 from study.limit_report import section as limit_section
 from study.metrics import METRIC_INFO
 from study.runner import NullProgress, ProgressHook, StudyResult
 from study.tasks import TIMED_SAMPLES
+from vehicle.params import load_vehicle
+from vehicle.sensors import CHANNEL_SPEC_FIELDS, load_sensor_spec
 
 #: Metrics with one summary table each (rows mu, columns speed), in report order.
 TABLE_METRICS = ("rmse_vy", "mae_vy", "max_abs_error_vy", "rmse_sideslip_deg", "nrmse_vy",
@@ -198,8 +201,6 @@ def _vehicle_text(vehicle: str | None) -> str:
     if not vehicle:
         return "not recorded"
     try:
-        from vehicle.params import load_vehicle
-
         v = load_vehicle(vehicle)
     except Exception as exc:  # a log dataset may name a vehicle this toolkit lacks
         return f"{vehicle} ({type(exc).__name__}: {exc})"
@@ -213,8 +214,6 @@ def _sensor_table(sensors: str | None) -> str:
     if not sensors:
         return "not recorded"
     try:
-        from vehicle.sensors import CHANNEL_SPEC_FIELDS, load_sensor_spec
-
         spec = load_sensor_spec(sensors)
     except Exception as exc:
         return f"{sensors} ({type(exc).__name__}: {exc})"
@@ -288,31 +287,29 @@ _VEHICLE_FIELDS = ("mass_kg", "yaw_inertia_kgm2", "cog_to_front_axle_m", "cog_to
 
 
 def estimator_vehicle_table(result: StudyResult) -> str | None:
-    """One column per single-track set the estimators were given, one row per field."""
-    from estimators.params import load_single_track
+    """One column per single-track set the estimators were given, one row per field.
 
+    Read from each entry's declared vehicle files, as resolved for the cache identity (not
+    parsed again).
+    """
     sets: dict[str, Any] = {}
     users: dict[str, list[str]] = {}
     for e in result.estimators:
-        ref = (e.params or {}).get("vehicle")
-        if ref is None:
-            continue
-        try:
-            p = load_single_track(ref)
-        except Exception:  # noqa: BLE001 - a plant file or a broken one: the cells say why
-            continue
-        key = str(ref)
-        sets[key] = p
-        users.setdefault(key, []).append(e.name)
+        for ref, fields in e.declared_files("vehicle").values():
+            if not isinstance(fields, dict) or not all(f in fields for f in _VEHICLE_FIELDS):
+                continue  # not a single-track set: the estimator's own kind of vehicle file
+            key = str(ref) if isinstance(ref, str | Path) else f"{e.name} (given as an object)"
+            sets[key] = fields
+            users.setdefault(key, []).append(e.name)
     if not sets:
         return None
     keys = list(sets)
     lines = ["| field | " + " | ".join(f"`{Path(k).name}`" for k in keys) + " |",
              "|---|" + "---:|" * len(keys)]
     for f in _VEHICLE_FIELDS:
-        lines.append(f"| {f} | " + " | ".join(f"{getattr(sets[k], f):.6g}" for k in keys) + " |")
+        lines.append(f"| {f} | " + " | ".join(f"{sets[k][f]:.6g}" for k in keys) + " |")
     lines.append("| used by | " + " | ".join(", ".join(users[k]) for k in keys) + " |")
-    lines.append("| source | " + " | ".join(sets[k].source or "(not stated)" for k in keys)
+    lines.append("| source | " + " | ".join(sets[k].get("source") or "(not stated)" for k in keys)
                  + " |")
     return "\n".join(lines)
 
@@ -330,8 +327,6 @@ def lovo_table(csv: str | Path | None = None) -> str | None:
     file is missing.
     """
     if csv is None:
-        from estimators.learned.checkpoint import data_dir
-
         csv = data_dir() / "lovo.csv"
     csv = Path(csv)
     if not csv.is_file():
@@ -466,8 +461,6 @@ def write_report(result: StudyResult, out_dir: str | Path,
     Path
         The report file.
     """
-    from study.execute import run_tasks
-
     t0 = time.perf_counter()
     progress = progress or NullProgress()
     out = Path(out_dir)
@@ -485,8 +478,9 @@ def write_report(result: StudyResult, out_dir: str | Path,
             files[kind] = rel
         progress.advance("report")
 
-    run_tasks(figures.draw, [(kind, arg, result, fig_dir / name) for kind, arg, name, _ in plan],
-              on_done, workers=workers)
+    execute.run_tasks(figures.draw,
+                      [(kind, arg, result, fig_dir / name) for kind, arg, name, _ in plan],
+                      on_done, workers=workers)
     files["limit"] = [(f"At the limit: {cell}", Path(limit_figures.draw(
         result, cell, fig_dir / name)).relative_to(out).as_posix())
         for cell, name in limit_figures.plan(result)]

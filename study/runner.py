@@ -33,8 +33,8 @@ import numpy as np
 import pandas as pd
 
 from study import cache as cache_mod
+from study import execute
 from study.config import ScoringPolicy, Study, WarmupPolicy, cell_name
-from study.identity import estimator_identity
 from study.outdir import check_out_dir
 from study.outputs import run_provenance, write_outputs
 from study.result import (  # noqa: F401  (re-exported: the runner's public types)
@@ -53,7 +53,6 @@ from study.simulation import (  # noqa: F401  (re-exported)
 from study.tasks import (
     EstimatorEntry,
     EstimatorVariant,
-    check_estimator_names,
     check_workers,
     estimate_task,
     select_estimators,
@@ -63,6 +62,7 @@ from study.training_check import (  # noqa: F401  (re-exported)
     training_grid_reference,
 )
 from vehicle.channels import SENSOR_NAMES
+from vehicle.dataset import dataset_hash
 
 
 def run_study(
@@ -104,30 +104,38 @@ def run_study(
     t0 = time.perf_counter()
     names = list(estimators) if estimators is not None else (
         list(study.estimators) if study.estimators is not None else None)
-    # Everything that can be checked is checked before minutes of simulation.
+    # Everything that can be checked is checked before minutes of simulation: the estimators
+    # are resolved here, once (a simulated stream carries every sensor channel).
     check_workers(workers)
     check_out_dir(out_dir, "run")
-    if names is not None:
-        check_estimator_names([n.name if isinstance(n, EstimatorEntry) else n for n in names],
-                              extra=[*study.estimator_variants,
-                                     *(n.name for n in names if isinstance(n, EstimatorEntry))])
+    entries, skipped = select_estimators(
+        names, study.estimator_params, channels=SENSOR_NAMES, variants=study.estimator_variants,
+        study_defaults={"vehicle": study.estimator_vehicle, "sensor_spec": study.sensors})
+    # Cells with a car of their own: the same estimators, each with that car's vehicle file.
+    own = {} if study.uniform else {
+        c.name: v for c in study.cells
+        if (v := study.cell_estimator_vehicle(c)) != study.estimator_vehicle}
+    of_vehicle = {v: select_estimators(
+        [e.name for e in entries], study.estimator_params, channels=SENSOR_NAMES,
+        variants=study.estimator_variants,
+        study_defaults={"vehicle": v, "sensor_spec": study.sensors})[0]
+        for v in dict.fromkeys(own.values())}
+    cell_entries = {c: of_vehicle[v] for c, v in own.items()}
     cache = cache_mod.StudyCache(cache_dir or default_cache_dir(out_dir))
     ds, key, simulated = simulate_cached(study, cache, workers=workers, scheduler=scheduler,
                                          progress=progress)
     t_sim = time.perf_counter() - t0
     cells = [c.name for c in study.cells]
     result = run_on_dataset(
-        ds, names, out_dir, cell_names=cells, params=study.estimator_params,
-        warmup=study.warmup, scoring=study.scoring, cache_dir=cache.root, workers=workers,
-        scheduler=scheduler,
-        progress=progress, study_name=study.name, variants=study.estimator_variants,
-        study_defaults={"vehicle": study.estimator_vehicle, "sensor_spec": study.sensors},
-        cell_estimator_vehicles=None if study.uniform else {
-            c.name: study.cell_estimator_vehicle(c) for c in study.cells},
+        ds, entries, out_dir, cell_names=cells, warmup=study.warmup, scoring=study.scoring,
+        cache_dir=cache.root, workers=workers, scheduler=scheduler, progress=progress,
+        study_name=study.name, skipped=skipped, cell_entries=cell_entries,
         provenance={"study": study.source, "study_sha256": study.source_sha256,
                     "study_description": study.description, "seeds": study.seeds,
                     "dataset_key": key, "vehicle": study.vehicle, "sensors": study.sensors},
     )
+    if own:
+        result.provenance["cell_estimator_vehicles"] = dict(own)
     training = check_training_data(study, cache, result.provenance.get("estimators", {}),
                                    workers=workers)
     if training:
@@ -178,7 +186,8 @@ def run_on_dataset(
     study_name: str = "dataset",
     study_defaults: Mapping[str, Any] | None = None,
     provenance: Mapping[str, Any] | None = None,
-    cell_estimator_vehicles: Mapping[str, str] | None = None,
+    skipped: Mapping[str, str] | None = None,
+    cell_entries: Mapping[str, Sequence[EstimatorEntry]] | None = None,
 ) -> StudyResult:
     """Run estimators on an already-built dataset (simulated or imported logs) and score them.
 
@@ -219,17 +228,18 @@ def run_on_dataset(
         otherwise (default: the dataset's ``attrs``).
     provenance : mapping, optional
         Extra provenance entries for the report.
-    cell_estimator_vehicles : mapping, optional
-        Cell name -> the ``vehicle`` its estimators get instead of ``study_defaults``'
-        (a study whose cells have cars of their own); the report's estimator list and
-        provenance are those of the default vehicle, plus ``cell_estimator_vehicles``.
+    skipped : mapping, optional
+        Estimator name -> why it was left out, where ``estimators`` were resolved before
+        (:func:`run_study` resolves them before simulating).
+    cell_entries : mapping, optional
+        Cell name -> the resolved entries of that cell's estimators, where they differ from
+        ``estimators`` (a study whose cells have cars of their own: the same names, each
+        with its own car's vehicle file); the report's estimator list is ``estimators``'.
 
     Returns
     -------
     StudyResult
     """
-    from vehicle.dataset import dataset_hash
-
     t0 = time.perf_counter()
     check_workers(workers)
     check_out_dir(out_dir, "run")
@@ -243,22 +253,17 @@ def run_on_dataset(
     defaults.setdefault("vehicle", dataset.attrs.get("vehicle"))
     defaults.setdefault("sensor_spec", dataset.attrs.get("sensors"))
     defaults = {k: v for k, v in defaults.items() if v is not None}
-    entries, skipped = select_estimators(estimators, params, channels=channels,
-                                         study_defaults=defaults, variants=variants)
-    # Each cell's entries: those of the default vehicle, or of the cell's own car.
-    own = {c: v for c, v in (cell_estimator_vehicles or {}).items()
-           if v != defaults.get("vehicle")}
-    entries_of_vehicle = {v: select_estimators(estimators, params, channels=channels,
-                                               study_defaults={**defaults, "vehicle": v},
-                                               variants=variants)[0]
-                          for v in dict.fromkeys(own.values())}
-    for v, group in entries_of_vehicle.items():
-        if [e.name for e in group] != [e.name for e in entries]:
-            raise ValueError(f"cell_estimator_vehicles: the estimators selected for {v!r} "
-                             f"differ from the study's: {[e.name for e in group]}")
+    entries, left_out = select_estimators(estimators, params, channels=channels,
+                                          study_defaults=defaults, variants=variants)
+    skipped = {**(skipped or {}), **left_out}
+    names = [e.name for e in entries]
+    for cell, group in (cell_entries or {}).items():
+        if [e.name for e in group] != names:
+            raise ValueError(f"cell_entries: the estimators of cell {cell!r} "
+                             f"{[e.name for e in group]} differ from the study's {names}")
 
-    def entries_for(cell: str) -> list[EstimatorEntry]:
-        return entries_of_vehicle[own[cell]] if cell in own else entries
+    def entries_for(cell: str) -> Sequence[EstimatorEntry]:
+        return (cell_entries or {}).get(cell, entries)
     ds_hash = dataset.attrs.get("hash") or dataset_hash(dataset)
 
     groups = dict(tuple(dataset.samples.groupby("run_id", sort=False)))
@@ -269,18 +274,13 @@ def run_on_dataset(
         truths[cell] = truth_table(s)
 
     # Keys and cache look-up; the rest becomes tasks.
-    built = {e.name: e.build() for e in entries}  # __init__ only stores: cheap
-    idents: dict[int, Any] = {}
     keys: dict[tuple[str, str], str] = {}
     entry_at: dict[tuple[str, str], EstimatorEntry] = {}
     for cell, run_id in zip(cells["cell"], cells["run_id"], strict=True):
         for e in entries_for(cell):
-            if id(e) not in idents:
-                idents[id(e)] = estimator_identity(e, built[e.name] if e in entries
-                                                   else e.build())
             entry_at[(e.name, cell)] = e
             keys[(e.name, cell)] = cache_mod.digest(
-                {"estimator": idents[id(e)], "dataset": ds_hash, "run_id": int(run_id)})
+                {"estimator": e.identity, "dataset": ds_hash, "run_id": int(run_id)})
     done: dict[tuple[str, str], dict[str, Any]] = {}
     todo: list[tuple[str, str]] = []
     for pair, key in keys.items():
@@ -316,17 +316,13 @@ def run_on_dataset(
         progress.advance("estimate", 1)
 
     t_est = time.perf_counter()
-    from study.execute import run_tasks
-
-    run_tasks(estimate_task, [(entry_at[p], streams[p[1]]) for p in todo], on_done,
+    execute.run_tasks(estimate_task, [(entry_at[p], streams[p[1]]) for p in todo], on_done,
               workers=workers, scheduler=scheduler)
     t_est = time.perf_counter() - t_est
 
     metrics, estimates, failures = score_all(entries, cells, done, truths, warmup,
                                              scoring)
-    prov = run_provenance(entries, built, done, ds_hash, dataset, provenance, workers, scheduler)
-    if own:
-        prov["cell_estimator_vehicles"] = dict(own)
+    prov = run_provenance(entries, done, ds_hash, dataset, provenance, workers, scheduler)
     result = StudyResult(name=study_name, cells=cells, estimators=entries, skipped=skipped,
                          metrics=metrics, estimates=estimates,
                          truth=pd.concat([t.assign(cell=c) for c, t in truths.items()],
