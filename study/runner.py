@@ -116,7 +116,7 @@ def run_study(
         c.name: v for c in study.cells
         if (v := study.cell_estimator_vehicle(c)) != study.estimator_vehicle}
     of_vehicle = {v: select_estimators(
-        [e.name for e in entries], study.estimator_params, channels=SENSOR_NAMES,
+        names, study.estimator_params, channels=SENSOR_NAMES,
         variants=study.estimator_variants,
         study_defaults={"vehicle": v, "sensor_spec": study.sensors})[0]
         for v in dict.fromkeys(own.values())}
