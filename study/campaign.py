@@ -157,14 +157,6 @@ def _local_cluster(workers: int | None):
                         dashboard_address=":0", silence_logs=40)
 
 
-def _cluster_threads(address: str) -> int:
-    """Worker threads of the Dask scheduler at ``address`` (at least 1)."""
-    from distributed import Client
-
-    with Client(address, set_as_default=False) as client:
-        return max(1, sum(client.nthreads().values()))
-
-
 def run_campaign(campaign: Campaign, out_dir: str | Path, *,
                  estimators: Sequence[str] | None = None, workers: int | None = None,
                  scheduler: str | None = None, cache_dir: str | Path | None = None,
@@ -198,7 +190,8 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, *,
     """
     from study.atomic import write_text_atomic
     from study.campaign_chunks import CHUNK_SIMULATED_S
-    from study.outdir import MANIFEST, OutDirLock, check_out_dir
+    from study.execute import check_scheduler
+    from study.outdir import KIND_KEY, MANIFEST, OutDirLock, check_cache_dir, check_out_dir
     from study.tasks import check_estimator_names, check_workers
 
     t0 = time.perf_counter()
@@ -207,24 +200,35 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, *,
     names = list(estimators) if estimators is not None else (
         list(campaign.estimators) if campaign.estimators is not None else None)
     check_workers(workers)
-    check_out_dir(out_dir, "run")
+    check_out_dir(out_dir, "campaign")
+    if cache_dir is not None:
+        check_cache_dir(cache_dir)
     if names is not None:
         check_estimator_names(names)
+    threads = check_scheduler(scheduler) if scheduler is not None else None
     out_dir = Path(out_dir)
-    with OutDirLock(out_dir):
-        # The manifest first: the folder is ours from now on, so an interrupted campaign
+    with OutDirLock(out_dir, kind="campaign"):
+        # Every check (vehicles, sensors, fault classes, estimators, part folders) before the
+        # manifest: a campaign refused leaves an old folder's manifest as it was.
+        prepared = _prepare(campaign, out_dir, names, workers=workers, threads=threads,
+                            cache_dir=cache_dir, progress=progress,
+                            chunk_simulated_s=chunk_simulated_s)
+        # The manifest next: the folder is ours from now on, so an interrupted campaign
         # resumes into it (the parts and the cache are already there).
-        write_text_atomic(json.dumps({"campaign": campaign.name,
+        write_text_atomic(json.dumps({KIND_KEY: "campaign", "campaign": campaign.name,
                                       "source": campaign_label(campaign.source),
                                       "n_records": spec.n_records, "seed": spec.seed},
                                      indent=2, sort_keys=True), out_dir / MANIFEST)
-        return _run(campaign, out_dir, names, workers=workers, scheduler=scheduler,
-                    cache_dir=cache_dir, progress=progress, t0=t0,
+        return _run(campaign, out_dir, prepared, workers=workers, scheduler=scheduler, t0=t0,
                     chunk_simulated_s=chunk_simulated_s)
 
 
-def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progress, t0,
-         chunk_simulated_s):
+def _prepare(campaign, out_dir: Path, names, *, workers, threads, cache_dir, progress,
+             chunk_simulated_s):
+    """Draw the records and plan the work: everything that can refuse the campaign.
+
+    Returns ``(records, chunks, n_workers, cache, pipeline)``; writes nothing.
+    """
     from study import cache as cache_mod
     from study.campaign_chunks import plan_chunks
     from study.campaign_pipeline import Pipeline
@@ -232,17 +236,22 @@ def _run(campaign, out_dir: Path, names, *, workers, scheduler, cache_dir, progr
     from vehicle.sensors import load_sensor_spec
 
     spec = campaign.spec
-    cache = cache_mod.StudyCache(cache_dir or out_dir / ".cache")
-    progress = progress or NullProgress()
     records = draw_records(spec)
     faults = fault_classes(spec.faults_from) if spec.p_fault > 0 else {}
     sensors = load_sensor_spec(spec.sensors)
     # The plan is balanced over the workers that will run it (a few large chunks would
     # leave one idle at the end).
-    n_workers = _cluster_threads(scheduler) if scheduler is not None else (
-        workers or os.cpu_count() or 1)
+    n_workers = max(1, threads) if threads is not None else (workers or os.cpu_count() or 1)
     chunks = plan_chunks(records, max_simulated_s=chunk_simulated_s, workers=n_workers)
-    pipeline = Pipeline(campaign, out_dir, names, cache, sensors, faults, chunks, progress)
+    cache = cache_mod.StudyCache(cache_dir or out_dir / ".cache")
+    pipeline = Pipeline(campaign, out_dir, names, cache, sensors, faults, chunks,
+                        progress or NullProgress())
+    return records, chunks, n_workers, cache, pipeline
+
+
+def _run(campaign, out_dir: Path, prepared, *, workers, scheduler, t0, chunk_simulated_s):
+    records, chunks, n_workers, cache, pipeline = prepared
+    spec = campaign.spec
     cluster = None
     if scheduler is None:
         cluster = _local_cluster(workers)

@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from study.campaign_draw import Record
+from study.outdir import KIND_KEY
 
 #: Most *padded* simulated seconds in one chunk (records x the chunk's longest record): the
 #: simulator integrates a batch up to its longest record, and ``simulate`` peaks at about
@@ -461,6 +462,6 @@ def manifest_text(name: str, entries, cells: Sequence[str], files: Mapping[str, 
     """The manifest of a vehicle's part folder (as :func:`study.outputs.write_outputs`)."""
     from study.provenance import now_utc
 
-    return json.dumps({"study": name, "estimators": [e.name for e in entries],
+    return json.dumps({KIND_KEY: "study", "study": name, "estimators": [e.name for e in entries],
                        "cells": list(cells), "started": now_utc(), "files": dict(files)},
                       indent=2, sort_keys=True)

@@ -70,7 +70,7 @@ class Pipeline:
                                                            "sensor_spec": spec.sensors})
             self.entries[vehicle] = entries
             idents[vehicle] = {e.name: estimator_identity(e, e.build()) for e in entries}
-            check_out_dir(self._part(vehicle), "run")
+            check_out_dir(self._part(vehicle), "study")
         vkeys = {k: digest(to_mapping(vp)) for k, vp in self.truth.items()}
         self.keys: dict[int, str] = {}
         self.est_keys: dict[int, dict[tuple[str, str], str]] = {}

@@ -175,7 +175,7 @@ def write_campaign_outputs(result, out_dir: str | Path) -> list[Path]:
     from study.atomic import write_csv_atomic, write_text_atomic
     from study.outdir import check_out_dir
 
-    out = check_out_dir(out_dir, "run")
+    out = check_out_dir(out_dir, "campaign")
     return [write_csv_atomic(result.metrics, out / "metrics.csv"),
             write_csv_atomic(result.records, out / "records.csv"),
             write_csv_atomic(summary_table(result), out / "summary.csv"),

@@ -5,15 +5,45 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import click
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.text import Text
+from typer.core import TyperGroup
+
+from study.errors import debug_from_env, error_line
+
+
+class _Commands(TyperGroup):
+    """The command group: any error a command raises is printed as one line (status 2).
+
+    A bad option value (click's usage error) is one line too. ``study --debug ...`` (or
+    ``STUDY_DEBUG=1``) lets the exception through with its traceback.
+    """
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except (click.exceptions.Exit, click.Abort, typer.Exit, typer.Abort):
+            raise
+        except click.UsageError as exc:
+            if ctx.params.get("debug") or debug_from_env():
+                raise
+            sub = exc.ctx.command_path if exc.ctx is not None else ctx.command_path
+            raise fail(f"{exc.format_message()} (see {sub} --help)") from None
+        except click.ClickException:
+            raise
+        except Exception as exc:
+            if ctx.params.get("debug") or debug_from_env():
+                raise
+            raise fail(error_line(exc)) from None
+
 
 # Messages and help print literally: a bracketed text such as "[[segments]]" or
 # "[samples at 200 Hz]" is content, not rich markup.
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
-                  help="Compare estimators of vehicle lateral velocity.")
+                  cls=_Commands, help="Compare estimators of vehicle lateral velocity.")
 console = Console(stderr=True)
 
 
@@ -126,6 +156,9 @@ def run_cmd(
     if log:
         if study is not None or config is not None:
             raise fail("give --log or a study (--study/--config), not both")
+        if cache is not None:
+            raise fail("--cache goes with a study or a campaign; a run on logs keeps no cache "
+                       "(its estimates are recomputed each time)")
         run_logs_cli(log, map_file, vehicle, names, out or LOG_OUT, workers, quiet,
                      estimator_vehicle=estimator_vehicle, min_speed_kmh=min_speed_kmh)
         return
@@ -138,6 +171,8 @@ def run_cmd(
     from study.campaign import is_campaign_file
     from study.config import study_path
 
+    if config is not None and Path(config).is_dir():
+        raise fail(f"--config: {config} is a folder; expected a study or campaign TOML file")
     try:
         path = Path(config) if config is not None else study_path(study or DEFAULT_STUDY)
     except ConfigError as exc:
@@ -148,7 +183,7 @@ def run_cmd(
     try:
         spec = load_study(config if config is not None else (study or DEFAULT_STUDY))
         folder = out if out is not None else Path("reports") / spec.name
-        with OutDirLock(folder), _progress(quiet) as bar:
+        with OutDirLock(folder, kind="study"), _progress(quiet) as bar:
             hook = RichProgress(bar)
             result = run_study(spec, folder, estimators=names, cache_dir=cache,
                                workers=workers, scheduler=scheduler, progress=hook)
@@ -237,7 +272,8 @@ def list_cmd() -> None:
 
 
 @app.callback()
-def main() -> None:
+def main(debug: bool = typer.Option(False, "--debug", help="Show the traceback of an error "
+                                    "instead of its one-line message.")) -> None:
     """Lateral-velocity estimator comparison toolkit."""
 
 
@@ -282,7 +318,7 @@ def run_logs_cli(log: list[Path], map_file: Path | None, vehicle: str | None,
     if map_file is None:
         raise fail("--log needs --map (the channel map TOML)")
     try:
-        with OutDirLock(out):
+        with OutDirLock(out, kind="logs"):
             res = run_logs(log, map_file, out, vehicle=vehicle, estimators=names,
                            workers=workers, estimator_vehicle=estimator_vehicle,
                            min_speed_kmh=min_speed_kmh)
@@ -455,11 +491,15 @@ def _train_learned(data: list[Path], out: Path, learned: str, *, budget_s: float
 def export(
     name: str = typer.Argument(..., help="lstm, lstm5, or the path of a checkpoint."),
     format: str = typer.Option("onnx", "--format", help="Export format (onnx)."),
-    out: Path = typer.Option(..., help="File to write."),
+    out: Path = typer.Option(..., help="File to write (an existing file only with --force)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing OUT."),
 ) -> None:
     """Export a learned estimator's network (raw SI window in, vy [m/s] out)."""
+    from study.outdir import check_out_file
+
     if format != "onnx":
         raise fail(f"format {format!r} unknown; known formats: onnx")
+    check_out_file(out, force=force)
     try:
         from estimators.lstm.checkpoint import CheckpointError
         from estimators.lstm.export import export_onnx
@@ -470,3 +510,7 @@ def export(
     except CheckpointError as exc:
         raise fail(exc) from None
     console.print(f"{name} -> {path} ({path.stat().st_size / 1024:.0f} KiB)", highlight=False)
+
+
+if __name__ == "__main__":
+    app()

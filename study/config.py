@@ -254,6 +254,15 @@ def cell_name(speed_kmh: float, mu: float) -> str:
     return f"v{speed_kmh:g}_mu{mu:g}"
 
 
+def _check_step_in_record(sc: Scenario) -> None:
+    """A friction step timed at or after the end of its record would never happen: refuse it."""
+    at = sc.road.mu_step_at_s
+    if at is not None and at >= sc.record_duration_s:
+        raise ConfigError(f"road.mu_step_at_s: expected a time within the record, 0 <= t < "
+                          f"{sc.record_duration_s:g} [s] (its duration), got {at:g}: the "
+                          "friction step would never happen")
+
+
 def _grid_cells(g: GridSpec) -> list[Cell]:
     cells = []
     for m in g.mu:
@@ -264,6 +273,7 @@ def _grid_cells(g: GridSpec) -> list[Cell]:
                               steering_rate_deg_s=g.steering_rate_deg_s,
                               frequency_hz=g.frequency_hz, duration_s=g.duration_s,
                               seed=g.base_seed + len(cells), road=g.road)
+                _check_step_in_record(sc)
             except ConfigError as exc:
                 raise ConfigError(f"grid.{exc}") from None
             cells.append(Cell(name=cell_name(v, m), scenario=sc))
@@ -278,6 +288,7 @@ def _listed_cells(specs: tuple[ScenarioSpec, ...]) -> list[Cell]:
         name = kw.pop("name") or cell_name(s.speed_kmh, s.mu)
         try:
             sc = Scenario(**kw)
+            _check_step_in_record(sc)
         except ConfigError as exc:
             raise ConfigError(f"scenario[{i}].{exc}") from None
         cells.append(Cell(name=name, scenario=sc))

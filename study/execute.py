@@ -14,10 +14,54 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
+from vehicle.config import ConfigError
+
+#: Seconds a Dask scheduler has to answer the check before any work (:func:`check_scheduler`).
+SCHEDULER_TIMEOUT_S = 10.0
+
 
 def default_workers() -> int:
     """Local worker processes by default: the number of CPU cores (at most 8)."""
     return max(1, min(os.cpu_count() or 1, 8))
+
+
+def check_scheduler(address: str, timeout_s: float | None = None,
+                    option: str = "--scheduler") -> int:
+    """Connect to the Dask scheduler at ``address`` once, before any work, and count its threads.
+
+    Dask's own connect waits 30 s and then raises a timeout deep inside the run; this fails in
+    ``timeout_s`` with one line naming the address.
+
+    Parameters
+    ----------
+    address : str
+        Scheduler address (``tcp://host:8786``).
+    timeout_s : float, optional
+        Most seconds to wait for it [s] (default :data:`SCHEDULER_TIMEOUT_S`).
+    option : str
+        The option named in the error.
+
+    Returns
+    -------
+    int
+        Worker threads registered with it (0 if none yet).
+
+    Raises
+    ------
+    vehicle.config.ConfigError
+        Not an address, or nothing answers there within ``timeout_s``.
+    """
+    from distributed import Client
+
+    timeout_s = SCHEDULER_TIMEOUT_S if timeout_s is None else timeout_s
+    try:
+        with Client(address, set_as_default=False, timeout=f"{timeout_s}s") as client:
+            return sum(client.nthreads().values())
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f"{option}: no Dask scheduler answers at {address!r} within "
+                          f"{timeout_s:g} s ({why}); expected the address of a running "
+                          "scheduler, e.g. tcp://host:8786") from None
 
 
 def run_tasks(

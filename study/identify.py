@@ -9,7 +9,8 @@ rig measure (mass, CoG position, yaw inertia, steering ratio, track, CoG height,
 steering angle) is taken from the preset; axle stiffnesses, peak friction and shape are fitted,
 starting from generic values (axle stiffness 10 x the static axle load per rad, peak 1.0,
 shape 1.3), never from the plant's tyre. ``--data DIR`` fits a dataset folder instead (e.g. a
-user's logs with a reference, in the data-contract layout).
+user's logs with a reference, in the data-contract layout). Errors are one line
+(``--debug`` for the traceback); ``--out`` never replaces an existing file without ``--force``.
 """
 
 from __future__ import annotations
@@ -19,8 +20,13 @@ import math
 import sys
 from pathlib import Path
 
-from estimators.identify import identify_single_track
+import numpy as np
+
+from estimators.identify import REQUIRED, IdentificationError, identify_single_track
 from estimators.params import SingleTrackParams, single_track_to_toml
+from study.errors import guarded_main
+from study.outdir import check_out_file
+from vehicle.config import ConfigError
 from vehicle.params import VehicleParams, load_vehicle
 
 _VEHICLES_DIR = Path(__file__).resolve().parent.parent / "estimators" / "data" / "vehicles"
@@ -48,8 +54,36 @@ def measured_base(p: VehicleParams) -> SingleTrackParams:
     )
 
 
+def check_reference(samples, where: str) -> None:
+    """Refuse, with one line, samples the fit cannot use: a missing or non-finite channel.
+
+    Raises
+    ------
+    vehicle.config.ConfigError
+        A column of :data:`estimators.identify.REQUIRED` is missing, or holds NaN or inf
+        (named with the count and the first run that has them).
+    """
+    missing = [c for c in REQUIRED if c not in samples.columns]
+    if missing:
+        raise ConfigError(f"{where}: no {', '.join(missing)} column; identification needs the "
+                          f"reference channels {', '.join(REQUIRED)}")
+    for col in REQUIRED:
+        bad = ~np.isfinite(samples[col].to_numpy(dtype=float))
+        if bad.any():
+            run = samples["run_id"].to_numpy()[bad][0] if "run_id" in samples else "?"
+            raise ConfigError(f"{where}: {col} has {int(bad.sum())} non-finite value(s) "
+                              f"(NaN or inf; first in run {run}); expected finite values "
+                              "throughout: drop or repair those samples")
+
+
 def identify_dataset(ds, base: SingleTrackParams, source: str):
-    """Fit ``base`` to every run of a dataset (road friction from ``runs.mu`` when known)."""
+    """Fit ``base`` to every run of a dataset (road friction from ``runs.mu`` when known).
+
+    Raises
+    ------
+    estimators.identify.IdentificationError
+        The records cannot be fitted (too few or unsuitable samples).
+    """
     runs = ds.runs
     records, mus = [], []
     for run_id, rec in ds.samples.groupby("run_id", sort=True):
@@ -57,10 +91,20 @@ def identify_dataset(ds, base: SingleTrackParams, source: str):
         row = runs[runs["run_id"] == run_id]
         mu = float(row["mu"].iloc[0]) if "mu" in row and len(row) else math.nan
         mus.append(mu if math.isfinite(mu) else 1.0)
-    res = identify_single_track(records, base, mu=mus)
+    try:
+        res = identify_single_track(records, base, mu=mus)
+    except IdentificationError:
+        raise
+    except ValueError as exc:  # the optimiser's own words (e.g. a start outside the bounds)
+        raise IdentificationError(
+            f"the records cannot be fitted ({exc}): {len(records)} record(s), "
+            f"{sum(len(r) for r in records)} samples; the axle forces and slip angles they "
+            "imply disagree in sign (steering or vy sign convention?) or lack a linear range"
+        ) from None
     return res, res.params.with_(source=source)
 
 
+@guarded_main
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicle", default="sedan_d", help="plant preset (measured quantities)")
@@ -69,15 +113,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--write", action="store_true",
                     help="write estimators/data/vehicles/<vehicle>.toml")
-    ap.add_argument("--out", default=None, help="write the TOML here instead")
+    ap.add_argument("--out", default=None, help="write the TOML here instead (an existing "
+                    "file only with --force)")
+    ap.add_argument("--force", action="store_true", help="replace an existing --out file")
+    ap.add_argument("--debug", action="store_true", help="show the traceback of an error")
     args = ap.parse_args(argv)
 
+    out = Path(args.out) if args.out else (_VEHICLES_DIR / f"{args.vehicle}.toml"
+                                           if args.write else None)
+    if args.out:  # --write regenerates the shipped file: replacing it is what it is for
+        check_out_file(out, force=args.force)
     vp = load_vehicle(args.vehicle)
     base = measured_base(vp)
     if args.data:
         from vehicle.dataset import load_dataset
 
+        if not Path(args.data).is_dir():
+            raise ConfigError(f"--data: {args.data} is not a folder; expected a dataset folder "
+                              "(runs.parquet, samples.parquet)")
         ds = load_dataset(args.data)
+        check_reference(ds.samples, f"--data {args.data}")
         what = f"dataset {args.data} (hash {ds.attrs.get('hash', '?')})"
     else:
         from study.cache import dataset_key
@@ -99,8 +154,6 @@ def main(argv: list[str] | None = None) -> int:
               f"Fit: {res.n_samples} samples, RMS residual ay {res.rms_ay_residual_m_s2:.3f} "
               f"m/s^2, yaw acceleration {res.rms_yaw_acc_residual_rad_s2:.4f} rad/s^2.")
     text = single_track_to_toml(params, header=header)
-    out = Path(args.out) if args.out else (_VEHICLES_DIR / f"{args.vehicle}.toml"
-                                           if args.write else None)
     if out is None:
         print(text, end="")
     else:

@@ -3,9 +3,13 @@
 ``study run``, ``study run --log`` and ``study simulate`` write into a folder the user names.
 Nothing a user put there may be lost, so before any long work starts :func:`check_out_dir`
 refuses, with a one-line error naming the folder, a path that is a file, a folder that cannot
-be written, and a non-empty folder that carries none of our markers (a run manifest
-:data:`MANIFEST` or a dataset's ``dataset.json``). :class:`OutDirLock` keeps two runs from
-writing into the same folder at once.
+be written, a non-empty folder that carries none of our markers (a run manifest
+:data:`MANIFEST` or a dataset's ``dataset.json``), and a folder of another kind: a study, a
+campaign, a run on logs and a dataset each write their own set of files, so one kind's folder
+reused by another would mix the two runs' outputs. The manifest names its kind
+(:data:`KIND_KEY`). A dataset is replaced whole, so a dataset folder holding anything besides
+the dataset's files is refused too. :class:`OutDirLock` keeps two runs from writing into the
+same folder at once.
 """
 
 from __future__ import annotations
@@ -17,31 +21,73 @@ from pathlib import Path
 from typing import Literal
 
 from vehicle.config import ConfigError
+from vehicle.dataset import DATASET_FILES, META_FILE
 
 #: The manifest a study or log run writes into its output folder (marks the folder as ours).
 MANIFEST = "study_run.json"
 #: The marker of a dataset folder (``vehicle.dataset.save_dataset`` writes it).
-DATASET_MARKER = "dataset.json"
+DATASET_MARKER = META_FILE
 #: The lock file of a folder being written.
 LOCK_FILE = ".study.lock"
 #: Outputs of runs made before the manifest existed: a folder holding all of them is ours.
 LEGACY_RUN_FILES = ("report.md", "metrics.csv", "metrics.parquet")
 #: Entries we create ourselves, which do not make a folder "used".
 OWN_ENTRIES = (LOCK_FILE, ".cache")
+#: The manifest key naming the kind of run that wrote the folder.
+KIND_KEY = "kind"
 
-Kind = Literal["run", "dataset"]
+#: What a folder holds: one kind of run's outputs or a dataset; ``"run"`` is any of the three
+#: run kinds (for writers inside a folder whose kind was checked when the run started).
+Kind = Literal["study", "campaign", "logs", "run", "dataset"]
+RUN_KINDS = ("study", "campaign", "logs")
+_WHAT = {"study": "study output folder", "campaign": "campaign output folder",
+         "logs": "log run output folder", "run": "study output folder",
+         "dataset": "dataset folder"}
 
 
 class OutDirError(ConfigError):
     """An output folder that must not (or cannot) be written."""
 
 
+def folder_kind(folder: Path) -> str | None:
+    """The kind of run or dataset that wrote ``folder`` (None: no marker of ours).
+
+    Manifests written before :data:`KIND_KEY` existed are told apart by their content: a
+    campaign's names its campaign; a study's and a log run's are alike (``"study or logs"``).
+    """
+    folder = Path(folder)
+    if (folder / MANIFEST).is_file():
+        try:
+            manifest = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            manifest = {}
+        if not isinstance(manifest, dict):
+            manifest = {}
+        kind = manifest.get(KIND_KEY)
+        if kind in RUN_KINDS:
+            return kind
+        return "campaign" if "campaign" in manifest else "study or logs"
+    if (folder / DATASET_MARKER).is_file():
+        return "dataset"
+    if all((folder / f).is_file() for f in LEGACY_RUN_FILES):
+        return "study or logs"
+    return None
+
+
 def is_ours(folder: Path, kind: Kind) -> bool:
     """Whether ``folder`` carries the marker of a ``kind`` folder this toolkit wrote."""
-    if kind == "dataset":
-        return (folder / DATASET_MARKER).is_file()
-    return (folder / MANIFEST).is_file() or all((folder / f).is_file()
-                                                 for f in LEGACY_RUN_FILES)
+    found = folder_kind(folder)
+    if found is None:
+        return False
+    if kind == "run":
+        return found != "dataset"
+    return kind == found or (found == "study or logs" and kind in ("study", "logs"))
+
+
+def _foreign_in_dataset(folder: Path) -> list[str]:
+    """Entries of a dataset folder that are not the dataset's (a user's notes, say): the
+    dataset is replaced whole, so even an entry of ours there would be lost."""
+    return sorted(p.name for p in folder.iterdir() if p.name not in DATASET_FILES)
 
 
 def _used(folder: Path) -> bool:
@@ -68,8 +114,9 @@ def check_out_dir(path: str | Path, kind: Kind = "run", option: str = "--out") -
     ----------
     path : path
         The folder.
-    kind : {"run", "dataset"}
-        What will be written there (decides which marker makes a used folder ours).
+    kind : {"study", "campaign", "logs", "run", "dataset"}
+        What will be written there (decides which marker makes a used folder ours; ``"run"``
+        accepts any run kind).
     option : str
         The option or argument name used in the error messages.
 
@@ -81,20 +128,34 @@ def check_out_dir(path: str | Path, kind: Kind = "run", option: str = "--out") -
     Raises
     ------
     OutDirError
-        ``path`` is a file; is a non-empty folder without our marker; or it (or, for a new
-        folder, its nearest existing parent) cannot be written.
+        ``path`` is a file; is a non-empty folder without our marker, or with the marker of
+        another kind; is a dataset folder holding files that are not the dataset's (they
+        would be lost when the dataset is replaced); or it (or, for a new folder, its nearest
+        existing parent) cannot be written.
     """
     folder = Path(path)
-    what = "study output folder" if kind == "run" else "dataset folder"
+    what = _WHAT[kind]
     if folder.exists() and not folder.is_dir():
         raise OutDirError(f"{option}: {folder} is a file; expected a folder (new, empty or a "
                           f"{what} written before), got a file")
     if folder.is_dir():
         if _used(folder) and not is_ours(folder, kind):
-            marker = MANIFEST if kind == "run" else DATASET_MARKER
+            found = folder_kind(folder)
+            if found is not None:
+                found_what = _WHAT.get(found, "study or log run output folder")
+                raise OutDirError(f"{option}: {folder} is a {found_what}, not a {what}; "
+                                  "refusing to mix two kinds of outputs in one folder: "
+                                  "choose a new or empty folder")
+            marker = DATASET_MARKER if kind == "dataset" else MANIFEST
             raise OutDirError(f"{option}: {folder} is not empty and is not a {what} (no "
                               f"{marker}); refusing to write into it: choose a new or empty "
                               "folder")
+        foreign = _foreign_in_dataset(folder) if kind == "dataset" else []
+        if foreign:
+            raise OutDirError(f"{option}: {folder} is a dataset folder that also holds "
+                              f"{', '.join(foreign)} (not the dataset's files); refusing to "
+                              "replace it, as they would be lost: move them out or choose "
+                              "another folder")
         if not _writable(folder):
             raise OutDirError(f"{option}: {folder} is not writable")
         return folder
@@ -105,6 +166,83 @@ def check_out_dir(path: str | Path, kind: Kind = "run", option: str = "--out") -
         raise OutDirError(f"{option}: {folder} cannot be created: {parent} is a file")
     if not _writable(parent):
         raise OutDirError(f"{option}: {folder} cannot be created: {parent} is not writable")
+    return folder
+
+
+def check_out_file(path: str | Path, *, force: bool = False, option: str = "--out") -> Path:
+    """Check, before any work, that ``path`` may be written as an output file.
+
+    The single-file outputs (an exported network, an identified vehicle file) follow the rule
+    of the folders: a new file is written; an existing one only when the user says so
+    (``force``), never silently.
+
+    Parameters
+    ----------
+    path : path
+        The file.
+    force : bool
+        Whether an existing file may be replaced.
+    option : str
+        The option named in the errors.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    OutDirError
+        ``path`` is a folder; exists and ``force`` is false; or its folder cannot be created
+        or written.
+    """
+    target = Path(path)
+    if target.is_dir():
+        raise OutDirError(f"{option}: {target} is a folder; expected the path of a file to "
+                          "write")
+    if target.exists() and not force:
+        raise OutDirError(f"{option}: {target} exists; refusing to overwrite it (give --force "
+                          "to replace it, or choose another name)")
+    parent = target.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise OutDirError(f"{option}: {target} cannot be created: {parent} is a file")
+    if not _writable(parent):
+        raise OutDirError(f"{option}: {target} cannot be created: {parent} is not writable")
+    return target
+
+
+def check_cache_dir(path: str | Path, option: str = "--cache") -> Path:
+    """Check, before any work, that ``path`` can be the cache folder (made if missing).
+
+    The cache holds only entries of ours under content keys, so any folder that can be
+    written will do; a file or a folder that cannot be written is refused with one line
+    instead of failing after the simulation.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    OutDirError
+        ``path`` is a file, or it (or, for a new folder, its nearest existing parent) cannot
+        be written.
+    """
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise OutDirError(f"{option}: {folder} is a file; expected a cache folder (new or "
+                          "written before), got a file")
+    probe = folder
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise OutDirError(f"{option}: {folder} cannot be created: {probe} is a file")
+    if not _writable(probe):
+        raise OutDirError(f"{option}: {folder} is not writable" if probe == folder else
+                          f"{option}: {folder} cannot be created: {probe} is not writable")
     return folder
 
 
@@ -130,7 +268,7 @@ class OutDirLock:
         The output folder (created if missing).
     option : str
         The option name used in the error message.
-    kind : {"run", "dataset"}
+    kind : {"study", "campaign", "logs", "run", "dataset"}
         What the folder holds (see :func:`check_out_dir`).
     """
 

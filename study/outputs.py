@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from study import cache as cache_mod
-from study.outdir import MANIFEST, check_out_dir
+from study.outdir import KIND_KEY, MANIFEST, check_out_dir
 from study.result import StudyResult
 
 
@@ -42,20 +42,30 @@ def run_provenance(entries, built, done, ds_hash, dataset, extra, workers, sched
     return prov
 
 
-def write_outputs(result: StudyResult, out_dir: str | Path) -> list[Path]:
+def write_outputs(result: StudyResult, out_dir: str | Path, kind: str = "study") -> list[Path]:
     """Write ``metrics.csv``, ``metrics.parquet``, ``estimates.parquet`` and the manifest.
 
     Each file is written atomically, and only into a folder that is new, empty or one of ours
-    (:func:`study.outdir.check_out_dir`); the manifest (:data:`study.outdir.MANIFEST`) marks
-    the folder as a study output folder.
+    of the same kind (:func:`study.outdir.check_out_dir`); the manifest
+    (:data:`study.outdir.MANIFEST`) marks the folder as a ``kind`` output folder.
+
+    Parameters
+    ----------
+    result : StudyResult
+        What to write.
+    out_dir : path
+        The output folder.
+    kind : {"study", "logs"}
+        The kind of run, recorded in the manifest.
     """
     import json
 
-    out = check_out_dir(out_dir, "run")
+    out = check_out_dir(out_dir, kind)
     files = [cache_mod.write_csv_atomic(result.metrics, out / "metrics.csv"),
              cache_mod.write_parquet_atomic(result.metrics, out / "metrics.parquet"),
              cache_mod.write_parquet_atomic(result.estimates, out / "estimates.parquet")]
-    manifest = {"study": result.name, "estimators": [e.name for e in result.estimators],
+    manifest = {KIND_KEY: kind, "study": result.name,
+                "estimators": [e.name for e in result.estimators],
                 "cells": [str(c) for c in result.cells["cell"]],
                 "started": result.provenance.get("started"),
                 "files": {p.name: cache_mod.file_sha256(p) for p in files}}

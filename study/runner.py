@@ -32,10 +32,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from estimators.registry import check_keywords, get_class
 from study import cache as cache_mod
 from study.config import ScoringPolicy, Study, WarmupPolicy, cell_name
+from study.execute import check_scheduler
 from study.identity import estimator_identity
-from study.outdir import check_out_dir
+from study.outdir import check_cache_dir, check_out_dir
 from study.outputs import run_provenance, write_outputs
 from study.result import (  # noqa: F401  (re-exported: the runner's public types)
     FAILED_METRICS,
@@ -63,6 +65,7 @@ from study.training_check import (  # noqa: F401  (re-exported)
     training_grid_reference,
 )
 from vehicle.channels import SENSOR_NAMES
+from vehicle.dataset import Dataset
 
 
 def run_study(
@@ -106,7 +109,11 @@ def run_study(
         list(study.estimators) if study.estimators is not None else None)
     # Everything that can be checked is checked before minutes of simulation.
     check_workers(workers)
-    check_out_dir(out_dir, "run")
+    check_out_dir(out_dir, "study")
+    if cache_dir is not None:
+        check_cache_dir(cache_dir)
+    if scheduler is not None:
+        check_scheduler(scheduler)
     if names is not None:
         check_estimator_names([n.name if isinstance(n, EstimatorEntry) else n for n in names],
                               extra=[*study.estimator_variants,
@@ -134,6 +141,25 @@ def run_study(
                         wall_s=time.perf_counter() - t0,
                         cache_invalid=[*cache.invalid, *result.stats.get("cache_invalid", [])])
     return result
+
+
+def _check_run_ids(dataset: Dataset) -> None:
+    """Every run has samples and every sample belongs to a listed run (named in the error)."""
+    for col, table in (("run_id", dataset.runs), ("run_id", dataset.samples)):
+        if col not in table.columns:
+            which = "runs" if table is dataset.runs else "samples"
+            raise ValueError(f"dataset.{which}: missing column {col!r}")
+    listed = set(dataset.runs["run_id"].tolist())
+    sampled = set(dataset.samples["run_id"].unique().tolist())
+    stray = sorted(sampled - listed)
+    if stray:
+        raise ValueError(f"dataset.samples: run_id {stray[0]!r} is not in dataset.runs (runs "
+                         f"listed: {sorted(listed)[:5]}{'...' if len(listed) > 5 else ''}); "
+                         "every sample's run_id must have a row in runs")
+    empty = sorted(listed - sampled)
+    if empty:
+        raise ValueError(f"dataset.runs: run_id {empty[0]!r} has no samples in "
+                         "dataset.samples")
 
 
 def _cells_table(runs: pd.DataFrame, cell_names: Sequence[str] | None) -> pd.DataFrame:
@@ -176,6 +202,7 @@ def run_on_dataset(
     study_name: str = "dataset",
     study_defaults: Mapping[str, Any] | None = None,
     provenance: Mapping[str, Any] | None = None,
+    output_kind: str = "study",
 ) -> StudyResult:
     """Run estimators on an already-built dataset (simulated or imported logs) and score them.
 
@@ -216,16 +243,40 @@ def run_on_dataset(
         otherwise (default: the dataset's ``attrs``).
     provenance : mapping, optional
         Extra provenance entries for the report.
+    output_kind : {"study", "logs"}
+        The kind of output folder (:func:`study.outdir.check_out_dir`): a study's outputs and
+        a log run's are never written into each other's folders.
 
     Returns
     -------
     StudyResult
+
+    Raises
+    ------
+    TypeError
+        ``dataset`` is not a :class:`vehicle.dataset.Dataset` (a DataFrame, say).
+    ValueError
+        Samples of a run that ``dataset.runs`` does not list, or a run without samples.
+    estimators.validation.UnknownParameterError
+        ``params`` names a parameter the estimator does not take.
     """
     from vehicle.dataset import dataset_hash
 
     t0 = time.perf_counter()
+    if not isinstance(dataset, Dataset):
+        raise TypeError(f"dataset: expected a vehicle.dataset.Dataset (runs and samples "
+                        f"tables, e.g. from vehicle.dataset.load_dataset), got "
+                        f"{type(dataset).__name__}")
     check_workers(workers)
-    check_out_dir(out_dir, "run")
+    check_out_dir(out_dir, output_kind)
+    if cache_dir is not None:
+        check_cache_dir(cache_dir)
+    _check_run_ids(dataset)
+    if scheduler is not None:
+        check_scheduler(scheduler)
+    for name, kw in (params or {}).items():
+        if name not in (variants or {}):  # as make() does: an unknown keyword is named
+            check_keywords(get_class(name), kw, name)
     warmup = warmup or WarmupPolicy()
     scoring = scoring or ScoringPolicy()
     progress = progress or NullProgress()
@@ -304,5 +355,5 @@ def run_on_dataset(
                          stats={"simulated": False, "estimated": len(todo), "cached": n_cached,
                                 "estimate_s": t_est, "wall_s": time.perf_counter() - t0,
                                 "cache_invalid": list(cache.invalid)})
-    write_outputs(result, out_dir)
+    write_outputs(result, out_dir, output_kind)
     return result

@@ -64,33 +64,57 @@ def dataset_hash(ds: Dataset) -> str:
     return h.hexdigest()
 
 
+def _umask() -> int:
+    # os.umask can only be read by setting it: set and restore at once.
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+#: The files of a dataset folder: the only entries :func:`save_dataset` replaces.
+DATASET_FILES = (RUNS_FILE, SAMPLES_FILE, META_FILE)
+
+
 def save_dataset(ds: Dataset, folder: str | Path) -> Path:
     """Write ``ds`` to ``folder`` atomically (replacing an existing dataset there).
 
-    Only a new folder, an empty one or a dataset folder (one with ``dataset.json``) is
-    written; anything else is refused before any work, and nothing of the user's is moved or
-    deleted.
+    Only a new folder, an empty one or a dataset folder (one with ``dataset.json``) holding
+    nothing but the dataset's files is written; anything else is refused before any work, and
+    nothing of the user's is moved or deleted. A symbolic link is followed: the dataset is
+    written where it points, and the link stays. The folder gets the ordinary permissions
+    (``0777 & ~umask``).
 
     Returns
     -------
     Path
-        The dataset folder.
+        The dataset folder (where a link points, for a link).
 
     Raises
     ------
     FileExistsError
-        ``folder`` is a file, or a non-empty folder that is not a dataset.
+        ``folder`` is a file, a non-empty folder that is not a dataset, or a dataset folder
+        that also holds other files (they would be lost when it is replaced).
     """
     folder = Path(folder)
+    if folder.is_symlink():
+        # Renaming the link away would put a real folder in its place and strand the target.
+        folder = folder.resolve()
     if folder.exists() and not folder.is_dir():
         raise FileExistsError(f"{folder}: is a file; expected a new folder, an empty one or a "
                               "dataset folder")
-    if folder.is_dir() and any(folder.iterdir()) and not (folder / META_FILE).is_file():
-        raise FileExistsError(f"{folder}: is not empty and is not a dataset folder (no "
-                              f"{META_FILE}); refusing to replace it")
+    if folder.is_dir() and any(folder.iterdir()):
+        if not (folder / META_FILE).is_file():
+            raise FileExistsError(f"{folder}: is not empty and is not a dataset folder (no "
+                                  f"{META_FILE}); refusing to replace it")
+        foreign = sorted(p.name for p in folder.iterdir() if p.name not in DATASET_FILES)
+        if foreign:
+            raise FileExistsError(f"{folder}: is a dataset folder that also holds "
+                                  f"{', '.join(foreign)} (not the dataset's files); refusing "
+                                  "to replace it, as they would be lost")
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
     try:
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; a dataset is an ordinary folder
         ds.runs.to_parquet(tmp / RUNS_FILE, index=False)
         ds.samples.to_parquet(tmp / SAMPLES_FILE, index=False)
         meta = dict(ds.attrs, hash=dataset_hash(ds), n_runs=len(ds.runs),

@@ -180,6 +180,14 @@ def _read_one(path: Path, cmap: ChannelMap, vp: VehicleParams
     missing = [(c, k) for c, k in wanted if c not in raw.signals]
     if missing:
         raise _missing_column_error(raw, missing)
+    if cmap.time.column is not None:
+        wanted.append((cmap.time.column, "time.column"))
+    for col, key in wanted:
+        if col in raw.duplicates:
+            where = ", ".join(str(i) for i in raw.duplicates[col])
+            raise LogError(f"{path}: column {col!r} for {key} appears "
+                           f"{len(raw.duplicates[col])} times in the file (columns {where}); "
+                           "which one is meant cannot be told: rename the others in the file")
     reader = _LogReader(raw, cmap)
     series: dict[str, _Series] = {}
     for key, spec in cmap.channels.items():
@@ -293,10 +301,24 @@ def _used(cmap: ChannelMap, t: np.ndarray) -> np.ndarray:
     return np.any([(t >= s.start_s) & (t <= s.end_s) for s in cmap.segments], axis=0)
 
 
+#: Shortest record scored as a cell [s] (20 samples at 200 Hz): the error over a few samples
+#: is the estimators' start from rest, not their accuracy (a 20 ms log was scored as a cell).
+MIN_CELL_S = 0.1
+
+
+def _check_length(path: Path, what: str, n: int) -> None:
+    """Refuse a cell shorter than :data:`MIN_CELL_S` (named with its length)."""
+    if n < MIN_CELL_S * RATE_HZ:
+        raise LogError(f"{path}: {what} holds {n} samples ({n / RATE_HZ:.3g} s at {RATE_HZ:g} "
+                       f"Hz); a cell needs at least {MIN_CELL_S:g} s "
+                       f"({int(MIN_CELL_S * RATE_HZ)} samples) to be scored")
+
+
 def _cells(path: Path, cmap: ChannelMap, cols: dict[str, np.ndarray],
            warnings: list[LogWarning]) -> list[tuple[str, dict[str, np.ndarray]]]:
     grid = cols["t"]
     if not cmap.segments:
+        _check_length(path, "the log", len(grid))
         return [("", cols)]
     out = []
     for i, seg in enumerate(cmap.segments):
@@ -312,6 +334,7 @@ def _cells(path: Path, cmap: ChannelMap, cols: dict[str, np.ndarray],
         keep = (grid >= seg.start_s - 1e-9) & (grid <= seg.end_s + 1e-9)
         if np.sum(keep) < 2:
             raise LogError(f"{path}: segments[{i}] {seg.name!r} holds fewer than two samples")
+        _check_length(path, f"segments[{i}] {seg.name!r}", int(np.sum(keep)))
         out.append((seg.name, {k: v[keep] for k, v in cols.items()}))
     return out
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import csv
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -47,11 +47,17 @@ class Signal:
 
 @dataclass(frozen=True)
 class RawLog:
-    """A log as read: the file, its format and its signals by column name."""
+    """A log as read: the file, its format and its signals by column name.
+
+    ``duplicates`` names the columns the file has more than once, with their positions
+    (1-based); only the first is in ``signals``, and the importer refuses a mapped one (which
+    is meant cannot be told).
+    """
 
     path: Path
     format: str
     signals: Mapping[str, Signal]
+    duplicates: Mapping[str, tuple[int, ...]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -154,7 +160,8 @@ def read_log(path: str | Path, options: ReaderOptions = ReaderOptions()) -> RawL
         raise LogError(f"{path}: no signals found ({fmt})")
     if all(len(s.values) == 0 for s in signals.values()):
         raise LogError(f"{path}: no data rows ({fmt})")
-    return RawLog(path=path, format=fmt, signals=signals)
+    duplicates = _duplicates(_csv_header(path, options)[1]) if fmt == "csv" else {}
+    return RawLog(path=path, format=fmt, signals=signals, duplicates=duplicates)
 
 
 def _numeric(values: np.ndarray) -> np.ndarray:
@@ -169,15 +176,29 @@ def _from_frame(frame: pd.DataFrame) -> dict[str, Signal]:
     return {str(c): Signal(_numeric(frame[c].to_numpy())) for c in frame.columns}
 
 
-def _read_csv(path: Path, opt: ReaderOptions) -> dict[str, Signal]:
+def _csv_header(path: Path, opt: ReaderOptions) -> tuple[str, list[str]]:
+    """The CSV file's separator (the map's, else sniffed from the header) and column names."""
+    with open(path, encoding="utf-8", errors="replace", newline="") as fh:
+        header = fh.readline()
     sep = opt.delimiter
     if sep is None:
-        with open(path, encoding="utf-8", errors="replace") as fh:
-            header = fh.readline()
         try:
             sep = csv.Sniffer().sniff(header, delimiters=",;\t").delimiter
         except csv.Error:
             sep = ","  # one column: any separator reads it
+    return sep, [c.strip() for c in next(csv.reader([header], delimiter=sep), [])]
+
+
+def _duplicates(names: list[str]) -> dict[str, tuple[int, ...]]:
+    """Column names given more than once, with their 1-based positions."""
+    positions: dict[str, list[int]] = {}
+    for i, name in enumerate(names, start=1):
+        positions.setdefault(name, []).append(i)
+    return {n: tuple(p) for n, p in positions.items() if len(p) > 1}
+
+
+def _read_csv(path: Path, opt: ReaderOptions) -> dict[str, Signal]:
+    sep, names = _csv_header(path, opt)
     try:
         frame = pd.read_csv(path, sep=sep, decimal=opt.decimal,
                             skiprows=range(1, 1 + opt.skip_rows), encoding_errors="replace")
@@ -185,7 +206,13 @@ def _read_csv(path: Path, opt: ReaderOptions) -> dict[str, Signal]:
         raise LogError(f"{path}: empty file (no header)") from None
     except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
         raise LogError(f"{path}: not a readable CSV file ({exc})") from None
-    frame.columns = [str(c).strip() for c in frame.columns]
+    if len(names) == len(frame.columns):
+        # pandas renames a repeated name ("ay.1", which may be a real column too): keep the
+        # file's names and the first column of each (RawLog.duplicates names the repeats).
+        frame.columns = names
+        frame = frame.loc[:, ~frame.columns.duplicated()]
+    else:
+        frame.columns = [str(c).strip() for c in frame.columns]
     return _from_frame(frame)
 
 

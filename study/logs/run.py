@@ -186,7 +186,7 @@ def run_logs(
     from vehicle.config import ConfigError, from_mapping
 
     check_workers(workers)
-    out = check_out_dir(out_dir, "run")
+    out = check_out_dir(out_dir, "logs")
     scoring = ScoringPolicy()
     if min_speed_kmh is not None:
         try:
@@ -218,7 +218,7 @@ def run_logs(
     result = run_on_dataset(
         ds, entries, out, workers=workers, progress=progress, study_name=name,
         scoring=scoring,
-        study_defaults=defaults,
+        study_defaults=defaults, output_kind="logs",
         provenance={"logs": ds.attrs["logs"], "map": ds.attrs["map"], "vehicle": vehicle,
                     "estimator_vehicle": est_label,
                     "import_warnings": ds.attrs["warnings"]})
