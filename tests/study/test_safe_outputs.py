@@ -198,7 +198,7 @@ def test_config_naming_a_folder_is_one_line(tmp_path):
 
 
 def test_a_scheduler_that_does_not_answer_fails_fast(tmp_path, tiny_study_file, monkeypatch):
-    monkeypatch.setattr(execute, "SCHEDULER_TIMEOUT_S", 1.0)
+    monkeypatch.setattr(execute, "SCHEDULER_TIMEOUT_S", 1.0, raising=False)
     res = runner.invoke(app, ["run", "--config", str(tiny_study_file), "--out",
                               str(tmp_path / "o"), "--scheduler", "tcp://127.0.0.1:9", "-q"])
     assert "--scheduler: no Dask scheduler answers at 'tcp://127.0.0.1:9' within 1 s" in \
