@@ -35,6 +35,7 @@ from study.cache import NOT_SIMULATOR, digest, source_hash
 from study.campaign_draw import Record
 from study.config import ScoringPolicy, WarmupPolicy
 from study.metrics import unreasonable_fraction
+from study.outdir import KIND_KEY
 from study.provenance import now_utc
 from study.scoring import score_all, truth_table
 from study.tasks import estimate_streams
@@ -452,6 +453,6 @@ def score_records(dataset, run_ids: Sequence[int], records: Sequence[Record], en
 
 def manifest_text(name: str, entries, cells: Sequence[str], files: Mapping[str, str]) -> str:
     """The manifest of a vehicle's part folder (as :func:`study.outputs.write_outputs`)."""
-    return json.dumps({"study": name, "estimators": [e.name for e in entries],
+    return json.dumps({KIND_KEY: "study", "study": name, "estimators": [e.name for e in entries],
                        "cells": list(cells), "started": now_utc(), "files": dict(files)},
                       indent=2, sort_keys=True)

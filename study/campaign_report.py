@@ -174,7 +174,7 @@ def render(result) -> str:
 
 def write_campaign_outputs(result, out_dir: str | Path) -> list[Path]:
     """``metrics.csv``, ``records.csv``, ``summary.csv`` and ``report.md``, atomically."""
-    out = check_out_dir(out_dir, "run")
+    out = check_out_dir(out_dir, "campaign")
     return [write_csv_atomic(result.metrics, out / "metrics.csv"),
             write_csv_atomic(result.records, out / "records.csv"),
             write_csv_atomic(summary_table(result), out / "summary.csv"),

@@ -32,10 +32,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from estimators.registry import check_keywords, get_class
 from study import cache as cache_mod
 from study import execute
 from study.config import ScoringPolicy, Study, WarmupPolicy, cell_name
-from study.outdir import check_out_dir
+from study.execute import check_scheduler
+from study.outdir import check_cache_dir, check_out_dir
 from study.outputs import run_provenance, write_outputs
 from study.result import (  # noqa: F401  (re-exported: the runner's public types)
     FAILED_METRICS,
@@ -62,7 +64,7 @@ from study.training_check import (  # noqa: F401  (re-exported)
     training_grid_reference,
 )
 from vehicle.channels import SENSOR_NAMES
-from vehicle.dataset import dataset_hash
+from vehicle.dataset import Dataset, dataset_hash
 
 
 def run_study(
@@ -107,7 +109,11 @@ def run_study(
     # Everything that can be checked is checked before minutes of simulation: the estimators
     # are resolved here, once (a simulated stream carries every sensor channel).
     check_workers(workers)
-    check_out_dir(out_dir, "run")
+    check_out_dir(out_dir, "study")
+    if cache_dir is not None:
+        check_cache_dir(cache_dir)
+    if scheduler is not None:
+        check_scheduler(scheduler)
     entries, skipped = select_estimators(
         names, study.estimator_params, channels=SENSOR_NAMES, variants=study.estimator_variants,
         study_defaults={"vehicle": study.estimator_vehicle, "sensor_spec": study.sensors})
@@ -144,6 +150,25 @@ def run_study(
                         wall_s=time.perf_counter() - t0,
                         cache_invalid=[*cache.invalid, *result.stats.get("cache_invalid", [])])
     return result
+
+
+def _check_run_ids(dataset: Dataset) -> None:
+    """Every run has samples and every sample belongs to a listed run (named in the error)."""
+    for col, table in (("run_id", dataset.runs), ("run_id", dataset.samples)):
+        if col not in table.columns:
+            which = "runs" if table is dataset.runs else "samples"
+            raise ValueError(f"dataset.{which}: missing column {col!r}")
+    listed = set(dataset.runs["run_id"].tolist())
+    sampled = set(dataset.samples["run_id"].unique().tolist())
+    stray = sorted(sampled - listed)
+    if stray:
+        raise ValueError(f"dataset.samples: run_id {stray[0]!r} is not in dataset.runs (runs "
+                         f"listed: {sorted(listed)[:5]}{'...' if len(listed) > 5 else ''}); "
+                         "every sample's run_id must have a row in runs")
+    empty = sorted(listed - sampled)
+    if empty:
+        raise ValueError(f"dataset.runs: run_id {empty[0]!r} has no samples in "
+                         "dataset.samples")
 
 
 def _cells_table(runs: pd.DataFrame, cell_names: Sequence[str] | None) -> pd.DataFrame:
@@ -188,6 +213,7 @@ def run_on_dataset(
     provenance: Mapping[str, Any] | None = None,
     skipped: Mapping[str, str] | None = None,
     cell_entries: Mapping[str, Sequence[EstimatorEntry]] | None = None,
+    output_kind: str = "study",
 ) -> StudyResult:
     """Run estimators on an already-built dataset (simulated or imported logs) and score them.
 
@@ -235,14 +261,38 @@ def run_on_dataset(
         Cell name -> the resolved entries of that cell's estimators, where they differ from
         ``estimators`` (a study whose cells have cars of their own: the same names, each
         with its own car's vehicle file); the report's estimator list is ``estimators``'.
+    output_kind : {"study", "logs"}
+        The kind of output folder (:func:`study.outdir.check_out_dir`): a study's outputs and
+        a log run's are never written into each other's folders.
 
     Returns
     -------
     StudyResult
+
+    Raises
+    ------
+    TypeError
+        ``dataset`` is not a :class:`vehicle.dataset.Dataset` (a DataFrame, say).
+    ValueError
+        Samples of a run that ``dataset.runs`` does not list, or a run without samples.
+    estimators.validation.UnknownParameterError
+        ``params`` names a parameter the estimator does not take.
     """
     t0 = time.perf_counter()
+    if not isinstance(dataset, Dataset):
+        raise TypeError(f"dataset: expected a vehicle.dataset.Dataset (runs and samples "
+                        f"tables, e.g. from vehicle.dataset.load_dataset), got "
+                        f"{type(dataset).__name__}")
     check_workers(workers)
-    check_out_dir(out_dir, "run")
+    check_out_dir(out_dir, output_kind)
+    if cache_dir is not None:
+        check_cache_dir(cache_dir)
+    _check_run_ids(dataset)
+    if scheduler is not None:
+        check_scheduler(scheduler)
+    for name, kw in (params or {}).items():
+        if name not in (variants or {}):  # as make() does: an unknown keyword is named
+            check_keywords(get_class(name), kw, name)
     warmup = warmup or WarmupPolicy()
     scoring = scoring or ScoringPolicy()
     progress = progress or NullProgress()
@@ -332,5 +382,5 @@ def run_on_dataset(
                          stats={"simulated": False, "estimated": len(todo), "cached": n_cached,
                                 "estimate_s": t_est, "wall_s": time.perf_counter() - t0,
                                 "cache_invalid": list(cache.invalid)})
-    write_outputs(result, out_dir)
+    write_outputs(result, out_dir, output_kind)
     return result
