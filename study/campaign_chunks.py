@@ -283,6 +283,8 @@ def save_chunk_estimates(cache, key: str, name: str, results: Mapping[str, dict[
     cache.save_estimate(key, frame, {
         "estimator": name, "cells": list(ok), "rows": [len(r["frame"]) for r in ok.values()],
         "us_per_step": [r["us_per_step"] for r in ok.values()],
+        # Each cell's events_ (the spin flags the report counts), where the task gave them.
+        "events": [r.get("events") for r in ok.values()],
         "provenance": next(iter(ok.values()))["provenance"]})
 
 
@@ -301,11 +303,14 @@ def load_chunk_estimates(cache, key: str) -> dict[str, dict[str, Any]]:
         cache.invalid.append(f"{cache.estimate_path(key)}: not a chunk entry ({exc}); "
                              "recomputed")
         return {}
+    events = meta.get("events")
+    if not isinstance(events, list) or len(events) != len(cells):
+        events = [None] * len(cells)  # an entry written before events were kept
     out, start = {}, 0
-    for cell, n, u in zip(cells, rows, us, strict=True):
+    for cell, n, u, ev in zip(cells, rows, us, events, strict=True):
         out[cell] = {"frame": frame.iloc[start:start + n].reset_index(drop=True),
                      "us_per_step": float(u) if u is not None else math.nan, "error": None,
-                     "provenance": meta.get("provenance", {})}
+                     "provenance": meta.get("provenance", {}), "events": ev}
         start += n
     return out
 
