@@ -1,17 +1,29 @@
 """A run's data outputs and its provenance record.
 
-:func:`write_outputs` writes ``metrics.csv``, ``metrics.parquet``, ``estimates.parquet`` and
-the manifest, atomically and only into a folder that may be written
+:func:`write_outputs` writes ``metrics.csv``, ``metrics.parquet``, ``estimates.parquet``,
+``timings.csv`` and the manifest, atomically and only into a folder that may be written
 (:func:`study.outdir.check_out_dir`); :func:`run_provenance` is the provenance of a run.
+
+What differs from one run of the same code and data to the next (the compute cost per step, the
+start time, the machine) is kept out of ``metrics.*`` and the manifest: it goes to
+``timings.csv`` here and ``timings.md`` (:func:`study.report.write_report`), which
+``reports/.gitignore`` leaves out, so rerunning the reference study leaves a clean checkout.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from study import cache as cache_mod
 from study.outdir import MANIFEST, check_out_dir
 from study.result import StudyResult
+
+#: Metrics that are timings (they differ from run to run): ``timings.csv``, not ``metrics.*``.
+TIMING_METRICS = ("us_per_step",)
+#: The run's timings (tidy, as ``metrics.csv``) and its record (``study.report``): not committed.
+TIMINGS_CSV = "timings.csv"
+TIMINGS_MD = "timings.md"
 
 
 def run_provenance(entries, built, done, ds_hash, dataset, extra, workers, scheduler):
@@ -43,21 +55,23 @@ def run_provenance(entries, built, done, ds_hash, dataset, extra, workers, sched
 
 
 def write_outputs(result: StudyResult, out_dir: str | Path) -> list[Path]:
-    """Write ``metrics.csv``, ``metrics.parquet``, ``estimates.parquet`` and the manifest.
+    """Write ``metrics.csv``, ``metrics.parquet``, ``estimates.parquet``, ``timings.csv`` and
+    the manifest.
 
     Each file is written atomically, and only into a folder that is new, empty or one of ours
     (:func:`study.outdir.check_out_dir`); the manifest (:data:`study.outdir.MANIFEST`) marks
-    the folder as a study output folder.
+    the folder as a study output folder. The timing rows (:data:`TIMING_METRICS`) go to
+    :data:`TIMINGS_CSV` only, so every other file is the same bytes on a rerun.
     """
-    import json
-
     out = check_out_dir(out_dir, "run")
-    files = [cache_mod.write_csv_atomic(result.metrics, out / "metrics.csv"),
-             cache_mod.write_parquet_atomic(result.metrics, out / "metrics.parquet"),
+    timing = result.metrics["metric"].isin(TIMING_METRICS)
+    metrics = result.metrics[~timing].reset_index(drop=True)
+    files = [cache_mod.write_csv_atomic(metrics, out / "metrics.csv"),
+             cache_mod.write_parquet_atomic(metrics, out / "metrics.parquet"),
              cache_mod.write_parquet_atomic(result.estimates, out / "estimates.parquet")]
+    cache_mod.write_csv_atomic(result.metrics[timing].reset_index(drop=True), out / TIMINGS_CSV)
     manifest = {"study": result.name, "estimators": [e.name for e in result.estimators],
                 "cells": [str(c) for c in result.cells["cell"]],
-                "started": result.provenance.get("started"),
                 "files": {p.name: cache_mod.file_sha256(p) for p in files}}
     files.append(cache_mod.write_text_atomic(json.dumps(manifest, indent=2, sort_keys=True),
                                              out / MANIFEST))

@@ -31,6 +31,9 @@ def truth_table(samples: pd.DataFrame) -> pd.DataFrame:
         true_vx = samples["true_vx"].to_numpy(dtype=float)
         speed = np.where(np.isfinite(true_vx), true_vx, speed)
     out["speed"] = speed
+    # The report's regimes read the lateral acceleration (dvy/dt + yaw rate * vx) from it.
+    if "true_yaw_rate" in samples.columns:
+        out["true_yaw_rate"] = samples["true_yaw_rate"].to_numpy()
     return out
 
 

@@ -64,13 +64,17 @@ def test_end_to_end_outputs_and_tables_match_metrics_csv(tiny_run):
     # the EKF gives a covariance: NEES and NIS for it only
     assert set(csv[csv["metric"] == "nees_mean"]["estimator"]) == {"ekf"}
     assert set(csv[csv["metric"] == "nis_mean"]["estimator"]) == {"ekf"}
-    # the report's tables hold exactly metrics.csv's values, best per cell in bold
+    # the appendix's tables hold exactly metrics.csv's values (the compute cost: timings.md
+    # and timings.csv), best per cell in bold
     text = (out / "report.md").read_text()
-    tables = parse_tables(text)
-    assert set(TABLE_METRICS) <= set(tables)
-    for metric in TABLE_METRICS:
+    tables = parse_tables((out / "appendix.md").read_text() + (out / "timings.md").read_text())
+    assert set(TABLE_METRICS) | {"us_per_step"} <= set(tables)
+    assert "us_per_step" not in set(csv["metric"])
+    timings = pd.read_csv(out / "timings.csv")
+    for metric in (*TABLE_METRICS, "us_per_step"):
         info = METRIC_INFO[metric]
-        rows = csv[csv["metric"] == metric]
+        rows = (timings if metric == "us_per_step" else csv)
+        rows = rows[rows["metric"] == metric]
         assert len(tables[metric]) == len(rows) == 4
         for _, r in rows.iterrows():
             shown = tables[metric][(r["estimator"], r["speed_kmh"], r["mu"])]

@@ -105,7 +105,7 @@ def test_report_shows_the_verdict():
         "estimators": {"lstm": {"trained_on": "a" * 64, "matches": True,
                                 "by": "fingerprint", "detail": ""},
                        "lstm5": {"trained_on": "b" * 64, "matches": False}}}})
-    text = provenance_section(result, 0.0)
+    text = provenance_section(result)
     assert ("- lstm: trained on `aaaaaaaaaaaaaaaa…`, matches (training-data fingerprint within "
             "tolerance)") in text
     assert "- lstm5: trained on `bbbbbbbbbbbbbbbb…`, **DIFFERS" in text
