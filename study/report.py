@@ -263,8 +263,7 @@ def winners_table(result: StudyResult, regs: list[Regime]) -> str:
 def regime_definitions(result: StudyResult, regs: list[Regime]) -> str:
     """The sentence that says which cells each regime holds and why."""
     if not is_grid(result.cells):
-        return ("Columns: every record, then each record "
-                f"(the first {MAX_RECORD_COLUMNS}).")
+        return f"Columns: all records, then each record (at most {MAX_RECORD_COLUMNS})."
     use = friction_use(result)
     parts = []
     for r in regs:
@@ -710,8 +709,8 @@ def render(result: StudyResult, figure_files: dict[str, Any]) -> str:
     regs = regimes(result)
     out += ["## Who wins where", "",
             _what(result), "",
-            "Mean RMSE of vy [m/s] over each regime's cells; the winner of each column in bold "
-            "and in the last row"
+            "Mean RMSE of vy [m/s] over the cells of each column; the winner of each column in "
+            "bold and in the last row"
             + (f" (oracles {ORACLE_MARK} are shown but not ranked)" if _oracles(result) else "")
             + ". Rows: best overall first.", "",
             winners_table(result, regs), "", regime_definitions(result, regs), ""]
