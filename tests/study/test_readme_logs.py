@@ -66,9 +66,12 @@ def test_readme_walkthrough_with_glitches_and_no_friction(tmp_path, monkeypatch)
                      r"21\.001 s; marked as missing", res.output), res.output
     report = (tmp_path / "out" / "report.md").read_text()
     assert "3 sample(s) at t = 7.001, 16.001, 21.001 s; marked as missing" in report
-    # One row per segment, the estimators as columns, no speed x mu grid.
-    assert "| cell | kinematic | ekf | luenberger |" in report
-    assert "| lc_turning/lane change |" in report and "km/h ×" not in report
+    # One row per segment, the estimators as columns (the appendix), no speed x mu grid.
+    appendix = (tmp_path / "out" / "appendix.md").read_text()
+    header = next(ln for ln in appendix.splitlines() if ln.startswith("| cell | "))
+    assert sorted(h.strip() for h in header.strip("|").split("|")[1:]) == [
+        "ekf", "kinematic", "luenberger"]  # best first
+    assert "| lc_turning/lane change |" in appendix and "km/h ×" not in report + appendix
     assert (tmp_path / "out" / "figures" / "vy_lc_turning.png").is_file()
     # With the glitches marked missing the estimates are those of the clean log to within
     # a few mm/s (27,900 deg on three samples took the observers' RMSE x150 before).
