@@ -1,8 +1,13 @@
 """A run's data outputs and its provenance record.
 
-:func:`write_outputs` writes ``metrics.csv``, ``metrics.parquet``, ``estimates.parquet`` and
-the manifest, atomically and only into a folder that may be written
+:func:`write_outputs` writes ``metrics.csv``, ``metrics.parquet``, ``estimates.parquet``,
+``timings.csv`` and the manifest, atomically and only into a folder that may be written
 (:func:`study.outdir.check_out_dir`); :func:`run_provenance` is the provenance of a run.
+
+What differs from one run of the same code and data to the next (the compute cost per step, the
+start time, the machine) is kept out of ``metrics.*`` and the manifest: it goes to
+``timings.csv`` here and ``timings.md`` (:func:`study.report.write_report`), which
+``reports/.gitignore`` leaves out, so rerunning the reference study leaves a clean checkout.
 """
 
 from __future__ import annotations
@@ -15,6 +20,12 @@ from study.execute import default_workers
 from study.outdir import KIND_KEY, MANIFEST, check_out_dir
 from study.provenance import git_commit, machine, now_utc, package_version
 from study.result import StudyResult
+
+#: Metrics that are timings (they differ from run to run): ``timings.csv``, not ``metrics.*``.
+TIMING_METRICS = ("us_per_step",)
+#: The run's timings (tidy, as ``metrics.csv``) and its record (``study.report``): not committed.
+TIMINGS_CSV = "timings.csv"
+TIMINGS_MD = "timings.md"
 
 
 def run_provenance(entries, done, ds_hash, dataset, extra, workers, scheduler):
@@ -41,11 +52,14 @@ def run_provenance(entries, done, ds_hash, dataset, extra, workers, scheduler):
 
 
 def write_outputs(result: StudyResult, out_dir: str | Path, kind: str = "study") -> list[Path]:
-    """Write ``metrics.csv``, ``metrics.parquet``, ``estimates.parquet`` and the manifest.
+    """Write ``metrics.csv``, ``metrics.parquet``, ``estimates.parquet``, ``timings.csv`` and
+    the manifest.
 
     Each file is written atomically, and only into a folder that is new, empty or one of ours
     of the same kind (:func:`study.outdir.check_out_dir`); the manifest
-    (:data:`study.outdir.MANIFEST`) marks the folder as a ``kind`` output folder.
+    (:data:`study.outdir.MANIFEST`) marks the folder as a ``kind`` output folder. The timing
+    rows (:data:`TIMING_METRICS`) go to :data:`TIMINGS_CSV` only, so every other file is the
+    same bytes on a rerun.
 
     Parameters
     ----------
@@ -57,13 +71,15 @@ def write_outputs(result: StudyResult, out_dir: str | Path, kind: str = "study")
         The kind of run, recorded in the manifest.
     """
     out = check_out_dir(out_dir, kind)
-    files = [cache_mod.write_csv_atomic(result.metrics, out / "metrics.csv"),
-             cache_mod.write_parquet_atomic(result.metrics, out / "metrics.parquet"),
+    timing = result.metrics["metric"].isin(TIMING_METRICS)
+    metrics = result.metrics[~timing].reset_index(drop=True)
+    files = [cache_mod.write_csv_atomic(metrics, out / "metrics.csv"),
+             cache_mod.write_parquet_atomic(metrics, out / "metrics.parquet"),
              cache_mod.write_parquet_atomic(result.estimates, out / "estimates.parquet")]
+    cache_mod.write_csv_atomic(result.metrics[timing].reset_index(drop=True), out / TIMINGS_CSV)
     manifest = {KIND_KEY: kind, "study": result.name,
                 "estimators": [e.name for e in result.estimators],
                 "cells": [str(c) for c in result.cells["cell"]],
-                "started": result.provenance.get("started"),
                 "files": {p.name: cache_mod.file_sha256(p) for p in files}}
     files.append(cache_mod.write_text_atomic(json.dumps(manifest, indent=2, sort_keys=True),
                                              out / MANIFEST))

@@ -43,6 +43,9 @@ def truth_table(samples: pd.DataFrame) -> pd.DataFrame:
                                           col("true_vy"), col("true_yaw_rate"), out["mu"])
     out["ay"] = col("ay")
     out["yaw_rate"] = col("yaw_rate")
+    # The report's regimes read the lateral acceleration (dvy/dt + yaw rate * vx) from it.
+    if "true_yaw_rate" in samples.columns:
+        out["true_yaw_rate"] = samples["true_yaw_rate"].to_numpy()
     return out
 
 

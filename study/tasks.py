@@ -33,8 +33,6 @@ from vehicle.config import ConfigError
 STUDY_DEFAULTS = ("vehicle", "sensor_spec")
 #: Samples of the untimed warm-up run before the timed one.
 WARM_SAMPLES = 50
-#: Samples of the timed run of an estimator whose estimate comes from the step loop (20 s).
-TIMED_SAMPLES = 4000
 
 
 @dataclass(frozen=True)
@@ -333,9 +331,9 @@ def estimate_task(entry: EstimatorEntry, stream: pd.DataFrame) -> dict[str, Any]
     -------
     dict
         ``frame`` (DataFrame: ``t``, the outputs, ``nis``/``nis_dof`` where available) or None,
-        ``us_per_step`` (wall time of ``run`` per sample [µs], on the first
-        :data:`TIMED_SAMPLES` samples for estimators with a NIS), ``error`` (None or the
-        message), ``provenance`` (see :func:`estimator_provenance`).
+        ``us_per_step`` (wall time of ``run`` per sample [µs]), ``error`` (None or the
+        message), ``provenance`` (see :func:`estimator_provenance`), ``events`` (the
+        estimator's ``events_`` as ``[t, message]`` pairs, or None).
     """
     return _estimate(entry, stream, None)[0]
 
