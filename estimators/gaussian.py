@@ -62,11 +62,11 @@ from estimators.base import Tags
 from estimators.codegen import Layout, ScanFunction, compiled_scan
 from estimators.gaussian_step import (
     CHANNELS,
-    CONSTS,
     MAX_STEP_S,
     OUT,
     ROW,
     carry_layout,
+    consts_layout,
     full_step,
 )
 from estimators.kalman_update import gated_adaptive_update, leading_minors
@@ -186,8 +186,13 @@ class GaussianFilter(ScanEstimator):
     row_layout = ROW
     out_layout = OUT
     _kind: ClassVar[str] = ""
+    #: The shipped tuning the filter starts from when told none (default: its own ``_kind``).
+    _noise_kind: ClassVar[str | None] = None
     #: The step takes the estimated vx as an extra input after :class:`Input` (linear KF).
     _schedules_on_vx: ClassVar[bool] = False
+    #: The road friction is a state (:mod:`estimators.friction`; :func:`full_step`'s
+    #: ``friction``).
+    _friction: ClassVar[bool] = False
     _parameter_constraints = {
         "vehicle": vehicle_file(),
         "mu_nominal": Interval(0, 1.5, closed="right"),
@@ -291,7 +296,8 @@ class GaussianFilter(ScanEstimator):
             return fitted
         if self.noise is not None:
             return cached_load(load_noise, self.noise)
-        return cached_load(load_noise, self._kind if self._kind in _shipped_noise() else "default")
+        kind = self._noise_kind or self._kind
+        return cached_load(load_noise, kind if kind in _shipped_noise() else "default")
 
     def fit(self, streams: Iterable[pd.DataFrame],
             truths: Iterable[pd.DataFrame] | None = None) -> Self:
@@ -330,13 +336,19 @@ class GaussianFilter(ScanEstimator):
         self.adapt_tau_s_ = noise.adapt_time_constant_s
         key = (type(self), self._graph_key())
         if key not in _SCANS:
-            model = single_track(params, self.mu_nominal, self.low_speed_m_s)
+            model = self.model_of(params)
             step = self.build_step(model)
-            _SCANS[key] = compiled_scan(full_step(step, self.limits_, step.size1_in(2),
-                                                  self._schedules_on_vx, f"{self._kind}_full"))
+            _SCANS[key] = compiled_scan(full_step(
+                step, self.limits_, step.size1_in(2), self._schedules_on_vx,
+                f"{self._kind}_full", friction=self._friction,
+                utilisation=model.utilisation if self._friction else None))
         self.scan_key_ = key
-        self.carry_layout_ = carry_layout(self._n_u())
+        self.carry_layout_ = carry_layout(self._n_u(), self._friction)
         super()._reset()
+
+    def model_of(self, params: SingleTrackParams) -> SingleTrackModel:
+        """The single-track model the filter runs on (road friction ``mu_nominal``)."""
+        return single_track(params, self.mu_nominal, self.low_speed_m_s)
 
     def _n_u(self) -> int:
         """Inputs of the filter's step (the linear KF adds its scheduling speed)."""
@@ -354,12 +366,15 @@ class GaussianFilter(ScanEstimator):
         std = noise.measurement_std if self.measurement_std is None else self.measurement_std
         r_var = np.asarray(std, float) ** 2
         lo, hi = (np.asarray(b, float) ** 2 for b in noise.std_bounds)
-        p0 = np.zeros(N_X)
+        n_x = N_X + int(self._friction)
+        p0 = np.zeros(n_x)
         p0[[State.VX, State.VY, State.YAW_RATE]] = np.asarray(self.initial_std, float) ** 2
         p0[State.YAW_RATE_BIAS] = noise.initial_yaw_rate_bias_std_rad_s**2
         p0[State.AY_BIAS] = noise.initial_ay_bias_std_m_s2**2
-        consts = CONSTS.values({
-            "q": np.asarray(q, float),
+        extra = self._extra_consts(p0) if self._friction else {}
+        q = np.concatenate([np.asarray(q, float), extra.pop("q_extra", [])])
+        consts = consts_layout(self._friction).values({
+            "q": q, **extra,
             # An explicit prior outside the file's bounds widens them: the prior is always
             # allowed.
             "r_lo": np.minimum(lo, r_var), "r_hi": np.maximum(hi, r_var),
@@ -374,11 +389,17 @@ class GaussianFilter(ScanEstimator):
                             "rest_r_var": r_var})
         return carry, consts
 
+    def _extra_consts(self, p0: np.ndarray) -> dict[str, Any]:
+        """The friction filter's constants (:data:`estimators.gaussian_step.FRICTION_CONSTS`)
+        and its ``q_extra``; fills its initial variance into ``p0``."""
+        raise NotImplementedError
+
     def _record(self, t: float, z: np.ndarray, out: np.ndarray) -> None:
         raw = {ch: float(z[CHANNELS.index(ch)]) for ch in GUARD_CHANNELS}
-        record_guard_events(self.limits_, self.events_, self.rejected_, t, raw, out, OUT)
+        lay = self.out_layout
+        record_guard_events(self.limits_, self.events_, self.rejected_, t, raw, out, lay)
         meas = (CHANNELS.index("yaw_rate"), CHANNELS.index("ay"), CHANNELS.index("vx"))
-        rej, first = out[OUT["gate_rejected"]], out[OUT["gate_first"]]
+        rej, first = out[lay["gate_rejected"]], out[lay["gate_first"]]
         for ch in range(N_Y):
             if rej[ch] > 0:
                 name = Output(ch).name.lower()
@@ -386,10 +407,18 @@ class GaussianFilter(ScanEstimator):
                 if first[ch] > 0:
                     self.events_.append((t, f"{name} gated: innovation beyond the gate (value "
                                             f"{float(z[meas[ch]]):.4g})"))
-        if out[OUT.index("reinit")] > 0:
-            vy = float(out[OUT.index("reinit_vy")])
-            minors = [float(v) for v in out[OUT["minors"]]]
+        if out[lay.index("reinit")] > 0:
+            vy = float(out[lay.index("reinit_vy")])
+            minors = [float(v) for v in out[lay["minors"]]]
             self.events_.append((t, f"re-initialised: vy={vy!r}, minors={minors!r}"))
+        if self._friction:
+            if out[lay.index("held_first")] > 0:
+                self.events_.append((t, f"vy held to the kinematic envelope (update gave "
+                                        f"{float(out[lay.index('held_vy')]):.4g} m/s)"))
+            if out[lay.index("spin_first")] > 0:
+                self.events_.append((t, "spin: the sideslip estimate stays at the kinematic "
+                                        "envelope (the car is sliding beyond what the model "
+                                        "follows)"))
 
     def _substeps(self, t: np.ndarray, z: np.ndarray, dt: np.ndarray
                   ) -> tuple[np.ndarray, None]:
@@ -407,8 +436,9 @@ class GaussianFilter(ScanEstimator):
 
     @property
     def P_(self) -> np.ndarray:
-        """Current covariance, shape (5, 5)."""
-        return self.carried("P").reshape(N_X, N_X, order="F")
+        """Current covariance, shape (n, n) (n = 5, or 6 with the friction state)."""
+        n = N_X + int(self._friction)
+        return self.carried("P").reshape(n, n, order="F")
 
     @property
     def r_std_(self) -> np.ndarray:

@@ -20,7 +20,7 @@ import math
 import casadi as ca
 
 from estimators.codegen import Layout
-from estimators.model import N_U, N_X, N_Y, Input, Output, State
+from estimators.model import MU, N_U, N_X, N_Y, Input, Output, State
 from estimators.robust import (
     FINITE_MAX,
     GUARD_CARRY,
@@ -43,20 +43,46 @@ REST_STD = {State.VY: 0.02, State.YAW_RATE: 0.005}
 #: The readings of a row, in :attr:`GaussianFilter.required_channels` order.
 CHANNELS = ("steering_wheel_angle", "ax", "yaw_rate", "ay", "vx")
 ROW = row_layout(len(CHANNELS))
-OUT = Layout({"y": 4, "flagged": 1, **GUARD_FLAGS, "gate_rejected": N_Y, "gate_first": N_Y,
-              "reinit": 1, "reinit_vy": 1, "minors": N_X, "nis": 1, "nis_dof": 1})
+#: The friction-adaptive filter's extra fields (:func:`full_step` with ``friction``): carried
+#: (the measured excitation integral of the envelope, how long vy has been held at the
+#: envelope, whether a spin is flagged), constants (the envelope, the friction state's bounds,
+#: the utilisation schedule of Q) and per-sample flags.
+FRICTION_CARRY = {"budget": 1, "held_s": 1, "held": 1, "spin": 1}
+FRICTION_CONSTS = {"x0": N_X + 1, "tan_beta_max": 1, "envelope_margin": 1, "mu_lo": 1,
+                   "mu_hi": 1, "mu_var_hi": 1, "q_util_gain": 1, "q_mu_util": 1,
+                   "learn_lo": 1, "learn_hi": 1, "util_mu_ref": 1, "spin_hold_s": 1}
+FRICTION_FLAGS = {"held": 1, "held_first": 1, "spin_first": 1, "held_vy": 1}
 
 
-def carry_layout(n_u: int) -> Layout:
+def out_layout(friction: bool = False) -> Layout:
+    """Per-sample outputs: ``y`` (vy, vx, yaw rate, var vy[, mu, var mu]) and the flags."""
+    n_x = N_X + int(friction)
+    return Layout({"y": 6 if friction else 4, "flagged": 1, **GUARD_FLAGS,
+                   "gate_rejected": N_Y, "gate_first": N_Y, "reinit": 1, "reinit_vy": 1,
+                   "minors": n_x, "nis": 1, "nis_dof": 1,
+                   **(FRICTION_FLAGS if friction else {})})
+
+
+def carry_layout(n_u: int, friction: bool = False) -> Layout:
     """Fields carried from sample to sample (``n_u`` inputs of the filter's step)."""
-    return Layout({"x": N_X, "P": N_X * N_X, "u": n_u, "r_var": N_Y, "rest_r_var": N_Y,
+    n_x = N_X + int(friction)
+    return Layout({"x": n_x, "P": n_x * n_x, "u": n_u, "r_var": N_Y, "rest_r_var": N_Y,
                    "n_adapted": N_Y, "n_rest": N_Y, **GUARD_CARRY, "started": 1,
                    "resting": 1, "gated_run": N_Y, "nll": 1, "nis_sum": 1, "nis_dof_sum": 1,
-                   "nis": 1, "nis_dof": 1, "innovation": N_Y, "in_sub": 1, "sched_speed": 1})
+                   "nis": 1, "nis_dof": 1, "innovation": N_Y, "in_sub": 1, "sched_speed": 1,
+                   **(FRICTION_CARRY if friction else {})})
 
 
-CONSTS = Layout({"q": N_X, "r_lo": N_Y, "r_hi": N_Y, "gate2": 1, "p0": N_X * N_X,
-                 "ratio": 1, "tau": 1, "max_abs_vy": 1, "adaptive": 1})
+def consts_layout(friction: bool = False) -> Layout:
+    """The constants of a stream (noise, bounds, gate, initial covariance, limits)."""
+    n_x = N_X + int(friction)
+    return Layout({"q": n_x, "r_lo": N_Y, "r_hi": N_Y, "gate2": 1, "p0": n_x * n_x,
+                   "ratio": 1, "tau": 1, "max_abs_vy": 1, "adaptive": 1,
+                   **(FRICTION_CONSTS if friction else {})})
+
+
+OUT = out_layout()
+CONSTS = consts_layout()
 
 
 def _not(c):
@@ -64,15 +90,41 @@ def _not(c):
 
 
 def full_step(step: ca.Function, guard: GuardLimits, n_u: int, schedules_on_vx: bool,
-              name: str) -> ca.Function:
+              name: str, friction: bool = False,
+              utilisation: ca.Function | None = None) -> ca.Function:
     """The symbolic full step ``(carry, row, consts) -> (carry_next, row_out)``.
 
     ``step`` is the filter's propagation and gated adaptive update
-    (:meth:`GaussianFilter.step_function`); ``guard`` gives the plausibility limits.
+    (:meth:`GaussianFilter.step_function`); ``guard`` gives the plausibility limits. With
+    ``friction`` (the friction-adaptive filter, :mod:`estimators.friction`) the state has the
+    road friction :data:`estimators.model.MU` after the offsets, and the step adds:
+
+    * the friction state held within ``[mu_lo, mu_hi]`` and its variance at most
+      ``mu_var_hi`` (the row and column of P scaled, which keeps P positive definite);
+    * the tyre utilisation ``u`` of the estimate before the sample (``utilisation``, the
+      model's :attr:`estimators.model.SingleTrackModel.utilisation`: linear force demand over
+      the available peak, at the friction estimate or ``util_mu_ref`` if lower), clipped at
+      2, which schedules
+    * process noise: ``q_vy, q_r (1 + q_util_gain u^2)`` (the model's error grows towards the
+      limit) and ``q_mu (1 + q_mu_util u^2)`` (friction changes are seen only where the
+      tyres work);
+    * a partial update of the friction (Brink's partial-update Kalman filter): the update's
+      change of mu is taken with weight ``beta = clip((u - learn_lo) / (learn_hi -
+      learn_lo), 0, 1)``, ``P+ = G P_kf G + (1 - beta)^2 P-_mumu e e'`` (``G = diag(1, ...,
+      beta)``): in the linear range, where the tyre force hardly depends on friction, the
+      model's other errors are not taken for a friction change;
+    * the kinematic envelope as a state constraint: ``|vy| <= envelope_margin +
+      min(tan_beta_max |vx|, integral of |ay - r vx| dt)`` (measured readings), imposed by
+      projecting the estimate onto the bound along its covariance
+      (``x <- x - P e (vy - bound) / P_vy,vy``; P kept: conservative), each run of held
+      samples an event; ``spin_hold_s`` at the bound in a row flags a spin (an event).
     """
-    lay = carry_layout(n_u)
-    carry_sym, row_sym, const_sym = lay.symbol("carry"), ROW.symbol("row"), CONSTS.symbol("c")
-    c, r, k = lay.split(carry_sym), ROW.split(row_sym), CONSTS.split(const_sym)
+    lay = carry_layout(n_u, friction)
+    n_x = N_X + int(friction)
+    consts = consts_layout(friction)
+    out_lay = out_layout(friction)
+    carry_sym, row_sym, const_sym = lay.symbol("carry"), ROW.symbol("row"), consts.symbol("c")
+    c, r, k = lay.split(carry_sym), ROW.split(row_sym), consts.split(const_sym)
     t, dt, dt_sub, final = r["t"], r["dt"], r["h"], r["final"]
     value = {ch: r["value"][i] for i, ch in enumerate(CHANNELS)}
     ok = {ch: r["ok"][i] for i, ch in enumerate(CHANNELS)}
@@ -80,7 +132,7 @@ def full_step(step: ca.Function, guard: GuardLimits, n_u: int, schedules_on_vx: 
     swa_ok, vx_ok = passed["steering_wheel_angle"], passed["vx"]
     yaw_ok, ay_ok = passed["yaw_rate"], passed["ay"]
     vx, yaw, ay = value["vx"], value["yaw_rate"], value["ay"]
-    x, p = c["x"], ca.reshape(c["P"], N_X, N_X)
+    x, p = c["x"], ca.reshape(c["P"], n_x, n_x)
     # Inputs: a missing one is held at its last value.
     u_new = ca.SX(c["u"])
     u_new[Input.ROAD_WHEEL_ANGLE] = ca.if_else(swa_ok, value["steering_wheel_angle"] / k["ratio"],
@@ -94,7 +146,7 @@ def full_step(step: ca.Function, guard: GuardLimits, n_u: int, schedules_on_vx: 
     at_rest = motion == MOTION_CODE[Motion.REST]
     meas = [yaw, ay, vx]
     meas_ok = [yaw_ok, ay_ok, vx_ok]
-    p0 = ca.reshape(k["p0"], N_X, N_X)
+    p0 = ca.reshape(k["p0"], n_x, n_x)
 
     def initialise(x_from, started):
         xi = ca.SX(x_from)
@@ -104,6 +156,8 @@ def full_step(step: ca.Function, guard: GuardLimits, n_u: int, schedules_on_vx: 
         if not started:
             xi[State.YAW_RATE_BIAS] = 0.0
             xi[State.AY_BIAS] = 0.0
+            if friction:
+                xi[MU] = k["x0"][MU]
         return xi
 
     base = dict(c)
@@ -120,7 +174,7 @@ def full_step(step: ca.Function, guard: GuardLimits, n_u: int, schedules_on_vx: 
     xb[State.VY] = x[State.VY] * ca.exp(-dt / REST_VY_TIME_CONSTANT_S)
     xb[State.YAW_RATE] = 0.0
     xb[State.VX] = ca.if_else(vx_ok, vx, x[State.VX])
-    pb = ca.SX.zeros(N_X, N_X)
+    pb = ca.SX.zeros(n_x, n_x)
     pb[State.YAW_RATE_BIAS:, State.YAW_RATE_BIAS:] = p[State.YAW_RATE_BIAS:,
                                                        State.YAW_RATE_BIAS:]
     pb[State.VX, State.VX] = c["r_var"][Output.VX]
@@ -164,8 +218,21 @@ def full_step(step: ca.Function, guard: GuardLimits, n_u: int, schedules_on_vx: 
     lam_c = ca.vertcat(*[ca.if_else(adapt_c[i], ca.fmax(1.0 / n_adapted[i],
                                                         ca.fmin(dt / k["tau"], 1.0)), 0.0)
                          for i in range(N_Y)])
+    q = k["q"]
+    if friction:
+        # Utilisation at the estimated friction, but never below what a road of util_mu_ref
+        # would give: a friction estimate too high (a dry-road start on ice) must not hide
+        # that the tyres work.
+        x_u = ca.SX(x0)
+        x_u[MU] = ca.fmin(x0[MU], k["util_mu_ref"])
+        util = ca.fmin(utilisation(x_u, u_new), 2.0)
+        grow = 1.0 + k["q_util_gain"] * util * util
+        q = ca.SX(k["q"])
+        q[State.VY] = k["q"][State.VY] * grow
+        q[State.YAW_RATE] = k["q"][State.YAW_RATE] * grow
+        q[MU] = k["q"][MU] * (1.0 + k["q_mu_util"] * util * util)
     x_new, p_new, nu, nis, minors, accepted, r_new, log_det = step(
-        x0, ca.reshape(c["P"], N_X, N_X), c["u"], u_new, dt_sub, z_in, mask, k["q"], c["r_var"],
+        x0, ca.reshape(c["P"], n_x, n_x), c["u"], u_new, dt_sub, z_in, mask, q, c["r_var"],
         k["gate2"] * ca.SX.ones(N_Y), lam_c, k["r_lo"], k["r_hi"])
     took = [ca.logic_and(mask[i], accepted[i] > 0) for i in range(N_Y)]
     rej_c = ca.vertcat(*[ca.logic_and(mask[i], _not(accepted[i] > 0)) for i in range(N_Y)])
@@ -175,12 +242,27 @@ def full_step(step: ca.Function, guard: GuardLimits, n_u: int, schedules_on_vx: 
     dof = took[0] + took[1] + took[2]
     outs = ca.vertcat(x_new, ca.vec(p_new), nu, nis, minors, accepted, r_new, log_det)
     finite = all_of(*[ca.fabs(outs[i]) <= FINITE_MAX for i in range(outs.numel())])
-    healthy = all_of(*[minors[i] > 0 for i in range(N_X)],
+    healthy = all_of(*[minors[i] > 0 for i in range(n_x)],
                    ca.fabs(x_new[State.VY]) < k["max_abs_vy"], finite)
     some = dof > 0
+    extra: dict = {}
+    held = held_first = spin_first = 0.0
+    vy_update = x_new[State.VY]
+    if friction:
+        beta = ca.fmin(ca.fmax((util - k["learn_lo"]) / (k["learn_hi"] - k["learn_lo"]), 0.0),
+                       1.0)
+        gain = ca.SX.ones(n_x)
+        gain[MU] = beta
+        prior_var = p[MU, MU] + q[MU] * dt_sub
+        x_new = ca.SX(x_new)
+        x_new[MU] = x0[MU] + beta * (x_new[MU] - x0[MU])
+        p_new = ca.diag(gain) @ p_new @ ca.diag(gain)
+        p_new[MU, MU] = p_new[MU, MU] + (1.0 - beta) ** 2 * prior_var
+        x_new, p_new, extra, (held, held_first, spin_first) = _friction_limits(
+            x_new, p_new, c, k, dt, final, value, passed)
     moving = dict(
         base, x=ca.if_else(healthy, x_new, initialise(x0, True)),
-        P=ca.if_else(healthy, ca.vec(p_new), ca.vec(p0)),
+        P=ca.if_else(healthy, ca.vec(p_new), ca.vec(p0)), **extra,
         r_var=ca.if_else(ca.logic_and(healthy, k["adaptive"]), r_new, c["r_var"]),
         n_adapted=n_adapted, gated_run=gated_c,
         nll=c["nll"] + ca.if_else(some, 0.5 * (dof * math.log(2.0 * math.pi) + log_det + nis),
@@ -196,20 +278,66 @@ def full_step(step: ca.Function, guard: GuardLimits, n_u: int, schedules_on_vx: 
     sub_next = ca.if_else(all_of(started, forward), lay.join(sub), carry_sym)
     carry_next = ca.if_else(final, done, sub_next)
     new = lay.split(carry_next)
-    p_next = ca.reshape(new["P"], N_X, N_X)
+    p_next = ca.reshape(new["P"], n_x, n_x)
     y = ca.vertcat(new["x"][State.VY], new["x"][State.VX], new["x"][State.YAW_RATE],
                    p_next[State.VY, State.VY])
+    if friction:
+        y = ca.vertcat(y, new["x"][MU], p_next[MU, MU])
     in_motion = all_of(started, forward)
     in_rest = all_of(started, _not(forward))
     rejected = ca.if_else(in_motion, rej_c, ca.if_else(in_rest, rej_b, zeros_y))
     reinit = ca.logic_and(in_motion, _not(healthy))
-    row_out = OUT.join({
-        "y": y, "flagged": ca.logic_or(ca.logic_or(guard_flagged(gflags), reinit),
-                                       ca.logic_or(ca.logic_or(rejected[0], rejected[1]),
-                                                   rejected[2])), **gflags,
+    flagged = ca.logic_or(ca.logic_or(guard_flagged(gflags), reinit),
+                          ca.logic_or(ca.logic_or(rejected[0], rejected[1]), rejected[2]))
+    flags: dict = {}
+    if friction:
+        held_first = ca.logic_and(in_motion, held_first)
+        spin_first = ca.logic_and(in_motion, spin_first)
+        flagged = ca.logic_or(flagged, ca.logic_or(held_first, spin_first))
+        flags = {"held": ca.logic_and(in_motion, held), "held_first": held_first,
+                 "spin_first": spin_first, "held_vy": vy_update}
+    row_out = out_lay.join({
+        "y": y, "flagged": flagged, **gflags, **flags,
         "gate_rejected": rejected,
         "gate_first": ca.if_else(in_motion, first_c, ca.if_else(in_rest, first_b, zeros_y)),
         "reinit": reinit, "reinit_vy": x_new[State.VY],
         "minors": minors, "nis": new["nis"], "nis_dof": new["nis_dof"]})
     return ca.Function(name, [carry_sym, row_sym, const_sym], [carry_next, row_out],
                        ["carry", "row", "consts"], ["carry_next", "row_out"])
+
+
+def _friction_limits(x, p, c, k, dt, final, value, passed):
+    """The friction filter's bounds on its estimate after an update (see :func:`full_step`).
+
+    Returns the state and covariance, the carried fields, and the flags (held at the
+    envelope, first of a run of held samples, first sample of a spin).
+    """
+    x = ca.SX(x)
+    p = ca.SX(p)
+    # Friction within its bounds; its variance capped by scaling its row and column.
+    x[MU] = ca.fmin(ca.fmax(x[MU], k["mu_lo"]), k["mu_hi"])
+    scale = ca.sqrt(ca.fmin(1.0, k["mu_var_hi"] / ca.fmax(p[MU, MU], 1e-300)))
+    d = ca.SX.ones(N_X + 1)
+    d[MU] = scale
+    p = ca.diag(d) @ p @ ca.diag(d)
+    # The kinematic envelope on the measured readings (a missing one adds nothing).
+    vx_m = ca.if_else(passed["vx"], value["vx"], x[State.VX])
+    excite = ca.if_else(ca.logic_and(passed["ay"], passed["yaw_rate"]),
+                        ca.fabs(value["ay"] - value["yaw_rate"] * vx_m), 0.0)
+    budget = c["budget"] + ca.if_else(final, excite * dt, 0.0)
+    bound = k["envelope_margin"] + ca.fmin(k["tan_beta_max"] * ca.fabs(vx_m), budget)
+    vy = x[State.VY]
+    over = ca.fabs(vy) > bound
+    target = ca.if_else(vy > 0, bound, -bound)
+    shift = ca.if_else(over, vy - target, 0.0)
+    # Projection along the covariance: the states correlated with vy move with it.
+    x = x - p[:, State.VY] / ca.fmax(p[State.VY, State.VY], 1e-300) * shift
+    x[State.VY] = ca.if_else(over, target, x[State.VY])
+    x[MU] = ca.fmin(ca.fmax(x[MU], k["mu_lo"]), k["mu_hi"])
+    held_first = ca.logic_and(over, c["held"] < 0.5)
+    held_s = ca.if_else(over, c["held_s"] + dt, 0.0)
+    spin = ca.logic_and(held_s >= k["spin_hold_s"], k["spin_hold_s"] > 0)
+    spin_first = ca.logic_and(spin, c["spin"] < 0.5)
+    carried = {"budget": budget, "held_s": held_s, "held": ca.if_else(over, 1.0, 0.0),
+               "spin": ca.if_else(spin, 1.0, ca.if_else(over, c["spin"], 0.0))}
+    return x, p, carried, (over, held_first, spin_first)

@@ -34,6 +34,7 @@ vehicle file gives a new model.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import IntEnum
 from functools import lru_cache
@@ -74,6 +75,8 @@ class Output(IntEnum):
     VX = 2
 
 
+#: Index of the road-friction state of the friction-adaptive model (after :class:`State`).
+MU = len(State)
 STATE_NAMES: tuple[str, ...] = tuple(s.name.lower() for s in State)
 #: Sensor channels the outputs predict, in :class:`Output` order.
 OUTPUT_CHANNELS: tuple[str, ...] = tuple(o.name.lower() for o in Output)
@@ -154,10 +157,38 @@ def model_params(
     )
 
 
-def axle_force(alpha: ca.SX, axle: AxleTyre) -> ca.SX:
-    """Lateral axle force [N] at slip angle ``alpha`` [rad] (positive force for positive alpha)."""
-    c, d = axle.shape, axle.peak_force_n
+def axle_force(alpha: ca.SX, axle: AxleTyre, friction: ca.SX | float = 1.0,
+               law: str = "magic") -> ca.SX:
+    """Lateral axle force [N] at slip angle ``alpha`` [rad] (positive force for positive alpha).
+
+    Parameters
+    ----------
+    alpha : SX
+        Slip angle [rad].
+    axle : AxleTyre
+        The axle's law; its peak force is scaled by ``friction``.
+    friction : SX or float
+        Road friction relative to the axle's (the friction state of the friction-adaptive
+        model, [1]); 1 leaves the axle's peak as it is.
+    law : {"magic", "saturating"}
+        ``"magic"``: ``D sin(C atan(B alpha))``, which falls past its peak (for ``C > 1``):
+        there the slope, and a linearisation, changes sign. ``"saturating"``: the same law up
+        to its peak (``C atan(B |alpha|) = pi / 2``) and the peak ``D`` beyond, to any slip
+        angle (a brush tyre's force at full sliding, without the small fall of the peak to
+        the sliding friction): identical to ``"magic"`` below the peak, its slope is never
+        negative, so a filter linearised on it never turns its correction around past the
+        peak, at 40 deg of slip as at 4. For ``C <= 1`` the two laws are the same.
+    """
+    c = axle.shape
+    d = friction * axle.peak_force_n
     b = axle.cornering_stiffness_n_rad / (c * d)
+    if law == "saturating":
+        arg = c * ca.atan(b * alpha)
+        if c > 1.0:
+            arg = ca.fmin(ca.fmax(arg, -math.pi / 2), math.pi / 2)
+        return d * ca.sin(arg)
+    if law != "magic":
+        raise ValueError(f"law: expected 'magic' or 'saturating', got {law!r}")
     return d * ca.sin(c * ca.atan(b * alpha))
 
 
@@ -171,12 +202,18 @@ class SingleTrackModel:
     discrete : (x, u, dt) -> x_next
     discrete_jac : (x, u, dt) -> (x_next, dx_next/dx)
     h_jac : (x, u) -> (y, dy/dx)
+    utilisation : (x, u) -> tyre utilisation [1] (:meth:`_utilisation`)
     linear : (x, u) -> (A, B, C, D), the continuous Jacobians of f and h
     """
 
-    def __init__(self, params: ModelParams) -> None:
+    def __init__(self, params: ModelParams, friction_state: bool = False,
+                 law: str = "magic") -> None:
         self.params = params
-        x = ca.SX.sym("x", N_X)
+        self.friction_state = friction_state
+        self.law = law
+        #: Number of states: :class:`State`, plus :data:`MU` with ``friction_state``.
+        self.n_x = N_X + int(friction_state)
+        x = ca.SX.sym("x", self.n_x)
         u = ca.SX.sym("u", N_U)
         dt = ca.SX.sym("dt")
         xdot, y = self._equations(x, u)
@@ -190,25 +227,48 @@ class SingleTrackModel:
         )
         self.h_jac = ca.Function("st_h_jac", [x, u], [y, ca.jacobian(y, x)], ["x", "u"],
                                  ["y", "H"])
+        self.utilisation = ca.Function("st_util", [x, u], [self._utilisation(x, u)],
+                                       ["x", "u"], ["utilisation"])
         self.linear = ca.Function(
             "st_linear", [x, u],
             [ca.jacobian(xdot, x), ca.jacobian(xdot, u), ca.jacobian(y, x), ca.jacobian(y, u)],
             ["x", "u"], ["A", "B", "C", "D"],
         )
 
-    def _equations(self, x: ca.SX, u: ca.SX) -> tuple[ca.SX, ca.SX]:
+    def _slips(self, x: ca.SX, u: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX | float]:
+        """Front and rear slip angles [rad] and the friction the peaks are scaled by [1]."""
         p = self.params
         vx, vy, r = x[State.VX], x[State.VY], x[State.YAW_RATE]
-        delta, ax = u[Input.ROAD_WHEEL_ANGLE], u[Input.AX]
+        delta = u[Input.ROAD_WHEEL_ANGLE]
         lf, lr = p.cog_to_front_axle_m, p.cog_to_rear_axle_m
         # Smooth speed floor instead of an `if`: slip angles stay defined at standstill.
         v = ca.sqrt(vx * vx + p.low_speed_m_s**2)
         alpha_f = delta - ca.atan2(vy + lf * r, v)
         alpha_r = -ca.atan2(vy - lr * r, v)
-        fyf = axle_force(alpha_f, p.front) * ca.cos(delta)
-        fyr = axle_force(alpha_r, p.rear)
+        # With the friction state the axles' peaks follow the estimated road friction.
+        mu = x[MU] if self.friction_state else 1.0
+        return alpha_f, alpha_r, mu
+
+    def _utilisation(self, x: ca.SX, u: ca.SX) -> ca.SX:
+        """Tyre utilisation [1]: the larger axle's linear force demand ``|K alpha|`` over its
+        available peak ``mu D`` (1 where a linear tyre would ask for the peak; the Magic
+        Formula reaches its peak at ``C tan(pi / (2 C))``, about 3.4 for C = 1.3)."""
+        p = self.params
+        alpha_f, alpha_r, mu = self._slips(x, u)
+        return ca.fmax(
+            ca.fabs(p.front.cornering_stiffness_n_rad * alpha_f) / (mu * p.front.peak_force_n),
+            ca.fabs(p.rear.cornering_stiffness_n_rad * alpha_r) / (mu * p.rear.peak_force_n))
+
+    def _equations(self, x: ca.SX, u: ca.SX) -> tuple[ca.SX, ca.SX]:
+        p = self.params
+        vx, vy, r = x[State.VX], x[State.VY], x[State.YAW_RATE]
+        delta, ax = u[Input.ROAD_WHEEL_ANGLE], u[Input.AX]
+        lf, lr = p.cog_to_front_axle_m, p.cog_to_rear_axle_m
+        alpha_f, alpha_r, mu = self._slips(x, u)
+        fyf = axle_force(alpha_f, p.front, mu, self.law) * ca.cos(delta)
+        fyr = axle_force(alpha_r, p.rear, mu, self.law)
         ay = (fyf + fyr) / p.mass_kg
-        xdot = ca.SX.zeros(N_X)
+        xdot = ca.SX.zeros(self.n_x)  # offsets and friction: constants of the model
         xdot[State.VX] = ax + r * vy
         xdot[State.VY] = ay - r * vx
         xdot[State.YAW_RATE] = (lf * fyf - lr * fyr) / p.yaw_inertia_kgm2
@@ -252,8 +312,10 @@ class SingleTrackModel:
             States (vy, yaw_rate[, yaw_rate_bias, ay_bias]), input road-wheel angle, outputs
             (yaw_rate, ay): ``dx/dt = A x + B delta``, ``y = C x + D delta``.
         """
-        x0 = np.zeros(N_X)
+        x0 = np.zeros(self.n_x)
         x0[State.VX] = vx
+        if self.friction_state:
+            x0[MU] = 1.0
         a, b, c, d = (np.asarray(m) for m in self.linear(x0, np.zeros(N_U)))
         s = list(LATERAL_STATES if with_bias else LATERAL_STATES[:2])
         o = [Output.YAW_RATE, Output.AY]
@@ -262,20 +324,27 @@ class SingleTrackModel:
 
 
 @lru_cache(maxsize=32)
-def _cached(vehicle: SingleTrackParams, mu_nominal: float,
-            low_speed_m_s: float) -> SingleTrackModel:
+def _cached(vehicle: SingleTrackParams, mu_nominal: float, low_speed_m_s: float,
+            friction_state: bool, law: str) -> SingleTrackModel:
     # Keyed by the parameters' contents (a frozen dataclass hashes its fields), not by a name:
     # an edited file is a new model.
-    return SingleTrackModel(model_params(vehicle, mu_nominal, low_speed_m_s))
+    return SingleTrackModel(model_params(vehicle, mu_nominal, low_speed_m_s), friction_state,
+                            law)
 
 
 def single_track(
     vehicle: str | Path | SingleTrackParams = DEFAULT_VEHICLE,
     mu_nominal: float = 1.0,
     low_speed_m_s: float = 1.0,
+    friction_state: bool = False,
+    law: str = "magic",
 ) -> SingleTrackModel:
     """The (cached) model for a vehicle name, TOML path or parameters; see :func:`model_params`.
 
-    The file is read on every call, so the cache follows its current contents.
+    With ``friction_state`` the road friction is a sixth state (:data:`MU`, relative to
+    ``mu_nominal``) that scales both axles' peaks; ``law`` is the axle law
+    (:func:`axle_force`). The file is read on every call, so the cache follows its current
+    contents.
     """
-    return _cached(load_single_track(vehicle), float(mu_nominal), float(low_speed_m_s))
+    return _cached(load_single_track(vehicle), float(mu_nominal), float(low_speed_m_s),
+                   bool(friction_state), str(law))

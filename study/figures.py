@@ -52,11 +52,11 @@ PALETTE: dict[str, str] = {
     "luenberger": "#2ca02c", "sliding_mode": "#bcbd22", "kinematic": "#7f7f7f",
     "lstm": "#d62728", "lstm5": "#ff9896", "gru": "#8c564b",
     "ffn": "#ff7f0e", "tdnn": "#1a2a6c", "tcn": "#e377c2", "portable": "#006d5b",
-    "hybrid": "#5e3c99", "hybrid_ekf": "#c51b7d",
+    "hybrid": "#5e3c99", "hybrid_ekf": "#c51b7d", "ekf_mu": "#000080",
 }
 #: Estimator families: one row of panels each in the time figures, in this order.
 FAMILIES: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("Kalman filters", ("ekf", "ukf", "linear_kf")),
+    ("Kalman filters", ("ekf", "ekf_mu", "ukf", "linear_kf")),
     ("observers", ("luenberger", "sliding_mode", "kinematic")),
     ("recurrent nets", ("lstm", "lstm5", "gru")),
     ("window nets", ("ffn", "tdnn", "tcn", "portable")),

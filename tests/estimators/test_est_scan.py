@@ -17,6 +17,7 @@ import pytest
 
 from estimators import codegen, gaussian, gaussian_step, kinematic, observers
 from estimators.ekf import EKF
+from estimators.friction import FrictionEKF
 from estimators.kinematic import KinematicIntegrator
 from estimators.linear_kf import LinearKF
 from estimators.luenberger import LuenbergerObserver
@@ -32,6 +33,7 @@ ESTIMATORS = {
     "ekf": EKF,
     "ukf": UKF,
     "linear_kf": LinearKF,
+    "ekf_mu": FrictionEKF,
     "ekf_not_adaptive": lambda: EKF(adaptive=False),
     # A divergence bound the stream's vy exceeds: re-initialisations happen.
     "ekf_reinit": lambda: EKF(max_abs_vy_m_s=0.05),
