@@ -28,7 +28,7 @@ from estimators.noise import load_noise
 from estimators.testing import synthetic_stream
 
 #: The classical estimators of issue 10, and the linear KF.
-CLASSICAL = ("kinematic", "luenberger", "sliding_mode", "ekf", "ukf", "linear_kf")
+CLASSICAL = ("kinematic", "luenberger", "sliding_mode", "ekf", "ekf_mu", "ukf", "linear_kf")
 
 
 def naive(kind: str, stream) -> float:
