@@ -133,7 +133,7 @@ class FrictionEKF(EKF):
         mu_bounds: tuple[float, float] = (0.1, 1.3),
         mu_process_noise: float = 1e-4,
         mu_process_util: float = 300.0,
-        utilisation_q_gain: float = 10.0,
+        utilisation_q_gain: float = 1.0,
         max_sideslip_deg: float = 20.0,
         envelope_margin_m_s: float = 0.4,
         spin_hold_s: float = 0.5,

@@ -120,8 +120,6 @@ def noise_to_toml(noise: FilterNoise, header: str = "") -> str:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Command line: tune one filter on a dataset folder and write its noise file."""
-    import estimators
-
     ap = argparse.ArgumentParser(prog="python -m estimators.tuning", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dataset", help="dataset folder (runs.parquet + samples.parquet)")
@@ -134,7 +132,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     streams, _ = read_dataset(args.dataset)
 
     def make(noise: FilterNoise):
-        return estimators.make(args.estimator, vehicle=args.vehicle, noise=noise)
+        return make(args.estimator, vehicle=args.vehicle, noise=noise)
 
     tuned, summary = tune_process_noise(make, load_noise(args.prior), streams, log=print)
     label = args.label or Path(args.dataset).name

@@ -25,6 +25,7 @@ from estimators.learned.checkpoint import LearnedCheckpoint, load, paths
 from estimators.learned.features import PHYSICS_OUTPUTS, FeatureSpec, feature_rows
 from estimators.learned.networks import NumpyNet
 from estimators.lstm.windows import Normalization
+from estimators.registry import make
 from estimators.validation import FileParameter
 
 #: ``run`` evaluates this many windows at a time (bounds memory on long logs).
@@ -179,8 +180,6 @@ class WindowNetEstimator(Estimator):
     def _physics(self, model: _Model) -> Estimator | None:
         if model.features.physics is None:
             return None
-        from estimators.registry import make
-
         phys = make(model.features.physics, **model.features.physics_params)
         missing = [c for c in phys.required_channels if c not in model.features.channels]
         if missing:

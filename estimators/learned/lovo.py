@@ -23,7 +23,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from estimators.learned.train import LearnedTrainConfig, Prepared, test_metrics, train, windows
+from estimators.learned.train import (
+    LearnedTrainConfig,
+    Prepared,
+    load_config,
+    load_samples,
+    test_metrics,
+    train,
+    windows,
+)
 from estimators.lstm.windows import cut_windows, split_windows
 
 _RUN_OFFSET = 10 ** 6
@@ -115,7 +123,6 @@ def main(argv: list[str] | None = None) -> int:
     """
     import argparse
 
-    from estimators.learned.train import load_config, load_samples
 
     p = argparse.ArgumentParser(prog="python -m estimators.learned.lovo",
                                 description="Leave-one-vehicle-out evaluation.")

@@ -51,15 +51,17 @@ import numpy as np
 import pandas as pd
 
 from estimators.learned import checkpoint as ckpt_mod
+from estimators.learned.estimator import make_model, symmetric_head
 from estimators.learned.features import (
     PHYSICS_OUTPUTS,
     FeatureSpec,
     feature_rows,
     fit_mirror_normalization,
 )
-from estimators.learned.networks import KINDS, ArchSpec, parameter_count
+from estimators.learned.networks import KINDS, ArchSpec, NumpyNet, parameter_count
 from estimators.lstm.config import TARGET
 from estimators.lstm.windows import cut_windows, split_windows
+from estimators.registry import make
 from vehicle.channels import BASIC_NAMES
 from vehicle.config import ConfigError, from_mapping, load_toml, param
 
@@ -180,8 +182,6 @@ def physics_estimate(samples: pd.DataFrame, spec: FeatureSpec) -> np.ndarray:
     s = samples.sort_values(["run_id", "t"], kind="stable")
     if spec.physics is None:
         return np.zeros((len(s), len(PHYSICS_OUTPUTS)))
-    from estimators.registry import make
-
     est = make(spec.physics, **spec.physics_params)
     cols = ["t", *est.required_channels]
     out = []
@@ -432,8 +432,6 @@ def train(samples: pd.DataFrame, config: LearnedTrainConfig, *, dataset_hash: st
         "member": member,
     }
     if spec.physics is not None:  # what the physics estimator was when the network learned it
-        from estimators.registry import make
-
         provenance["physics_estimator_params"] = {
             k: (list(v) if isinstance(v, tuple) else v)
             for k, v in make(spec.physics, **spec.physics_params).get_params().items()}
@@ -444,9 +442,6 @@ def test_metrics(prep: Prepared, spec: FeatureSpec, arch: ArchSpec,
                  weights: Mapping[str, np.ndarray] | list) -> dict[str, float]:
     """Held-out-run metrics of the NumPy model (what the estimator runs): RMSE [m/s] of vy and
     of the physics estimate alone, NEES and the 2-sigma coverage."""
-    from estimators.learned.estimator import make_model, symmetric_head
-    from estimators.learned.networks import NumpyNet
-
     members = weights if isinstance(weights, list) else [weights]
     model = make_model([NumpyNet(arch, w) for w in members], spec, prep.norm,
                        prep.target_scale_m_s, {})

@@ -3,8 +3,8 @@ axle law, the tyre utilisation, friction learnt only where the tyres work, the k
 envelope as a state constraint.
 
 Measured on this commit, plant DLC records at 70 km/h (seed 0, default sensors), RMSE of vy
-[m/s] (RMS of the true vy): on mu 0.3 (1.24) -- ekf 1.03, ekf_mu 0.37; on mu 1.0 (0.237) --
-ekf 0.058, ekf_mu 0.063; on mu 1.0 with ay + N(0, 4^2) -- ekf 0.058, ekf_mu 0.060.
+[m/s] (RMS of the true vy): on mu 0.3 (1.24) -- ekf 1.03, ekf_mu 0.23; on mu 1.0 (0.237) --
+ekf 0.058, ekf_mu 0.060; on mu 1.0 with ay + N(0, 4^2) -- ekf 0.058, ekf_mu 0.059.
 """
 
 import math
@@ -71,7 +71,7 @@ def test_on_low_friction_the_friction_filter_beats_the_ekf_assuming_dry_road(dlc
     st = dlc70.stream(0)  # mu 0.3: sideslip beyond 10 deg, the EKF's model saturates late
     ekf, _ = _rmse(EKF(), st)
     ours, out = _rmse(FrictionEKF(), st)
-    assert ours < 0.5 * ekf  # measured 0.36
+    assert ours < 0.4 * ekf  # measured 0.22
     # Friction learnt where the tyres work (the plant's own utilisation from the truth).
     util = np.abs(np.gradient(st["true_vy"].to_numpy(), st["t"].to_numpy())
                   + st["true_yaw_rate"].to_numpy() * st["true_vx"].to_numpy()) / (0.3 * 9.81)
@@ -87,8 +87,8 @@ def test_on_a_dry_road_the_friction_filter_stays_near_the_ekf(dlc70):
     ekf, _ = _rmse(EKF(), st)
     ours, out = _rmse(FrictionEKF(), st)
     truth_rms = float(np.sqrt(np.mean(st["true_vy"] ** 2)))
-    # Within 25 % of the EKF (measured +9 %), far below the truth's own size.
-    assert ours < 1.25 * ekf < 0.5 * truth_rms
+    # Within 15 % of the EKF (measured +4 %), far below the truth's own size.
+    assert ours < 1.15 * ekf < 0.5 * truth_rms
 
 
 def test_nothing_is_learnt_where_the_tyres_do_not_work(dlc70):
@@ -110,4 +110,4 @@ def test_the_estimate_stays_in_the_kinematic_envelope_under_heavy_ay_noise(dlc70
     assert np.all(np.abs(out["vy"].to_numpy()) <= bound + 1e-9)
     clean, _ = _rmse(FrictionEKF(), dlc70.stream(1))
     noisy = float(np.sqrt(np.mean((out["vy"] - st["true_vy"]) ** 2)))
-    assert noisy < 1.5 * clean  # measured 0.95
+    assert noisy < 1.5 * clean  # measured 0.99
