@@ -12,7 +12,26 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.text import Text
 from typer.core import TyperGroup
 
+from estimators.lstm.checkpoint import CheckpointError
+from estimators.lstm.config import TrainConfig
+from estimators.registry import UnknownEstimatorError, available, get_class
+from study import config as study_config
+from study import training
+from study.campaign import is_campaign_file, load_campaign, run_campaign
+from study.config import DEFAULT_STUDY, available_studies, study_path
 from study.errors import debug_from_env, error_line
+from study.logs import LogError
+from study.logs.run import run_logs
+from study.outdir import OutDirLock, check_out_dir, check_out_file
+from study.progress import RichProgress
+from study.provenance import parameter_count
+from study.report import write_report
+from study.runner import run_study
+from study.tasks import check_workers, parse_estimator_names
+from vehicle import simulate as vehicle_simulate
+from vehicle.config import ConfigError
+from vehicle.dataset import save_dataset
+from vehicle.grids import grid as make_grid
 
 
 class _Commands(TyperGroup):
@@ -79,11 +98,6 @@ def simulate(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Simulate a scenario grid and write the dataset folder of the data contract."""
-    from study.outdir import check_out_dir
-    from vehicle.config import ConfigError
-    from vehicle.dataset import save_dataset
-    from vehicle.grids import grid as make_grid
-    from vehicle.simulate import simulate as run_sim
 
     try:
         scenarios = make_grid(grid)
@@ -92,8 +106,8 @@ def simulate(
         t0 = time.perf_counter()
         with _progress(quiet) as bar:
             task = bar.add_task(f"simulating {grid}", total=len(scenarios))
-            ds = run_sim(scenarios, vehicle=vehicle, sensors=sensors,
-                         progress=lambda k: bar.advance(task, k))
+            ds = vehicle_simulate.simulate(scenarios, vehicle=vehicle, sensors=sensors,
+                                           progress=lambda k: bar.advance(task, k))
         ds.attrs["grid"] = grid  # the generator a training-data fingerprint records
         # Again just before the write: something may have appeared there meanwhile. (Two
         # simulations into one folder need no lock: the dataset is renamed into place whole.)
@@ -140,13 +154,6 @@ def run_cmd(
 
     With --log: import the logs through --map instead.
     """
-    from study.config import DEFAULT_STUDY, load_study
-    from study.outdir import OutDirLock
-    from study.progress import RichProgress
-    from study.report import write_report
-    from study.runner import run_study
-    from study.tasks import check_workers, parse_estimator_names
-    from vehicle.config import ConfigError
 
     try:
         names = None if estimators is None else parse_estimator_names(estimators)
@@ -168,8 +175,6 @@ def run_cmd(
     if study is not None and config is not None:
         raise fail("give --study or --config, not both")
     t0 = time.perf_counter()
-    from study.campaign import is_campaign_file
-    from study.config import study_path
 
     if config is not None and Path(config).is_dir():
         raise fail(f"--config: {config} is a folder; expected a study or campaign TOML file")
@@ -181,7 +186,8 @@ def run_cmd(
         _run_campaign_cli(path, names, out, workers, scheduler, cache, quiet)
         return
     try:
-        spec = load_study(config if config is not None else (study or DEFAULT_STUDY))
+        # Through the module: a test may replace the loader.
+        spec = study_config.load_study(config if config is not None else (study or DEFAULT_STUDY))
         folder = out if out is not None else Path("reports") / spec.name
         with OutDirLock(folder, kind="study"), _progress(quiet) as bar:
             hook = RichProgress(bar)
@@ -205,9 +211,6 @@ def run_cmd(
 def _run_campaign_cli(path: Path, names, out: Path | None, workers: int | None,
                       scheduler: str | None, cache: Path | None, quiet: bool) -> None:
     """``study run`` on a campaign file (a ``[campaign]`` table): :mod:`study.campaign`."""
-    from study.campaign import load_campaign, run_campaign
-    from study.progress import RichProgress
-    from vehicle.config import ConfigError
 
     t0 = time.perf_counter()
     try:
@@ -231,9 +234,6 @@ def list_cmd() -> None:
     """List the registered estimators and the shipped studies."""
     from rich.table import Table
 
-    from estimators.registry import available, get_class
-    from study.config import available_studies, load_study
-    from study.provenance import parameter_count
 
     out = Console()
     t = Table(title="estimators")
@@ -258,15 +258,13 @@ def list_cmd() -> None:
     s = Table(title="studies")
     for col in ("name", "cells", "description"):
         s.add_column(col)
-    from study.campaign import is_campaign_file, load_campaign
-    from study.config import study_path
 
     for name in available_studies():
         if is_campaign_file(study_path(name)):
             camp = load_campaign(study_path(name))
             s.add_row(name, f"{camp.spec.n_records} records (campaign)", camp.description)
             continue
-        st = load_study(name)
+        st = study_config.load_study(name)
         s.add_row(name, str(len(st.cells)), st.description)
     out.print(s)
 
@@ -309,11 +307,6 @@ def run_logs_cli(log: list[Path], map_file: Path | None, vehicle: str | None,
     """The log path of the CLI (``study run --log``, alias ``study run-log``)."""
     from rich.table import Table
 
-    from estimators.registry import UnknownEstimatorError
-    from study.logs import LogError
-    from study.logs.run import run_logs
-    from study.outdir import OutDirLock
-    from vehicle.config import ConfigError
 
     if map_file is None:
         raise fail("--log needs --map (the channel map TOML)")
@@ -387,9 +380,7 @@ def train(
 
     from rich.progress import TimeRemainingColumn
 
-    from estimators.lstm.config import TrainConfig
     from estimators.lstm.train import Hooks, TrainingError
-    from study.training import train_checkpoint
 
     try:
         import torch
@@ -437,9 +428,9 @@ def train(
 
     try:
         with bar:
-            path, meta = train_checkpoint(data, out, config, command=command, device=device,
-                                          work_dir=work_dir,
-                                          hooks=Hooks(epoch_start, batches, epoch_end))
+            path, meta = training.train_checkpoint(
+                data, out, config, command=command, device=device, work_dir=work_dir,
+                hooks=Hooks(epoch_start, batches, epoch_end))
     except (TrainingError, ValueError, FileNotFoundError) as exc:
         raise fail(exc) from None
     losses = meta["losses"]
@@ -455,8 +446,6 @@ def _train_learned(data: list[Path], out: Path, learned: str, *, budget_s: float
     told otherwise."""
     import shlex
 
-    from study.training import train_learned_checkpoint
-    from vehicle.config import ConfigError
 
     try:
         import torch
@@ -476,7 +465,7 @@ def _train_learned(data: list[Path], out: Path, learned: str, *, budget_s: float
     command = " ".join(parts)
     log = None if quiet else (lambda m: console.print(m, highlight=False, markup=False))
     try:
-        path, meta = train_learned_checkpoint(data, out, learned, command=command,
+        path, meta = training.train_learned_checkpoint(data, out, learned, command=command,
                                               work_dir=work_dir, overrides=overrides, log=log)
     except (ConfigError, ValueError, FileNotFoundError) as exc:
         raise fail(exc) from None
@@ -495,13 +484,11 @@ def export(
     force: bool = typer.Option(False, "--force", help="Replace an existing OUT."),
 ) -> None:
     """Export a learned estimator's network (raw SI window in, vy [m/s] out)."""
-    from study.outdir import check_out_file
 
     if format != "onnx":
         raise fail(f"format {format!r} unknown; known formats: onnx")
     check_out_file(out, force=force)
     try:
-        from estimators.lstm.checkpoint import CheckpointError
         from estimators.lstm.export import export_onnx
     except ImportError as exc:
         raise fail(f"export needs the torch extra ({exc})") from None

@@ -138,10 +138,6 @@ def _simulate_cells(study: Study, cache: cache_mod.StudyCache, spec, *, workers,
     spec plus the group's fault layers (so a faulty cell's base sensor noise is its clean
     twin's of the same seed), and merged in cell order; the cache key is that of the groups.
     """
-    from vehicle.dataset import Dataset
-    from vehicle.params import load_vehicle
-    from vehicle.simulate import DEFAULT_DT_S, simulate
-
     groups: dict[tuple[str, tuple], list[int]] = {}
     for i, c in enumerate(study.cells):
         groups.setdefault((study.cell_vehicle(c), c.faults), []).append(i)
