@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from estimators.learned.estimator import WindowNetEstimator
+from estimators.learned.train import fit_checkpoint, load_config
 from estimators.lstm.checkpoint import save_checkpoint
 from estimators.registry import make
 from study.fingerprint import CHECKPOINT_KEY, data_fingerprint
@@ -155,8 +156,6 @@ def train_learned_checkpoint(data: list[str | Path], out: str | Path, config_ref
         held-out metrics) plus package version, commit, the source datasets and the
         training-data fingerprint.
     """
-    from estimators.learned.train import fit_checkpoint, load_config
-
     config = load_config(config_ref, **(overrides or {}))
     samples, digest, sources = combined_samples(list(data))
     out = Path(out)

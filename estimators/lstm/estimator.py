@@ -21,7 +21,7 @@ import pandas as pd
 
 from estimators.base import Estimator, NotResetError, Tags, validate_stream
 from estimators.lstm.checkpoint import Checkpoint, checkpoint_paths, load_checkpoint, read_metadata
-from estimators.lstm.config import resolve_channels
+from estimators.lstm.config import TrainConfig, resolve_channels
 from estimators.lstm.inference import Float32StreamState, Float32Windows, NumpyLSTM
 from estimators.validation import (
     AnyOf,
@@ -252,8 +252,7 @@ class LSTMEstimator(Estimator):
         truths : iterable of DataFrame
             Matching truth tables (``true_vy`` [m/s] is the target).
         """
-        from estimators.lstm.config import TrainConfig
-        from estimators.lstm.train import train
+        from estimators.lstm.train import train  # torch: an optional dependency
 
         self.validate_params()
         if truths is None:
