@@ -121,7 +121,11 @@ def simulate(
 
 
 #: Default output folder of runs on logs (``study run --log`` and its alias ``run-log``).
-LOG_OUT = Path("reports") / "logs"
+#: Default output root: git-ignored, so a fresh clone's `study run` leaves the checkout clean
+#: on any machine (the committed reports under reports/ are regenerated with an explicit
+#: --out; the last bits of a simulation may differ between CPUs and numpy builds).
+DEFAULT_OUT = Path("out")
+LOG_OUT = DEFAULT_OUT / "logs"
 
 
 @app.command("run")
@@ -132,7 +136,8 @@ def run_cmd(
                               "reference)."),
     config: Path = typer.Option(None, help="Study TOML file (instead of --study)."),
     out: Path = typer.Option(None, help="Output folder, new, empty or written by a run before "
-                             "(default: reports/<study name>, with --log reports/logs)."),
+                             "(default: out/<study name>, with --log out/logs; the committed "
+                             "reports: --out reports/<study name>)."),
     scheduler: str = typer.Option(None, help="Dask scheduler address: run the estimation on "
                                   "that cluster instead of local processes."),
     workers: int = typer.Option(None, help="Local worker processes, >= 1 (default: CPU "
@@ -188,7 +193,7 @@ def run_cmd(
     try:
         # Through the module: a test may replace the loader.
         spec = study_config.load_study(config if config is not None else (study or DEFAULT_STUDY))
-        folder = out if out is not None else Path("reports") / spec.name
+        folder = out if out is not None else DEFAULT_OUT / spec.name
         with OutDirLock(folder, kind="study"), _progress(quiet) as bar:
             hook = RichProgress(bar)
             result = run_study(spec, folder, estimators=names, cache_dir=cache,
@@ -215,7 +220,7 @@ def _run_campaign_cli(path: Path, names, out: Path | None, workers: int | None,
     t0 = time.perf_counter()
     try:
         campaign = load_campaign(path)
-        folder = out if out is not None else Path("reports") / campaign.name
+        folder = out if out is not None else DEFAULT_OUT / campaign.name
         with _progress(quiet) as bar:
             result = run_campaign(campaign, folder, estimators=names, workers=workers,
                                   scheduler=scheduler, cache_dir=cache,

@@ -218,7 +218,7 @@ class Study:
     Attributes
     ----------
     name : str
-        Study name (the default output folder is ``reports/<name>/``).
+        Study name (the default output folder is ``out/<name>/``).
     description : str
         One line for the report.
     vehicle, sensors : str

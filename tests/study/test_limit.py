@@ -200,7 +200,8 @@ def test_envelope_nees_and_spin_rows_for_every_estimator(limit_like):
     assert not m[(m["estimator"] == "ekf") & (m["metric"] == "nees_mean")].empty
     # vy = 0 throughout is always inside the envelope.
     assert _value(result, "mu_true", "step", "unreasonable_samples") == 0.0
-    report = write_report(result, out, workers=1).read_text()
+    write_report(result, out, workers=1)
+    report = (out / "appendix.md").read_text()  # per-record detail: the report's appendix
     assert "## At the limit of adhesion" in report
     assert "### Samples outside the kinematic envelope" in report
     assert "### μ̂ where the tyre utilisation > 0.7" in report

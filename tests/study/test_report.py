@@ -187,7 +187,8 @@ def test_the_committed_reference_report_is_short_and_its_figures_narrow():
 @pytest.mark.slow
 def test_a_fresh_clone_stays_clean_after_the_main_command(tmp_path):
     """README's main command (`study run`) in a fresh clone leaves `git status` empty (about
-    2 minutes on 2 cores: everything is simulated and estimated)."""
+    2 minutes on 2 cores: everything is simulated and estimated), on any machine: its default
+    output folder is git-ignored, and it is written there."""
     if shutil.which("git") is None or not (ROOT / ".git").exists():
         pytest.skip("not a git checkout")
     clone = tmp_path / "clone"
@@ -198,3 +199,4 @@ def test_a_fresh_clone_stays_clean_after_the_main_command(tmp_path):
     status = subprocess.run(["git", "status", "--porcelain"], cwd=clone, check=True,
                             capture_output=True, text=True).stdout
     assert status == ""
+    assert (clone / "out" / "reference" / "report.md").is_file()
