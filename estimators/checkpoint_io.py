@@ -31,6 +31,23 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
+def metadata_digest(meta: dict[str, Any], keys: tuple[str, ...], domain: bytes) -> str:
+    """SHA-256 of the fields ``keys`` of checkpoint metadata, in a checkpoint kind's ``domain``.
+
+    Canonical JSON (sorted keys, no whitespace); a missing field counts as ``null``. Floats are
+    written as Python's shortest round-trip repr, so re-formatting a number without changing
+    its value keeps the digest.
+
+    Raises
+    ------
+    ValueError
+        A covered field holds NaN or infinity (not JSON).
+    """
+    covered = {k: meta.get(k) for k in keys}
+    blob = json.dumps(covered, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(domain + blob.encode("utf-8")).hexdigest()
+
+
 def _temp_beside(path: Path) -> str:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)

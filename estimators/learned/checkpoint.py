@@ -2,10 +2,14 @@
 
 The JSON holds the format marker, the architecture (:class:`networks.ArchSpec`), the features
 (:class:`features.FeatureSpec`), the input normalization, the target scale, the provenance of
-training (dataset hash, command, split, epochs, losses, seed) and the SHA-256 of the weights file.
-:func:`load` checks the format, the hash (before parsing any tensor), then every tensor's name,
-shape, dtype and finiteness; a failure raises :class:`LearnedCheckpointError` naming the file and
-the reason.
+training (dataset hash, command, split, epochs, losses, seed), the SHA-256 of the weights file
+and ``integrity_sha256``, a SHA-256 over every metadata field that determines the output
+(:data:`COVERED_KEYS`: architecture, features, normalization, target scale, members and the
+weights' hash), so that an edited normalization or target scale is refused instead of run.
+:func:`load` checks the format, the integrity hash, the weights' hash (before parsing any
+tensor), then every tensor's name, shape, dtype and finiteness; a failure raises
+:class:`LearnedCheckpointError` naming the file and the reason. A version-1 file (no integrity
+hash) is refused; :func:`upgrade` adds the hash to a file you trust.
 """
 
 from __future__ import annotations
@@ -19,13 +23,18 @@ from typing import Any
 
 import numpy as np
 
-from estimators.checkpoint_io import file_sha256, save_pair
+from estimators.checkpoint_io import file_sha256, metadata_digest, save_pair, write_json
 from estimators.learned.features import FeatureSpec
 from estimators.learned.networks import ArchSpec, parameter_count, weight_shapes
 from estimators.lstm.windows import Normalization
 
 FORMAT = "lateral-velocity-toolkit/learned-checkpoint"
-FORMAT_VERSION = 1
+#: Version 2 added ``integrity_sha256`` (version 1 files are refused, see :func:`upgrade`).
+FORMAT_VERSION = 2
+#: Metadata fields that determine the output, covered by ``integrity_sha256``.
+COVERED_KEYS = ("format", "format_version", "arch", "features", "feature_names",
+                "normalization", "target_scale_m_s", "members", "weights_sha256")
+_INTEGRITY_DOMAIN = b"lateral-velocity-toolkit/learned-checkpoint-integrity/v2\n"
 #: Checkpoints shipped as package data (``estimators/learned/data``).
 SHIPPED = ("hybrid", "hybrid_ekf", "ffn", "portable", "tdnn", "gru", "tcn")
 
@@ -96,8 +105,37 @@ def save(ref: str | os.PathLike, arch: ArchSpec, features: FeatureSpec, norm: No
                 "parameter_count": parameter_count(arch) * len(members), **provenance,
                 "weights_file": w_path.name, "weights_sha256": weights_sha256}
 
-    save_pair(w_path, m_path, arrays, FORMAT, make_meta, indent=1)
+    def sealed(weights_sha256: str) -> dict[str, Any]:
+        meta = make_meta(weights_sha256)
+        meta["integrity_sha256"] = integrity_digest(meta)
+        return meta
+
+    save_pair(w_path, m_path, arrays, FORMAT, sealed, indent=1)
     return w_path
+
+
+def integrity_digest(meta: dict[str, Any]) -> str:
+    """SHA-256 of the output-determining fields :data:`COVERED_KEYS` of checkpoint metadata
+    (:func:`estimators.checkpoint_io.metadata_digest`)."""
+    return metadata_digest(meta, COVERED_KEYS, _INTEGRITY_DOMAIN)
+
+
+def upgrade(ref: str | os.PathLike) -> Path:
+    """Add ``integrity_sha256`` to a version-1 checkpoint you trust (in place, atomically).
+
+    Returns the metadata file. The weights' hash is checked first: a file whose weights do not
+    match its metadata is not sealed.
+    """
+    w_path, m_path = paths(ref)
+    meta = json.loads(m_path.read_text(encoding="utf-8"))
+    if meta.get("format") != FORMAT or meta.get("format_version") != 1:
+        raise LearnedCheckpointError(f"{m_path}: not a version-1 learned checkpoint")
+    if file_sha256(w_path) != meta.get("weights_sha256"):
+        raise LearnedCheckpointError(f"{w_path}: weights differ from the metadata's hash")
+    meta["format_version"] = FORMAT_VERSION
+    meta["integrity_sha256"] = integrity_digest(meta)
+    write_json(m_path, meta, indent=1)
+    return m_path
 
 
 def load(ref: str | os.PathLike) -> LearnedCheckpoint:
@@ -119,9 +157,24 @@ def load(ref: str | os.PathLike) -> LearnedCheckpoint:
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise LearnedCheckpointError(f"{m_path}: not a learned-estimator checkpoint (format "
                                      f"marker {FORMAT!r} missing)")
+    if meta.get("format_version") == 1:
+        raise LearnedCheckpointError(
+            f"{m_path}: format version 1 has no integrity hash over its metadata; this toolkit "
+            f"reads {FORMAT_VERSION}. If you trust the file, upgrade it with "
+            "estimators.learned.checkpoint.upgrade(path)")
     if meta.get("format_version") != FORMAT_VERSION:
         raise LearnedCheckpointError(f"{m_path}: format version {meta.get('format_version')!r},"
                                      f" this toolkit reads {FORMAT_VERSION}")
+    try:
+        sealed = integrity_digest(meta)
+    except (TypeError, ValueError) as exc:  # e.g. NaN written into the normalization
+        raise LearnedCheckpointError(f"{m_path}: invalid metadata ({exc})") from None
+    if sealed != meta.get("integrity_sha256"):
+        raise LearnedCheckpointError(
+            f"{m_path}: integrity SHA-256 {sealed[:12]}... differs from the recorded "
+            f"{str(meta.get('integrity_sha256'))[:12]}...: a field that determines the output "
+            f"({', '.join(k for k in COVERED_KEYS if k != 'format')}) was edited after the "
+            "checkpoint was written")
     digest = file_sha256(w_path)
     if digest != meta.get("weights_sha256"):
         raise LearnedCheckpointError(f"{w_path}: SHA-256 {digest[:12]}... differs from the one "

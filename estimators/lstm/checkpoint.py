@@ -26,7 +26,6 @@ that every weight has the recorded shape and is finite. Any failure raises
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from dataclasses import dataclass
@@ -36,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from estimators.checkpoint_io import file_sha256, save_pair, write_json
+from estimators.checkpoint_io import file_sha256, metadata_digest, save_pair, write_json
 from estimators.lstm.config import resolve_channels
 from estimators.lstm.network_names import WEIGHT_NAMES, count, weight_shapes
 from estimators.lstm.windows import Normalization
@@ -128,15 +127,9 @@ def checkpoint_paths(ref: str | os.PathLike) -> tuple[Path, Path]:
 
 
 def integrity_digest(meta: dict[str, Any]) -> str:
-    """SHA-256 of the output-determining fields :data:`COVERED_KEYS` of checkpoint metadata.
-
-    Canonical JSON (sorted keys, no whitespace); a missing field counts as ``null``. Floats are
-    written as Python's shortest round-trip repr, so re-formatting a number without changing
-    its value keeps the digest.
-    """
-    covered = {k: meta.get(k) for k in COVERED_KEYS}
-    blob = json.dumps(covered, sort_keys=True, separators=(",", ":"), allow_nan=False)
-    return hashlib.sha256(_INTEGRITY_DOMAIN + blob.encode("utf-8")).hexdigest()
+    """SHA-256 of the output-determining fields :data:`COVERED_KEYS` of checkpoint metadata
+    (:func:`estimators.checkpoint_io.metadata_digest`)."""
+    return metadata_digest(meta, COVERED_KEYS, _INTEGRITY_DOMAIN)
 
 
 def _read_json(meta_path: Path) -> Any:

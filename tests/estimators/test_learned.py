@@ -173,6 +173,11 @@ def test_checkpoint_refuses_inconsistent_metadata(tmp_path):
     meta = json.loads(meta_path.read_text())
     meta["features"]["taps"] = [5, 0]
     meta_path.write_text(json.dumps(meta))
+    with pytest.raises(ckpt_mod.LearnedCheckpointError, match="integrity SHA-256"):
+        ckpt_mod.load(tmp_path / "m")
+    # Sealed again (as a tool that rewrites it would): the structure is still checked.
+    meta["integrity_sha256"] = ckpt_mod.integrity_digest(meta)
+    meta_path.write_text(json.dumps(meta))
     with pytest.raises(ckpt_mod.LearnedCheckpointError, match="window shape"):
         ckpt_mod.load(tmp_path / "m")
 
