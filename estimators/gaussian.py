@@ -198,12 +198,17 @@ class GaussianFilter(ScanEstimator):
         "mu_nominal": Interval(0, 1.5, closed="right"),
         "noise": Nullable(noise_file()),
         # Spectral densities may be 0 (a state without process noise), never negative.
-        "process_noise": Nullable(Tuple(N_X, Interval(0, None, closed="left"))),
+        # Bounded so that a slip of units is refused, not run: the shipped tunings are 1e-6..1,
+        # a vehicle does not accelerate its states by more than 100 (SI units)^2/s of noise.
+        "process_noise": Nullable(Tuple(N_X, Interval(0, 100, closed="both"))),
         # 0 would make the innovation covariance singular when a channel is missing.
-        "measurement_std": Nullable(Tuple(N_Y, Interval(0, None, closed="neither"))),
-        "initial_std": Tuple(3, Interval(0, None, closed="neither")),
-        "low_speed_m_s": Interval(0, None, closed="neither"),
-        "max_abs_vy_m_s": Interval(0, None, closed="neither"),
+        "measurement_std": Nullable(Tuple(N_Y, Interval(0, 50, closed="right"))),
+        # vx [m/s], vy [m/s], yaw rate [rad/s]: beyond 100 is no longer a prior.
+        "initial_std": Tuple(3, Interval(0, 100, closed="right")),
+        # Walking pace to 36 km/h: above it the slip angles would be wrong while driving.
+        "low_speed_m_s": Interval(0, 10, closed="right"),
+        # A car moving sideways at 100 m/s (360 km/h) is no longer a car.
+        "max_abs_vy_m_s": Interval(0, 100, closed="right"),
         "adaptive": Boolean(),
     }
 

@@ -240,8 +240,10 @@ class ScheduledObserver(ScanEstimator):
         "vehicle": vehicle_file(),
         "mu_nominal": Interval(0, 1.5, closed="right"),
         # Below 1 the observer is slower than the open-loop model; 0 or less is not an observer.
-        "pole_factor": Interval(0, None, closed="neither"),
-        "low_speed_m_s": Interval(0, None, closed="neither"),
+        # Above 50 x the open-loop poles the Euler sub-steps multiply (memory, time) for no
+        # gain: the sensors' noise is passed straight through.
+        "pole_factor": Interval(0, 50, closed="right"),
+        "low_speed_m_s": Interval(0, 10, closed="right"),
         # Slower than 1/60 s-1 cannot follow a bank; faster than 5 s-1 eats the transients.
         "bias_pole_1_s": Interval(0.01, 5.0),
     }

@@ -46,28 +46,34 @@ _DATA_PACKAGE = "estimators.data.vehicles"
 class SingleTrackParams:
     """Numbers of the estimators' single-track model (SI units; axle values for both tyres)."""
 
-    mass_kg: float = param("kg", gt=0.0, doc="total vehicle mass")
-    yaw_inertia_kgm2: float = param("kg m^2", gt=0.0, doc="yaw moment of inertia about the CoG")
-    cog_to_front_axle_m: float = param("m", gt=0.0, doc="CoG to front axle distance (a)")
-    cog_to_rear_axle_m: float = param("m", gt=0.0, doc="CoG to rear axle distance (b)")
-    steering_ratio: float = param("1", gt=0.0, doc="steering-wheel angle / road-wheel angle")
+    # Plausible ranges for a road vehicle, from a city car to a laden truck; a value outside
+    # is refused, with the likely unit slip named (vehicle.config.UNIT_SLIPS).
+    mass_kg: float = param("kg", ge=300.0, le=60000.0, doc="total vehicle mass")
+    yaw_inertia_kgm2: float = param("kg m^2", ge=50.0, le=1.0e6,
+                                    doc="yaw moment of inertia about the CoG")
+    cog_to_front_axle_m: float = param("m", ge=0.2, le=8.0, doc="CoG to front axle distance (a)")
+    cog_to_rear_axle_m: float = param("m", ge=0.2, le=8.0, doc="CoG to rear axle distance (b)")
+    steering_ratio: float = param("1", ge=3.0, le=40.0,
+                                  doc="steering-wheel angle / road-wheel angle")
     cornering_stiffness_front_n_rad: float = param(
-        "N/rad", gt=0.0, doc="front axle cornering stiffness (both tyres)")
+        "N/rad", ge=5.0e3, le=3.0e6, doc="front axle cornering stiffness (both tyres)")
     cornering_stiffness_rear_n_rad: float = param(
-        "N/rad", gt=0.0, doc="rear axle cornering stiffness (both tyres)")
+        "N/rad", ge=5.0e3, le=3.0e6, doc="rear axle cornering stiffness (both tyres)")
     peak_friction: float = param(
         "1", gt=0.0, le=2.0, default=1.0,
         doc="tyre peak lateral friction coefficient on the nominal road")
     tyre_shape: float = param("1", gt=1.0, lt=2.0, default=1.3,
                               doc="Magic Formula shape factor C of the axle force law")
-    track_m: float | None = param("m", gt=0.0, default=None, doc="track width (optional)")
-    cog_height_m: float | None = param("m", gt=0.0, default=None,
+    track_m: float | None = param("m", ge=0.5, le=4.0, default=None,
+                                  doc="track width (optional)")
+    cog_height_m: float | None = param("m", ge=0.1, le=4.0, default=None,
                                        doc="CoG height (optional)")
     max_steering_wheel_angle_rad: float = param(
-        "rad", gt=0.0, default=math.radians(720.0),
+        # Up to three turns each way (1080 deg); 515 would be degrees.
+        "rad", gt=0.0, le=6.0 * math.pi, default=math.radians(720.0),
         doc="largest plausible |steering-wheel angle|; beyond it a sample is a fault")
     max_steering_rate_rad_s: float = param(
-        "rad/s", gt=0.0, default=math.radians(2000.0),
+        "rad/s", gt=0.0, le=100.0, default=math.radians(2000.0),
         doc="largest plausible |steering-wheel rate|; beyond it a sample is a fault")
     source: str = param("", default="", doc="where the numbers come from (provenance)")
 

@@ -34,9 +34,10 @@ class SlidingModeObserver(ScheduledObserver):
 
     _parameter_constraints = {
         **ScheduledObserver._parameter_constraints,
-        "switching_gain": Tuple(2, Interval(0, None, closed="left")),
+        # (yaw rate [rad/s], ay [m/s^2]): beyond 1 rad/s and 50 m/s^2 the term is a switch.
+        "switching_gain": Tuple(2, Interval(0, 50, closed="both")),
         # phi divides the error: 0 is a division by zero.
-        "boundary_layer": Tuple(2, Interval(0, None, closed="neither")),
+        "boundary_layer": Tuple(2, Interval(0, 50, closed="right")),
     }
 
     def __init__(self, vehicle: str | Path | SingleTrackParams = DEFAULT_VEHICLE,

@@ -51,9 +51,9 @@ class UKF(GaussianFilter):
     _parameter_constraints = {
         **GaussianFilter._parameter_constraints,
         "alpha": Interval(0, 1, closed="right"),
-        "beta": Interval(0, None, closed="left"),
+        "beta": Interval(0, 10, closed="both"),  # 2 is optimal for Gaussians
         # The sigma-point spread alpha^2 (n + kappa) must be > 0 (n = 5 states).
-        "kappa": Interval(-N_X, None, closed="neither"),
+        "kappa": Interval(-N_X, 100, closed="right"),
     }
 
     def __init__(

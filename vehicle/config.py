@@ -87,7 +87,40 @@ def check_range(path: str, value: float, meta: Mapping[str, Any]) -> None:
     if ok and meta.get("le") is not None:
         ok = value <= meta["le"]
     if not ok:
-        raise ConfigError(f"{path}: expected {_range_text(meta)}, got {value!r}")
+        raise ConfigError(f"{path}: expected {_range_text(meta)}, got {value!r}"
+                          f"{_unit_slip_hint(value, meta)}")
+
+
+#: Unit slips worth naming when a value is out of range: factor, what it would mean.
+UNIT_SLIPS: tuple[tuple[float, str], ...] = (
+    (1000.0, "x 1000: a k-prefixed unit, e.g. kN/rad for N/rad"),
+    (0.001, "/ 1000: mm for m, g for kg"),
+    (math.pi / 180.0, "/ 57.3: degrees for radians"),
+    (1.0 / 3.6, "/ 3.6: km/h for m/s"),
+    (9.80665, "x 9.81: g for m/s^2"),
+)
+
+
+def _within(value: float, meta: Mapping[str, Any]) -> bool:
+    return (math.isfinite(value) and (meta.get("gt") is None or value > meta["gt"])
+            and (meta.get("ge") is None or value >= meta["ge"])
+            and (meta.get("lt") is None or value < meta["lt"])
+            and (meta.get("le") is None or value <= meta["le"]))
+
+
+def _unit_slip_hint(value: float, meta: Mapping[str, Any]) -> str:
+    """``"; likely a unit slip: ..."`` where one of :data:`UNIT_SLIPS` puts ``value`` in range."""
+    if not math.isfinite(value) or value == 0:
+        return ""
+    unit = str(meta.get("unit", ""))
+    # The slip a unit invites first: degrees for an angle, km/h for a speed, g for an
+    # acceleration; then the prefixes.
+    first = {"rad": math.pi / 180.0, "rad/s": math.pi / 180.0, "m/s": 1.0 / 3.6,
+             "m/s^2": 9.80665}.get(unit)
+    for factor, why in sorted(UNIT_SLIPS, key=lambda s: s[0] != first):
+        if _within(value * factor, meta):
+            return f"; likely a unit slip ({why}: {value * factor:.4g} [{meta.get('unit')}])"
+    return ""
 
 
 def _convert(path: str, tp: Any, value: Any, meta: Mapping[str, Any]) -> Any:

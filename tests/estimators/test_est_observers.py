@@ -39,3 +39,11 @@ def test_observer_converges_from_a_wrong_start(cls, nominal):
     # which keeps shrinking.
     assert gap[200:].max() < 0.03
     assert gap[-1] < 0.7 * gap[200]
+
+
+def test_an_absurd_pole_factor_is_refused_before_any_work():
+    """Issue 21: pole_factor = 1e6 tried to allocate 24 GiB of Euler sub-steps."""
+    from estimators.validation import InvalidParameterError
+
+    with pytest.raises(InvalidParameterError, match="pole_factor"):
+        LuenbergerObserver(pole_factor=1e6).reset()

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import re
+import tomllib
+from importlib import resources
 
 import pytest
 from hypothesis import given
@@ -12,6 +15,7 @@ from estimators.params import (
     SingleTrackParams,
     available_single_track,
     load_single_track,
+    single_track_from_mapping,
     single_track_to_toml,
 )
 from vehicle.config import ConfigError
@@ -98,3 +102,24 @@ def test_params_are_frozen():
     assert isinstance(p, SingleTrackParams)
     with pytest.raises(AttributeError):
         p.mass_kg = 1.0  # type: ignore[misc]
+
+
+# --- plausibility (issue 21: unit slips were accepted and ran silently wrong) ---------------
+@pytest.mark.parametrize(("key", "value", "slip"), [
+    ("cornering_stiffness_front_n_rad", 98.9, "x 1000"),  # kN/rad for N/rad
+    ("max_steering_wheel_angle_rad", 515.0, "/ 57.3"),  # degrees for radians
+    ("cog_to_front_axle_m", 1110.0, "/ 1000"),  # mm for m
+    ("mass_kg", 1.53, "x 1000"),  # t for kg
+])
+def test_an_implausible_value_is_refused_naming_the_likely_unit_slip(key, value, slip):
+    data = tomllib.loads((resources.files("estimators.data.vehicles") / "sedan_d.toml")
+                         .read_text())
+    data[key] = value
+    with pytest.raises(ConfigError, match=rf"^{key}: expected .* got {value!r}; likely a unit "
+                                          rf"slip \({re.escape(slip)}"):
+        single_track_from_mapping(data)
+
+
+def test_every_shipped_vehicle_file_is_plausible():
+    for name in available_single_track():
+        load_single_track(name)
