@@ -395,6 +395,14 @@ def validate_stream(
         raise ValueError("stream holds several runs; split it by run_id first")
     if len(stream) == 0:
         raise ValueError("stream is empty")
+    for name in ("t", *required):
+        column = stream[name]
+        if isinstance(column, pd.DataFrame):
+            raise ValueError(f"stream holds {column.shape[1]} columns named {name!r}; expected "
+                             "one")
+        if not (pd.api.types.is_numeric_dtype(column) or pd.api.types.is_bool_dtype(column)):
+            raise TypeError(f"stream column {name!r}: expected numbers in SI units, got dtype "
+                            f"{column.dtype} (e.g. {column.iloc[0]!r})")
     t = stream["t"].to_numpy(dtype=float)
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise ValueError("time stamps t must be finite and strictly increasing")

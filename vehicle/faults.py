@@ -72,7 +72,9 @@ class _Events(_Fault):
     ``min_samples .. max_samples``."""
 
     channel: str
-    rate_per_s: float = param("1/s", ge=0, default=0.01, doc="events per second")
+    # At most one event per 10 ms sample on average: a denser "event" is noise, and 1e9 would
+    # ask for tens of GiB of event times.
+    rate_per_s: float = param("1/s", ge=0, le=100.0, default=0.01, doc="events per second")
     min_samples: int = param("samples", ge=1, default=1)
     max_samples: int = param("samples", ge=1, default=1)
 

@@ -354,6 +354,28 @@ def _run_row(run_id: int, path: Path, segment: str, cmap: ChannelMap,
             "t_start_s": float(t[0]), "t_end_s": float(t[-1])}
 
 
+#: Share of a record's samples driven in reverse (vx below -REVERSE_SPEED_M_S) beyond which the
+#: import says so: every classical estimator gates reversing as standstill (vy held at 0).
+REVERSE_SHARE = 0.5
+REVERSE_SPEED_M_S = 0.5
+
+
+def _reverse_warning(path: Path, segment: str, cols: dict) -> list[LogWarning]:
+    """A warning for a record driven mostly in reverse (its estimates would be vy = 0)."""
+    vx = np.asarray(cols.get("vx", []), dtype=float)
+    if not vx.size:
+        return []
+    share = float(np.mean(vx < -REVERSE_SPEED_M_S))
+    if share <= REVERSE_SHARE:
+        return []
+    where = f"segment {segment!r}: " if segment else ""
+    return [LogWarning(str(path), "vx", "",
+                       f"{where}vx < -{REVERSE_SPEED_M_S} m/s on {100 * share:.0f} % of the "
+                       "samples: driven in reverse, which every classical estimator treats as "
+                       "standstill (vy held at 0): their errors there are the truth's own size "
+                       "(check the sign of the speed channel in the map)")]
+
+
 def import_logs(paths: Sequence[str | Path], channel_map: ChannelMap | str | Path,
                 vehicle: VehicleParams | str | Path = "sedan_d") -> LogImport:
     """Read logs, map and convert their channels, resample to 200 Hz, build one dataset.
@@ -391,6 +413,7 @@ def import_logs(paths: Sequence[str | Path], channel_map: ChannelMap | str | Pat
         for segment, cols in cells:
             run_id = len(rows)
             rows.append(_run_row(run_id, path, segment, cmap, cols))
+            warnings += _reverse_warning(path, segment, cols)
             frame = pd.DataFrame(cols)
             frame.insert(0, "run_id", np.int64(run_id))
             frames.append(frame)

@@ -104,3 +104,15 @@ def test_tags_refuse_a_negative_tolerance():
 
     with pytest.raises(ValueError, match="run_matches_step_atol"):
         Tags(run_matches_step_atol=-1.0)
+
+
+def test_a_string_column_is_refused_naming_it():
+    """Issue 21: a string column raised pandas' message without the column's name."""
+    from estimators.kinematic import KinematicIntegrator
+    from estimators.testing import synthetic_stream
+
+    stream = synthetic_stream(duration_s=0.5)[["t", "ay", "yaw_rate", "vx"]]
+    stream["ay"] = stream["ay"].map(lambda v: f"{v:.3f}")
+    with pytest.raises(TypeError, match="stream column 'ay': expected numbers in SI units, "
+                                        "got dtype"):
+        KinematicIntegrator().run(stream)

@@ -424,3 +424,16 @@ def test_selection_names_the_missing_channels():
                                      "lack")
     with pytest.raises(ConfigError, match="'ekf' needs channel"):
         select_estimators(["kinematic", "ekf"], channels=["ay", "yaw_rate", "vx"])
+
+
+def test_a_log_driven_in_reverse_throughout_is_named_in_the_warnings(tmp_path):
+    """Issue 21: vx < 0 everywhere gave vy = 0 from every estimator, with no warning."""
+    cols = _columns()
+    cols["Car.vx"] = -cols["Car.vx"]
+    path = _write("csv", tmp_path / "log.csv", cols)
+    res = import_logs([path], _map())
+    found = [w for w in res.warnings if w.channel == "vx" and "driven in reverse" in w.problem]
+    assert len(found) == 1 and "100 % of the samples" in found[0].problem
+    # A forward log has no such warning.
+    plain = import_logs([_write("csv", tmp_path / "fwd.csv", _columns())], _map())
+    assert not [w for w in plain.warnings if "driven in reverse" in w.problem]

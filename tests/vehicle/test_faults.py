@@ -26,6 +26,7 @@ from vehicle.faults import (
     WheelSpeedQuantisation,
     apply_faults,
     driving_vibration_std,
+    fault_from_mapping,
 )
 from vehicle.params import load_vehicle
 from vehicle.sensors import load_sensor_spec, measure, sensor_spec_from_mapping
@@ -303,3 +304,10 @@ def test_faulty_spec_round_trips_and_kinds_stay_apart():
     assert a != b and a["kind"] == "dropout"
     with pytest.raises(ConfigError, match="kind"):
         Stuck(channel="ay", kind="dropout")
+
+
+def test_an_event_rate_beyond_one_per_sample_is_refused_before_any_work():
+    """Issue 21: rate_per_s = 1e9 tried to allocate 37 GiB of event times."""
+    with pytest.raises(ConfigError, match=r"rate_per_s: expected >= 0 and <= 100.0 \[1/s\], "
+                                          r"got 1000000000.0"):
+        fault_from_mapping({"kind": "spike", "channel": "ay", "rate_per_s": 1e9, "size": 5.0})

@@ -69,7 +69,7 @@ def test_missing_and_broken_files(tmp_path):
 @pytest.mark.parametrize(
     ("path", "value", "message"),
     [
-        (("mass_kg",), -1530.0, "mass_kg: expected > 0"),
+        (("mass_kg",), -1530.0, "mass_kg: expected >= 300.0 and <= 60000.0 \\[kg\\]"),
         (("sprung_mass_kg",), 2000.0, "sprung_mass_kg: expected < mass_kg"),
         (("tyre", "fnomin_n"), 0.0, "tyre.fnomin_n: expected > 0"),
         (("tyre", "pky1"), 14.95, "pky1: must have the sign of pdy1"),
@@ -78,7 +78,7 @@ def test_missing_and_broken_files(tmp_path):
         (("powertrain", "gear_ratios"), [3.5, 2.1], "upshift_speed_zero_throttle_kmh"),
         (("roll_centre_height_front_m",), 0.6, "roll_centre_height_front_m: expected below"),
         (("mass_kg",), "heavy", "mass_kg: expected a number"),
-        (("steering_ratio",), float("nan"), "steering_ratio: expected > 0"),
+        (("steering_ratio",), float("nan"), "steering_ratio: expected >= 3.0 and <= 40.0"),
     ],
 )
 def test_bad_values_name_the_field(path, value, message):
@@ -139,3 +139,13 @@ def test_scenario_errors(kwargs, message):
     base.update(kwargs)
     with pytest.raises(ConfigError, match=message):
         Scenario(**base)
+
+
+def test_a_plant_file_with_degrees_for_radians_is_refused_naming_the_slip():
+    """Issue 21: max_steering_wheel_angle_rad = 515 (degrees) was accepted in the plant file."""
+    data = tomllib.loads((resources.files("vehicle.data.presets") / "sedan_d.toml")
+                         .read_text())
+    data["max_steering_wheel_angle_rad"] = 515.0
+    with pytest.raises(ConfigError, match=r"max_steering_wheel_angle_rad: .* got 515.0; likely "
+                                          r"a unit slip \(/ 57.3: degrees for radians"):
+        vehicle_from_mapping(data)
