@@ -48,6 +48,45 @@ def metadata_digest(meta: dict[str, Any], keys: tuple[str, ...], domain: bytes) 
     return hashlib.sha256(domain + blob.encode("utf-8")).hexdigest()
 
 
+def check_sealed(meta: dict[str, Any], meta_path: Path, keys: tuple[str, ...], domain: bytes,
+                 version: int, upgrade: str, error: type[Exception]) -> None:
+    """Refuse checkpoint metadata that is unsealed, of another version or edited after writing.
+
+    Parameters
+    ----------
+    meta : dict
+        The metadata as read.
+    meta_path : Path
+        Its file (named in the messages).
+    keys, domain : tuple of str, bytes
+        The covered fields and the kind's digest domain (:func:`metadata_digest`).
+    version : int
+        The format version this toolkit reads (version 1 had no integrity hash).
+    upgrade : str
+        The function that seals a trusted version-1 file (named in the message).
+    error : type
+        The exception raised, with a message naming the file and the reason.
+    """
+    found = meta.get("format_version")
+    if found == 1:
+        raise error(f"{meta_path}: checkpoint format version 1 has no integrity hash over its "
+                    f"metadata; this toolkit reads {version}. If you trust the file, upgrade "
+                    f"it with {upgrade}(path)")
+    if found != version:
+        raise error(f"{meta_path}: checkpoint format version {found!r}, this toolkit reads "
+                    f"{version}")
+    try:
+        digest = metadata_digest(meta, keys, domain)
+    except (TypeError, ValueError) as exc:  # e.g. NaN written into the normalization
+        raise error(f"{meta_path}: invalid metadata ({exc})") from None
+    if digest != meta.get("integrity_sha256"):
+        raise error(
+            f"{meta_path}: integrity SHA-256 {digest[:12]}... differs from the recorded "
+            f"{str(meta.get('integrity_sha256'))[:12]}...: a field that determines the output "
+            f"({', '.join(k for k in keys if k != 'format')}) was edited after the checkpoint "
+            "was written")
+
+
 def _temp_beside(path: Path) -> str:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)

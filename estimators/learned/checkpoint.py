@@ -23,7 +23,13 @@ from typing import Any
 
 import numpy as np
 
-from estimators.checkpoint_io import file_sha256, metadata_digest, save_pair, write_json
+from estimators.checkpoint_io import (
+    check_sealed,
+    file_sha256,
+    metadata_digest,
+    save_pair,
+    write_json,
+)
 from estimators.learned.features import FeatureSpec
 from estimators.learned.networks import ArchSpec, parameter_count, weight_shapes
 from estimators.lstm.windows import Normalization
@@ -157,24 +163,8 @@ def load(ref: str | os.PathLike) -> LearnedCheckpoint:
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise LearnedCheckpointError(f"{m_path}: not a learned-estimator checkpoint (format "
                                      f"marker {FORMAT!r} missing)")
-    if meta.get("format_version") == 1:
-        raise LearnedCheckpointError(
-            f"{m_path}: format version 1 has no integrity hash over its metadata; this toolkit "
-            f"reads {FORMAT_VERSION}. If you trust the file, upgrade it with "
-            "estimators.learned.checkpoint.upgrade(path)")
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise LearnedCheckpointError(f"{m_path}: format version {meta.get('format_version')!r},"
-                                     f" this toolkit reads {FORMAT_VERSION}")
-    try:
-        sealed = integrity_digest(meta)
-    except (TypeError, ValueError) as exc:  # e.g. NaN written into the normalization
-        raise LearnedCheckpointError(f"{m_path}: invalid metadata ({exc})") from None
-    if sealed != meta.get("integrity_sha256"):
-        raise LearnedCheckpointError(
-            f"{m_path}: integrity SHA-256 {sealed[:12]}... differs from the recorded "
-            f"{str(meta.get('integrity_sha256'))[:12]}...: a field that determines the output "
-            f"({', '.join(k for k in COVERED_KEYS if k != 'format')}) was edited after the "
-            "checkpoint was written")
+    check_sealed(meta, m_path, COVERED_KEYS, _INTEGRITY_DOMAIN, FORMAT_VERSION,
+                 "estimators.learned.checkpoint.upgrade", LearnedCheckpointError)
     digest = file_sha256(w_path)
     if digest != meta.get("weights_sha256"):
         raise LearnedCheckpointError(f"{w_path}: SHA-256 {digest[:12]}... differs from the one "

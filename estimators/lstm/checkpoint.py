@@ -35,7 +35,13 @@ from typing import Any
 
 import numpy as np
 
-from estimators.checkpoint_io import file_sha256, metadata_digest, save_pair, write_json
+from estimators.checkpoint_io import (
+    check_sealed,
+    file_sha256,
+    metadata_digest,
+    save_pair,
+    write_json,
+)
 from estimators.lstm.config import resolve_channels
 from estimators.lstm.network_names import WEIGHT_NAMES, count, weight_shapes
 from estimators.lstm.windows import Normalization
@@ -157,25 +163,8 @@ def read_metadata(ref: str | os.PathLike) -> dict[str, Any]:
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(f"{meta_path}: not an LSTM checkpoint of this toolkit "
                               f"(format marker {FORMAT!r} missing)")
-    if meta.get("format_version") == 1:
-        raise CheckpointError(
-            f"{meta_path}: checkpoint format version 1 has no integrity hash over its "
-            f"metadata; this toolkit reads {FORMAT_VERSION}. If you trust the file, upgrade it "
-            "with estimators.lstm.checkpoint.upgrade_checkpoint(path)")
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"{meta_path}: checkpoint format version "
-                              f"{meta.get('format_version')!r}, this toolkit reads "
-                              f"{FORMAT_VERSION}")
-    try:
-        digest = integrity_digest(meta)
-    except (TypeError, ValueError) as exc:  # e.g. NaN written into the normalization
-        raise CheckpointError(f"{meta_path}: invalid metadata ({exc})") from None
-    if digest != meta.get("integrity_sha256"):
-        raise CheckpointError(
-            f"{meta_path}: integrity SHA-256 {digest[:12]}... differs from the recorded "
-            f"{str(meta.get('integrity_sha256'))[:12]}...: a field that determines the output "
-            f"({', '.join(k for k in COVERED_KEYS if k != 'format')}) was edited after the "
-            "checkpoint was written")
+    check_sealed(meta, meta_path, COVERED_KEYS, _INTEGRITY_DOMAIN, FORMAT_VERSION,
+                 "estimators.lstm.checkpoint.upgrade_checkpoint", CheckpointError)
     try:
         channels = resolve_channels(tuple(meta["channels"]))
         sizes = (len(channels), int(meta["hidden_size"]), int(meta["dense_size"]))

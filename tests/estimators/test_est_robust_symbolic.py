@@ -111,22 +111,9 @@ class SampleGuard:
         if first:
             self.events.append((t, f"{channel} rejected: {why}"))
 
-    def why(self, channel: str, value: float, *, step: tuple[float, float] | None = None,
-            limit: float = math.nan) -> str:
-        """The reason a rejection of ``value`` on ``channel`` is given.
-
-        ``step`` = (angle change [rad], time [s]) for a steering-rate rejection; ``limit`` the
-        yaw-rate bound [rad/s] at the current speed.
-        """
-        if channel == "steering_wheel_angle":
-            if step is not None:
-                return f"rate: step {step[0]:.4g} rad in {step[1]:.4g} s"
-            return f"|{value:.4g}| rad > {self.max_angle:.4g} rad"
-        if channel == "ay":
-            return f"|{value:.4g}| m/s^2 > {self.ay_limit:.4g} m/s^2"
-        if channel == "yaw_rate":
-            return f"|{value:.4g}| rad/s > {limit:.4g} rad/s"
-        return f"|{value:.4g}| m/s > {MAX_SPEED_M_S} m/s"
+    def why(self, channel: str, value: float, **kw) -> str:
+        # The messages are not under test here (only the decisions): the toolkit's own text.
+        return GuardLimits(self.max_angle, self.max_rate, self.ay_limit).why(channel, value, **kw)
 
     def restore(self, last_swa: tuple[float, float] | None, failing: set[str]) -> None:
         """Set the guard's memory (last accepted steering, channels failing) after a batch."""
