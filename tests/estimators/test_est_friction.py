@@ -16,6 +16,7 @@ import pytest
 from estimators.ekf import EKF
 from estimators.friction import FrictionEKF
 from estimators.model import MU, AxleTyre, axle_force, single_track
+from estimators.noise import load_noise
 from vehicle.grids import dlc_scenario
 from vehicle.simulate import simulate
 
@@ -111,3 +112,33 @@ def test_the_estimate_stays_in_the_kinematic_envelope_under_heavy_ay_noise(dlc70
     clean, _ = _rmse(FrictionEKF(), dlc70.stream(1))
     noisy = float(np.sqrt(np.mean((out["vy"] - st["true_vy"]) ** 2)))
     assert noisy < 1.5 * clean  # measured 0.99
+
+
+@pytest.fixture(scope="module")
+def dlc70_dry_seeds():
+    return simulate([dlc_scenario(70.0, 1.0, seed=s) for s in (0, 1, 2)], workers=1)
+
+
+def _adaptive_over_told(cls, ds, i):
+    """RMSE of the adaptive filter over that of the same filter told the true ay noise, on the
+    plant's own record with ay + N(0, 4^2) (a research logger's vibration)."""
+    st = ds.stream(i).copy()
+    st["ay"] = st["ay"] + np.random.default_rng(10 + i).normal(0.0, 4.0, len(st))
+    n = load_noise("ekf")
+    told = cls(measurement_std=(n.yaw_rate_std_rad_s, float(np.hypot(4.0, n.ay_std_m_s2)),
+                                n.vx_std_m_s), adaptive=False)
+    return _rmse(cls(), st)[0] / _rmse(told, st)[0]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_adaptive_noise_on_the_plants_dlc_is_near_the_filter_told_the_noise(dlc70_dry_seeds,
+                                                                           seed):
+    """Issue 18/23: adaptation must converge on the plant's data, not only the model's
+    (measured 1.066 / 1.077 / 1.044; the bound is the issue's 1.15)."""
+    assert _adaptive_over_told(FrictionEKF, dlc70_dry_seeds, seed) < 1.15
+
+
+@pytest.mark.xfail(strict=True, reason="known: the plain EKF's adaptation is 1.33x the filter "
+                                       "told the true noise on this record (issue 18)")
+def test_the_plain_ekf_adaptation_on_the_plants_dlc(dlc70_dry_seeds):
+    assert _adaptive_over_told(EKF, dlc70_dry_seeds, 1) < 1.15
