@@ -16,7 +16,13 @@ naively per step (one call each for f, F, h, H; one per sigma point).
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
@@ -27,6 +33,8 @@ from estimators.model import N_X, State, single_track
 from estimators.noise import load_noise
 from estimators.testing import synthetic_stream
 
+#: Where benchmarks write what they measured (committed: README figures cite these files).
+RESULTS = Path(__file__).parent / "results"
 #: The classical estimators of issue 10, and the linear KF.
 CLASSICAL = ("kinematic", "luenberger", "sliding_mode", "ekf", "ekf_mu", "ukf", "linear_kf")
 
@@ -95,7 +103,11 @@ def main() -> None:
                     help="also time naive filterpy EKF/UKF loops")
     ap.add_argument("--all", action="store_true",
                     help="every registered estimator, not only the classical ones")
+    ap.add_argument("--out", type=Path, default=RESULTS / "bench_estimators.json",
+                    help="where the measured figures are written (JSON)")
     args = ap.parse_args()
+    load_before = os.getloadavg()[0]
+    rows = []
     stream = synthetic_stream(duration_s=args.seconds, seed=0)
     n = len(stream)
     print(f"{n} samples ({args.seconds:g} s at 200 Hz), best of {args.repeats}")
@@ -109,9 +121,41 @@ def main() -> None:
                                   max(1, args.repeats // 2))
         backend = _backend(name)
         print(f"{name:14s} {fast:14.2f} {slow:19.1f} {slow / fast:8.1f}x {backend:>8s}")
+        rows.append({"estimator": name, "run_us_per_sample": round(fast, 3),
+                     "per_step_us_per_sample": round(slow, 2), "backend": backend})
+    baselines = {}
     if args.baselines:
         for kind in ("ekf", "ukf"):
-            print(f"naive filterpy {kind.upper()} (baseline): {naive(kind, stream):.1f} us/step")
+            baselines[kind] = round(naive(kind, stream), 2)
+            print(f"naive filterpy {kind.upper()} (baseline): {baselines[kind]:.1f} us/step")
+    write_result(args.out, {
+        "benchmark": "bench_estimators", "command": " ".join(sys.argv),
+        "samples": n, "repeats": args.repeats, "rows": rows, "naive_filterpy": baselines,
+        **machine_info(load_before)})
+    print(f"written: {args.out}")
+
+
+def machine_info(load_before: float) -> dict:
+    """Machine, load average (before and after), commit and time of a benchmark run."""
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                check=True, cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        commit = None
+    return {"machine": {"platform": platform.platform(), "cpu": platform.processor()
+                        or platform.machine(), "cpu_count": os.cpu_count(),
+                        "python": platform.python_version()},
+            "load_average_before": round(load_before, 2),
+            "load_average_after": round(os.getloadavg()[0], 2), "commit": commit,
+            "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+
+
+def write_result(path: Path, result: dict) -> None:
+    """Write a benchmark's figures as JSON, atomically (a temporary file, then a rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(result, indent=1) + "\n")
+    tmp.replace(path)
 
 
 def _backend(name: str) -> str:
