@@ -319,7 +319,16 @@ class Estimator:
         frame.insert(0, "t", t)
         return frame
 
-    def _advance(self, t: float, z: tuple[float, ...]) -> tuple[float, ...]:
+    def _interval(self, t: float) -> float:
+        """The interval [s] from the last sample to one at ``t`` (0 on a stream's first).
+
+        Raises
+        ------
+        NotResetError
+            Before :meth:`reset`.
+        ValueError
+            ``t`` is not finite or not later than the last sample's.
+        """
         try:
             t_prev = self.t_prev_
         except AttributeError:
@@ -329,7 +338,10 @@ class Estimator:
                 f"time stamps must be finite and strictly increasing: got t={t!r} after "
                 f"t={t_prev!r}"
             )
-        dt = 0.0 if t_prev is None else t - t_prev
+        return 0.0 if t_prev is None else t - t_prev
+
+    def _advance(self, t: float, z: tuple[float, ...]) -> tuple[float, ...]:
+        dt = self._interval(t)
         result = self._step(t, dt, z)
         self.t_prev_ = t
         return result

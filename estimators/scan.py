@@ -30,14 +30,13 @@ the previous sample, 0 on a stream's first), ``h`` [s] (the sub-step, ``dt / n_s
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from typing import ClassVar
 
 import numpy as np
 import pandas as pd
 
-from estimators.base import DIAGNOSTIC_COLUMNS, Estimator, NotResetError, validate_stream
+from estimators.base import DIAGNOSTIC_COLUMNS, Estimator, validate_stream
 from estimators.codegen import Layout, ScanFunction, ScanWorkspace
 
 #: The fields every row starts with (see the module docstring).
@@ -155,16 +154,11 @@ class ScanEstimator(Estimator):
 
         Returns each sample's output row (:attr:`out_layout`).
         """
-        t_prev = self.t_prev_
-        if not math.isfinite(t[0]) or (t_prev is not None and not t[0] > t_prev):
-            raise ValueError(f"time stamps must be finite and strictly increasing: got "
-                             f"t={float(t[0])!r} after t={t_prev!r}")
-        rows, own = self._rows(t, z, 0.0 if t_prev is None else float(t[0]) - t_prev)
+        rows, own = self._rows(t, z, self._interval(float(t[0])))
         carry, outs = self._scan()(self.carry_, rows, self.consts_)
         if len(own) != len(rows):
             outs = outs[own]
-        flag = self.out_layout.index("flagged")
-        for i in np.flatnonzero(outs[:, flag] > 0).tolist():
+        for i in np.flatnonzero(outs[:, self._flag_index] > 0).tolist():
             self._record(float(t[i]), z[i], outs[i])
         self.carry_ = carry
         self.t_prev_ = float(t[-1])
@@ -173,14 +167,7 @@ class ScanEstimator(Estimator):
     def _advance(self, t: float, z: tuple[float, ...]) -> tuple[float, ...]:
         # One streamed sample: the same compiled step on the sample's rows, in buffers kept
         # for the stream (a workspace), so a step costs little more than the step itself.
-        try:
-            t_prev = self.t_prev_
-        except AttributeError:
-            raise NotResetError(f"{type(self).__name__}: call reset() before step()") from None
-        if not math.isfinite(t) or (t_prev is not None and t <= t_prev):
-            raise ValueError(f"time stamps must be finite and strictly increasing: got "
-                             f"t={t!r} after t={t_prev!r}")
-        dt = 0.0 if t_prev is None else t - t_prev
+        dt = self._interval(t)
         n_sub, extra = 1, ()
         if self._has_substeps:
             counts, fields = self._substeps(np.array([t]), np.array([z], dtype=float),
