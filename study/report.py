@@ -563,9 +563,10 @@ def _training_lines(p: dict[str, Any]) -> list[str]:
         detail = f"; {t['detail']}" if t.get("detail") else ""
         design = design_campaigns(info.get(name))
         if t["matches"]:
+            by = t.get("by", "hash")
             how = {"fingerprint": "training-data fingerprint within tolerance",
-                   "source hash": "bit-exact hash of one source"}.get(t.get("by", "hash"),
-                                                                      "bit-exact hash")
+                   "source hash": "bit-exact hash of one source",
+                   "hash": "bit-exact hash"}.get(by, f"bit-exact {by}")
             verdict = f"matches ({how}{detail})"
         elif design:
             n_src = len((info.get(name) or {}).get("provenance", {}).get("training_sources"))

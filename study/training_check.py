@@ -78,14 +78,16 @@ def check_training_data(study: Study, cache: cache_mod.StudyCache,
     and the current simulator; the fingerprints are compared with a tolerance
     (:func:`study.fingerprint.compare_fingerprints`), so the verdict holds across machines
     whose floating-point results differ in the last digits. Without a fingerprint the hashes
-    are compared (exact: on another machine they may differ with the same data).
+    are compared: with the grid's hash here, and with the hash recorded by a checkpoint whose
+    fingerprint matches the grid (the same data, hashed on the machine it was trained on).
 
     Returns
     -------
     dict
         Empty when no estimator reports its training data; else ``grid``, ``grid_hash`` and,
-        per estimator, ``{"trained_on": hash, "matches": bool, "by": "fingerprint" or
-        "hash", "detail": the largest difference, if any}``.
+        per estimator, ``{"trained_on": hash, "matches": bool, "by": "fingerprint", "hash",
+        "hash of NAME's data (…)" or "source …", "detail": the largest difference, if
+        any}``.
     """
     learned = {}
     for name, info in estimator_info.items():
@@ -99,14 +101,30 @@ def check_training_data(study: Study, cache: cache_mod.StudyCache,
         return {}
     ref = training_grid_reference(study, cache, grid_name, workers=workers)
     out: dict[str, Any] = {"grid": grid_name, "grid_hash": ref["hash"], "estimators": {}}
+    sources_of = {name: (estimator_info[name].get("provenance") or {}).get("training_sources")
+                  or [] for name in learned}
+    # A bit-exact hash names the data only on the machine that computed it. A checkpoint that
+    # records a single dataset's hash and a fingerprint matching the grid says that hash is the
+    # grid's, on the machine it was trained on: others naming the same hash were trained on it.
+    grid_hashes = {ref["hash"]: ""}
+    for name, (h, fp) in sorted(learned.items()):
+        if h and fp is not None and len(sources_of[name]) <= 1 \
+                and compare_fingerprints(fp, ref["fingerprint"])[0]:
+            grid_hashes.setdefault(h, name)
+
+    def by_hash(h: str) -> str:
+        via = grid_hashes.get(h)
+        return "hash" if via == "" else f"hash of {via}'s data (its fingerprint matches)"
+
     for name, (h, fp) in learned.items():
-        sources = (estimator_info[name].get("provenance") or {}).get("training_sources") or []
+        sources = sources_of[name]
         if len(sources) > 1:  # trained on several datasets joined: is the grid one of them?
-            hit = [s for s in sources if s.get("hash") == ref["hash"]]
+            hit = [s for s in sources if s.get("hash") in grid_hashes]
             others = ", ".join(f"{s.get('what')} ({s.get('n_runs')} runs)" for s in sources
                                if s not in hit)
             out["estimators"][name] = {
-                "trained_on": h, "matches": bool(hit), "by": "source hash",
+                "trained_on": h, "matches": bool(hit),
+                "by": "source " + by_hash(hit[0]["hash"]) if hit else "source hash",
                 "detail": (f"the grid is one of its {len(sources)} joined training datasets; "
                            f"also {others}") if hit else
                           f"none of its {len(sources)} training datasets is the grid"}
@@ -116,6 +134,7 @@ def check_training_data(study: Study, cache: cache_mod.StudyCache,
             out["estimators"][name] = {"trained_on": h, "matches": ok, "by": "fingerprint",
                                        "detail": detail}
         else:
-            out["estimators"][name] = {"trained_on": h, "matches": h == ref["hash"],
-                                       "by": "hash", "detail": ""}
+            out["estimators"][name] = {"trained_on": h, "matches": h in grid_hashes,
+                                       "by": by_hash(h) if h in grid_hashes else "hash",
+                                       "detail": ""}
     return out

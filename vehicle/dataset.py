@@ -19,6 +19,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES
@@ -55,12 +56,29 @@ SAMPLES_FILE = "samples.parquet"
 META_FILE = "dataset.json"
 
 
+def _column_bytes(col: pd.Series) -> bytes:
+    # The column's own bytes, not pandas' hash_pandas_object: that one gives different hashes
+    # of the same values under pandas 2 and 3, so a recorded hash would not hold elsewhere.
+    kind = col.dtype.kind if isinstance(col.dtype, np.dtype) else "O"
+    if kind in "biuf":
+        values = col.to_numpy()
+        return kind.encode() + values.astype(values.dtype.newbyteorder("<")).tobytes()
+    text = "\x1f".join("\x00" if pd.isna(v) else str(v) for v in col.tolist())
+    return b"S" + text.encode()
+
+
 def dataset_hash(ds: Dataset) -> str:
-    """SHA-256 of the dataset's content (runs and samples, column order fixed), hex."""
+    """SHA-256 of the dataset's content (runs and samples, column order fixed), hex.
+
+    The hash is of each column's name, kind and little-endian values (text as UTF-8), so it is
+    the same under any pandas version; simulated records may still differ in the last digit on
+    another CPU (:mod:`study.fingerprint` identifies data across machines).
+    """
     h = hashlib.sha256()
     for df in (ds.runs, ds.samples):
-        h.update(",".join(df.columns).encode())
-        h.update(pd.util.hash_pandas_object(df, index=False).values.tobytes())
+        for name in df.columns:
+            h.update(f"{name}\x1e".encode())
+            h.update(hashlib.sha256(_column_bytes(df[name])).digest())
     return h.hexdigest()
 
 

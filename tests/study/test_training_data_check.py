@@ -70,6 +70,39 @@ def test_fingerprint_matches_across_last_digit_noise_and_catches_other_data(tiny
     assert not bad["matches"] and bad["detail"].startswith("ay ")
 
 
+def test_a_hash_named_by_a_matching_fingerprint_is_the_grid(tiny_study, tmp_path):
+    """On another machine the grid's hash differs from the one a checkpoint recorded. When a
+    checkpoint with that hash has a fingerprint matching the grid, every checkpoint naming the
+    same hash, or joining it with other data, was trained on the grid (the shipped ffn, gru,
+    tcn, tdnn, hybrid were reported "DIFFERS" beside a matching lstm of the same hash)."""
+    from study.fingerprint import data_fingerprint
+
+    cache = cache_mod.StudyCache(tmp_path / "cache")
+    ds = simulate(grid("smoke"), vehicle=tiny_study.vehicle, sensors=tiny_study.sensors,
+                  workers=1)
+    there = "2" * 64  # the grid's hash on the machine the checkpoints were trained on
+    fp = data_fingerprint(ds.samples, n_runs=len(ds.runs))
+    joined = [{"what": "grid", "hash": there, "n_runs": 2},
+              {"what": "library", "hash": "3" * 64, "n_runs": 9}]
+    info = {"with_fp": {"provenance": {"training_dataset_hash": there,
+                                       "training_data_fingerprint": fp}},
+            "hash_only": {"provenance": {"training_dataset_hash": there}},
+            "joined": {"provenance": {"training_dataset_hash": "4" * 64,
+                                      "training_sources": joined}},
+            "elsewhere": {"provenance": {"training_dataset_hash": "5" * 64}}}
+    out = check_training_data(tiny_study, cache, info, grid_name="smoke", workers=1)["estimators"]
+    assert out["with_fp"]["matches"] and out["with_fp"]["by"] == "fingerprint"
+    assert out["hash_only"] == {"trained_on": there, "matches": True,
+                                "by": "hash of with_fp's data (its fingerprint matches)",
+                                "detail": ""}
+    assert out["joined"]["matches"] and out["joined"]["by"].startswith("source hash of with_fp")
+    assert not out["elsewhere"]["matches"]
+    # Without the fingerprinted checkpoint the same hash is not the grid here.
+    del info["with_fp"]
+    again = check_training_data(tiny_study, cache, info, grid_name="smoke", workers=1)
+    assert not again["estimators"]["hash_only"]["matches"]
+
+
 @pytest.mark.slow
 def test_shipped_checkpoints_match_the_training_grid_simulated_here():
     # What a fresh clone's `study run` reports: the shipped fingerprint against this machine.
