@@ -35,6 +35,7 @@ from estimators.model import STATE_NAMES
 from estimators.noise import FilterNoise, load_noise
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES
 from vehicle.config import to_mapping
+from vehicle.errors import ArgumentParser, guarded_main
 
 #: Multiplicative steps tried on each density.
 FACTORS: tuple[float, ...] = (0.1, 0.3, 3.0, 10.0)
@@ -118,9 +119,10 @@ def noise_to_toml(noise: FilterNoise, header: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: Sequence[str] | None = None) -> None:
+@guarded_main
+def main(argv: Sequence[str] | None = None) -> int:
     """Command line: tune one filter on a dataset folder and write its noise file."""
-    ap = argparse.ArgumentParser(prog="python -m estimators.tuning", description=__doc__,
+    ap = ArgumentParser(prog="python -m estimators.tuning", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dataset", help="dataset folder (runs.parquet + samples.parquet)")
     ap.add_argument("--estimator", default="ekf", help="registered Gaussian filter")
@@ -149,10 +151,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     if args.out:
         Path(args.out).write_text(text)
     print(text)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
 
 
 __all__ = ["FACTORS", "PROCESS_FIELDS", "STATE_NAMES", "negative_log_likelihood",

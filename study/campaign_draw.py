@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -242,7 +242,28 @@ def _scenario(manoeuvre: str, rng: np.random.Generator, spec: CampaignSpec, seed
         lo, hi = REVERSE_SPEED_KMH
         kw.update(speed_kmh=lo + u * (hi - lo), steering_rate_deg_s=rate,
                   steering_wheel_angle_deg=REVERSE_STEER_SCALE * angle)
-    return Scenario(**kw)
+    return _step_within_record(Scenario(**kw), forced=road_feature == "mu_step")
+
+
+#: Where a friction step that the cover design must show moves when drawn after the record's
+#: end: this fraction of the record (after the manoeuvre's start in every family).
+STEP_IN_RECORD_FRACTION = 0.6
+
+
+def _step_within_record(sc: Scenario, *, forced: bool) -> Scenario:
+    """A friction step drawn at or after the end of a shorter record never happens (a 6.9 s sine
+    with dwell, a step at 9.7 s): the record says so (no step) rather than being labelled a
+    friction-step record, or, when the cover design must show a step, the step moves into the
+    record. The physics of every record whose step happens is unchanged."""
+    at = sc.road.mu_step_at_s
+    duration = sc.record_duration_s
+    if at is None or at < duration:
+        return sc
+    if forced:
+        road = replace(sc.road, mu_step_at_s=STEP_IN_RECORD_FRACTION * duration)
+    else:
+        road = replace(sc.road, mu_step_to=None, mu_step_at_s=None)
+    return replace(sc, road=road)
 
 
 def draw_records(spec: CampaignSpec) -> list[Record]:

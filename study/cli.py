@@ -19,7 +19,6 @@ from study import config as study_config
 from study import training
 from study.campaign import is_campaign_file, load_campaign, run_campaign
 from study.config import DEFAULT_STUDY, available_studies, study_path
-from study.errors import debug_from_env, error_line
 from study.logs import LogError
 from study.logs.run import run_logs
 from study.outdir import OutDirLock, check_out_dir, check_out_file
@@ -31,6 +30,7 @@ from study.tasks import check_workers, parse_estimator_names
 from vehicle import simulate as vehicle_simulate
 from vehicle.config import ConfigError
 from vehicle.dataset import save_dataset
+from vehicle.errors import debug_from_env, error_line
 from vehicle.grids import grid as make_grid
 
 

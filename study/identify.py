@@ -15,7 +15,6 @@ user's logs with a reference, in the data-contract layout). Errors are one line
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from pathlib import Path
@@ -26,10 +25,10 @@ from estimators.identify import REQUIRED, IdentificationError, identify_single_t
 from estimators.params import G_M_S2, SingleTrackParams, single_track_to_toml
 from study.atomic import write_text_atomic
 from study.cache import dataset_key
-from study.errors import guarded_main
 from study.outdir import check_out_file
 from vehicle.config import ConfigError
 from vehicle.dataset import load_dataset
+from vehicle.errors import ArgumentParser, guarded_main
 from vehicle.grids import grid
 from vehicle.params import VehicleParams, load_vehicle
 from vehicle.sensors import load_sensor_spec
@@ -110,7 +109,7 @@ def identify_dataset(ds, base: SingleTrackParams, source: str):
 
 @guarded_main
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog="python -m study.identify", description=__doc__.splitlines()[0])
     ap.add_argument("--vehicle", default="sedan_d", help="plant preset (measured quantities)")
     ap.add_argument("--grid", default="train", help="simulated grid to fit (default: train)")
     ap.add_argument("--data", default=None, help="fit this dataset folder instead of a grid")

@@ -12,11 +12,11 @@ which the estimators never import.
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from estimators.params import SingleTrackParams, single_track_to_toml
 from study.atomic import write_text_atomic
+from vehicle.errors import ArgumentParser, guarded_main
 from vehicle.params import VehicleParams, load_vehicle
 from vehicle.tyre import cornering_stiffness, peak_friction
 
@@ -64,8 +64,9 @@ def oracle_single_track(vehicle: str | Path | VehicleParams = "sedan_d",
     )
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+@guarded_main
+def main(argv: list[str] | None = None) -> int:
+    ap = ArgumentParser(prog="python -m study.oracle", description=__doc__.splitlines()[0])
     ap.add_argument("preset", nargs="?", default="sedan_d")
     ap.add_argument("--write", action="store_true",
                     help="write estimators/data/vehicles/<preset>_oracle.toml")
@@ -81,7 +82,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"wrote {out}")
     else:
         print(text, end="")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

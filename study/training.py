@@ -21,6 +21,7 @@ from estimators.registry import make
 from study.fingerprint import CHECKPOINT_KEY, data_fingerprint
 from study.provenance import git_commit
 from vehicle.dataset import dataset_hash, load_dataset
+from vehicle.errors import ArgumentParser, guarded_main
 
 
 def package_version() -> str:
@@ -239,11 +240,10 @@ def validation_scores(candidates: dict[str, str], data: list[str | Path], *,
     return per_run.drop(columns=["sse"]), summary
 
 
+@guarded_main
 def _select_main(argv: list[str] | None = None) -> int:
     """``python -m study.training select --data DIR LABEL=REF ...``: validation scores."""
-    import argparse
-
-    p = argparse.ArgumentParser(prog="python -m study.training select",
+    p = ArgumentParser(prog="python -m study.training select",
                                 description="Score candidates on validation datasets.")
     p.add_argument("candidates", nargs="+", help="LABEL=NAME or LABEL=checkpoint:PATH")
     p.add_argument("--data", action="append", required=True, help="validation dataset folder")

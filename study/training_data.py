@@ -22,7 +22,6 @@ writes ``DIR/VEHICLE`` for each vehicle of the campaign.
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 from typing import Any
@@ -32,6 +31,7 @@ from study.campaign import _concat, simulate_group
 from study.campaign_draw import draw_records, fault_classes, load_campaign, variant_perturbations
 from vehicle.config import to_mapping
 from vehicle.dataset import save_dataset
+from vehicle.errors import ArgumentParser, guarded_main
 from vehicle.params import load_vehicle
 from vehicle.perturb import perturb
 from vehicle.sensors import load_sensor_spec
@@ -116,9 +116,10 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
+@guarded_main
 def main(argv: list[str] | None = None) -> int:
     """``python -m study.training_data CAMPAIGN --out DIR``."""
-    p = argparse.ArgumentParser(prog="python -m study.training_data",
+    p = ArgumentParser(prog="python -m study.training_data",
                                 description="Simulate a data campaign: one dataset per vehicle.")
     p.add_argument("campaign", help="shipped name (study/datasets/NAME.toml) or campaign file")
     p.add_argument("--out", required=True, help="parent folder of the per-vehicle datasets")

@@ -8,12 +8,11 @@ the ``sedan_d`` plant and the default sensors, and saves it as a dataset folder 
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 
 from study.outdir import check_out_dir
 from vehicle.dataset import save_dataset
+from vehicle.errors import ArgumentParser, guarded_main
 from vehicle.grids import grid
 from vehicle.simulate import simulate
 
@@ -28,15 +27,18 @@ def tuning_scenarios() -> list:
     return [sc[i] for i in idx]
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+@guarded_main
+def main(argv: list[str] | None = None) -> int:
+    ap = ArgumentParser(prog="python -m study.tuning_data",
+                        description=__doc__.splitlines()[0])
     ap.add_argument("out", help="dataset folder to write (new or empty)")
     ap.add_argument("--workers", type=int, default=None)
     args = ap.parse_args(argv)
     out = check_out_dir(args.out, "dataset")
     save_dataset(simulate(tuning_scenarios(), vehicle="sedan_d", workers=args.workers), out)
     print(f"wrote {out}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -27,6 +27,8 @@ ESTIMATORS_MAY_USE = frozenset({
     "vehicle", "vehicle.channels", "vehicle.config", "vehicle.params",
     # The sensor-spec types (issue 13 item 1) and the fault layers they are built from.
     "vehicle.sensor_spec", "vehicle.faults",
+    # The one-line errors of every entry point (the estimators' python -m tools too).
+    "vehicle.errors",
 })
 
 #: Modules that break the contract today and are being fixed (issue 13, item 1). Strict xfail:

@@ -33,6 +33,7 @@ from estimators.learned.train import (
     windows,
 )
 from estimators.lstm.windows import cut_windows, split_windows
+from vehicle.errors import ArgumentParser, guarded_main
 
 _RUN_OFFSET = 10 ** 6
 
@@ -114,6 +115,7 @@ def leave_one_vehicle_out(datasets: Mapping[str, pd.DataFrame], config: LearnedT
     return pd.DataFrame(rows), details
 
 
+@guarded_main
 def main(argv: list[str] | None = None) -> int:
     """``python -m estimators.learned.lovo --config ffn NAME=DATASET NAME=DATASET ...``.
 
@@ -121,10 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     bmw_320i --out /tmp/fleet/bmw_320i``. Prints the table (markdown) and writes it as CSV with
     ``--out``.
     """
-    import argparse
-
-
-    p = argparse.ArgumentParser(prog="python -m estimators.learned.lovo",
+    p = ArgumentParser(prog="python -m estimators.learned.lovo",
                                 description="Leave-one-vehicle-out evaluation.")
     p.add_argument("datasets", nargs="*", help="NAME=FOLDER, one per vehicle")
     p.add_argument("--fleet", default=None, help="parent folder of per-vehicle datasets "

@@ -33,7 +33,6 @@ Command line: ``python -m estimators.learned.train --data DATASET --config hybri
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
@@ -64,6 +63,7 @@ from estimators.lstm.windows import cut_windows, split_windows
 from estimators.registry import make
 from vehicle.channels import BASIC_NAMES
 from vehicle.config import ConfigError, from_mapping, load_toml, param
+from vehicle.errors import ArgumentParser, guarded_main
 
 #: Folder of the shipped training configurations (``NAME.toml``).
 CONFIG_DIR = Path(__file__).parent / "data" / "configs"
@@ -593,9 +593,10 @@ def fit_checkpoint(samples: pd.DataFrame, digest: str, config: LearnedTrainConfi
     return Path(path), prov
 
 
+@guarded_main
 def main(argv: list[str] | None = None) -> int:
     """``python -m estimators.learned.train``: train one configuration, write a checkpoint."""
-    p = argparse.ArgumentParser(prog="python -m estimators.learned.train",
+    p = ArgumentParser(prog="python -m estimators.learned.train",
                                 description="Train a learned estimator (run-level split, "
                                 "early stopping within a time budget, resumable).")
     p.add_argument("--data", required=True, help="dataset folder (study simulate --out)")

@@ -142,6 +142,26 @@ def test_cover_design_covers_every_class_once():
     assert max(abs(rd.bank_deg) for rd in roads) >= 1.75
 
 
+def test_a_friction_step_happens_within_its_record():
+    """Steps are drawn at 4-10 s; a sine with dwell lasts 6.9 s. A step at or after the end
+    never happens: such records said "friction step" (6 of the Monte Carlo campaign's 1,000,
+    4 of fleet_train's 360). Drawn freely the record now carries no step; forced by the cover
+    design the step moves into the record."""
+    spec = CampaignSpec(n_records=300, seed=2, manoeuvres=("sine_dwell", "sine", "jturn"),
+                        p_mu_step=1.0, p_split_mu=0.0)
+    recs = draw_records(spec)
+    steps = [r.scenario for r in recs if r.scenario.road.mu_step_to is not None]
+    assert len(steps) > 100  # the jturn's 12 s hold every step
+    assert all(sc.road.mu_step_at_s < sc.record_duration_s for sc in steps)
+    assert any(r.scenario.manoeuvre == "sine_dwell" and r.scenario.road.mu_step_to is None
+               for r in recs)
+    cover = CampaignSpec(n_records=40, seed=2, design="cover", manoeuvres=("sine_dwell",),
+                         p_fault=0.0)
+    forced = [r.scenario for r in draw_records(cover)
+              if r.scenario.road.mu_step_to is not None]
+    assert forced and all(sc.road.mu_step_at_s < sc.record_duration_s for sc in forced)
+
+
 def test_cover_design_refuses_too_few_records():
     spec = CampaignSpec(n_records=3, design="cover", vehicles=("sedan_d", "suv"))
     with pytest.raises(ConfigError, match="n_records"):

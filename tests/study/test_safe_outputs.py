@@ -328,3 +328,31 @@ def _ok(tmp_path: Path) -> Path:
         road = { mu_step_to = 0.3, mu_step_at_s = 5.0 }
     """))
     return path
+
+
+@pytest.mark.parametrize("module, entry, argv, says", [
+    ("study.identify", "main", ["--grdi", "smoke"], "unrecognized arguments: --grdi smoke"),
+    ("study.oracle", "main", ["nope"], "vehicle preset 'nope' unknown"),
+    ("study.training_data", "main", ["nope", "--out", "OUT"], "data campaign 'nope' not found"),
+    ("study.tuning_data", "main", [], "the following arguments are required: out"),
+    ("study.training", "_select_main", ["--data", "GONE", "aekf"],
+     "candidate 'aekf': expected LABEL=NAME"),
+    ("study.training", "_select_main", ["--data", "GONE", "a=ekf"], "missing"),
+    ("estimators.tuning", "main", ["GONE"], "GONE/samples.parquet"),
+    ("estimators.learned.lovo", "main", ["bad"], "dataset 'bad': expected NAME=FOLDER"),
+    ("estimators.learned.train", "main", ["--data", "GONE", "--out", "OUT"],
+     "GONE/samples.parquet"),
+])
+def test_every_python_m_entry_point_says_one_line(module, entry, argv, says, tmp_path, capsys):
+    """A bad argument or a missing input gives one ``error:`` line and status 2 from every
+    ``python -m`` tool (they printed argparse's usage block or a traceback)."""
+    import importlib
+
+    argv = [a.replace("GONE", str(tmp_path / "gone")).replace("OUT", str(tmp_path / "out"))
+            for a in argv]
+    assert getattr(importlib.import_module(module), entry)(argv) == 2
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in err, err
+    assert says.replace("GONE", str(tmp_path / "gone")) in lines[0]
+    assert not (tmp_path / "out").exists()

@@ -1,16 +1,22 @@
 """Errors at the top of every command: one line, a traceback only when asked for (``--debug``).
 
-The ``study`` command line (:mod:`study.cli`) and the ``python -m study.<module>`` entry points
-print any error that reaches them as one ``error: ...`` line and exit with status 2. An error
+The ``study`` command line (:mod:`study.cli`) and every ``python -m`` entry point (``study.*``,
+``estimators.tuning``, ``estimators.learned.*``) print any error that reaches them as one
+``error: ...`` line and exit with status 2. An error
 of the toolkit's own (a :class:`vehicle.config.ConfigError`, a ``LogError``, a
 ``TrainingError``, ...) already names the field, the expected range and the value, so its
 message is printed as it is; any other error (a bug, or a library's message) is printed with
 its type and a pointer to ``--debug``. ``--debug`` (or ``STUDY_DEBUG=1`` in the environment)
-lets the exception through with its traceback.
+lets the exception through with its traceback. A bad argument is one line too: the entry
+points parse with :class:`ArgumentParser`, whose errors are :class:`UsageError`.
+
+The module lives in ``vehicle``, the lowest layer, so that the estimators' entry points share
+it without importing ``study``.
 """
 
 from __future__ import annotations
 
+import argparse
 import functools
 import os
 import sys
@@ -21,6 +27,18 @@ from typing import Any
 OWN_PACKAGES = ("study", "estimators", "vehicle")
 #: The environment variable that, set to a non-empty value, shows tracebacks.
 DEBUG_ENV = "STUDY_DEBUG"
+
+
+class UsageError(ValueError):
+    """A command line that the entry point's parser refuses (unknown option, missing value)."""
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """``argparse.ArgumentParser`` whose errors raise :class:`UsageError` instead of printing
+    the usage and exiting: :func:`guarded_main` prints them as one line."""
+
+    def error(self, message: str):  # type: ignore[override]
+        raise UsageError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
 def debug_from_env() -> bool:
