@@ -18,6 +18,24 @@ from vehicle.config import ConfigError, check_range, from_mapping, load_toml, pa
 from vehicle.faults import FAULT_KINDS, fault_from_mapping
 
 SPECS_PACKAGE = "vehicle.data.sensors"
+#: The highest message or output rate a spec may ask for [Hz].
+MAX_RATE_HZ = 10_000.0
+
+#: Plausible errors per channel: the largest noise std, offset std and resolution a working
+#: sensor of a production car has, in the channel's SI unit, and why. Beyond them a value is a
+#: unit slip (degrees for radians, km/h for m/s) or a broken sensor, which is a fault layer's
+#: job (:mod:`vehicle.faults`), not the spec's.
+CHANNEL_ERROR_LIMITS: dict[str, tuple[str, float, str]] = {
+    "steering_wheel_angle": ("rad", 0.2, "11 deg; steering-angle sensors resolve 0.1 deg"),
+    "throttle": ("1", 0.2, "20 % of the pedal travel"),
+    "engine_speed": ("rad/s", 100.0, "950 rpm"),
+    "gear": ("1", 1.0, "one gear step"),
+    "wheel_speed": ("rad/s", 5.0, "1.5 m/s at 0.31 m radius"),
+    "ax": ("m/s^2", 10.0, "1 g; an unfiltered research accelerometer has 4 m/s^2"),
+    "ay": ("m/s^2", 10.0, "1 g; an unfiltered research accelerometer has 4 m/s^2"),
+    "yaw_rate": ("rad/s", 0.5, "29 deg/s; yaw-rate sensors have 0.1-0.5 deg/s"),
+    "vx": ("m/s", 5.0, "18 km/h"),
+}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -44,11 +62,13 @@ class ChannelSpec:
         Transport delay from sampling to arrival at the ECU, s (>= 0).
     """
 
-    rate_hz: float = param("Hz", gt=0, doc="native CAN message rate")
+    # Rates: CAN and IMU messages run at 10-1000 Hz; 10 kHz is beyond any vehicle bus and
+    # would only fill memory. Delays are milliseconds (CAN plus filtering); 1 s is no sensor.
+    rate_hz: float = param("Hz", gt=0, le=MAX_RATE_HZ, doc="native CAN message rate")
     noise_std: float = param("channel SI unit", ge=0, doc="white noise std per message")
     offset_std: float = param("channel SI unit", ge=0, doc="std of a per-run constant offset")
     resolution: float = param("channel SI unit", ge=0, doc="quantization step (0 = none)")
-    delay_s: float = param("s", ge=0, doc="transport delay")
+    delay_s: float = param("s", ge=0, le=1.0, doc="transport delay")
 
     def __post_init__(self) -> None:
         # from_mapping checks ranges before construction; this also guards direct construction.
@@ -119,11 +139,18 @@ class SensorSpec:
     def validate(self, prefix: str = "") -> None:
         """Raise :class:`ConfigError` naming the field that breaks a cross-field rule."""
         check_range(f"{prefix}output_rate_hz", float(self.output_rate_hz),
-                    {"gt": 0, "unit": "Hz"})
+                    {"gt": 0, "le": MAX_RATE_HZ, "unit": "Hz"})
         for name in CHANNEL_SPEC_FIELDS:
-            if not isinstance(getattr(self, name), ChannelSpec):
-                raise ConfigError(f"{prefix}{name}: expected a ChannelSpec, got "
-                                  f"{getattr(self, name)!r}")
+            spec = getattr(self, name)
+            if not isinstance(spec, ChannelSpec):
+                raise ConfigError(f"{prefix}{name}: expected a ChannelSpec, got {spec!r}")
+            unit, limit, why = CHANNEL_ERROR_LIMITS[name]
+            for field_name in ("noise_std", "offset_std", "resolution"):
+                try:
+                    check_range(f"{prefix}{name}.{field_name}", float(getattr(spec, field_name)),
+                                {"ge": 0, "le": limit, "unit": unit})
+                except ConfigError as exc:
+                    raise ConfigError(f"{exc} (the limit: {why})") from None
         g = self.gear
         for field_name in ("noise_std", "offset_std"):
             if getattr(g, field_name) != 0:

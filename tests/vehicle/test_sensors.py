@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import string
 
 import numpy as np
@@ -195,6 +196,43 @@ def test_rate_not_positive_raises_naming_the_field(channel, value):
     data["output_rate_hz"] = value
     with pytest.raises(ConfigError, match=r"^output_rate_hz: expected > 0"):
         sensor_spec_from_mapping(data)
+
+
+@settings(max_examples=40, deadline=None)
+@given(channel=st.sampled_from(CHANNEL_SPEC_FIELDS),
+       field=st.sampled_from(("noise_std", "offset_std", "resolution")),
+       factor=st.floats(1.0001, 1e6))
+def test_an_implausible_sensor_error_is_refused_naming_the_limit(channel, field, factor):
+    """A noise, offset or resolution beyond what a working sensor has (a yaw-rate noise of
+    0.16 written in deg/s where rad/s is meant) is refused with the key, unit, range, value and
+    why (issue 21); they were accepted with any size."""
+    from vehicle.sensor_spec import CHANNEL_ERROR_LIMITS
+
+    unit, limit, _ = CHANNEL_ERROR_LIMITS[channel]
+    data = to_mapping(DEFAULT)
+    data[channel][field] = limit * factor
+    with pytest.raises(ConfigError, match=rf"^{channel}\.{field}: expected >= 0 and <= "
+                                          rf"{limit} \[{re.escape(unit)}\], got .*the limit: "):
+        sensor_spec_from_mapping(data)
+
+
+def test_a_sensor_spec_in_degrees_names_the_slip_and_rates_are_bounded():
+    data = to_mapping(DEFAULT)
+    data["yaw_rate"]["noise_std"] = 0.9  # 0.9 deg/s, written for rad/s
+    with pytest.raises(ConfigError, match=r"yaw_rate.noise_std: .*got 0.9; likely a unit slip "
+                                          r"\(/ 57.3: degrees for radians"):
+        sensor_spec_from_mapping(data)
+    for key, path in (("rate_hz", "ay.rate_hz"), ("delay_s", "ay.delay_s")):
+        data = to_mapping(DEFAULT)
+        data["ay"][key] = 1e9  # 1e9 Hz would fill the memory before any work
+        with pytest.raises(ConfigError, match=rf"^{path}: expected "):
+            sensor_spec_from_mapping(data)
+    data = to_mapping(DEFAULT)
+    data["output_rate_hz"] = 1e9
+    with pytest.raises(ConfigError, match=r"^output_rate_hz: expected > 0 and <= 10000"):
+        sensor_spec_from_mapping(data)
+    for name in available_sensor_specs():  # the shipped specs are plausible
+        load_sensor_spec(name)
 
 
 _KNOWN = set(CHANNEL_SPEC_FIELDS) | {"output_rate_hz", "name"} | {
