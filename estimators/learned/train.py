@@ -88,23 +88,27 @@ class LearnedTrainConfig:
     physics: str = param("1", default="", doc="registered estimator to correct ('' = none)")
     physics_params: dict = param("1", default=None, doc="keyword arguments of the physics "
                                  "estimator")
-    taps: tuple[int, ...] = param("sample", ge=0, default=(80, 40, 20, 10, 5, 2, 0),
+    taps: tuple[int, ...] = param("sample", ge=0, le=4000, default=(80, 40, 20, 10, 5, 2, 0),
                                   doc="window delays at 200 Hz, decreasing, ending in 0")
     innovation: bool = param("1", default=False, doc="add yaw_rate - physics yaw rate")
     exclude: tuple[str, ...] = param("1", default=(), doc="features not given to the network")
     lr: float = param("1", gt=0, le=1, default=1e-3, doc="Adam learning rate")
-    batch_size: int = param("1", ge=1, default=256, doc="windows per step")
-    patience: int = param("epoch", ge=1, default=8, doc="early-stopping patience")
-    max_epochs: int = param("epoch", ge=1, default=300, doc="cap on epochs")
-    budget_s: float = param("s", gt=0, default=480.0, doc="cap on training time")
-    stride: int = param("sample", ge=1, default=10, doc="use every stride-th window")
-    var_weight: float = param("1", ge=0, default=1.0, doc="weight of the variance head's NLL")
+    # Upper bounds: a slip of digits, not a choice (a batch of 1e9 windows fills any memory,
+    # a budget of a year never stops); the taps reach back at most 20 s at 200 Hz.
+    batch_size: int = param("1", ge=1, le=65536, default=256, doc="windows per step")
+    patience: int = param("epoch", ge=1, le=1000, default=8, doc="early-stopping patience")
+    max_epochs: int = param("epoch", ge=1, le=100_000, default=300, doc="cap on epochs")
+    budget_s: float = param("s", gt=0, le=7 * 86400.0, default=480.0,
+                            doc="cap on training time (at most a week)")
+    stride: int = param("sample", ge=1, le=10_000, default=10, doc="use every stride-th window")
+    var_weight: float = param("1", ge=0, le=100, default=1.0,
+                              doc="weight of the variance head's NLL")
     mean_loss: str = param("1", default="mse", doc="mse: mean by MSE, variance by NLL with the "
                            "mean detached; nll: both by the Gaussian NLL (errors weighted by "
                            "the predicted precision)")
     test_fraction: float = param("1", gt=0, lt=1, default=0.1, doc="test share of runs")
     val_fraction: float = param("1", gt=0, lt=1, default=0.1, doc="validation share of rest")
-    seed: int = param("1", ge=0, default=0, doc="seeds init, split and shuffles")
+    seed: int = param("1", ge=0, le=2**32 - 1, default=0, doc="seeds init, split and shuffles")
     members: int = param("1", ge=1, le=16, default=1, doc="ensemble members (same split, "
                          "own initialisation and shuffles)")
 

@@ -101,12 +101,21 @@ class TrainConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "channels", resolve_channels(self.channels))
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
-        for name in ("seq_len", "hidden_size", "dense_size", "batch_size", "max_epochs",
-                     "stride"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
-        if self.patience < 1:
-            raise ValueError(f"patience must be >= 1, got {self.patience!r}")
+        # Upper bounds: what the reference network's training can use (a 20 s window, 8x its
+        # units); beyond, a slip of digits that would fill memory or never stop.
+        for name, top in (("seq_len", 4000), ("hidden_size", 1024), ("dense_size", 4096),
+                          ("batch_size", 65536), ("max_epochs", 10_000), ("stride", 10_000),
+                          ("patience", 1000)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= top:
+                raise ValueError(f"{name}: expected an integer in [1, {top}], got {value!r}")
+        if not (isinstance(self.seed, int) and 0 <= self.seed <= 2**32 - 1):
+            raise ValueError(f"seed: expected an integer in [0, 2^32 - 1], got {self.seed!r}")
+        if not 0.0 < self.lr <= 1.0 or not 0.0 < self.eps <= 1e-2:
+            raise ValueError(f"lr, eps: expected 0 < lr <= 1 and 0 < eps <= 0.01, got "
+                             f"{self.lr!r}, {self.eps!r}")
+        if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):
+            raise ValueError(f"betas: expected two values in [0, 1), got {self.betas!r}")
         if self.split not in ("random", "run"):
             raise ValueError(f"split must be 'random' or 'run', got {self.split!r}")
         for name in ("test_fraction", "val_fraction"):

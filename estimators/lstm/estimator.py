@@ -150,12 +150,15 @@ class LSTMEstimator(Estimator):
         "checkpoint": Nullable(FileParameter("checkpoint", files=checkpoint_paths)),
         # A set name or comma list (str) or channel names; resolve_channels checks the names.
         "channels": Nullable(AnyOf(InstanceOf(str), SequenceOf(InstanceOf(str)))),
-        "seq_len": Nullable(Interval(1, None, type=int)),
-        "hidden_size": Nullable(Interval(1, None, type=int)),
+        # Bounded by what a window network of a car's signals can use: 4,000 samples are 20 s
+        # at 200 Hz (the reference study's window is 5); 1,024 units are 8x its LSTM and
+        # already 4 M weights. Beyond, a slip of units or digits, and hours of training.
+        "seq_len": Nullable(Interval(1, 4000, type=int)),
+        "hidden_size": Nullable(Interval(1, 1024, type=int)),
         "stateful": Boolean(),
         "max_sideslip_deg": Nullable(Interval(0, 90, closed="neither")),
-        "max_epochs": Interval(1, None, type=int),
-        "seed": Interval(0, None, type=int),  # NumPy and torch seeds are >= 0
+        "max_epochs": Interval(1, 10_000, type=int),
+        "seed": Interval(0, 2**32 - 1, type=int),  # NumPy's legacy and torch's seed range
     }
 
     def __init__(

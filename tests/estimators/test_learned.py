@@ -186,7 +186,7 @@ def test_checkpoint_refuses_inconsistent_metadata(tmp_path):
 def test_config_errors_name_the_field():
     with pytest.raises(ConfigError, match="kind: expected one of"):
         load_config("hybrid", kind="lstm")
-    with pytest.raises(ConfigError, match=r"budget_s: expected > 0 \[s\], got -1"):
+    with pytest.raises(ConfigError, match=r"budget_s: expected > 0 and <= 604800.0 \[s\], got -1"):
         load_config("hybrid", budget_s=-1.0)
     with pytest.raises(ConfigError, match="not found"):
         load_config("no_such_config")

@@ -427,3 +427,33 @@ def test_info_reports_the_integrity_hash(random_ckpt):
     info = LSTMEstimator(checkpoint=path).info()
     assert info["integrity_sha256"] == read_metadata(path)["integrity_sha256"]
     assert LSTMEstimator(checkpoint=path).parameter_count() == info["parameter_count"]
+
+
+@pytest.mark.parametrize("param, value", [("seq_len", 10**6), ("hidden_size", 10**5),
+                                          ("max_epochs", 10**9), ("seed", 2**40)])
+def test_an_absurd_network_size_is_refused_before_any_work(param, value):
+    """Issue 21: the learned estimators' open-ended sizes took any value (a window of a million
+    samples or 100,000 units would fill the memory, or train for days) before a bound."""
+    from estimators.validation import InvalidParameterError
+
+    with pytest.raises(InvalidParameterError, match=f"parameter '{param}'"):
+        LSTMEstimator(**{param: value}).reset()
+
+
+@pytest.mark.parametrize("changes, says", [
+    ({"hidden_size": 10**5}, r"hidden_size: expected an integer in \[1, 1024\], got 100000"),
+    ({"batch_size": 10**9}, r"batch_size: expected an integer in \[1, 65536\]"),
+    ({"lr": 10.0}, r"lr, eps: expected 0 < lr <= 1"),
+    ({"betas": (0.9, 1.5)}, r"betas: expected two values in \[0, 1\)"),
+])
+def test_training_configurations_are_bounded(changes, says):
+    from estimators.learned.train import LearnedTrainConfig
+    from estimators.lstm.config import TrainConfig
+    from vehicle.config import ConfigError, from_mapping
+
+    with pytest.raises(ValueError, match=says):
+        TrainConfig(**changes)
+    for key, value in (("batch_size", 10**9), ("budget_s", 1e9), ("taps", [10**6, 0]),
+                       ("seed", 2**40)):
+        with pytest.raises(ConfigError, match=rf"^{key}(\[0\])?: expected "):
+            from_mapping(LearnedTrainConfig, {key: value})
