@@ -1,8 +1,8 @@
 """Log import: third-party and real vehicle logs mapped onto the data contract.
 
-``read_log`` reads a file (CSV, Parquet, MAT, MDF4), ``load_map`` a channel map, and
-``import_logs`` turns logs into a :class:`vehicle.simulate.Dataset` at 200 Hz with the
-plausibility warnings that belong in the report. Units: :mod:`study.logs.units`.
+``read_log`` reads a file (CSV, Parquet, MAT, MDF4, ROS 1 and ROS 2 bags), ``load_map`` a
+channel map, and ``import_logs`` turns logs into a :class:`vehicle.simulate.Dataset` at 200 Hz
+with the plausibility warnings that belong in the report. Units: :mod:`study.logs.units`.
 """
 
 from study.logs.channel_map import ChannelMap, ColumnSpec, load_map, map_from_mapping

@@ -4,12 +4,12 @@ A map file has these tables (every key is checked; unknown keys, channels and un
 :class:`~vehicle.config.ConfigError` naming the map, the dotted key and the problem)::
 
     [reader]                      # optional: force a reader and set CSV options
-    format = "csv"                # csv | parquet | mat | mdf (default: told from the file)
+    format = "csv"                # csv | parquet | mat | mdf | rosbag (default: the file's)
     delimiter = ","               # CSV; default sniffed from the header line
     decimal = "."                 # CSV
     skip_rows = 0                 # CSV rows under the header to skip (unit rows)
 
-    [time]                        # optional for MDF (each signal has its own time stamps)
+    [time]                        # optional for MDF, none for bags (own time stamps)
     column = "Time"
     unit = "s"                    # s or ms
     max_gap_s = 0.05              # optional; default 2.5 x the median time step
@@ -50,6 +50,19 @@ A map file has these tables (every key is checked; unknown keys, channels and un
 
 Wheel speeds may be given as a linear speed (m/s, km/h): they are divided by the vehicle's
 wheel radius, as the road-wheel angle is multiplied by its steering ratio.
+
+A ROS bag's channels are message fields: ``topic`` and ``field`` (an attribute path, with
+indices where the field is an array) instead of ``column``, e.g.::
+
+    [channels.ay]
+    topic = "/imu/data"           # sensor_msgs/msg/Imu
+    field = "linear_acceleration.y"
+    unit = "m/s^2"
+
+A list of fields of the topic is averaged, as a list of columns. A map names either columns
+(files) or topic fields (bags), never both; a bag's map has no ``[time]`` column (each message
+has its own stamp, see :mod:`study.logs.rosbag`), and its segment times are seconds from the
+bag's start.
 """
 
 from __future__ import annotations
@@ -62,6 +75,7 @@ from typing import Any
 
 from study.logs.policy import CheckPolicy
 from study.logs.readers import FORMATS, ReaderOptions
+from study.logs.rosbag import BagField, bag_column
 from study.logs.units import UnitError, check_convertible
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES, WHEEL_SPEED_NAMES, unit_of
 from vehicle.config import ConfigError, from_mapping, load_toml, param
@@ -78,19 +92,27 @@ class ColumnSpec:
     Parameters
     ----------
     column : tuple of str
-        Source column(s); several are averaged (e.g. the two front road-wheel angles).
+        Source column(s); several are averaged (e.g. the two front road-wheel angles). A bag's
+        are ``topic:field`` (:func:`study.logs.rosbag.bag_column`), made from ``topic`` and
+        ``field``.
     unit : str
         Unit of the source values (a key of :data:`study.logs.units.UNITS`).
     flip : bool
         Negate (the log's axis points the other way from the contract's).
     offset : float
         Added to the raw value before the flip, in ``unit`` (a known sensor bias, negated).
+    topic : str or None
+        A ROS bag's topic; ``None`` for a file with columns.
+    field : tuple of str
+        The topic's message field(s) (attribute paths); several are averaged.
     """
 
     column: tuple[str, ...]
     unit: str
     flip: bool = False
     offset: float = param("source unit", default=0.0)
+    topic: str | None = None
+    field: tuple[str, ...] = ()
 
     @property
     def label(self) -> str:
@@ -144,6 +166,14 @@ class ChannelMap:
         return tuple(n for n in SENSOR_NAMES if n in names)
 
     @property
+    def bag_fields(self) -> tuple[BagField, ...]:
+        """The topic fields the map reads from a ROS bag (empty for a map of columns)."""
+        return tuple(BagField(spec.topic, f, f"{table}.{key}")
+                     for table, specs in (("channels", self.channels), ("truth", self.truth))
+                     for key, spec in specs.items() if spec.topic is not None
+                     for f in spec.field)
+
+    @property
     def has_truth_vy(self) -> bool:
         """Whether the map gives lateral-velocity truth (directly or via sideslip and vx)."""
         return "true_vy" in self.truth or {"true_sideslip", "true_vx"} <= set(self.truth)
@@ -161,12 +191,29 @@ def _column_spec(path: str, key: str, data: Any) -> ColumnSpec:
     if not isinstance(data, Mapping):
         raise ConfigError(f"{path}: expected a table with column and unit, got {data!r}")
     data = dict(data)
+    # A ROS bag's message field (a spec's own fields back as a mapping: topic None, field ()).
+    if data.get("topic") is not None or data.get("field") not in (None, (), []):
+        if "column" in data:
+            raise ConfigError(f"{path}: give column (a file's) or topic and field (a ROS "
+                              "bag's), not both")
+        for need in ("topic", "field"):
+            if data.get(need) is None:
+                raise ConfigError(f"{path}.{need}: missing required key (a bag's channel "
+                                  "is a field of a topic: give topic and field)")
+        fld = data["field"]
+        if isinstance(fld, str):
+            data["field"] = [fld]
+        elif not isinstance(fld, list) or not fld:
+            raise ConfigError(f"{path}.field: expected a field name or a non-empty list")
+        data["column"] = [bag_column(str(data["topic"]), str(f)) for f in data["field"]]
     col = data.get("column")
     if isinstance(col, str):
         data["column"] = [col]
     elif isinstance(col, list) and not col:
         raise ConfigError(f"{path}.column: expected a column name or a non-empty list")
     spec = from_mapping(ColumnSpec, data, _path=path)
+    if spec.topic is not None and (not spec.topic or any(not f for f in spec.field)):
+        raise ConfigError(f"{path}: empty topic or field name")
     if any(not c for c in spec.column):
         raise ConfigError(f"{path}.column: empty column name")
     errors = []
@@ -218,6 +265,7 @@ def _parse(data: Mapping[str, Any]) -> ChannelMap:
     if "true_sideslip" in truth and "true_vy" not in truth and "true_vx" not in truth:
         raise ConfigError("truth.true_sideslip: lateral velocity from sideslip needs "
                           "truth.true_vx as well (vy = vx tan(sideslip))")
+    _check_source_kind(channels, truth, time)
     run = from_mapping(RunInfo, data.get("run", {}), _path="run")
     if run.mu is not None and "mu" in truth:
         raise ConfigError("run.mu: give road friction either as run.mu or as truth.mu")
@@ -243,6 +291,22 @@ def _parse(data: Mapping[str, Any]) -> ChannelMap:
         raise ConfigError(text if text.startswith("checks") else f"checks.{text}") from None
     return ChannelMap(source="", reader=reader, time=time, channels=channels, truth=truth,
                       run=run, segments=segments, checks=checks)
+
+
+def _check_source_kind(channels: Mapping[str, ColumnSpec], truth: Mapping[str, ColumnSpec],
+                       time: TimeSpec) -> None:
+    """A map names columns (a file's) or topic fields (a bag's), not both; bags need no time
+    column."""
+    specs = [(f"channels.{k}", s) for k, s in channels.items()]
+    specs += [(f"truth.{k}", s) for k, s in truth.items()]
+    bag = [k for k, s in specs if s.topic is not None]
+    if bag and len(bag) < len(specs):
+        cols = next(k for k, s in specs if s.topic is None)
+        raise ConfigError(f"{cols}: column in a map of ROS topics ({bag[0]} has topic and "
+                          "field): a map is for files (column) or for bags (topic, field)")
+    if bag and time.column is not None:
+        raise ConfigError("time.column: a map of ROS topics takes its time from the messages "
+                          "(header stamp, else the bag's receive time): leave out [time] column")
 
 
 def _bad_segment(i: int, value: Any) -> Segment:

@@ -115,7 +115,7 @@ class _LogReader:
         self.raw = raw
         self.cmap = cmap
         self.file = str(raw.path)
-        self.warnings: list[LogWarning] = []
+        self.warnings = [LogWarning(self.file, "t", "", note) for note in raw.notes]
         self._checked_bases: set[tuple[int, float, float]] = set()
         self.t_common = self._time_column()
 
@@ -174,7 +174,7 @@ def _to_contract(key: str, spec: ColumnSpec, s: _Series, vp: VehicleParams) -> t
 
 def _read_one(path: Path, cmap: ChannelMap, vp: VehicleParams
               ) -> tuple[list[tuple[str, dict[str, np.ndarray]]], list[LogWarning]]:
-    raw = read_log(path, cmap.reader)
+    raw = read_log(path, cmap.reader, cmap.bag_fields)
     wanted = [(c, f"channels.{k}") for k, s in cmap.channels.items() for c in s.column]
     wanted += [(c, f"truth.{k}") for k, s in cmap.truth.items() for c in s.column]
     missing = [(c, k) for c, k in wanted if c not in raw.signals]
@@ -383,7 +383,8 @@ def import_logs(paths: Sequence[str | Path], channel_map: ChannelMap | str | Pat
     Parameters
     ----------
     paths : sequence of path
-        Log files (CSV, Parquet, MAT, MDF4); all read with the same map.
+        Log files (CSV, Parquet, MAT, MDF4, ROS 1 and ROS 2 bags); all read with the same
+        map.
     channel_map : ChannelMap or path
         The map, or its TOML file.
     vehicle : VehicleParams, str or Path
@@ -397,8 +398,9 @@ def import_logs(paths: Sequence[str | Path], channel_map: ChannelMap | str | Pat
     Raises
     ------
     LogError
-        A file is unreadable, empty, not of its declared format, lacks a mapped column, or
-        has a non-numeric one (the message names the file and the column).
+        A file is unreadable, empty, not of its declared format, lacks a mapped column (a
+        bag: topic or field), or has a non-numeric one (the message names the file and the
+        column); a map of columns on a bag, or of topics on a file with columns.
     vehicle.config.ConfigError
         The map or the vehicle file is invalid.
     """

@@ -1,16 +1,19 @@
-"""Log readers: CSV, Parquet, MATLAB ``.mat`` and ASAM MDF4, chosen from the file or the map.
+"""Log readers: CSV, Parquet, MATLAB ``.mat``, ASAM MDF4 and ROS bags, chosen from the file or
+the map.
 
 A reader returns a :class:`RawLog`: named signals as float arrays in the log's own units, each
-with its own time stamps where the format has them (MDF) or ``None`` where the table's time
-column applies (CSV, Parquet, MAT). The format is told from the file's first bytes and checked
-against its extension; a mismatch (a ``.csv`` that is Parquet) or an empty file is a
-:class:`~study.logs.errors.LogError` naming the file, never a silent guess.
+with its own time stamps where the format has them (MDF, ROS bags) or ``None`` where the
+table's time column applies (CSV, Parquet, MAT). The format is told from the file's first bytes
+(a ROS 2 bag folder: its ``metadata.yaml``) and checked against its extension; a mismatch (a
+``.csv`` that is Parquet) or an empty file is a :class:`~study.logs.errors.LogError` naming the
+file, never a silent guess. A bag's signals are the topic fields the map asks for
+(:mod:`study.logs.rosbag`), named ``topic:field``.
 """
 
 from __future__ import annotations
 
 import csv
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,14 +21,18 @@ import numpy as np
 import pandas as pd
 
 from study.logs.errors import LogError
+from study.logs.rosbag import BagField
 
-FORMATS: tuple[str, ...] = ("csv", "parquet", "mat", "mdf")
+FORMATS: tuple[str, ...] = ("csv", "parquet", "mat", "mdf", "rosbag")
 EXTENSIONS: dict[str, str] = {
     ".csv": "csv", ".tsv": "csv", ".txt": "csv",
     ".parquet": "parquet", ".pq": "parquet",
     ".mat": "mat",
     ".mf4": "mdf", ".mdf": "mdf",
+    ".bag": "rosbag", ".mcap": "rosbag", ".db3": "rosbag",
 }
+#: Formats whose channels are topic fields (``topic`` and ``field`` in the map), not columns.
+BAG_FORMATS: frozenset[str] = frozenset({"rosbag"})
 _SNIFF_BYTES = 8192
 
 
@@ -38,7 +45,8 @@ class Signal:
     values : ndarray
         Samples; float64, or object where the column is not numeric (reported on use).
     t : ndarray or None
-        The signal's own time stamps [s] (MDF), or ``None``: the map's time column applies.
+        The signal's own time stamps [s] (MDF, ROS bags), or ``None``: the map's time column
+        applies.
     """
 
     values: np.ndarray
@@ -51,13 +59,15 @@ class RawLog:
 
     ``duplicates`` names the columns the file has more than once, with their positions
     (1-based); only the first is in ``signals``, and the importer refuses a mapped one (which
-    is meant cannot be told).
+    is meant cannot be told). ``notes`` are what the reader tells the import warnings (a bag:
+    which time stamps each topic has).
     """
 
     path: Path
     format: str
     signals: Mapping[str, Signal]
     duplicates: Mapping[str, tuple[int, ...]] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -88,8 +98,13 @@ def sniff(path: Path) -> str | None:
     Raises
     ------
     LogError
-        The file does not exist or is empty.
+        The file does not exist or is empty; a folder that is not a ROS 2 bag.
     """
+    if path.is_dir():
+        if (path / "metadata.yaml").is_file():
+            return "rosbag"
+        raise LogError(f"{path}: a folder without metadata.yaml (not a ROS 2 bag); give a log "
+                       "file or a ROS 2 bag folder")
     try:
         with open(path, "rb") as fh:
             head = fh.read(_SNIFF_BYTES)
@@ -105,6 +120,8 @@ def sniff(path: Path) -> str | None:
         return "mdf"
     if head.startswith(b"MATLAB"):
         return "mat"
+    if head.startswith((b"\x89MCAP", b"#ROSBAG V2.0", b"SQLite format 3\x00")):
+        return "rosbag"
     if b"\x00" not in head:
         return "csv"
     return None
@@ -129,7 +146,7 @@ def choose_format(path: Path, forced: str | None = None) -> str:
             raise LogError(f"{path}: the map names reader {forced!r} but the file's content "
                            f"is {content}")
         return forced
-    by_ext = EXTENSIONS.get(path.suffix.lower())
+    by_ext = "rosbag" if path.is_dir() else EXTENSIONS.get(path.suffix.lower())
     if by_ext is None:
         if content is None:
             raise LogError(f"{path}: cannot tell the format from the extension "
@@ -143,25 +160,50 @@ def choose_format(path: Path, forced: str | None = None) -> str:
     return by_ext
 
 
-def read_log(path: str | Path, options: ReaderOptions = ReaderOptions()) -> RawLog:
+def read_log(path: str | Path, options: ReaderOptions = ReaderOptions(),
+             fields: Sequence[BagField] = ()) -> RawLog:
     """Read a log file with the reader its content (or the map) calls for.
+
+    Parameters
+    ----------
+    path : str or Path
+        The log file (a ROS 2 bag: its folder or its ``.mcap``/``.db3`` file).
+    options : ReaderOptions
+        The map's ``[reader]`` table.
+    fields : sequence of BagField
+        The topic fields to read from a ROS bag (the map's ``topic``/``field`` entries); a
+        file with columns (every other format) takes none.
 
     Raises
     ------
     LogError
-        Unreadable, empty, of another format than declared, or without data rows.
+        Unreadable, empty, of another format than declared, or without data rows; topic
+        fields asked of a file with columns, or none of a bag; an unknown topic or field.
     """
     path = Path(path)
     fmt = choose_format(path, options.format)
-    reader = {"csv": _read_csv, "parquet": _read_parquet, "mat": _read_mat,
-              "mdf": _read_mdf}[fmt]
-    signals = reader(path, options)
+    notes: tuple[str, ...] = ()
+    if fmt in BAG_FORMATS:
+        from study.logs.rosbag import read_bag
+
+        read, notes = read_bag(path, fields)
+        signals = {name: Signal(values, t) for name, (values, t) in read.items()}
+    elif fields:
+        f = fields[0]
+        what = f" for {f.key}" if f.key else ""
+        raise LogError(f"{path}: the map names ROS topics (topic {f.topic!r}, field "
+                       f"{f.field!r}{what}), but this is a {fmt} file, with columns: name its "
+                       "columns in the map (column = ...), or give a ROS bag")
+    else:
+        reader = {"csv": _read_csv, "parquet": _read_parquet, "mat": _read_mat,
+                  "mdf": _read_mdf}[fmt]
+        signals = reader(path, options)
     if not signals:
         raise LogError(f"{path}: no signals found ({fmt})")
     if all(len(s.values) == 0 for s in signals.values()):
         raise LogError(f"{path}: no data rows ({fmt})")
     duplicates = _duplicates(_csv_header(path, options)[1]) if fmt == "csv" else {}
-    return RawLog(path=path, format=fmt, signals=signals, duplicates=duplicates)
+    return RawLog(path=path, format=fmt, signals=signals, duplicates=duplicates, notes=notes)
 
 
 def _numeric(values: np.ndarray) -> np.ndarray:
