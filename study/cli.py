@@ -145,7 +145,8 @@ def run_cmd(
     cache: Path = typer.Option(None, help="Cache folder (default: OUT/.cache)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars or summary."),
     log: list[Path] = typer.Option(None, "--log", help="Run on this vehicle log instead of a "
-                                   "study (CSV, Parquet, MAT, MDF4; repeat for several)."),
+                                   "study (CSV, Parquet, MAT, MDF4, ROS bag; repeat for "
+                                   "several)."),
     map_file: Path = typer.Option(None, "--map", help="Channel map TOML of the --log files."),
     vehicle: str = typer.Option(None, help="With --log: the logged vehicle, preset or TOML "
                                 "(default sedan_d, with a warning)."),
@@ -282,8 +283,8 @@ def main(debug: bool = typer.Option(False, "--debug", help="Show the traceback o
 
 @app.command("run-log")
 def run_log(
-    log: list[Path] = typer.Option(..., "--log", help="Log file (CSV, Parquet, MAT, MDF4); "
-                                   "repeat for several (one report)."),
+    log: list[Path] = typer.Option(..., "--log", help="Log file (CSV, Parquet, MAT, MDF4, "
+                                   "ROS bag); repeat for several (one report)."),
     map_file: Path = typer.Option(..., "--map", help="Channel map TOML (see examples/)."),
     vehicle: str = typer.Option(None, help="The logged vehicle: preset name or TOML file "
                                 "(default: sedan_d, with a warning in the report)."),

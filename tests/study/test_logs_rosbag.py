@@ -352,3 +352,19 @@ def test_bag_formats_told_by_extension_and_folder(logs, tmp_path):
     with pytest.raises(LogError, match="fake.bag: the extension says rosbag but the content is "
                        "csv"):
         choose_format(fake)
+
+
+def test_readme_bag_map_is_a_valid_map(tmp_path):
+    import re
+
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = text[text.index("## Logs from real cars"):]
+    block = re.search(r"```toml\n(\[channels\]\nay = \{topic.*?)```", section, re.S).group(1)
+    path = tmp_path / "bag_map.toml"
+    path.write_text(block)
+    cmap = load_map(path)
+    assert cmap.channels["ay"].topic == "/imu/data"
+    assert cmap.channels["ay"].field == ("linear_acceleration.y",)
+    assert {f.key for f in cmap.bag_fields} == {"channels.ay", "channels.yaw_rate",
+                                               "channels.vx", "channels.steering_wheel_angle",
+                                               "truth.true_vy"}
