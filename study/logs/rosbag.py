@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import difflib
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -174,7 +175,15 @@ def _stamp_ns(msg: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def _open(path: Path) -> Any:
+@contextmanager
+def _open(path: Path) -> Iterator[Any]:
+    """An open ``rosbags`` ``AnyReader`` of the bag, closed on leaving.
+
+    Raises
+    ------
+    LogError
+        ``rosbags`` is not installed, or the bag cannot be opened.
+    """
     try:
         from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore
@@ -182,24 +191,15 @@ def _open(path: Path) -> Any:
         raise LogError(f"{path}: reading ROS bags needs the rosbags package (pip install "
                        "'lateral-velocity-toolkit[logs]' or pip install rosbags)") from None
     try:
+        # Bags without type definitions (ROS 2 before Iron): the standard types.
         reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
         reader.open()
     except Exception as exc:  # rosbags raises several types for a damaged or foreign file
         raise LogError(f"{path}: not a readable ROS bag ({exc})") from None
-    return _Closing(reader)
-
-
-class _Closing:
-    """An open ``AnyReader`` as a context manager that closes it."""
-
-    def __init__(self, reader: Any) -> None:
-        self.reader = reader
-
-    def __enter__(self) -> Any:
-        return self.reader
-
-    def __exit__(self, *exc: object) -> None:
-        self.reader.close()
+    try:
+        yield reader
+    finally:
+        reader.close()
 
 
 @dataclass

@@ -368,3 +368,19 @@ def test_readme_bag_map_is_a_valid_map(tmp_path):
     assert {f.key for f in cmap.bag_fields} == {"channels.ay", "channels.yaw_rate",
                                                "channels.vx", "channels.steering_wheel_angle",
                                                "truth.true_vy"}
+
+
+def test_damaged_bags_are_one_line_errors(tmp_path):
+    from study.logs.rosbag import BagField
+
+    want = [BagField("/imu/data", "linear_acceleration.y", "channels.ay")]
+    mcap = tmp_path / "cut.mcap"
+    mcap.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 16)
+    ros1 = tmp_path / "cut.bag"
+    ros1.write_bytes(b"#ROSBAG V2.0\n" + b"\x00" * 16)
+    folder = tmp_path / "bad"
+    folder.mkdir()
+    (folder / "metadata.yaml").write_text("not: a bag\n")
+    for path in (mcap, ros1, folder):
+        with pytest.raises(LogError, match=rf"^{path}: not a readable ROS bag \(.*\)$"):
+            read_log(path, fields=want)
