@@ -483,15 +483,31 @@ def _train_learned(data: list[Path], out: Path, learned: str, *, budget_s: float
 
 @app.command()
 def export(
-    name: str = typer.Argument(..., help="lstm, lstm5, or the path of a checkpoint."),
-    format: str = typer.Option("onnx", "--format", help="Export format (onnx)."),
-    out: Path = typer.Option(..., help="File to write (an existing file only with --force)."),
-    force: bool = typer.Option(False, "--force", help="Replace an existing OUT."),
+    name: str = typer.Argument(..., help="onnx: lstm, lstm5, or the path of a checkpoint; c: a "
+                               "classical estimator (kinematic, luenberger, sliding_mode, ekf, "
+                               "ukf, linear_kf, ekf_mu) or a variant of the study."),
+    format: str = typer.Option("onnx", "--format", help="Export format: onnx (a learned "
+                               "network) or c (a classical estimator's one-sample step, C99)."),
+    out: Path = typer.Option(..., help="onnx: file to write (an existing file only with "
+                             "--force); c: folder, new, empty or a C export written before."),
+    force: bool = typer.Option(False, "--force", help="onnx: replace an existing OUT."),
+    study: str = typer.Option(None, help="c: the shipped study whose estimator settings apply "
+                              "(default: reference)."),
+    config: Path = typer.Option(None, help="c: study TOML file (instead of --study)."),
+    estimator_vehicle: str = typer.Option(None, help="c: the single-track vehicle file the "
+                                          "estimator gets (default: the study's "
+                                          "estimator_vehicle)."),
 ) -> None:
-    """Export a learned estimator's network (raw SI window in, vy [m/s] out)."""
+    """Export a learned estimator's network (onnx: raw SI window in, vy [m/s] out), or a
+    classical estimator's step as standalone C99 (c: sources, header, driver, README)."""
 
+    if format == "c":
+        _export_c(name, out, study, config, estimator_vehicle, force)
+        return
     if format != "onnx":
-        raise fail(f"format {format!r} unknown; known formats: onnx")
+        raise fail(f"format {format!r} unknown; known formats: onnx, c")
+    if study is not None or config is not None or estimator_vehicle is not None:
+        raise fail("--study, --config and --estimator-vehicle go with --format c")
     check_out_file(out, force=force)
     try:
         from estimators.lstm.export import export_onnx
@@ -502,6 +518,28 @@ def export(
     except CheckpointError as exc:
         raise fail(exc) from None
     console.print(f"{name} -> {path} ({path.stat().st_size / 1024:.0f} KiB)", highlight=False)
+
+
+def _export_c(name: str, out: Path, study: str | None, config: Path | None,
+              estimator_vehicle: str | None, force: bool) -> None:
+    """``study export NAME --format c``: :mod:`study.export_c`."""
+    from estimators.export_c import ExportError
+    from study.export_c import export_c_folder
+
+    if force:
+        raise fail("--force goes with --format onnx; a C export folder is rewritten when it "
+                   "is new, empty or a C export written before")
+    if study is not None and config is not None:
+        raise fail("give --study or --config, not both")
+    if config is not None and Path(config).is_dir():
+        raise fail(f"--config: {config} is a folder; expected a study TOML file")
+    try:
+        spec = study_config.load_study(config if config is not None else (study or DEFAULT_STUDY))
+        folder, export = export_c_folder(name, out, spec, estimator_vehicle)
+    except (ConfigError, ExportError) as exc:
+        raise fail(exc) from None
+    console.print(f"{name} -> {folder} ({', '.join(sorted(export.files))}; step work arrays "
+                  f"{export.work_bytes} bytes)", highlight=False, markup=False, soft_wrap=True)
 
 
 if __name__ == "__main__":  # `python -m study.cli ...` runs the CLI (it did nothing before)

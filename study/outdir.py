@@ -7,7 +7,8 @@ be written, a non-empty folder that carries none of our markers (a run manifest
 :data:`MANIFEST` or a dataset's ``dataset.json``), and a folder of another kind: a study, a
 campaign, a run on logs and a dataset each write their own set of files, so one kind's folder
 reused by another would mix the two runs' outputs. The manifest names its kind
-(:data:`KIND_KEY`). A dataset is replaced whole, so a dataset folder holding anything besides
+(:data:`KIND_KEY`); a C export (``study export --format c``) writes one too, of kind
+``"c-export"``. A dataset is replaced whole, so a dataset folder holding anything besides
 the dataset's files is refused too. :class:`OutDirLock` keeps two runs from writing into the
 same folder at once.
 """
@@ -36,13 +37,16 @@ OWN_ENTRIES = (LOCK_FILE, ".cache")
 #: The manifest key naming the kind of run that wrote the folder.
 KIND_KEY = "kind"
 
-#: What a folder holds: one kind of run's outputs or a dataset; ``"run"`` is any of the three
-#: run kinds (for writers inside a folder whose kind was checked when the run started).
-Kind = Literal["study", "campaign", "logs", "run", "dataset"]
+#: What a folder holds: one kind of run's outputs, a dataset or an estimator exported to C;
+#: ``"run"`` is any of the three run kinds (for writers inside a folder whose kind was checked
+#: when the run started).
+Kind = Literal["study", "campaign", "logs", "run", "dataset", "c-export"]
 RUN_KINDS = ("study", "campaign", "logs")
+#: Kinds whose manifest names them but that are not runs.
+OTHER_KINDS = ("c-export",)
 _WHAT = {"study": "study output folder", "campaign": "campaign output folder",
          "logs": "log run output folder", "run": "study output folder",
-         "dataset": "dataset folder"}
+         "dataset": "dataset folder", "c-export": "C export folder"}
 
 
 class OutDirError(ConfigError):
@@ -64,7 +68,7 @@ def folder_kind(folder: Path) -> str | None:
         if not isinstance(manifest, dict):
             manifest = {}
         kind = manifest.get(KIND_KEY)
-        if kind in RUN_KINDS:
+        if kind in RUN_KINDS or kind in OTHER_KINDS:
             return kind
         return "campaign" if "campaign" in manifest else "study or logs"
     if (folder / DATASET_MARKER).is_file():
@@ -80,7 +84,7 @@ def is_ours(folder: Path, kind: Kind) -> bool:
     if found is None:
         return False
     if kind == "run":
-        return found != "dataset"
+        return found != "dataset" and found not in OTHER_KINDS
     return kind == found or (found == "study or logs" and kind in ("study", "logs"))
 
 
@@ -114,7 +118,7 @@ def check_out_dir(path: str | Path, kind: Kind = "run", option: str = "--out") -
     ----------
     path : path
         The folder.
-    kind : {"study", "campaign", "logs", "run", "dataset"}
+    kind : {"study", "campaign", "logs", "run", "dataset", "c-export"}
         What will be written there (decides which marker makes a used folder ours; ``"run"``
         accepts any run kind).
     option : str
@@ -268,7 +272,7 @@ class OutDirLock:
         The output folder (created if missing).
     option : str
         The option name used in the error message.
-    kind : {"study", "campaign", "logs", "run", "dataset"}
+    kind : {"study", "campaign", "logs", "run", "dataset", "c-export"}
         What the folder holds (see :func:`check_out_dir`).
     """
 

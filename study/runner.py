@@ -67,6 +67,35 @@ from vehicle.channels import SENSOR_NAMES
 from vehicle.dataset import Dataset, dataset_hash
 
 
+def study_estimators(study: Study, names: Sequence[str] | None, *,
+                     vehicle: str | None = None) -> tuple[list[EstimatorEntry], dict[str, str]]:
+    """The estimators ``study`` runs, resolved as ``study run`` resolves them.
+
+    The one resolution of a study's estimators (:func:`study.tasks.select_estimators` with the
+    study's ``[estimator_params]``, variants and defaults: its estimator vehicle file and sensor
+    spec), used by :func:`run_study` and by ``study export --format c``.
+
+    Parameters
+    ----------
+    study : Study
+        The study.
+    names : sequence of str or None
+        Registered names or variant labels (None: the study's selection).
+    vehicle : str, optional
+        The estimators' vehicle file instead of the study's ``estimator_vehicle`` (a cell's
+        own car).
+
+    Returns
+    -------
+    entries, skipped
+        As :func:`study.tasks.select_estimators`.
+    """
+    return select_estimators(
+        names, study.estimator_params, channels=SENSOR_NAMES, variants=study.estimator_variants,
+        study_defaults={"vehicle": vehicle or study.estimator_vehicle,
+                        "sensor_spec": study.sensors})
+
+
 def run_study(
     study: Study,
     out_dir: str | Path,
@@ -114,18 +143,13 @@ def run_study(
         check_cache_dir(cache_dir)
     if scheduler is not None:
         check_scheduler(scheduler)
-    entries, skipped = select_estimators(
-        names, study.estimator_params, channels=SENSOR_NAMES, variants=study.estimator_variants,
-        study_defaults={"vehicle": study.estimator_vehicle, "sensor_spec": study.sensors})
+    entries, skipped = study_estimators(study, names)
     # Cells with a car of their own: the same estimators, each with that car's vehicle file.
     own = {} if study.uniform else {
         c.name: v for c in study.cells
         if (v := study.cell_estimator_vehicle(c)) != study.estimator_vehicle}
-    of_vehicle = {v: select_estimators(
-        names, study.estimator_params, channels=SENSOR_NAMES,
-        variants=study.estimator_variants,
-        study_defaults={"vehicle": v, "sensor_spec": study.sensors})[0]
-        for v in dict.fromkeys(own.values())}
+    of_vehicle = {v: study_estimators(study, names, vehicle=v)[0]
+                  for v in dict.fromkeys(own.values())}
     cell_entries = {c: of_vehicle[v] for c, v in own.items()}
     cache = cache_mod.StudyCache(cache_dir or default_cache_dir(out_dir))
     ds, key, simulated = simulate_cached(study, cache, workers=workers, scheduler=scheduler,
