@@ -11,9 +11,10 @@ Measured on this commit (x86-64, gcc): the C outputs equal Python's bit for bit 
 estimators, every output entry, on all three streams: max |vy_C - vy_Python| = 0.0 m/s (the
 bound below is 1e-9 m/s).
 
-The compiles start first and run beside the DLC simulation; alone this module takes about
-50-70 s on the two shared cores (simulation ~40 s of it, shared with the other DLC tests in a
-full run).
+The compiles start first and run beside the DLC simulation. Alone this module took 119 s on
+the two shared cores at load ~3.5, ~95 s of it the session fixture's simulation of the three DLC
+records, which a full run shares with the other DLC tests; this module's own cost (seven
+exports, their compiles, the tests) is about 30 s.
 """
 
 from __future__ import annotations
