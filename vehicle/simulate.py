@@ -17,6 +17,7 @@ import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -27,6 +28,7 @@ from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES, WHEEL_SPEED_NAMES
 from vehicle.dataset import Dataset
 from vehicle.driver import SpeedController
 from vehicle.manoeuvres import Scenario, make_program
+from vehicle.memory import BATCH_BYTES_PER_RUN_S, DATASET_BYTES_PER_RUN_S, check_fits
 from vehicle.params import VehicleParams, load_vehicle
 from vehicle.plant import TCU_PERIOD_S, Plant
 from vehicle.powertrain import REVERSE_GEAR
@@ -231,6 +233,19 @@ def _simulate_chunk(
     return per_run, res.metadata["cone_hits"]
 
 
+def _check_memory(scenarios: Sequence[Scenario], tasks: list[tuple[Any, list[int]]],
+                  workers: int) -> None:
+    """Refuse, before any work, a simulation whose batches and dataset cannot fit in memory."""
+    durations = [s.record_duration_s for s in scenarios]
+    # The largest batches run at once (one per worker), each as long as its longest record.
+    batches = sorted((len(c) * max(durations[i] for i in c) for _, c in tasks), reverse=True)
+    need = (BATCH_BYTES_PER_RUN_S * sum(batches[:max(workers, 1)])
+            + DATASET_BYTES_PER_RUN_S * sum(durations))
+    check_fits(need, f"simulate: {len(scenarios):,} runs, {sum(durations):,.0f} simulated s "
+               f"(records up to {max(durations):g} s)",
+               "fewer or shorter runs, a smaller max_batch or fewer workers")
+
+
 def _chunks(idx: list[int], max_batch: int, workers: int) -> list[list[int]]:
     """Split run indices into at most ``max_batch``-sized chunks, at least one per worker."""
     n_chunks = max(-(-len(idx) // max_batch), min(workers, len(idx)))
@@ -270,8 +285,10 @@ def simulate(
     dt : float
         Integration step, s (default 1 ms).
     max_batch : int
-        Most runs integrated together (memory bound: about 0.5 MB per simulated second per
-        run at 1 kHz).
+        Most runs integrated together (memory bound: about 0.06 MB per simulated second per
+        run at 1 kHz, ``benchmarks/bench_memory.py``). A request whose batches and dataset
+        cannot fit in the available memory is refused before any work
+        (:class:`vehicle.memory.MemoryRefusal`).
     workers : int, optional
         Worker processes; default the number of CPU cores (at most 8); 1 runs in-process.
     progress : callable, optional
@@ -324,6 +341,7 @@ def simulate(
 
     tasks = [(batch_vehicle(c), c) for idx in groups.values()
              for c in _chunks(idx, max_batch, workers)]
+    _check_memory(scenarios, tasks, workers)
     columns: dict[int, dict[str, np.ndarray]] = {}
     cone_hits = np.full(len(scenarios), -1)
 
