@@ -81,8 +81,9 @@ def string_columns(table: pa.Table) -> list[str]:
 
 
 def write_parquet_atomic(frame: pd.DataFrame, path: str | Path) -> Path:
-    """Write a DataFrame as Parquet (no index) atomically."""
-    return write_atomic(path, lambda tmp: frame.to_parquet(tmp, index=False))
+    """Write a DataFrame as Parquet (no index) atomically, dictionary-encoding only text."""
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    return write_table_atomic(table, path, use_dictionary=string_columns(table))
 
 
 def write_csv_atomic(frame: pd.DataFrame, path: str | Path) -> Path:

@@ -134,7 +134,9 @@ def save_dataset(ds: Dataset, folder: str | Path) -> Path:
     try:
         os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes 0700; a dataset is an ordinary folder
         ds.runs.to_parquet(tmp / RUNS_FILE, index=False)
-        ds.samples.to_parquet(tmp / SAMPLES_FILE, index=False)
+        # Samples are floats that hardly repeat: pyarrow's default dictionary encoding of
+        # every column made the write about twice as slow for nothing.
+        ds.samples.to_parquet(tmp / SAMPLES_FILE, index=False, use_dictionary=False)
         meta = dict(ds.attrs, hash=dataset_hash(ds), n_runs=len(ds.runs),
                     n_samples=len(ds.samples))
         (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True))
