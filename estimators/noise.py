@@ -23,30 +23,41 @@ _DATA_PACKAGE = "estimators.data.tuning"
 
 @dataclass(frozen=True)
 class FilterNoise:
-    """Noise prior and adaptation settings of the Gaussian filters (SI units)."""
+    """Noise prior and adaptation settings of the Gaussian filters (SI units).
 
-    yaw_rate_std_rad_s: float = param("rad/s", gt=0.0, doc="prior std of the yaw-rate channel")
-    ay_std_m_s2: float = param("m/s^2", gt=0.0, doc="prior std of the ay channel")
-    vx_std_m_s: float = param("m/s", gt=0.0, doc="prior std of the vx channel")
-    process_vx_m2_s3: float = param("(m/s)^2/s", gt=0.0, doc="process noise density of vx")
-    process_vy_m2_s3: float = param("(m/s)^2/s", gt=0.0, doc="process noise density of vy")
-    process_yaw_rate_rad2_s3: float = param("(rad/s)^2/s", gt=0.0,
+    Upper bounds are what a car's sensors and motion can have, generously: a measurement std
+    of 1 rad/s (57 deg/s), 20 m/s^2 (2 g), 10 m/s; process densities far above the tuned ones
+    (1e-4 to 1e-1); an adaptation memory of an hour; a gate of 100 sigma. Beyond, a value is
+    a unit slip (deg for rad) or a digit too many, and the filter would run silently wrong.
+    """
+
+    yaw_rate_std_rad_s: float = param("rad/s", gt=0.0, le=1.0,
+                                      doc="prior std of the yaw-rate channel")
+    ay_std_m_s2: float = param("m/s^2", gt=0.0, le=20.0, doc="prior std of the ay channel")
+    vx_std_m_s: float = param("m/s", gt=0.0, le=10.0, doc="prior std of the vx channel")
+    process_vx_m2_s3: float = param("(m/s)^2/s", gt=0.0, le=100.0,
+                                    doc="process noise density of vx")
+    process_vy_m2_s3: float = param("(m/s)^2/s", gt=0.0, le=100.0,
+                                    doc="process noise density of vy")
+    process_yaw_rate_rad2_s3: float = param("(rad/s)^2/s", gt=0.0, le=10.0,
                                             doc="process noise density of the yaw rate")
-    process_yaw_rate_bias_rad2_s3: float = param("(rad/s)^2/s", gt=0.0,
+    process_yaw_rate_bias_rad2_s3: float = param("(rad/s)^2/s", gt=0.0, le=1.0,
                                                  doc="random-walk density of the yaw-rate offset")
-    process_ay_bias_m2_s5: float = param("(m/s^2)^2/s", gt=0.0,
+    process_ay_bias_m2_s5: float = param("(m/s^2)^2/s", gt=0.0, le=100.0,
                                          doc="random-walk density of the ay offset")
-    initial_yaw_rate_bias_std_rad_s: float = param("rad/s", gt=0.0,
+    initial_yaw_rate_bias_std_rad_s: float = param("rad/s", gt=0.0, le=0.5,
                                                    doc="initial std of the yaw-rate offset")
-    initial_ay_bias_std_m_s2: float = param("m/s^2", gt=0.0, doc="initial std of the ay offset")
-    yaw_rate_std_min_rad_s: float = param("rad/s", gt=0.0, doc="lower bound of adapted std")
-    yaw_rate_std_max_rad_s: float = param("rad/s", gt=0.0, doc="upper bound of adapted std")
-    ay_std_min_m_s2: float = param("m/s^2", gt=0.0, doc="lower bound of adapted std")
-    ay_std_max_m_s2: float = param("m/s^2", gt=0.0, doc="upper bound of adapted std")
-    vx_std_min_m_s: float = param("m/s", gt=0.0, doc="lower bound of adapted std")
-    vx_std_max_m_s: float = param("m/s", gt=0.0, doc="upper bound of adapted std")
-    adapt_time_constant_s: float = param("s", gt=0.0, doc="memory of the R estimate")
-    gate_sigma: float = param("1", gt=1.0, doc="per-channel innovation gate in standard deviations")
+    initial_ay_bias_std_m_s2: float = param("m/s^2", gt=0.0, le=10.0,
+                                            doc="initial std of the ay offset")
+    yaw_rate_std_min_rad_s: float = param("rad/s", gt=0.0, le=1.0, doc="lower bound of adapted std")
+    yaw_rate_std_max_rad_s: float = param("rad/s", gt=0.0, le=1.0, doc="upper bound of adapted std")
+    ay_std_min_m_s2: float = param("m/s^2", gt=0.0, le=20.0, doc="lower bound of adapted std")
+    ay_std_max_m_s2: float = param("m/s^2", gt=0.0, le=20.0, doc="upper bound of adapted std")
+    vx_std_min_m_s: float = param("m/s", gt=0.0, le=10.0, doc="lower bound of adapted std")
+    vx_std_max_m_s: float = param("m/s", gt=0.0, le=10.0, doc="upper bound of adapted std")
+    adapt_time_constant_s: float = param("s", gt=0.0, le=3600.0, doc="memory of the R estimate")
+    gate_sigma: float = param("1", gt=1.0, le=100.0,
+                              doc="per-channel innovation gate in standard deviations")
     source: str = param("", default="", doc="where the numbers come from (provenance)")
 
     def validate(self, prefix: str = "") -> None:
@@ -56,9 +67,13 @@ class FilterNoise:
             lo = getattr(self, f"{stem}_std_min_{unit}")
             hi = getattr(self, f"{stem}_std_max_{unit}")
             value = getattr(self, name)
+            if lo > hi:  # name the bounds themselves, not the prior they cannot hold
+                raise ConfigError(f"{prefix}{stem}_std_min_{unit}: expected <= "
+                                  f"{stem}_std_max_{unit} ({hi}), got {lo!r}")
             if not lo <= value <= hi:
                 raise ConfigError(f"{prefix}{name}: expected within [{lo}, {hi}] (the "
-                                  f"adaptation bounds), got {value!r}")
+                                  f"adaptation bounds {stem}_std_min_{unit} and "
+                                  f"{stem}_std_max_{unit}), got {value!r}")
 
     @property
     def measurement_std(self) -> tuple[float, float, float]:

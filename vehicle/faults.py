@@ -48,6 +48,11 @@ def _check_channel(name: str, allowed: Sequence[str], prefix: str = "") -> None:
         raise ConfigError(f"{prefix}channel: expected one of {', '.join(allowed)}, got {name!r}")
 
 
+#: Largest fault value, step or drift in a channel's SI unit: the biggest glitch seen on a
+#: real log is a 27,900 deg steering reading (487 rad) and engine speeds run to 1,000 rad/s;
+#: beyond 1e4 a value is a slip of digits, not a fault.
+FAULT_VALUE_MAX = 1e4
+
 @dataclass(frozen=True, kw_only=True)
 class _Fault:
     #: The TOML ``kind``; a field so that :func:`vehicle.config.to_mapping` (and every cache
@@ -75,8 +80,8 @@ class _Events(_Fault):
     # At most one event per 10 ms sample on average: a denser "event" is noise, and 1e9 would
     # ask for tens of GiB of event times.
     rate_per_s: float = param("1/s", ge=0, le=100.0, default=0.01, doc="events per second")
-    min_samples: int = param("samples", ge=1, default=1)
-    max_samples: int = param("samples", ge=1, default=1)
+    min_samples: int = param("samples", ge=1, le=200_000, default=1)
+    max_samples: int = param("samples", ge=1, le=200_000, default=1)
 
     def validate(self, prefix: str = "") -> None:
         super().validate(prefix)
@@ -92,9 +97,11 @@ class Spike(_Events):
 
     kind: str = "spike"
 
-    fixed_value: float | None = param("channel SI unit", default=None,
+    fixed_value: float | None = param("channel SI unit", ge=-FAULT_VALUE_MAX, le=FAULT_VALUE_MAX,
+                                      default=None,
                                       doc="value written on the glitch samples")
-    size: float = param("channel SI unit", ge=0, default=0.0, doc="std of a random spike")
+    size: float = param("channel SI unit", ge=0, le=FAULT_VALUE_MAX, default=0.0,
+                        doc="std of a random spike")
 
     def validate(self, prefix: str = "") -> None:
         super().validate(prefix)
@@ -142,9 +149,11 @@ class Offset(_Fault):
     kind: str = "offset"
 
     channel: str
-    step: float = param("channel SI unit", default=0.0, doc="offset step size")
-    step_time_s: float | None = param("s", ge=0, default=None, doc="time of the step")
-    drift_per_s: float = param("channel SI unit / s", default=0.0, doc="linear drift")
+    step: float = param("channel SI unit", ge=-FAULT_VALUE_MAX, le=FAULT_VALUE_MAX, default=0.0,
+                        doc="offset step size")
+    step_time_s: float | None = param("s", ge=0, le=1e4, default=None, doc="time of the step")
+    drift_per_s: float = param("channel SI unit / s", ge=-FAULT_VALUE_MAX, le=FAULT_VALUE_MAX,
+                               default=0.0, doc="linear drift")
 
     def validate(self, prefix: str = "") -> None:
         super().validate(prefix)
@@ -170,9 +179,9 @@ class IdleVibration(_Fault):
     kind: str = "idle_vibration"
 
     channel: str = "ay"
-    std: float = param("m/s^2", gt=0, default=4.0)
-    peak: float = param("m/s^2", gt=0, default=15.0)
-    rest_speed_m_s: float = param("m/s", gt=0, default=0.1)
+    std: float = param("m/s^2", gt=0, le=50, default=4.0)
+    peak: float = param("m/s^2", gt=0, le=200, default=15.0)
+    rest_speed_m_s: float = param("m/s", gt=0, le=10, default=0.1)
 
     def validate(self, prefix: str = "") -> None:
         super().validate(prefix)
@@ -260,9 +269,9 @@ class VxWander(_Fault):
 
     kind: str = "vx_wander"
 
-    amplitude_m_s: float = param("m/s", gt=0, default=0.013)
+    amplitude_m_s: float = param("m/s", gt=0, le=10, default=0.013)
     corner_hz: float = param("Hz", gt=0, le=50, default=0.5)
-    rest_speed_m_s: float = param("m/s", gt=0, default=0.1)
+    rest_speed_m_s: float = param("m/s", gt=0, le=10, default=0.1)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -273,10 +282,10 @@ class WheelSpeedQuantisation(_Fault):
 
     kind: str = "wheel_speed_quantisation"
 
-    teeth: int = param("1", ge=1, default=48)
-    window_s: float = param("s", gt=0, default=0.1)
-    below_speed_m_s: float = param("m/s", gt=0, default=3.0)
-    wheel_radius_m: float = param("m", gt=0, default=0.31)
+    teeth: int = param("1", ge=1, le=1000, default=48)
+    window_s: float = param("s", gt=0, le=10, default=0.1)
+    below_speed_m_s: float = param("m/s", gt=0, le=50, default=3.0)
+    wheel_radius_m: float = param("m", gt=0, le=1.0, default=0.31)
 
     @property
     def step_rad_s(self) -> float:

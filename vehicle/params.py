@@ -28,21 +28,26 @@ class TyreParams:
     (positive when the contact patch slides to the left) and the book's coefficients then give
     a lateral force opposing it (``Fy < 0`` for ``alpha > 0``). Longitudinal slip ``kappa =
     (omega R - v_x) / |v_x|`` gives ``Fx > 0`` for ``kappa > 0`` (driving).
+
+    Ranges are wide around published passenger-car and light-truck sets (shape factors C of
+    1-2, peak factors D of 1-1.5, stiffness factors of 15-45, curvature E <= 1 as the formula
+    needs): they refuse a slip of digits or of a unit, not an unusual tyre.
     """
 
-    fnomin_n: float = param("N", gt=0, doc="nominal wheel load FNOMIN")
-    unloaded_radius_m: float = param("m", gt=0, doc="unloaded radius R0")
-    relaxation_length_lateral_m: float = param("m", gt=0, doc="lateral relaxation length")
-    relaxation_length_longitudinal_m: float = param("m", gt=0, doc="long. relaxation length")
+    fnomin_n: float = param("N", gt=0, le=30000, doc="nominal wheel load FNOMIN")
+    unloaded_radius_m: float = param("m", gt=0, le=1.0, doc="unloaded radius R0")
+    relaxation_length_lateral_m: float = param("m", gt=0, le=3.0, doc="lateral relaxation length")
+    relaxation_length_longitudinal_m: float = param("m", gt=0, le=3.0,
+                                                    doc="long. relaxation length")
     # Longitudinal, pure slip.
-    pcx1: float = param("1", gt=0)
-    pdx1: float = param("1", gt=0)
+    pcx1: float = param("1", gt=0, le=5)
+    pdx1: float = param("1", gt=0, le=5)
     pdx2: float = param("1", default=0.0)
-    pex1: float = param("1")
+    pex1: float = param("1", ge=-20, le=1)
     pex2: float = param("1", default=0.0)
     pex3: float = param("1", default=0.0)
     pex4: float = param("1", default=0.0)
-    pkx1: float = param("1", gt=0)
+    pkx1: float = param("1", gt=0, le=200)
     pkx2: float = param("1", default=0.0)
     pkx3: float = param("1", default=0.0)
     phx1: float = param("1", default=0.0)
@@ -50,28 +55,28 @@ class TyreParams:
     pvx1: float = param("1", default=0.0)
     pvx2: float = param("1", default=0.0)
     # Lateral, pure slip.
-    pcy1: float = param("1", gt=0)
-    pdy1: float = param("1")
+    pcy1: float = param("1", gt=0, le=5)
+    pdy1: float = param("1", ge=-5, le=5)
     pdy2: float = param("1", default=0.0)
-    pey1: float = param("1")
+    pey1: float = param("1", ge=-20, le=1)
     pey2: float = param("1", default=0.0)
     pey3: float = param("1", default=0.0)
-    pky1: float = param("1")
-    pky2: float = param("1", gt=0)
+    pky1: float = param("1", ge=-200, le=200)
+    pky2: float = param("1", gt=0, le=20)
     phy1: float = param("1", default=0.0)
     phy2: float = param("1", default=0.0)
     pvy1: float = param("1", default=0.0)
     pvy2: float = param("1", default=0.0)
     # Combined slip.
-    rbx1: float = param("1")
-    rbx2: float = param("1")
-    rcx1: float = param("1", gt=0)
+    rbx1: float = param("1", ge=-100, le=100)
+    rbx2: float = param("1", ge=-100, le=100)
+    rcx1: float = param("1", gt=0, le=5)
     rex1: float = param("1", default=0.0)
     rhx1: float = param("1", default=0.0)
-    rby1: float = param("1")
-    rby2: float = param("1")
+    rby1: float = param("1", ge=-100, le=100)
+    rby2: float = param("1", ge=-100, le=100)
     rby3: float = param("1", default=0.0)
-    rcy1: float = param("1", gt=0)
+    rcy1: float = param("1", gt=0, le=5)
     rey1: float = param("1", default=0.0)
     rhy1: float = param("1", default=0.0)
     rvy1: float = param("1", default=0.0)
@@ -94,33 +99,35 @@ class TyreParams:
 class PowertrainParams:
     """Engine map, torque converter, automatic gearbox with shift schedule, final drive."""
 
-    engine_speed_breakpoints_rad_s: tuple[float, ...] = param("rad/s", gt=0)
+    engine_speed_breakpoints_rad_s: tuple[float, ...] = param("rad/s", gt=0, le=2000)
     throttle_breakpoints: tuple[float, ...] = param("1", ge=0, le=1)
     #: rows: throttle breakpoints, columns: engine speed breakpoints.
-    engine_torque_map_nm: tuple[tuple[float, ...], ...] = param("N m")
-    engine_inertia_kgm2: float = param("kg m^2", gt=0)
-    idle_speed_rad_s: float = param("rad/s", gt=0)
-    idle_controller_gain_s_rad: float = param("s/rad", ge=0, doc="idle governor throttle/(rad/s)")
-    max_engine_speed_rad_s: float = param("rad/s", gt=0, doc="fuel cut-off speed")
+    engine_torque_map_nm: tuple[tuple[float, ...], ...] = param("N m", ge=-2000, le=5000)
+    engine_inertia_kgm2: float = param("kg m^2", gt=0, le=5)
+    idle_speed_rad_s: float = param("rad/s", gt=0, le=300)
+    idle_controller_gain_s_rad: float = param("s/rad", ge=0, le=1,
+                                              doc="idle governor throttle/(rad/s)")
+    max_engine_speed_rad_s: float = param("rad/s", gt=0, le=2000, doc="fuel cut-off speed")
     converter_speed_ratio_breakpoints: tuple[float, ...] = param("1", ge=0, le=1)
     converter_capacity_nm_s2_rad2: tuple[float, ...] = param(
-        "N m s^2/rad^2", ge=0, doc="pump torque / pump speed^2 (= 1/K^2), 0 at coupling"
+        "N m s^2/rad^2", ge=0, le=0.1, doc="pump torque / pump speed^2 (= 1/K^2), 0 at coupling"
     )
-    converter_torque_ratio: tuple[float, ...] = param("1", ge=1)
-    gear_ratios: tuple[float, ...] = param("1", gt=0)
-    final_drive_ratio: float = param("1", gt=0)
+    converter_torque_ratio: tuple[float, ...] = param("1", ge=1, le=5)
+    gear_ratios: tuple[float, ...] = param("1", gt=0, le=20)
+    final_drive_ratio: float = param("1", gt=0, le=20)
     #: the default (files that leave it out) is about a five-speed automatic's first gear.
     reverse_gear_ratio: float = param("1", lt=0, default=-3.2,
                                       doc="gearbox ratio in reverse (negative: the output "
                                           "turns backwards); the final drive multiplies it")
     driveline_efficiency: float = param("1", gt=0, le=1)
-    driveline_inertia_kgm2: float = param("kg m^2", ge=0, doc="turbine+gearbox at the wheels")
+    driveline_inertia_kgm2: float = param("kg m^2", ge=0, le=10,
+                                          doc="turbine+gearbox at the wheels")
     driven_axle: str = param("", doc="'front' or 'rear'")
     #: vehicle speed at which gear i upshifts to i+1, at zero and at full throttle.
-    upshift_speed_zero_throttle_kmh: tuple[float, ...] = param("km/h", gt=0)
-    upshift_speed_full_throttle_kmh: tuple[float, ...] = param("km/h", gt=0)
-    downshift_hysteresis_kmh: float = param("km/h", gt=0)
-    min_shift_interval_s: float = param("s", ge=0)
+    upshift_speed_zero_throttle_kmh: tuple[float, ...] = param("km/h", gt=0, le=400)
+    upshift_speed_full_throttle_kmh: tuple[float, ...] = param("km/h", gt=0, le=400)
+    downshift_hysteresis_kmh: float = param("km/h", gt=0, le=100)
+    min_shift_interval_s: float = param("s", ge=0, le=10)
 
     def validate(self, prefix: str = "") -> None:
         n_thr, n_spd = len(self.throttle_breakpoints), len(self.engine_speed_breakpoints_rad_s)
@@ -163,7 +170,8 @@ class PowertrainParams:
 class BrakeParams:
     """Hydraulic brakes: torque proportional to pedal, fixed front/rear split."""
 
-    max_brake_torque_nm: float = param("N m", gt=0, doc="sum over four wheels at full pedal")
+    max_brake_torque_nm: float = param("N m", gt=0, le=100000,
+                                       doc="sum over four wheels at full pedal")
     front_fraction: float = param("1", ge=0, le=1)
 
 
@@ -181,32 +189,33 @@ class VehicleParams:
     # Plausible ranges for a road vehicle (a value outside is refused with the likely unit
     # slip, vehicle.config.UNIT_SLIPS).
     mass_kg: float = param("kg", ge=300.0, le=60000.0, doc="total mass")
-    sprung_mass_kg: float = param("kg", gt=0)
+    sprung_mass_kg: float = param("kg", gt=0, le=10000)
     yaw_inertia_kgm2: float = param("kg m^2", ge=50.0, le=1.0e6, doc="total, about the CoG")
-    roll_inertia_kgm2: float = param("kg m^2", gt=0, doc="sprung mass about its roll axis")
+    roll_inertia_kgm2: float = param("kg m^2", gt=0, le=10000,
+                                     doc="sprung mass about its roll axis")
     cog_to_front_axle_m: float = param("m", ge=0.2, le=8.0)
     cog_to_rear_axle_m: float = param("m", ge=0.2, le=8.0)
     track_front_m: float = param("m", ge=0.5, le=4.0)
     track_rear_m: float = param("m", ge=0.5, le=4.0)
     cog_height_m: float = param("m", ge=0.1, le=4.0)
-    roll_centre_height_front_m: float = param("m", ge=0)
-    roll_centre_height_rear_m: float = param("m", ge=0)
-    roll_stiffness_front_nm_rad: float = param("N m/rad", gt=0)
-    roll_stiffness_rear_nm_rad: float = param("N m/rad", gt=0)
-    roll_damping_front_nms_rad: float = param("N m s/rad", ge=0)
-    roll_damping_rear_nms_rad: float = param("N m s/rad", ge=0)
+    roll_centre_height_front_m: float = param("m", ge=0, le=1.0)
+    roll_centre_height_rear_m: float = param("m", ge=0, le=1.0)
+    roll_stiffness_front_nm_rad: float = param("N m/rad", gt=0, le=1e6)
+    roll_stiffness_rear_nm_rad: float = param("N m/rad", gt=0, le=1e6)
+    roll_damping_front_nms_rad: float = param("N m s/rad", ge=0, le=1e5)
+    roll_damping_rear_nms_rad: float = param("N m s/rad", ge=0, le=1e5)
     wheel_radius_m: float = param("m", ge=0.1, le=1.5, doc="effective rolling radius")
-    wheel_inertia_kgm2: float = param("kg m^2", gt=0, doc="per wheel, spin axis")
+    wheel_inertia_kgm2: float = param("kg m^2", gt=0, le=20, doc="per wheel, spin axis")
     steering_ratio: float = param("1", ge=3.0, le=40.0)
     ackermann_fraction: float = param("1", ge=0, le=1)
     # Up to three turns each way (1080 deg): 515 would be degrees.
     max_steering_wheel_angle_rad: float = param("rad", gt=0, le=18.85)
     width_m: float = param("m", ge=0.5, le=4.0)
     length_m: float = param("m", ge=1.0, le=30.0)
-    drag_coefficient: float = param("1", ge=0)
-    frontal_area_m2: float = param("m^2", ge=0)
+    drag_coefficient: float = param("1", ge=0, le=2)
+    frontal_area_m2: float = param("m^2", ge=0, le=10)
     air_density_kg_m3: float = param("kg/m^3", gt=0, default=1.2)
-    rolling_resistance_coefficient: float = param("1", ge=0)
+    rolling_resistance_coefficient: float = param("1", ge=0, le=0.1)
     #: Tyres of the front and of the rear axle (a file's ``[tyre]`` table gives both; see
     #: :func:`vehicle_from_mapping`).
     tyre_front: TyreParams = param("")

@@ -142,8 +142,10 @@ class Segment:
     """A time range of a log that is its own cell [s, in the log's time]."""
 
     name: str
-    start_s: float = param("s")
-    end_s: float = param("s")
+    # In the log's time, which may be Unix time (1.7e9 s): beyond 1e10 s (the year 2286) a
+    # time is a unit slip (ms or us for s) or garbage.
+    start_s: float = param("s", ge=-1e10, le=1e10)
+    end_s: float = param("s", ge=-1e10, le=1e10)
 
 
 @dataclass(frozen=True)
