@@ -47,7 +47,8 @@ class CampaignSpec:
     """What a campaign draws from (a ``[campaign]`` table; every field has a default)."""
 
     n_records: int = param("1", gt=0, le=1_000_000, default=100)
-    seed: int = param("1", ge=0, default=0, doc="campaign seed; record i draws from [seed, i]")
+    seed: int = param("1", ge=0, le=2**32 - 1, default=0,
+                      doc="campaign seed; record i draws from [seed, i]")
     vehicles: tuple[str, ...] = param("", default=("sedan_d",),
                                       doc="plant presets, drawn uniformly")
     manoeuvres: tuple[str, ...] = param("", default=DEFAULT_MANOEUVRES, doc="drawn uniformly")

@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from estimators.registry import available, get_class
+from estimators.validation import InvalidParameterError
 from study.identity import estimator_identity
 from study.provenance import estimator_provenance, parameter_count
 from vehicle.channels import SENSOR_NAMES
@@ -289,6 +290,14 @@ def select_estimators(
                 kw[key] = defaults[decl.kind]
         entry = (item if isinstance(item, EstimatorEntry) and kw == item.params
                  else EstimatorEntry(name=name, cls=cls, params=kw, oracle=oracle))
+        try:
+            # A setting out of its declared range is the study file's error: refused here,
+            # before any simulation, not reported in every cell after it.
+            entry.instance.validate_params()
+        except InvalidParameterError as exc:
+            raise ConfigError(f"estimator_params.{name}: {exc}") from None
+        except Exception:  # e.g. a checkpoint that cannot be read: the run reports it below
+            pass
         try:
             # From an instance: an estimator may derive its channels from its parameters
             # (e.g. a checkpoint's inputs).

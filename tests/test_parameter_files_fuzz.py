@@ -1,7 +1,9 @@
 """Every parameter file's keys, fuzzed (issue 21 item 5): a shipped file of each kind with one
 value replaced by a drawn one (scaled by a unit slip, negative, huge, not finite, text, a
 list) either loads, or is refused with a :class:`~vehicle.config.ConfigError` that names the
-key. Never another exception (a traceback at the top of a command), never a silent NaN.
+key (for a study, its estimators' settings too, as ``study run`` checks them before any
+simulation: :class:`~estimators.validation.InvalidParameterError`). Never another exception
+(a traceback at the top of a command), never a silent NaN.
 """
 
 from __future__ import annotations
@@ -20,14 +22,22 @@ from hypothesis import strategies as st
 from estimators.learned.train import load_config
 from estimators.noise import load_noise
 from estimators.params import load_single_track
+from estimators.validation import InvalidParameterError
 from study.campaign_draw import load_campaign
 from study.config import load_study
 from study.logs.channel_map import load_map
+from study.runner import study_estimators
 from vehicle.config import ConfigError
 from vehicle.params import load_vehicle
 from vehicle.sensors import load_sensor_spec
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _study_and_its_estimators(path: Path) -> None:
+    # What `study run` checks before any simulation: the file, then its estimators' settings.
+    study_estimators(load_study(path), None)
+
 
 #: One shipped file per kind, and the loader a command reads it with.
 KINDS: dict[str, tuple[Path, Callable[[Path], Any]]] = {
@@ -35,7 +45,7 @@ KINDS: dict[str, tuple[Path, Callable[[Path], Any]]] = {
     "plant vehicle": (ROOT / "vehicle/data/presets/sedan_d.toml", load_vehicle),
     "sensor spec": (ROOT / "vehicle/data/sensors/faulty.toml", load_sensor_spec),
     "filter noise": (ROOT / "estimators/data/tuning/ekf.toml", load_noise),
-    "study": (ROOT / "study/studies/limit.toml", load_study),
+    "study": (ROOT / "study/studies/limit.toml", _study_and_its_estimators),
     "campaign": (ROOT / "study/studies/robustness.toml", load_campaign),
     "learned config": (ROOT / "estimators/learned/data/configs/hybrid_ekf.toml", load_config),
     "channel map": (ROOT / "examples/carmaker/map.toml", load_map),
@@ -135,7 +145,7 @@ def test_a_bad_value_in_any_key_is_refused_naming_it(kind, data, how, tmp_path):
     key = next(str(p) for p in reversed(leaf) if isinstance(p, str))
     try:
         load(bad)
-    except ConfigError as exc:
+    except (ConfigError, InvalidParameterError) as exc:
         assert key in str(exc), (leaf, how, str(exc))
     else:
         # Loaded: only a finite number may have been taken (a range check let it through).

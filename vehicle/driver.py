@@ -144,14 +144,14 @@ class PreviewGains:
         First-order lag (s) and rate limit (rad/s) of the driver's arm, at the steering wheel.
     """
 
-    lateral_error_scale_m: float = param("m", gt=0, default=0.02)
-    heading_error_scale_rad: float = param("rad", gt=0, default=0.05)
-    steer_scale_rad: float = param("rad", gt=0, default=0.01)
-    preview_s: float = param("s", gt=0, default=1.5)
-    control_period_s: float = param("s", gt=0, default=0.01)
-    max_front_slip_rad: float = param("rad", gt=0, default=0.12)
-    steering_lag_s: float = param("s", gt=0, default=0.05)
-    max_steering_rate_rad_s: float = param("rad/s", gt=0, default=15.0)
+    lateral_error_scale_m: float = param("m", gt=0, le=10, default=0.02)
+    heading_error_scale_rad: float = param("rad", gt=0, le=1.0, default=0.05)
+    steer_scale_rad: float = param("rad", gt=0, le=1.0, default=0.01)
+    preview_s: float = param("s", gt=0, le=10, default=1.5)
+    control_period_s: float = param("s", gt=0, le=1.0, default=0.01)
+    max_front_slip_rad: float = param("rad", gt=0, le=0.5, default=0.12)
+    steering_lag_s: float = param("s", gt=0, le=2.0, default=0.05)
+    max_steering_rate_rad_s: float = param("rad/s", gt=0, le=50, default=15.0)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

@@ -120,7 +120,8 @@ class SensorSpec:
         default (the output is then untouched). TOML: ``[[faults]]`` tables with a ``kind``.
     """
 
-    output_rate_hz: float = param("Hz", gt=0, default=200.0, doc="ECU output grid rate")
+    output_rate_hz: float = param("Hz", gt=0, le=MAX_RATE_HZ, default=200.0,
+                                  doc="ECU output grid rate")
     steering_wheel_angle: ChannelSpec = param("rad")
     throttle: ChannelSpec = param("1")
     engine_speed: ChannelSpec = param("rad/s")

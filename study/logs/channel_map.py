@@ -110,7 +110,7 @@ class ColumnSpec:
     column: tuple[str, ...]
     unit: str
     flip: bool = False
-    offset: float = param("source unit", default=0.0)
+    offset: float = param("source unit", ge=-1e6, le=1e6, default=0.0)
     topic: str | None = None
     field: tuple[str, ...] = ()
 
@@ -126,7 +126,7 @@ class TimeSpec:
 
     column: str | None = None
     unit: str = "s"
-    max_gap_s: float | None = param("s", gt=0, default=None)
+    max_gap_s: float | None = param("s", gt=0, le=60, default=None)
 
 
 @dataclass(frozen=True)
