@@ -484,9 +484,11 @@ def _train_learned(data: list[Path], out: Path, learned: str, *, budget_s: float
 
 @app.command()
 def export(
-    name: str = typer.Argument(..., help="onnx: lstm, lstm5, or the path of a checkpoint; c: a "
-                               "classical estimator (kinematic, luenberger, sliding_mode, ekf, "
-                               "ukf, linear_kf, ekf_mu) or a variant of the study."),
+    name: str = typer.Argument(..., help="onnx: a learned estimator (lstm, lstm5, hybrid, "
+                               "hybrid_ekf, ffn, portable, tdnn, gru, tcn) or the path of a "
+                               "checkpoint; c: a classical estimator (kinematic, luenberger, "
+                               "sliding_mode, ekf, ukf, linear_kf, ekf_mu) or a variant of the "
+                               "study."),
     format: str = typer.Option("onnx", "--format", help="Export format: onnx (a learned "
                                "network) or c (a classical estimator's one-sample step, C99)."),
     out: Path = typer.Option(..., help="onnx: file to write (an existing file only with "
@@ -499,8 +501,9 @@ def export(
                                           "estimator gets (default: the study's "
                                           "estimator_vehicle)."),
 ) -> None:
-    """Export a learned estimator's network (onnx: raw SI window in, vy [m/s] out), or a
-    classical estimator's step as standalone C99 (c: sources, header, driver, README)."""
+    """Export a learned estimator's network (onnx: raw SI window in, vy [m/s] out; a hybrid's
+    physics estimate is an input), or a classical estimator's step as standalone C99 (c:
+    sources, header, driver, README)."""
 
     if format == "c":
         _export_c(name, out, study, config, estimator_vehicle, force)
@@ -511,13 +514,16 @@ def export(
         raise fail("--study, --config and --estimator-vehicle go with --format c")
     check_out_file(out, force=force)
     try:
-        from estimators.lstm.export import export_onnx
+        from estimators.learned.checkpoint import LearnedCheckpointError
+        from estimators.onnx_export import OnnxExportError, export_onnx
     except ImportError as exc:
         raise fail(f"export needs the torch extra ({exc})") from None
     try:
         path = export_onnx(name, out)
-    except CheckpointError as exc:
+    except (CheckpointError, LearnedCheckpointError, OnnxExportError) as exc:
         raise fail(exc) from None
+    except ImportError as exc:  # torch / onnx are imported by the exporter of the kind
+        raise fail(f"export needs the torch extra ({exc})") from None
     console.print(f"{name} -> {path} ({path.stat().st_size / 1024:.0f} KiB)", highlight=False)
 
 

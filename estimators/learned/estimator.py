@@ -224,23 +224,47 @@ class WindowNetEstimator(Estimator):
         vy, var = self._outputs(model, self.buffer_[model.tap_rows][None], np.array([base]))
         return float(vy[0]), float(var[0])
 
+    def held_readings(self, stream: pd.DataFrame
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Reset, then the per-sample inputs of the features, as :meth:`run` computes them.
+
+        Parameters
+        ----------
+        stream : DataFrame
+            ``t`` [s] and the checkpoint's channels [SI].
+
+        Returns
+        -------
+        t : ndarray, shape (n,)
+            Time [s].
+        z : ndarray, shape (n, len(channels))
+            Readings [SI] in :attr:`required_channels` order, a missing one holding the last
+            valid value (before the first: the training mean).
+        physics : ndarray, shape (n, 2), or None
+            The physics estimator's vy [m/s] and yaw rate [rad/s] (:data:`PHYSICS_OUTPUTS`;
+            NaN for an output it lacks); ``None`` without a physics estimator.
+        """
+        self.validate_params()
+        t, z = validate_stream(stream, self.required_channels)
+        self.reset()
+        model = self.model_
+        phys = None
+        if self.physics_ is not None:
+            out = self.physics_.run(stream)
+            phys = np.stack([out[k].to_numpy() if k in out else np.full(len(t), np.nan)
+                             for k in PHYSICS_OUTPUTS], axis=1)
+        z = pd.DataFrame(z).ffill().fillna(pd.Series(model.fill)).to_numpy()
+        return t, z, phys
+
     def run(self, stream: pd.DataFrame) -> pd.DataFrame:
         """Reset, then estimate over a whole stream, batched; equal to the ``step`` loop.
 
         See :meth:`estimators.base.Estimator.run`; the state afterwards is the one the ``step``
         loop leaves, so ``step`` may continue the stream.
         """
-        self.validate_params()
-        t, z = validate_stream(stream, self.required_channels)
-        self.reset()
+        t, z, phys = self.held_readings(stream)
         model = self.model_
-        base, phys = np.zeros(len(t)), None
-        if self.physics_ is not None:
-            out = self.physics_.run(stream)
-            phys = np.stack([out[k].to_numpy() if k in out else np.full(len(t), np.nan)
-                             for k in PHYSICS_OUTPUTS], axis=1)
-            base = phys[:, 0]
-        z = pd.DataFrame(z).ffill().fillna(pd.Series(model.fill)).to_numpy()
+        base = np.zeros(len(t)) if phys is None else phys[:, 0]
         xn = (feature_rows(model.features, z, phys) - model.mean) / model.std
         hist = model.features.history
         padded = np.concatenate([np.repeat(xn[:1], hist, axis=0), xn])

@@ -53,14 +53,14 @@ class WindowNet(nn.Module):
         """Raw outputs (B, 2) of windows ``x`` (B, n_taps, n_features)."""
         spec = self.spec
         if spec.kind == "ffn":
-            h = x.reshape(len(x), -1)
+            h = x.flatten(1)  # not len(x): an ONNX trace keeps the batch dynamic
             for layer in self.hidden_layers:
                 h = torch.tanh(layer(h))
         elif spec.kind == "tdnn":
             h = x.transpose(1, 2)
             for conv in self.convs:
                 h = torch.tanh(conv(h))
-            h = h.reshape(len(x), -1)
+            h = h.flatten(1)
         elif spec.kind == "gru":
             seq, _ = self.gru(x)
             h = seq[:, -1]

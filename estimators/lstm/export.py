@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -20,8 +19,9 @@ from torch import nn
 
 from estimators.lstm.checkpoint import Checkpoint, load_checkpoint
 from estimators.lstm.network import LateralVelocityLSTM
+from estimators.onnx_export import OPSET, onnx_session, write_onnx
 
-OPSET = 17
+__all__ = ["OPSET", "compare", "export_onnx", "onnx_session", "torch_module"]
 
 
 class _Normalized(nn.Module):
@@ -58,43 +58,17 @@ def export_onnx(checkpoint: str | os.PathLike, out: str | os.PathLike) -> Path:
     -------
     Path
         ``out``.
-    """
-    import onnx
 
+    See Also
+    --------
+    estimators.onnx_export.export_onnx : the entry point for every learned checkpoint kind.
+    """
     ckpt = load_checkpoint(checkpoint)
-    module = torch_module(ckpt)
     example = torch.zeros(1, ckpt.seq_len, len(ckpt.channels))
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    # The TorchScript exporter: the dynamo one needs onnxscript, which this toolkit does not pin.
-    # It warns that it is deprecated and that LSTM batch sizes are fixed at export time (not
-    # so here: the batch axis is declared dynamic and tested with several sizes).
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(module, (example,), str(out), input_names=["window"],
-                          output_names=["vy"],
-                          dynamic_axes={"window": {0: "batch"}, "vy": {0: "batch"}},
-                          opset_version=OPSET, dynamo=False)
-    model = onnx.load(str(out))
     props = {"channels": json.dumps(list(ckpt.channels)), "seq_len": str(ckpt.seq_len),
              "input_units": "SI (data contract), raw (normalization is in the graph)",
              "output": "vy [m/s]", "weights_sha256": ckpt.metadata["weights_sha256"]}
-    for key, value in props.items():
-        entry = model.metadata_props.add()
-        entry.key, entry.value = key, value
-    onnx.checker.check_model(model)
-    onnx.save(model, str(out))
-    return out
-
-
-def onnx_session(path: str | os.PathLike):
-    """An onnxruntime CPU session on ``path``, single-threaded (streaming use)."""
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1
-    opts.inter_op_num_threads = 1
-    return ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+    return write_onnx(torch_module(ckpt), {"window": example}, ["vy"], props, out)
 
 
 def compare(checkpoint: str | os.PathLike, onnx_path: str | os.PathLike,
