@@ -10,6 +10,9 @@ GRU, temporal convolution network) and a hybrid that corrects a physics estimate
 - :mod:`estimators.learned.torch_nets` -- the same architectures in PyTorch, for training;
 - :mod:`estimators.learned.checkpoint` -- safetensors + JSON checkpoints with provenance;
 - :mod:`estimators.learned.estimator` -- the estimators (outputs ``vy`` and ``vy_var``);
+- :mod:`estimators.learned.export` -- ONNX export of a checkpoint (raw SI window in, vy and
+  vy_var out; a hybrid's physics estimate is an input), behind
+  :func:`estimators.onnx_export.export_onnx`;
 - :mod:`estimators.learned.train` -- the training protocol (run-level split, early stopping within
   a time budget, resumable); ``python -m estimators.learned.train --help``.
 """
