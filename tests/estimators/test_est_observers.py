@@ -41,6 +41,27 @@ def test_observer_converges_from_a_wrong_start(cls, nominal):
     assert gap[-1] < 0.7 * gap[200]
 
 
+@pytest.mark.parametrize("cls", [LuenbergerObserver, SlidingModeObserver])
+def test_observer_converges_from_a_wrong_start_to_the_truth(cls, reference_dlc):
+    """Issue 23: on the nominal stream above vy = 0 is within 0.1 m/s of the truth (max |true
+    vy| 0.082). On the plant's 70 km/h DLC, its first lane change (3-9 s, true vy RMS 0.345
+    m/s), 1 s after a 1 m/s wrong start: RMSE within 0.4 x the truth's RMS (measured 0.274
+    luenberger, 0.271 sliding_mode; the right start 0.275 / 0.273; vy = 0: 1.0, vy x 2: 1.01,
+    vy 0.5 s late: 1.56) and within 1.1 x the right start's + 0.02 x RMS."""
+    from tests.estimators.checks import (
+        DLC70_RUN,
+        check_converges_from_wrong_start,
+        dlc70_lane_change,
+    )
+
+    res = check_converges_from_wrong_start(cls, dlc70_lane_change(reference_dlc.stream(
+        DLC70_RUN)), ratio=0.4)
+    gap = res["gap"]
+    # As on the nominal stream (measured 1.8 % / 1.7 %, the end 0.25 / 0.13 of that).
+    assert gap[200:].max() < 0.03
+    assert gap[-1] < 0.7 * gap[200]
+
+
 def test_an_absurd_pole_factor_is_refused_before_any_work():
     """Issue 21: pole_factor = 1e6 tried to allocate 24 GiB of Euler sub-steps."""
     from estimators.validation import InvalidParameterError

@@ -9,18 +9,29 @@ Measured on this commit (``PYTHONPATH=. python /tmp/...`` equivalent: the loop b
 of vy while driving [m/s], RMS of the true vy 0.114 m/s: ekf 0.0054, ukf 0.0052, luenberger
 0.029, sliding_mode 0.029; max |vy| at rest 0.0 for every estimator; kinematic drifts by
 ~3 m/s while driving (the unestimated 0.2 m/s^2 offset), as it should.
+
+At rest the true vy is 0, so an estimator that says vy = 0 is right there: the rest bound alone
+cannot tell a wrong estimator (issue 23). Each test therefore also checks the recovery: from
+2 s after the drive-off on, the RMSE is within :data:`RECOVERY_RATIO` of the truth's RMS there
+(0.122 m/s; ``checks.check_recovers_after_rest``). Measured (launch / reverse): ekf 0.0056 /
+0.0052, ukf 0.0057 / 0.0054, luenberger 0.257 / 0.257, sliding_mode 0.255 / 0.254; on the meta
+test's shorter stream (10 s rest) vy = 0 gives 1.0, vy x 2 1.0, vy 0.5 s late 1.12 (ekf).
 """
 
 import numpy as np
 import pytest
 
 import estimators
+from tests.estimators.checks import check_recovers_after_rest
 from tests.estimators.robust_streams import VEHICLE, rest_then_launch
 
 # Bounds on the RMSE while driving [m/s]: about 2 x measured; the observers' linear model
 # (straight-running Jacobian) has model error on this drive's 0.33 rad/s circling.
 DRIVE_RMSE_BOUND = {"ekf": 0.012, "ukf": 0.012, "luenberger": 0.06, "sliding_mode": 0.06}
 REST_BOUND_M_S = 0.1
+#: Bound on RMSE / RMS(true vy) from 2 s after the drive-off (measured above: about 10 x for
+#: the filters, 1.35 x for the observers' model error).
+RECOVERY_RATIO = {"ekf": 0.05, "ukf": 0.05, "luenberger": 0.35, "sliding_mode": 0.35}
 
 
 def _make(name):
@@ -48,6 +59,8 @@ def test_rest_holds_vy_then_tracks_the_launch(launch, name):
     if name in DRIVE_RMSE_BOUND:
         rmse = float(np.sqrt(np.mean(err[~rest] ** 2)))
         assert rmse < DRIVE_RMSE_BOUND[name]
+        check_recovers_after_rest(lambda: _make(name), launch, 60.0, RECOVERY_RATIO[name],
+                                  rest_bound_m_s=REST_BOUND_M_S)
 
 
 @pytest.mark.parametrize("name", ["ekf", "ukf"])
@@ -73,6 +86,8 @@ def test_reverse_is_gated_and_forward_driving_resumes(name):
     if name in DRIVE_RMSE_BOUND:
         err = vy[t >= 30.0] - st["true_vy"].to_numpy()[t >= 30.0]
         assert float(np.sqrt(np.mean(err**2))) < DRIVE_RMSE_BOUND[name]
+        check_recovers_after_rest(lambda: _make(name), st, 30.0, RECOVERY_RATIO[name],
+                                  rest_bound_m_s=REST_BOUND_M_S)
 
 
 @pytest.mark.parametrize("name", list(DRIVE_RMSE_BOUND))
