@@ -6,9 +6,12 @@ single-sample spikes in ay / yaw rate / vx, dropouts, a stuck yaw-rate channel, 
 bursts in every channel, a bias step (0.3 m/s^2 ay = a 1.75 deg bank, 0.005 rad/s yaw rate)
 and 10 s of idle-accelerometer rest in front of the record.
 
-Every estimator must return finite outputs on every fault. Every model-based estimator must
-keep its RMSE (over the record) within 1.5 x its clean RMSE + 0.02 m/s on every fault: the
-done-when of issue 9 for the steering glitches, applied to all faults.
+Every estimator must return finite outputs on every fault. Every model-based estimator (the
+friction EKF ``ekf_mu`` too) must keep its RMSE over the record within 0.35 x the RMS of the
+record's true vy (0.237 m/s) and within 1.1 x its clean RMSE + 0.02 x that RMS on every fault
+(``checks.check_fault``; issue 23: before, 1.5 x clean + 0.02 m/s, loose beside the <= 3.6 %
+changes measured). vy = 0 gives 1.0 x the truth's RMS, vy x 2 1.06-1.07, vy 0.5 s late 1.58
+(ekf, every fault).
 
 Measured on this commit (RMSE m/s; clean / glitches / spikes / dropouts / stuck / nan / bias
 step / rest): ekf 0.0559 / 0.0559 / 0.0560 / 0.0557 / 0.0564 / 0.0558 / 0.0541 / 0.0559;
@@ -16,6 +19,16 @@ linear_kf 0.0555 / 0.0555 / 0.0555 / 0.0554 / 0.0560 / 0.0555 / 0.0543 / 0.0555;
 0.0657 / 0.0657 / 0.0656 / 0.0656 / 0.0668 / 0.0656 / 0.0640 / 0.0657; sliding_mode 0.0652 /
 0.0652 / 0.0651 / 0.0653 / 0.0672 / 0.0651 / 0.0634 / 0.0652 (before this work the glitches
 alone took the observers from 0.069 to 2.07 and 1.75 m/s).
+
+Measured for issue 23 (RMSE / RMS of the true vy, clean; then fault / clean for glitches,
+spikes, dropouts, stuck, nan, bias step, rest): ekf 0.244; 1.000 / 1.000 / 0.993 / 1.034 /
+0.999 / 0.977 / 0.999; linear_kf 0.234; 1.000 / 1.000 / 0.998 / 1.009 / 1.000 / 0.979 /
+1.000; ukf 0.244; 1.000 / 1.000 / 0.993 / 1.036 / 0.999 / 0.976 / 1.000; luenberger 0.277;
+1.000 / 0.999 / 0.999 / 1.017 / 1.000 / 0.974 / 1.000; sliding_mode 0.275; 1.000 / 0.999 /
+1.001 / 1.030 / 0.999 / 0.972 / 1.000; ekf_mu 0.253; 1.000 / 1.000 / 0.992 / 1.034 / 1.001 /
+0.964 / 0.998. Not bounded beyond finiteness: the kinematic integrator (it integrates the
+offsets: 0.569 clean, up to 17.7 x clean with the rest fault's offset, as it should) and the
+learned estimators (their own tests cover their accuracy; this test runs them on the faults).
 """
 
 import numpy as np
@@ -23,9 +36,13 @@ import pytest
 
 import estimators
 from estimators.registry import ours
+from tests.estimators.checks import check_fault
 from tests.estimators.faults import FAULTS, GLITCH_RAD
 
 MODEL_BASED = ("ekf", "ukf", "luenberger", "sliding_mode", "linear_kf")
+#: The estimators whose RMSE through a fault is bounded (``check_fault``).
+BOUNDED = (*MODEL_BASED, "ekf_mu")
+FAULT_RATIO = 0.35  # x RMS(true vy); measured <= 0.283 (sliding_mode, the stuck channel)
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +59,7 @@ def _rmse(out, record):
 @pytest.fixture(scope="module")
 def clean_rmse(record):
     return {name: _rmse(estimators.make(name).run(record), record)
-            for name in MODEL_BASED if name in ours()}
+            for name in BOUNDED if name in ours()}
 
 
 @pytest.mark.parametrize("fault", list(FAULTS))
@@ -51,11 +68,12 @@ def test_every_estimator_survives_every_fault(record, clean_rmse, name, fault):
     est = estimators.make(name)
     if est.tags.needs_fit:
         pytest.skip("needs fitting")
-    stream = FAULTS[fault](record)
-    out = est.run(stream)
+    if name in clean_rmse:  # finite, and near the truth and the clean run
+        check_fault(lambda: est, record, FAULTS[fault], FAULT_RATIO, clean_factor=1.1,
+                    slack=0.02, clean_rmse=clean_rmse[name])
+        return
+    out = est.run(FAULTS[fault](record))
     assert np.all(np.isfinite(out.drop(columns="t").to_numpy())), f"{name}: non-finite output"
-    if name in clean_rmse:
-        assert _rmse(out, record) <= 1.5 * clean_rmse[name] + 0.02
 
 
 @pytest.mark.parametrize("name", [n for n in MODEL_BASED if n in ours()])

@@ -17,6 +17,7 @@ from estimators.ekf import EKF
 from estimators.friction import FrictionEKF
 from estimators.model import MU, AxleTyre, axle_force, single_track
 from estimators.noise import load_noise
+from tests.estimators.checks import check_adaptation, dlc70_noisy_ay
 from vehicle.grids import dlc_scenario
 from vehicle.simulate import simulate
 
@@ -119,23 +120,32 @@ def dlc70_dry_seeds():
     return simulate([dlc_scenario(70.0, 1.0, seed=s) for s in (0, 1, 2)], workers=1)
 
 
+def _told():
+    """The parameters of the filter told the true ay noise (ay + N(0, 4^2) on the file's)."""
+    n = load_noise("ekf")
+    return {"measurement_std": (n.yaw_rate_std_rad_s, float(np.hypot(4.0, n.ay_std_m_s2)),
+                                n.vx_std_m_s), "adaptive": False}
+
+
 def _adaptive_over_told(cls, ds, i):
     """RMSE of the adaptive filter over that of the same filter told the true ay noise, on the
     plant's own record with ay + N(0, 4^2) (a research logger's vibration)."""
-    st = ds.stream(i).copy()
-    st["ay"] = st["ay"] + np.random.default_rng(10 + i).normal(0.0, 4.0, len(st))
-    n = load_noise("ekf")
-    told = cls(measurement_std=(n.yaw_rate_std_rad_s, float(np.hypot(4.0, n.ay_std_m_s2)),
-                                n.vx_std_m_s), adaptive=False)
-    return _rmse(cls(), st)[0] / _rmse(told, st)[0]
+    st = dlc70_noisy_ay(ds.stream(i), seed=10 + i)
+    return _rmse(cls(), st)[0] / _rmse(cls(**_told()), st)[0]
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_adaptive_noise_on_the_plants_dlc_is_near_the_filter_told_the_noise(dlc70_dry_seeds,
                                                                            seed):
     """Issue 18/23: adaptation must converge on the plant's data, not only the model's
-    (measured 1.066 / 1.077 / 1.044; the bound is the issue's 1.15)."""
-    assert _adaptive_over_told(FrictionEKF, dlc70_dry_seeds, seed) < 1.15
+    (measured 1.066 / 1.077 / 1.044; the bound is the issue's 1.15), over the record and after
+    10 s alone (the adaptation has converged by then; measured 0.996 / 0.996 / 0.997), and follow
+    the truth: RMSE within 0.35 x the truth's RMS (measured 0.272 / 0.283 / 0.275; a ratio alone
+    cannot tell a wrong estimator, vy = 0 is 1.0 x itself told the noise; vy = 0 gives 1.0 x
+    the truth's RMS, vy x 2 1.05, vy 0.5 s late 1.57 on seed 0)."""
+    st = dlc70_noisy_ay(dlc70_dry_seeds.stream(seed), seed=10 + seed)
+    check_adaptation(FrictionEKF, st, adaptive={}, told=_told(), told_factor=1.15, ratio=0.35,
+                     converged_by_s=10.0)
 
 
 @pytest.mark.xfail(strict=True, reason="known: the plain EKF's adaptation is 1.33x the filter "

@@ -172,3 +172,15 @@ def test_time_gap_is_split_into_predictions(nominal):
     assert np.all(np.isfinite(out.to_numpy()))
     err = out["vy"].to_numpy() - gap["true_vy"].to_numpy()
     assert np.sqrt(np.mean(err**2)) < 0.1
+
+
+@pytest.mark.parametrize("cls", [EKF, UKF])
+def test_time_gaps_on_the_plants_dlc_are_bridged(cls, reference_dlc):
+    """Issue 23: the nominal stream above holds little vy (RMS 0.056 m/s; vy = 0 passes its
+    0.1 m/s bound). On the plant's 70 km/h DLC, five 0.2 s gaps where |vy| is large (no sample,
+    so no steering either): RMSE within 0.35 x the truth's RMS (measured 0.269 ekf, 0.267 ukf;
+    vy = 0: 1.0, vy x 2: 1.004, vy 0.5 s late: 1.63) and within 1.2 x the clean run's on the
+    same samples + 0.02 x RMS (measured 1.143 / 1.132 x clean)."""
+    from tests.estimators.checks import DLC70_GAPS_S, DLC70_RUN, check_gaps
+
+    check_gaps(cls, reference_dlc.stream(DLC70_RUN), DLC70_GAPS_S, ratio=0.35, clean_factor=1.2)

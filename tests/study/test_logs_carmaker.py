@@ -11,6 +11,7 @@ import pytest
 from estimators.base import Estimator
 from study.logs import LogError, import_logs, load_map
 from study.logs.run import run_logs
+from tests.estimators.checks import CARMAKER_RATIO, assert_log_rmse, check_carmaker_log
 from vehicle.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -87,6 +88,11 @@ def _check_run(res, out):
     assert np.isfinite(rmse.to_numpy()).all() and (rmse.to_numpy() > 0).all()
     # Every estimator follows the truth (peak |vy| 0.62 m/s) within a few cm/s.
     assert (rmse.to_numpy() < 0.05).all()
+    # Issue 23: kinematic integration passes that, and so would a wrong estimator on the lane
+    # change (true vy RMS 0.031 m/s): each segment's RMSE within a fraction of its true vy's
+    # RMS (checks.CARMAKER_RATIO, with the values measured; vy = 0 gives 1.0).
+    for name in ALL:
+        assert_log_rmse(rmse[name].to_dict(), CARMAKER_RATIO, f"study runner, {name}")
     assert np.isfinite(res.table("mae_vy").to_numpy()).all()
     metrics = pd.read_csv(out / "metrics.csv")
     assert np.isfinite(metrics[metrics["metric"] == "rmse_vy"]["value"]).all()
@@ -96,6 +102,18 @@ def _check_run(res, out):
     assert "## Logs" in text and "lc_turning/turn" in text
     assert "Truth: lateral velocity from the logs" in text
     return rmse
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_every_estimator_follows_the_logs_truth(name):
+    """The check the meta-test runs on wrong estimators (test_wrong_estimators_fail.py), on the
+    estimators as the log runner builds them (the estimators' vehicle file)."""
+    import functools
+
+    import estimators
+
+    kw = {} if name == "kinematic" else {"vehicle": str(ESTIMATOR_VEHICLE)}
+    check_carmaker_log(functools.partial(estimators.make, name, **kw))
 
 
 def test_whole_path_with_the_study_runner(tmp_path):
