@@ -96,16 +96,23 @@ def _temp_beside(path: Path) -> str:
     return tmp
 
 
-def write_json(path: str | os.PathLike, meta: dict[str, Any], indent: int) -> None:
-    """Write ``meta`` as JSON to ``path`` atomically (a temporary file, then a rename)."""
+def write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (a temporary file beside it, then a rename): an
+    interruption leaves the old file or the new one, never a part. The estimators' one writer
+    (``estimators`` may not import ``study.atomic``)."""
     path = Path(path)
     tmp = _temp_beside(path)
     try:
-        Path(tmp).write_text(json.dumps(meta, indent=indent) + "\n", encoding="utf-8")
+        Path(tmp).write_text(text, encoding="utf-8")
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def write_json(path: str | os.PathLike, meta: dict[str, Any], indent: int) -> None:
+    """Write ``meta`` as JSON to ``path`` atomically (:func:`write_text`)."""
+    write_text(path, json.dumps(meta, indent=indent) + "\n")
 
 
 def save_pair(weights_path: Path, meta_path: Path, arrays: dict[str, np.ndarray], fmt: str,

@@ -31,10 +31,11 @@ from pathlib import Path
 
 import pandas as pd
 
+from estimators.checkpoint_io import write_text
 from estimators.model import STATE_NAMES
 from estimators.noise import FilterNoise, load_noise
 from vehicle.channels import SENSOR_NAMES, TRUTH_NAMES
-from vehicle.config import to_mapping
+from vehicle.config import ConfigError, to_mapping
 from vehicle.errors import ArgumentParser, guarded_main
 
 #: Multiplicative steps tried on each density.
@@ -128,9 +129,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--estimator", default="ekf", help="registered Gaussian filter")
     ap.add_argument("--vehicle", default="sedan_d", help="estimator vehicle name or TOML")
     ap.add_argument("--prior", default="default", help="noise file to start from")
-    ap.add_argument("--out", help="write the tuned noise file here (else print it)")
+    ap.add_argument("--out", help="write the tuned noise file here (else print it); an "
+                    "existing file only with --force")
+    ap.add_argument("--force", action="store_true", help="replace an existing --out file")
     ap.add_argument("--label", default=None, help="dataset label for the provenance")
     args = ap.parse_args(argv)
+    if args.out and Path(args.out).exists() and (Path(args.out).is_dir() or not args.force):
+        raise ConfigError(f"--out: {args.out} exists; give a new file (or --force to replace "
+                          "a file)")
     streams, _ = read_dataset(args.dataset)
 
     def make(noise: FilterNoise):
@@ -149,7 +155,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{summary['nis_per_channel_prior']:.3f} -> {summary['nis_per_channel']:.3f}")
     text = noise_to_toml(dataclasses.replace(tuned, source=source), header)
     if args.out:
-        Path(args.out).write_text(text)
+        write_text(args.out, text)
     print(text)
     return 0
 

@@ -356,3 +356,14 @@ def test_every_python_m_entry_point_says_one_line(module, entry, argv, says, tmp
     assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in err, err
     assert says.replace("GONE", str(tmp_path / "gone")) in lines[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_tuning_does_not_overwrite_a_users_file(tmp_path, capsys):
+    """``python -m estimators.tuning DATA --out FILE`` replaced any file, non-atomically."""
+    from estimators.tuning import main as tuning_main
+
+    mine = tmp_path / "notes.toml"
+    mine.write_text("mine")
+    assert tuning_main([str(tmp_path / "gone"), "--out", str(mine)]) == 2
+    assert "--out: " in capsys.readouterr().err and mine.read_text() == "mine"
+    assert tuning_main([str(tmp_path / "gone"), "--out", str(tmp_path)]) == 2
