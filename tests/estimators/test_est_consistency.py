@@ -10,9 +10,9 @@ study's scorer (:func:`study.metrics.score`) after the 2 s warm-up.
 
 The three dry cells (30, 50, 70 km/h on mu 1, the shared ``reference_dlc`` records) are
 tested; the low-friction cells of the reference study are worse (NEES 23-26 for ekf_mu at
-70 km/h on mu 0.3/0.5, reports/limit). Every filter is overconfident at 50 and 70 km/h: those
-cases are strict xfails with the measured value, so a fix that makes one pass fails the run
-until its mark is removed.
+70 km/h on mu 0.3/0.5, reports/limit). ekf, ukf and ekf_mu are overconfident at 50 and
+70 km/h, linear_kf at 70 (and underconfident at 30): those cases are strict xfails with the
+measured value, so a fix that makes one pass fails the run until its mark is removed.
 """
 
 from __future__ import annotations
