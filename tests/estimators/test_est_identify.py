@@ -9,6 +9,10 @@ import pytest
 from estimators.identify import IdentificationError, identify_single_track
 from estimators.params import load_single_track
 
+#: Shipped identified axle stiffness against the oracle's, relative (the README states it;
+#: ``tests/test_readme_numbers.py`` checks that).
+SHIPPED_STIFFNESS_REL = 0.15
+
 
 def _steady_records(p, speeds, wheel_angles_rad, mu=1.0, dt=0.005, duration_s=2.0):
     """Steady cornering of the model's own axle law, solved exactly (no dynamics).
@@ -120,7 +124,8 @@ def test_shipped_fleet_files_are_identified_and_close_to_the_oracle(name):
     assert ident.source.startswith("identified from grid 'train'")
     assert oracle.source.startswith("oracle:")
     for field in ("cornering_stiffness_front_n_rad", "cornering_stiffness_rear_n_rad"):
-        assert getattr(ident, field) == pytest.approx(getattr(oracle, field), rel=0.15)
+        assert getattr(ident, field) == pytest.approx(getattr(oracle, field),
+                                                      rel=SHIPPED_STIFFNESS_REL)
         assert getattr(ident, field) != getattr(oracle, field)
 
 
