@@ -3,12 +3,13 @@
 Each ``check_*`` function reads one group of figures out of the README text with a regex
 anchored on the words around it and returns the mismatches against the artefact
 (``reports/reference/metrics.csv``, ``estimators/data/vehicles/*.toml``,
-``estimators/learned/data/lovo.csv`` / ``lovo.json``, ``pyproject.toml``'s entry points) or
-the tests' own tolerance constants (read with :mod:`ast`, without importing the test
-modules). A number is "right" when the artefact's value rounds to it at the digits the README
-gives. ``test_an_edited_number_fails`` edits one number of each group (e.g. ``hybrid_ekf
-0.0026`` -> ``0.0027``, ``allows 15 %`` -> ``allows 3.5 %``, ``0.59-1.26x`` -> ``0.59-1.30x``)
-and requires its check to report it; a README rewording that drops an anchor fails with "not
+``estimators/learned/data/lovo.csv`` / ``lovo.json``, ``benchmarks/results/*.json``,
+``pyproject.toml``'s entry points) or the tests' own tolerance constants (read with
+:mod:`ast`, without importing the test modules). A number is "right" when the artefact's
+value rounds to it at the digits the README gives. ``test_an_edited_number_fails`` edits one
+number of each group (e.g. ``hybrid_ekf 0.0026`` -> ``0.0027``, ``allows 15 %`` -> ``allows
+3.5 %``, ``0.59-1.26x`` -> ``0.59-1.30x``, leaving ``tcn`` out of the reference list) and
+requires its check to report it; a README rewording that drops an anchor fails with "not
 found", never passes silently.
 """
 
@@ -253,8 +254,76 @@ def check_lovo(text: str) -> list[str]:
     return bad
 
 
+def _results(name: str) -> dict:
+    import json
+
+    return json.loads((ROOT / "benchmarks" / "results" / name).read_text())
+
+
+def check_bench_estimators(text: str) -> list[str]:
+    """The ``run``/per-step table against ``benchmarks/results/bench_estimators.json``: the
+    file's times as the README quotes them, its load, the range of file / table ratios and
+    ekf_mu / ekf in both."""
+    rows = dict((r[0], (float(r[1]), float(r[2]))) for r in re.findall(
+        rf"^\| ([a-z_]+) \| {NUM} \| {NUM} \| [^|]*\| [^|]*\|$", text, flags=re.M))
+    res = _results("bench_estimators.json")
+    filed = {r["estimator"]: (r["run_us_per_sample"], r["per_step_us_per_sample"])
+             for r in res["rows"]}
+    bad = []
+    if set(rows) != set(filed):
+        return [f"table rows {sorted(rows)} != bench_estimators.json {sorted(filed)}"]
+    m = _find(rf"a run at (\d\d:\d\d) UTC the same day, load {NUM}: every time there is "
+              rf"{NUM}-{NUM}x the\s+table's \(ekf {NUM}, ekf_mu {NUM} µs\).*?ekf_mu / ekf "
+              rf"{NUM} in\s+the table, {NUM} in the file", text, "the bench_estimators.json note")
+    ratios = [f / t for e in rows for f, t in zip(filed[e], rows[e], strict=True)]
+    want = [res["load_average_before"], min(ratios), max(ratios), filed["ekf"][0],
+            filed["ekf_mu"][0], rows["ekf_mu"][0] / rows["ekf"][0],
+            filed["ekf_mu"][0] / filed["ekf"][0]]
+    for v, actual in zip(m.groups()[1:], want, strict=True):
+        if not _close(v, actual):
+            bad.append(f"bench_estimators: README {v}, computed {actual:.3f}")
+    if m.group(1) != res["utc"][11:16]:
+        bad.append(f"bench_estimators.json is of {res['utc']}, README {m.group(1)}")
+    return bad
+
+
+def check_export_c(text: str) -> list[str]:
+    """The C step's times and load against ``benchmarks/results/export_c.json``."""
+    m = _find(r"times each\s+step on the 70 km/h, μ 1 record at load ([\d.]+): (.*?) µs per "
+              r"sample;\s+`benchmarks/results/export_c.json`", text, "the export_c timings")
+    res = _results("export_c.json")
+    quoted = dict((n, v) for n, v in re.findall(rf"([a-z_]+)\s+{NUM}", m.group(2)))
+    filed = {n: e["us_per_step"] for n, e in res["estimators"].items()}
+    bad = [] if _close(m.group(1), res["load_before"]) else [f"load {res['load_before']}"]
+    if set(quoted) != set(filed):
+        bad.append(f"estimators {sorted(quoted)} != export_c.json {sorted(filed)}")
+    bad += [f"{n}: README {v}, export_c.json {filed[n]}" for n, v in quoted.items()
+            if n in filed and not _close(v, filed[n])]
+    if any(e["max_abs_dvy_m_s"] != 0.0 for e in res["estimators"].values()):
+        bad.append("export_c.json: not bit for bit")
+    return bad
+
+
+def check_bench_memory(text: str) -> list[str]:
+    """``simulate``'s memory fit against ``benchmarks/results/bench_memory.json`` (the
+    "imports" are the fit's base, as ``bench_memory.py`` prints it)."""
+    m = _find(rf"`benchmarks/results/bench_memory.json`\): {NUM} MiB of imports \(the fit's "
+              rf"base\), {NUM} MB per\s+run-second of the largest batch at once and {NUM} MB per"
+              rf"\s+run-second of the dataset \(128 runs\s+in one batch: {NUM} MiB\)", text,
+              "the memory fit")
+    res = _results("bench_memory.json")
+    fit = res["fit"]
+    one_batch = [r for r in res["runs"] if r["n"] == r["max_batch"] == 128]
+    want = [fit["base_bytes"] / 2**20,
+            fit["batch_bytes_per_run_s"] / 1e6, fit["dataset_bytes_per_run_s"] / 1e6,
+            one_batch[0]["peak_bytes"] / 2**20]
+    return [f"bench_memory: README {v}, bench_memory.json {a:.4f}"
+            for v, a in zip(m.groups(), want, strict=True) if not _close(v, a)]
+
+
 CHECKS = [check_reference_list, check_oracle_gap, check_50kmh_dry, check_ekf_mu_table,
-          check_identified_stiffness, check_commonroad_tolerance, check_lovo]
+          check_identified_stiffness, check_commonroad_tolerance, check_lovo,
+          check_bench_estimators, check_export_c, check_bench_memory]
 
 
 @pytest.fixture(scope="module")
@@ -284,6 +353,11 @@ EDITS = [
     (check_lovo, "is 0.59-1.26x that", "is 0.59-1.30x that"),
     (check_lovo, "with a 60 s budget", "with a 900 s budget"),
     (check_lovo, "up to 2.25 m/s", "up to 1.25 m/s"),
+    (check_bench_estimators, "| ekf | 2.26 |", "| ekf | 2.62 |"),
+    (check_bench_estimators, "(ekf 4.90, ekf_mu 7.02 µs)", "(ekf 4.90, ekf_mu 7.20 µs)"),
+    (check_export_c, "ukf 8.84, linear_kf 1.83", "ukf 8.48, linear_kf 1.83"),
+    (check_bench_memory, "144 MiB of imports", "145 MiB of imports"),
+    (check_bench_memory, "base), 0.061 MB per", "base), 0.16 MB per"),
 ]
 
 
