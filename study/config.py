@@ -49,6 +49,18 @@ that car's identified single-track set) and add sensor fault layers to the study
     mu = 0.5
     seed = 3002                                   # the clean twin's seed: the same base noise
     faults = [{ kind = "driving_vibration" }]
+
+An oracle variant may be given a truth quantity of each cell, e.g. the friction-adaptive
+filter's bound, the EKF told each cell's true road friction (each cell then gets its own
+entry with its own value; the report labels the variant an oracle, †)::
+
+    [estimator_variants.ekf_true_mu]
+    estimator = "ekf"
+    oracle = true                                 # required: a cell value is the truth
+    params = { mu_nominal = "cell.mu" }           # cell.mu: the cell's friction (Scenario.mu)
+
+On a friction step the value is the friction before the step (on split friction the left
+wheels'); the report says so for those cells.
 """
 
 from __future__ import annotations
@@ -61,7 +73,7 @@ from pathlib import Path
 from typing import Any
 
 from estimators.registry import UnknownEstimatorError, available, get_class
-from study.tasks import EstimatorVariant, check_estimator_names
+from study.tasks import CELL_PREFIX, CELL_QUANTITIES, EstimatorVariant, check_estimator_names
 from vehicle.config import ConfigError, from_mapping, load_toml, param
 from vehicle.faults import fault_from_mapping
 from vehicle.manoeuvres import DIRECTIONS, KINDS, Scenario
@@ -395,10 +407,49 @@ def _estimator_variants(raw: dict | None, base: Path | None) -> dict[str, Any]:
                 raise ConfigError(f"{key}.params.{p}: unknown parameter of estimator "
                                   f"{v.estimator!r}; known parameters: "
                                   f"{', '.join(known) or '(none)'}")
+        cell = _cell_params(params, key, v.oracle)
         params = {p: (_resolve_path(x, base) if isinstance(x, str) else _tuples(x))
-                  for p, x in params.items()}
-        out[label] = EstimatorVariant(estimator=v.estimator, params=params, oracle=v.oracle)
+                  for p, x in params.items() if p not in cell}
+        out[label] = EstimatorVariant(estimator=v.estimator, params=params, oracle=v.oracle,
+                                      cell_params=cell)
     return out
+
+
+def _cell_params(params: dict[str, Any], key: str, oracle: bool) -> dict[str, str]:
+    """Parameter -> cell quantity of each ``"cell.<quantity>"`` value of a variant's params.
+
+    Raises
+    ------
+    ConfigError
+        An unknown quantity, or a cell quantity in a variant that is not ``oracle = true``
+        (an estimator is never handed the truth unless the report labels it an oracle).
+    """
+    out = {}
+    for p, x in params.items():
+        if not (isinstance(x, str) and x.startswith(CELL_PREFIX)):
+            continue
+        quantity = x[len(CELL_PREFIX):]
+        where = f"{key}.params.{p}"
+        if quantity not in CELL_QUANTITIES:
+            known = ", ".join(CELL_PREFIX + q for q in CELL_QUANTITIES)
+            raise ConfigError(f"{where}: unknown cell quantity {x!r}; known: {known}")
+        if not oracle:
+            raise ConfigError(f"{where}: {x!r} hands the estimator {CELL_QUANTITIES[quantity]}"
+                              ", the truth: expected oracle = true in this variant (it is "
+                              "then labelled an oracle in the report)")
+        out[p] = quantity
+    return out
+
+
+def cell_truth(cell: Cell) -> dict[str, float]:
+    """Each cell quantity (:data:`study.tasks.CELL_QUANTITIES`) of ``cell``, for the oracle
+    variants given it.
+
+    The friction is the scenario's ``mu``: on a friction step (``road.mu_step_to``) the
+    friction before the step, on split friction (``road.mu_right``) the left wheels'; the
+    report names those cells.
+    """
+    return {"mu": float(cell.scenario.mu)}
 
 
 def _registered() -> set[str]:

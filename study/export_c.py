@@ -40,6 +40,8 @@ def classical_names(study: Study) -> list[str]:
     names = []
     for name in [*available(), *study.estimator_variants]:
         variant = study.estimator_variants.get(name)
+        if variant and variant.cell_params:  # told each cell's truth: no one C step
+            continue
         try:
             cls = get_class(variant.estimator if variant else name)
         except Exception:  # noqa: BLE001 - a plug-in that does not load is not exportable
@@ -58,6 +60,11 @@ def check_classical(study: Study, name: str) -> None:
     ConfigError
     """
     variant = study.estimator_variants.get(name)
+    if variant and variant.cell_params:
+        raise ConfigError(f"export --format c: {name!r} is an oracle given each cell's "
+                          f"{', '.join(variant.cell_params)} (the cells' truth), not one "
+                          f"estimator; known classical estimators: "
+                          f"{', '.join(classical_names(study))}")
     base = variant.estimator if variant else name
     cls = None
     if base in available():

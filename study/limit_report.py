@@ -30,8 +30,16 @@ def _fmt(v: float, fmt: str) -> str:
     return "n/a" if not np.isfinite(v) else fmt.format(v)
 
 
+def _labels(result) -> dict[str, str]:
+    """Estimator name -> as shown: an oracle marked † (as :func:`study.report.labels`)."""
+    return {e.name: f"{e.name} †" if getattr(e, "oracle", False) else e.name
+            for e in result.estimators}
+
+
 def _table(result, wide: pd.DataFrame, fmt: str, names: list[str]) -> list[str]:
-    lines = ["| record | " + " | ".join(names) + " |", "|---|" + "---:|" * len(names)]
+    label = _labels(result)
+    lines = ["| record | " + " | ".join(label.get(n, n) for n in names) + " |",
+             "|---|" + "---:|" * len(names)]
     for c in result.cells["cell"]:
         row = [_fmt(float(wide.at[c, n]) if c in wide.index and n in wide.columns else np.nan,
                     fmt) for n in names]
@@ -66,6 +74,7 @@ def records_table(result) -> pd.DataFrame:
 def section(result, figure_files: list[tuple[str, str]]) -> list[str]:
     """Markdown lines of the section ("## At the limit of adhesion")."""
     names = [e.name for e in result.estimators]
+    label = _labels(result)
     rec = records_table(result)
     out = ["## At the limit of adhesion", "",
            f"Tyre utilisation: |a| / (μ g), the true body acceleration of the CoG (from the "
@@ -87,7 +96,7 @@ def section(result, figure_files: list[tuple[str, str]]) -> list[str]:
         total = unr.sum(axis=0)
         out += ["", "### Samples outside the kinematic envelope", "",
                 "Total over the records: " + ", ".join(
-                    f"{n} {int(total[n])}" for n in names if n in total.index) + ".", ""]
+                    f"{label[n]} {int(total[n])}" for n in names if n in total.index) + ".", ""]
         out += _table(result, unr, "{:.0f}", names)
     nees = _wide(result, "nees_mean")
     if not nees.empty:
@@ -95,7 +104,7 @@ def section(result, figure_files: list[tuple[str, str]]) -> list[str]:
         med = nees.median(axis=0)
         out += ["", "### Mean NEES of vy (consistent: 1)", "",
                 "Median over the records: " + ", ".join(
-                    f"{n} {med[n]:.3g}" for n in with_var) + ".", ""]
+                    f"{label[n]} {med[n]:.3g}" for n in with_var) + ".", ""]
         out += _table(result, nees, "{:.3g}", with_var)
     mu = _wide(result, "mu_rmse_high_util")
     if not mu.empty:
@@ -108,11 +117,13 @@ def section(result, figure_files: list[tuple[str, str]]) -> list[str]:
             r, k = mu[n].to_numpy(float), n_hi.reindex(mu.index)[n].to_numpy(float)
             ok = np.isfinite(r) & (k > 0)
             if ok.any():
-                pooled.append(f"{n} {np.sqrt(np.sum(r[ok] ** 2 * k[ok]) / np.sum(k[ok])):.4f}")
+                pooled_rmse = np.sqrt(np.sum(r[ok] ** 2 * k[ok]) / np.sum(k[ok]))
+                pooled.append(f"{label[n]} {pooled_rmse:.4f}")
         if pooled:
             out += ["Over all records' highly utilised samples: " + ", ".join(pooled) + "."]
         out += [""]
-        lines = ["| record | " + " | ".join(with_mu) + " |", "|---|" + "---:|" * len(with_mu)]
+        lines = ["| record | " + " | ".join(label[n] for n in with_mu) + " |",
+                 "|---|" + "---:|" * len(with_mu)]
         for c in result.cells["cell"]:
             row = []
             for n in with_mu:
@@ -133,7 +144,7 @@ def section(result, figure_files: list[tuple[str, str]]) -> list[str]:
             if n not in spins.columns:
                 continue
             flagged = {c for c, v in spins[n].items() if np.isfinite(v) and v > 0}
-            out.append(f"- {n}: spin events in {len(flagged)} record(s), "
+            out.append(f"- {label[n]}: spin events in {len(flagged)} record(s), "
                        f"{len(flagged & spinning)} of the {len(spinning)} spinning; "
                        f"{int(np.nansum(spins[n].to_numpy(float)))} event(s) in all.")
     out += [""]

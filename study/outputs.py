@@ -20,6 +20,7 @@ from study.execute import default_workers
 from study.outdir import KIND_KEY, MANIFEST, check_out_dir
 from study.provenance import git_commit, machine, now_utc, package_version
 from study.result import StudyResult
+from study.tasks import CELL_PREFIX
 
 #: Metrics that are timings (they differ from run to run): ``timings.csv``, not ``metrics.*``.
 TIMING_METRICS = ("us_per_step",)
@@ -34,6 +35,10 @@ def run_provenance(entries, done, ds_hash, dataset, extra, workers, scheduler):
     for e in entries:
         info = {"class": f"{e.cls.__module__}.{e.cls.__qualname__}",
                 "params": e.resolved_params, "oracle": bool(e.oracle)}
+        if e.cell_params:  # each cell's value: the run's "cell_params"
+            info["params"] = {**e.resolved_params,
+                              **{p: f"{CELL_PREFIX}{q}" for p, q in e.cell_params.items()}}
+            info["cell_params"] = dict(e.cell_params)
         runtime = next((r["provenance"] for (n, _), r in done.items()
                         if n == e.name and r.get("provenance")), {})
         if runtime:

@@ -361,6 +361,9 @@ def findings(result: StudyResult) -> list[str]:
     ora = _oracle_finding(result, means[everything.label])
     if ora:
         out.append(ora)
+    truth = _truth_finding(result, means[everything.label])
+    if truth:
+        out.append(truth)
     zero = _zero_finding(result)
     if zero:
         out.append(zero)
@@ -389,8 +392,8 @@ def _oracle_finding(result: StudyResult, overall: pd.Series) -> str | None:
     plain = [e for e in result.estimators if not getattr(e, "oracle", False)]
     gaps = []
     for e in result.estimators:
-        if not getattr(e, "oracle", False):
-            continue
+        if not getattr(e, "oracle", False) or getattr(e, "cell_params", None):
+            continue  # a variant told the cell's truth has its own finding
         base = [p for p in plain if p.cls is e.cls and e.name.startswith(p.name)]
         if not base:
             continue
@@ -404,6 +407,65 @@ def _oracle_finding(result: StudyResult, overall: pd.Series) -> str | None:
             f"variants are within {_fmt(d)} m/s of the same estimator on the study's "
             f"parameters (mean RMSE over all cells; largest gap {o} {_fmt(a)} against {p} "
             f"{_fmt(b)}).")
+
+
+def _truth_oracles(result: StudyResult) -> list[Any]:
+    return [e for e in result.estimators if getattr(e, "cell_params", None)]
+
+
+def _truth_finding(result: StudyResult, overall: pd.Series) -> str | None:
+    """Each variant told the cells' truth against the same estimator on the study's
+    parameters and that estimator's own variants (e.g. ``ekf`` and ``ekf_mu``)."""
+    plain = [e for e in result.estimators if not getattr(e, "oracle", False)]
+    parts = []
+    for e in _truth_oracles(result):
+        base = [p for p in plain if p.cls is e.cls and e.name.startswith(p.name)]
+        if not base or not np.isfinite(overall.get(e.name, np.nan)):
+            continue
+        others = [base[0], *(p for p in plain if p.name.startswith(base[0].name + "_"))]
+        told = ", ".join(f"{p} = the cell's {q}" for p, q in e.cell_params.items())
+        vs = " and ".join(f"{p.name} {_fmt(overall.get(p.name, np.nan))}" for p in others)
+        parts.append(f"{e.name} {ORACLE_MARK} ({told}) {_fmt(overall[e.name])} against {vs}")
+    if not parts:
+        return None
+    return ("Told each cell's truth, the bound of an estimator that must estimate it (mean "
+            "RMSE over all cells, m/s): " + "; ".join(parts) + ".")
+
+
+def truth_note(result: StudyResult) -> str | None:
+    """The footnote of the variants told each cell's truth (``cell_params``), naming the
+    cells whose road has no single friction (the value given there is the initial one)."""
+    from study.tasks import CELL_QUANTITIES  # the one wording of each quantity
+
+    told = _truth_oracles(result)
+    if not told:
+        return None
+    what = "; ".join(
+        f"{e.name}: " + ", ".join(f"`{p}` = {CELL_QUANTITIES[q]}" for p, q in e.cell_params.items())
+        for e in told)
+    cells = result.cells
+    mixed = np.zeros(len(cells), dtype=bool)
+    for col in ("mu_step_to", "mu_right"):
+        if col in cells.columns:
+            mixed |= cells[col].notna().to_numpy()
+    where = [str(c) for c in cells["cell"][mixed]]
+    tail = (f" Cells whose friction is not one value ({', '.join(where)}): the variant is "
+            "given the friction before the step (under the left wheels on split friction), "
+            "so it is no bound there." if where else "")
+    return (f"{ORACLE_MARK} oracle told each cell's truth, never available to a real "
+            f"estimator; the bound of one that must estimate it. {what}.{tail}")
+
+
+def _plain_oracles(result: StudyResult) -> bool:
+    return any(getattr(e, "oracle", False) and not getattr(e, "cell_params", None)
+               for e in result.estimators)
+
+
+def _oracle_notes(result: StudyResult) -> list[str]:
+    """The oracle footnotes that apply to ``result``'s estimators, each followed by a blank."""
+    out = [ORACLE_NOTE, ""] if _plain_oracles(result) else []
+    note = truth_note(result)
+    return out + ([note, ""] if note else [])
 
 
 def _zero_finding(result: StudyResult) -> str | None:
@@ -716,8 +778,7 @@ def render(result: StudyResult, figure_files: dict[str, Any]) -> str:
             + (f" (oracles {ORACLE_MARK} are shown but not ranked)" if _oracles(result) else "")
             + ". Rows: best overall first.", "",
             winners_table(result, regs), "", regime_definitions(result, regs), ""]
-    if _oracles(result):
-        out += [ORACLE_NOTE, ""]
+    out += _oracle_notes(result)
     out += _figure_link(figure_files, "nrmse", "Normalised RMSE of vy per estimator and cell "
                         "(1: no better than vy = 0)")
     out += ["## Findings", ""] + [f"{i}. {f}" for i, f in enumerate(findings(result), 1)] + [""]
@@ -775,8 +836,7 @@ def render_appendix(result: StudyResult, figure_files: dict[str, Any]) -> str:
     for metric in TABLE_METRICS:
         info = METRIC_INFO[metric]
         out += [f"### {info.label} [{info.unit}]", "", metric_table(result, metric), ""]
-    if _oracles(result):
-        out += [ORACLE_NOTE, ""]
+    out += _oracle_notes(result)
     cons = consistency_table(result)
     if cons:
         out += ["## Consistency (estimators with a covariance)", "",

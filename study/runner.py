@@ -35,7 +35,7 @@ import pandas as pd
 from estimators.registry import check_keywords, get_class
 from study import cache as cache_mod
 from study import execute
-from study.config import ScoringPolicy, Study, WarmupPolicy, cell_name
+from study.config import ScoringPolicy, Study, WarmupPolicy, cell_name, cell_truth
 from study.execute import check_scheduler
 from study.outdir import check_cache_dir, check_out_dir
 from study.outputs import run_provenance, write_outputs
@@ -68,7 +68,8 @@ from vehicle.dataset import Dataset, dataset_hash
 
 
 def study_estimators(study: Study, names: Sequence[str] | None, *,
-                     vehicle: str | None = None) -> tuple[list[EstimatorEntry], dict[str, str]]:
+                     vehicle: str | None = None, cell_values: Mapping[str, float] | None = None,
+                     ) -> tuple[list[EstimatorEntry], dict[str, str]]:
     """The estimators ``study`` runs, resolved as ``study run`` resolves them.
 
     The one resolution of a study's estimators (:func:`study.tasks.select_estimators` with the
@@ -84,6 +85,9 @@ def study_estimators(study: Study, names: Sequence[str] | None, *,
     vehicle : str, optional
         The estimators' vehicle file instead of the study's ``estimator_vehicle`` (a cell's
         own car).
+    cell_values : mapping, optional
+        One cell's truth quantities (:func:`study.config.cell_truth`) for the oracle
+        variants given them; None: those variants' entries are placeholders.
 
     Returns
     -------
@@ -93,7 +97,53 @@ def study_estimators(study: Study, names: Sequence[str] | None, *,
     return select_estimators(
         names, study.estimator_params, channels=SENSOR_NAMES, variants=study.estimator_variants,
         study_defaults={"vehicle": vehicle or study.estimator_vehicle,
-                        "sensor_spec": study.sensors})
+                        "sensor_spec": study.sensors}, cell_values=cell_values)
+
+
+def _cell_entries(study: Study, names: Sequence[str] | None,
+                  entries: Sequence[EstimatorEntry]
+                  ) -> tuple[dict[str, list[EstimatorEntry]], dict[str, str],
+                             dict[str, dict[str, dict[str, float]]]]:
+    """The entries of each cell whose estimators differ from the study's ``entries``.
+
+    Two things make a cell's entries its own: a car of its own (the same estimators, each
+    with that car's vehicle file) and the oracle variants given a truth quantity of the cell
+    (``cell_params``: each cell's entry has that cell's value, so its own cache identity).
+    Entries are resolved once per distinct (vehicle, cell values).
+
+    Returns
+    -------
+    cell_entries : dict
+        Cell name -> its entries (in the order of ``entries``), for the cells that differ.
+    own : dict
+        Cell name -> its estimators' vehicle, where it is not the study's.
+    told : dict
+        Variant label -> cell name -> parameter -> the value it was given.
+    """
+    own = {} if study.uniform else {
+        c.name: v for c in study.cells
+        if (v := study.cell_estimator_vehicle(c)) != study.estimator_vehicle}
+    of_vehicle = {v: study_estimators(study, names, vehicle=v)[0]
+                  for v in dict.fromkeys(own.values())}
+    truthful = [e.name for e in entries if e.cell_params]
+    cell_entries: dict[str, list[EstimatorEntry]] = {c: of_vehicle[v] for c, v in own.items()}
+    told: dict[str, dict[str, dict[str, float]]] = {n: {} for n in truthful}
+    if not truthful:
+        return cell_entries, own, told
+    resolved: dict[tuple[str, tuple], dict[str, EstimatorEntry]] = {}
+    for c in study.cells:
+        vehicle = own.get(c.name, study.estimator_vehicle)
+        values = cell_truth(c)
+        key = (vehicle, tuple(sorted(values.items())))
+        if key not in resolved:
+            resolved[key] = {e.name: e for e in study_estimators(
+                study, truthful, vehicle=vehicle, cell_values=values)[0]}
+        group = [resolved[key].get(e.name, e) for e in cell_entries.get(c.name, entries)]
+        cell_entries[c.name] = group
+        for e in group:
+            if e.cell_params:
+                told[e.name][c.name] = {p: e.params[p] for p in e.cell_params}
+    return cell_entries, own, told
 
 
 def run_study(
@@ -144,13 +194,7 @@ def run_study(
     if scheduler is not None:
         check_scheduler(scheduler)
     entries, skipped = study_estimators(study, names)
-    # Cells with a car of their own: the same estimators, each with that car's vehicle file.
-    own = {} if study.uniform else {
-        c.name: v for c in study.cells
-        if (v := study.cell_estimator_vehicle(c)) != study.estimator_vehicle}
-    of_vehicle = {v: study_estimators(study, names, vehicle=v)[0]
-                  for v in dict.fromkeys(own.values())}
-    cell_entries = {c: of_vehicle[v] for c, v in own.items()}
+    cell_entries, own, told = _cell_entries(study, names, entries)
     cache = cache_mod.StudyCache(cache_dir or default_cache_dir(out_dir))
     ds, key, simulated = simulate_cached(study, cache, workers=workers, scheduler=scheduler,
                                          progress=progress)
@@ -166,6 +210,8 @@ def run_study(
     )
     if own:
         result.provenance["cell_estimator_vehicles"] = dict(own)
+    if told:
+        result.provenance["cell_params"] = told
     training = check_training_data(study, cache, result.provenance.get("estimators", {}),
                                    workers=workers)
     if training:
@@ -335,6 +381,20 @@ def run_on_dataset(
         if [e.name for e in group] != names:
             raise ValueError(f"cell_entries: the estimators of cell {cell!r} "
                              f"{[e.name for e in group]} differ from the study's {names}")
+
+    for e in entries:
+        missing = [c for c in cells["cell"] if c not in (cell_entries or {})]
+        if e.placeholder and missing:
+            raise ValueError(f"estimators: {e.name!r} is given each cell's "
+                             f"{', '.join(sorted(set(e.cell_params.values())))} (an oracle "
+                             f"variant) but cell {missing[0]!r} has no entry of its own; "
+                             "such a variant runs in a study (run_study), whose cells have "
+                             "that truth")
+        for c, group in (cell_entries or {}).items():
+            mine = next(g for g in group if g.name == e.name)
+            if e.cell_params and mine.placeholder:
+                raise ValueError(f"cell_entries: {e.name!r} of cell {c!r} has no value for "
+                                 f"{', '.join(e.cell_params)}")
 
     def entries_for(cell: str) -> Sequence[EstimatorEntry]:
         return (cell_entries or {}).get(cell, entries)

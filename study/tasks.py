@@ -49,13 +49,26 @@ class EstimatorEntry:
     params : dict
         Constructor keyword arguments.
     oracle : bool
-        Given the plant's own parameters (labelled "oracle" in the report).
+        Given the plant's own parameters or the cell's truth (labelled "oracle" in the
+        report).
+    cell_params : dict
+        Parameter name -> cell quantity (:data:`CELL_QUANTITIES`) that each cell's own entry
+        gives it (a variant's ``"cell.mu"``); empty for an estimator told nothing of the
+        cells. An entry with cell parameters but without their values (``params`` leaves
+        them out) is the study's placeholder: it names the estimator in the report and never
+        runs.
     """
 
     name: str
     cls: type
     params: dict[str, Any] = field(default_factory=dict)
     oracle: bool = False
+    cell_params: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def placeholder(self) -> bool:
+        """Whether its cell parameters are not given values (it runs only per cell)."""
+        return any(p not in self.params for p in self.cell_params)
 
     def build(self):
         """A new estimator instance."""
@@ -186,6 +199,17 @@ def check_workers(workers: int | None, option: str = "--workers") -> None:
                           f"{workers!r}")
 
 
+#: The truth quantities of a cell that a variant may be given (``params = { p = "cell.mu" }``),
+#: each with what it is. Only an oracle variant is given one (:mod:`study.config` refuses the
+#: rest): an estimator is never handed the truth unless the report labels it so.
+CELL_QUANTITIES = {
+    "mu": "the cell's true road friction (the scenario's mu: before a friction step, and "
+          "under the left wheels on split friction)",
+}
+#: Prefix of a cell quantity in a variant's parameters.
+CELL_PREFIX = "cell."
+
+
 @dataclass(frozen=True)
 class EstimatorVariant:
     """A labelled estimator configuration of a study (``[estimator_variants.LABEL]``).
@@ -197,12 +221,17 @@ class EstimatorVariant:
     params : dict
         Constructor keyword arguments (over the study's defaults).
     oracle : bool
-        Whether it is given the plant's own parameters (an upper bound, labelled as such).
+        Whether it is given the plant's own parameters or the cell's truth (an upper bound,
+        labelled as such).
+    cell_params : dict
+        Parameter name -> cell quantity (a key of :data:`CELL_QUANTITIES`): each cell's
+        estimator gets that cell's value (e.g. ``mu_nominal`` the cell's true friction).
     """
 
     estimator: str
     params: dict[str, Any] = field(default_factory=dict)
     oracle: bool = False
+    cell_params: dict[str, str] = field(default_factory=dict)
 
 
 def _missing_note(missing: Sequence[str]) -> str:
@@ -217,6 +246,7 @@ def select_estimators(
     channels: Iterable[str] = SENSOR_NAMES,
     study_defaults: Mapping[str, Any] | None = None,
     variants: Mapping[str, EstimatorVariant] | None = None,
+    cell_values: Mapping[str, float] | None = None,
 ) -> tuple[list[EstimatorEntry], dict[str, str]]:
     """Resolve an estimator selection into entries: the one selection of the toolkit.
 
@@ -236,6 +266,10 @@ def select_estimators(
         parameters omit.
     variants : mapping, optional
         Label -> :class:`EstimatorVariant`.
+    cell_values : mapping, optional
+        Cell quantity (:data:`CELL_QUANTITIES`) -> one cell's value, for the variants with
+        ``cell_params``; None: their entries leave those parameters out (placeholders, see
+        :attr:`EstimatorEntry.placeholder`).
 
     Returns
     -------
@@ -270,12 +304,16 @@ def select_estimators(
     for item in todo:
         if isinstance(item, EstimatorEntry):
             name, cls, kw, oracle = item.name, item.cls, dict(item.params), item.oracle
+            cell_params = dict(item.cell_params)
         else:
             name = item
             variant = variants.get(name)
             base = variant.estimator if variant else name
             kw = dict(variant.params) if variant else dict(params.get(name, {}))
             oracle = bool(variant and variant.oracle)
+            cell_params = dict(variant.cell_params) if variant else {}
+            if cell_values is not None:
+                kw.update({p: float(cell_values[q]) for p, q in cell_params.items()})
             try:
                 cls = get_class(base)
             except Exception as exc:  # unknown, or an optional dependency is not installed
@@ -289,7 +327,8 @@ def select_estimators(
             if decl.kind in STUDY_DEFAULTS and key not in kw and decl.kind in defaults:
                 kw[key] = defaults[decl.kind]
         entry = (item if isinstance(item, EstimatorEntry) and kw == item.params
-                 else EstimatorEntry(name=name, cls=cls, params=kw, oracle=oracle))
+                 else EstimatorEntry(name=name, cls=cls, params=kw, oracle=oracle,
+                                     cell_params=cell_params))
         try:
             # A setting out of its declared range is the study file's error: refused here,
             # before any simulation, not reported in every cell after it.
