@@ -445,7 +445,7 @@ def truth_note(result: StudyResult) -> str | None:
         for e in told)
     cells = result.cells
     mixed = np.zeros(len(cells), dtype=bool)
-    for col in ("mu_step_to", "mu_right"):
+    for col in ("road_mu_step_to", "road_mu_right"):  # Road.as_row columns
         if col in cells.columns:
             mixed |= cells[col].notna().to_numpy()
     where = [str(c) for c in cells["cell"][mixed]]

@@ -248,3 +248,36 @@ def test_mu_summary_without_high_samples_and_with_nan():
     assert part["n_high_util"] == 2
     assert part["mu_rmse_high_util"] == pytest.approx(0.1)
     assert part["mu_nees_high_util"] == pytest.approx(1.0)
+
+
+def test_the_true_mu_oracle_on_a_step_and_a_car_of_its_own(limit_like, tmp_path):
+    """Cell values and cell cars together: each cell's entry has its car and its friction; the
+    friction step's cells get the friction before the step, and the report says so."""
+    from study.report import ORACLE_MARK, truth_note
+    from study.runner import _cell_entries, study_estimators
+
+    study, _, out = limit_like
+    path = tmp_path / "limit_like.toml"
+    path.write_text(textwrap.dedent(LIMIT_LIKE) + textwrap.dedent("""
+        [estimator_variants.ekf_true_mu]
+        estimator = "ekf"
+        oracle = true
+        params = { mu_nominal = "cell.mu" }
+        """))
+    told = load_study(path)
+    names = ["ekf", "ekf_true_mu"]
+    per_cell, own, values = _cell_entries(told, names, study_estimators(told, names)[0])
+    assert own == {"rwd": "sports_rwd"}
+    assert values == {"ekf_true_mu": {"step": {"mu_nominal": 1.0},
+                                      "step_vibration": {"mu_nominal": 1.0},
+                                      "rwd": {"mu_nominal": 0.5}}}
+    rwd = {e.name: e for e in per_cell["rwd"]}
+    assert rwd["ekf_true_mu"].params["vehicle"] == rwd["ekf"].params["vehicle"] == "sports_rwd"
+    assert rwd["ekf_true_mu"].params["mu_nominal"] == 0.5 and rwd["ekf_true_mu"].oracle
+    result = run_study(told, tmp_path / "out", estimators=names, workers=1,
+                       cache_dir=out / ".cache")
+    assert len(result.failures) == 0 and result.stats["simulated"] is False
+    note = truth_note(result)
+    assert "(step, step_vibration): the variant is given the friction before the step" in note
+    text = write_report(result, tmp_path / "out", workers=1).read_text()
+    assert note in text and f"ekf_true_mu {ORACLE_MARK}" in text

@@ -39,10 +39,15 @@ def test_reference_study_is_the_reference_test_grid():
     # Issue 9: every model-based estimator twice, identified (the study's vehicle name, which
     # for the estimators is the set identified from the training grid) and oracle.
     assert s.estimator_vehicle == "sedan_d"
-    oracles = {k: v for k, v in s.estimator_variants.items() if v.oracle}
+    oracles = {k: v for k, v in s.estimator_variants.items() if v.oracle and not v.cell_params}
     assert {v.estimator for v in oracles.values()} == {"ekf", "ukf", "linear_kf", "luenberger",
                                                         "sliding_mode"}
     assert all(v.params["vehicle"] == "sedan_d_oracle" for v in oracles.values())
+    # Issue 18: and the EKF told each cell's true friction (identified vehicle), the bound of
+    # the friction-adaptive filter.
+    told = {k: v for k, v in s.estimator_variants.items() if v.cell_params}
+    assert {k: (v.estimator, v.oracle, v.params, v.cell_params) for k, v in told.items()} == {
+        "ekf_true_mu": ("ekf", True, {}, {"mu_nominal": "mu"})}
 
 
 def test_good_file(tmp_path):

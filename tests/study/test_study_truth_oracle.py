@@ -106,7 +106,7 @@ def test_each_cell_gets_its_own_friction(tmp_path, primed_cache):
     assert again.stats["estimated"] == 0
     # A cell whose road has no single friction is named in the note.
     stepped = dataclasses.replace(res, cells=res.cells.assign(
-        mu_step_to=[0.3 if c == lo else np.nan for c in res.cells["cell"]]))
+        road_mu_step_to=[0.3 if c == lo else np.nan for c in res.cells["cell"]]))
     assert f"({lo}): the variant is given the friction before the step" in truth_note(stepped)
 
 
