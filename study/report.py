@@ -657,6 +657,13 @@ def provenance_section(result: StudyResult) -> str:
         ("dataset hash (sha256 of runs and samples)", p.get("dataset_hash")),
         ("dataset cache key", p.get("dataset_key", "n/a")),
     ]
+    for name, cells in (p.get("cell_params") or {}).items():
+        by: dict[tuple[str, Any], list[str]] = {}
+        for cell, values in cells.items():
+            for param, value in values.items():
+                by.setdefault((param, value), []).append(str(cell))
+        rows.append((f"{name} {ORACLE_MARK}: each cell's value",
+                     "; ".join(f"`{k}` = {v:g} in {', '.join(c)}" for (k, v), c in by.items())))
     lines = ["| item | value |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in rows]
     attrs = p.get("dataset_attrs", {})

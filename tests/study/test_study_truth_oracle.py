@@ -100,6 +100,8 @@ def test_each_cell_gets_its_own_friction(tmp_path, primed_cache):
     assert truth_note(res) in text and "the cell's true road friction" in text
     assert ORACLE_NOTE not in text
     assert "Told each cell's truth" in text
+    assert (f"| ekf_true_mu {ORACLE_MARK}: each cell's value | `mu_nominal` = 0.5 in {lo}; "
+            f"`mu_nominal` = 1 in {hi} |") in text
     # A rerun is served from the cache, one entry per cell value.
     again = run_study(st, tmp_path / "again", cache_dir=primed_cache, workers=1,
                       estimators=["ekf", "ekf_true_mu", fixed])
