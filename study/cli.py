@@ -26,7 +26,7 @@ from study.progress import RichProgress
 from study.provenance import parameter_count
 from study.report import write_report
 from study.runner import run_study
-from study.tasks import check_workers, parse_estimator_names
+from study.tasks import check_estimator_names, check_workers, parse_estimator_names
 from vehicle import simulate as vehicle_simulate
 from vehicle.config import ConfigError
 from vehicle.dataset import save_dataset
@@ -162,7 +162,9 @@ def run_cmd(
     """
 
     try:
-        names = None if estimators is None else parse_estimator_names(estimators)
+        # A study's variants are known once it is loaded (below); a log run has none.
+        names = None if estimators is None else parse_estimator_names(
+            estimators, known=bool(log))
         check_workers(workers)
     except ConfigError as exc:
         raise fail(exc) from None
@@ -194,6 +196,8 @@ def run_cmd(
     try:
         # Through the module: a test may replace the loader.
         spec = study_config.load_study(config if config is not None else (study or DEFAULT_STUDY))
+        if names is not None:
+            check_estimator_names(names, "--estimators", extra=spec.estimator_variants)
         folder = out if out is not None else DEFAULT_OUT / spec.name
         with OutDirLock(folder, kind="study"), _progress(quiet) as bar:
             hook = RichProgress(bar)

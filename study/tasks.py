@@ -137,8 +137,11 @@ class EstimatorEntry:
         self.__dict__.update(state)
 
 
-def parse_estimator_names(text: str, option: str = "--estimators") -> list[str]:
-    """Split a comma list of estimator names, refusing empty entries and duplicates.
+def parse_estimator_names(text: str, option: str = "--estimators", *,
+                          known: bool = True) -> list[str]:
+    """Split a comma list of estimator names, refusing empty entries and duplicates (and,
+    with ``known``, a name not registered: without it, the caller checks the names once it
+    knows the study's variants).
 
     Raises
     ------
@@ -152,7 +155,8 @@ def parse_estimator_names(text: str, option: str = "--estimators") -> list[str]:
     if not all(names):
         raise ConfigError(f"{option}: empty name in the list; expected names separated by "
                           f"single commas, got {text!r}")
-    check_estimator_names(names, option)
+    if known:
+        check_estimator_names(names, option)
     return names
 
 

@@ -94,3 +94,19 @@ def test_scoring_table_sets_the_speed_gate(tmp_path):
     assert _study(tmp_path).scoring.min_speed_kmh == 5.0  # the default of the field's benchmarks
     with pytest.raises(ConfigError, match=r"scoring\.min_speed_kmh: expected >= 0"):
         _study(tmp_path, STUDY + "[scoring]\nmin_speed_kmh = -1.0\n")
+
+
+def test_a_studys_variant_can_be_selected_on_the_command_line(tmp_path):
+    """``study run --study limit --estimators ekf,ekf_true_mu`` refused the variant
+    ("unknown estimator"): the names were checked before the study was loaded. An unknown
+    name is still refused in one line before any work."""
+    from typer.testing import CliRunner
+
+    from study.cli import app
+
+    res = CliRunner().invoke(app, ["run", "--study", "limit", "--estimators", "ekf,nope",
+                                   "--out", str(tmp_path / "o"), "-q"])
+    assert res.exit_code != 0
+    assert "--estimators: unknown estimator 'nope'; known estimators: " in res.output
+    assert "ekf_true_mu" in res.output  # the study's variants are known
+    assert not (tmp_path / "o" / "metrics.csv").exists()
