@@ -27,7 +27,8 @@ import torch
 import estimators
 from estimators.learned.checkpoint import SHIPPED
 from estimators.learned.export import compare
-from estimators.onnx_export import export_onnx, onnx_session
+from estimators.onnx_export import export_onnx
+from estimators.onnx_io import onnx_session
 from vehicle.grids import dlc_grid
 from vehicle.simulate import simulate
 

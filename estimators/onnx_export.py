@@ -8,21 +8,17 @@ checkpoint path, reads its format marker and hands it to the exporter of its kin
 - a learned window-network checkpoint (:mod:`estimators.learned.checkpoint`, single network or
   ensemble, with or without a physics estimator): :mod:`estimators.learned.export`.
 
-Both write the model through :func:`write_onnx` (TorchScript exporter, opset :data:`OPSET`,
-dynamic batch axis, metadata properties, ``onnx.checker``). Needs torch and onnx; onnxruntime
-runs the result (:func:`onnx_session`).
+Both write the model through :func:`estimators.onnx_io.write_onnx` (TorchScript exporter, opset
+:data:`~estimators.onnx_io.OPSET`, dynamic batch axis, metadata properties, ``onnx.checker``,
+written atomically). Needs torch and onnx; onnxruntime runs the result
+(:func:`estimators.onnx_io.onnx_session`).
 """
 
 from __future__ import annotations
 
 import json
 import os
-import warnings
-from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
-
-OPSET = 17
 
 
 class OnnxExportError(ValueError):
@@ -100,57 +96,3 @@ def export_onnx(ref: str | os.PathLike, out: str | os.PathLike) -> Path:
     from estimators.learned.export import export_onnx as export_learned
 
     return export_learned(ref, out)
-
-
-def write_onnx(module: Any, inputs: Mapping[str, Any], outputs: Sequence[str],
-               props: Mapping[str, str], out: str | os.PathLike) -> Path:
-    """Export a torch module (eval mode, float32) to ``out`` with a dynamic batch axis.
-
-    Parameters
-    ----------
-    module : torch.nn.Module
-        Called with the tensors of ``inputs`` as positional arguments, in order.
-    inputs : mapping of str -> torch.Tensor
-        Graph input names and example tensors (axis 0 is the batch).
-    outputs : sequence of str
-        Graph output names, in the order the module returns them (axis 0 is the batch).
-    props : mapping of str -> str
-        The model's metadata properties.
-    out : path-like
-
-    Returns
-    -------
-    Path
-        ``out``, checked by ``onnx.checker``.
-    """
-    import onnx
-    import torch
-
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    axes = {name: {0: "batch"} for name in (*inputs, *outputs)}
-    # The TorchScript exporter: the dynamo one needs onnxscript, which this toolkit does not pin.
-    # It warns that it is deprecated and that recurrent batch sizes are fixed at export time
-    # (not so here: the batch axis is declared dynamic and tested with several sizes).
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(module, tuple(inputs.values()), str(out), input_names=list(inputs),
-                          output_names=list(outputs), dynamic_axes=axes,
-                          opset_version=OPSET, dynamo=False)
-    model = onnx.load(str(out))
-    for key, value in props.items():
-        entry = model.metadata_props.add()
-        entry.key, entry.value = key, value
-    onnx.checker.check_model(model)
-    onnx.save(model, str(out))
-    return out
-
-
-def onnx_session(path: str | os.PathLike) -> Any:
-    """An onnxruntime CPU session on ``path``, single-threaded (streaming use)."""
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1
-    opts.inter_op_num_threads = 1
-    return ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])

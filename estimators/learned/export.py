@@ -44,7 +44,7 @@ from estimators.learned.features import (
     FeatureSpec,
 )
 from estimators.learned.torch_nets import WindowNet
-from estimators.onnx_export import onnx_session, write_onnx
+from estimators.onnx_io import onnx_session, write_onnx
 from vehicle.channels import unit_of
 
 #: Sample rate the taps are counted in [Hz].

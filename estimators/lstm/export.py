@@ -19,7 +19,7 @@ from torch import nn
 
 from estimators.lstm.checkpoint import Checkpoint, load_checkpoint
 from estimators.lstm.network import LateralVelocityLSTM
-from estimators.onnx_export import OPSET, onnx_session, write_onnx
+from estimators.onnx_io import OPSET, onnx_session, write_onnx
 
 __all__ = ["OPSET", "compare", "export_onnx", "onnx_session", "torch_module"]
 

@@ -30,7 +30,8 @@ from estimators.learned.export import (  # noqa: E402
     stream_inputs,
 )
 from estimators.lstm.estimator import LSTMEstimator  # noqa: E402
-from estimators.onnx_export import known_names, onnx_session  # noqa: E402
+from estimators.onnx_export import known_names  # noqa: E402
+from estimators.onnx_io import onnx_session  # noqa: E402
 from estimators.registry import available, get_class  # noqa: E402
 from study.cli import app  # noqa: E402
 
