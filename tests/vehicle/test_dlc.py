@@ -110,6 +110,20 @@ def test_every_gate_passed_on_dry_road(one_dlc_per_speed, i):
                                        - VP.width_m) / 2
 
 
+@pytest.mark.parametrize("i", range(len(SPEEDS_KMH)), ids=[f"{v:g}kmh" for v in SPEEDS_KMH])
+def test_the_driven_car_stays_in_every_lane_with_its_exact_rectangle(one_dlc_per_speed, i):
+    """Issue 23: the gates were judged only by the simulator's own point-cone ``cone_hits``;
+    the exact rotated rectangle of the car was applied to the planned path alone. Here it is
+    applied to the path the driver actually drove (every 1 ms state of the plant): the
+    smallest clearance to the lane edges of the gated sections stays positive. Measured
+    (2026-12-20): 0.040 / 0.048 / 0.032 / 0.016 m at 30 / 50 / 70 / 80 km/h; the same paths
+    moved 0.3 m sideways give -0.25 to -0.27 m."""
+    d = one_dlc_per_speed.diagnostics
+    clearance = _rectangle_clearance(d["x_m"][i] - DLC_APPROACH_M, d["y_m"][i],
+                                     d["yaw_rad"][i], Iso3888Course(VP.width_m))
+    assert 0.0 < clearance < 0.5  # inside, and the course is tight (not a trivially wide road)
+
+
 def test_peak_lateral_acceleration_at_70_on_dry(one_dlc_per_speed):
     ay = np.abs(one_dlc_per_speed.diagnostics["ay_m_s2"])
     assert ay[SPEEDS_KMH.index(70.0)].max() >= 5.5
