@@ -203,8 +203,8 @@ def test_cli_run_with_log_options(tmp_path):
     from study.cli import app
 
     runner = CliRunner()
-    if "--log" not in runner.invoke(app, ["run", "--help"]).output:
-        pytest.skip("study run has no --log option in this checkout (use study run-log)")
+    # The README's command: a checkout without it fails here (it turned into a skip before).
+    assert "--log" in runner.invoke(app, ["run", "--help"]).output
     out = tmp_path / "out"
     res = runner.invoke(app, ["run", "--log", str(LOG), "--map", str(MAP), "--vehicle",
                               str(VEHICLE), "--estimators", "kinematic", "--out", str(out),
