@@ -139,3 +139,24 @@ def test_a_spinning_car_is_not_read_as_a_soft_tyre():
     res = identify_single_track([*good, spin], p)
     assert res.params.cornering_stiffness_front_n_rad == pytest.approx(
         p.cornering_stiffness_front_n_rad, rel=0.05)
+
+
+def test_the_shipped_file_is_re_identified_from_a_reduced_grid():
+    """Issue 23: the shipped identified file was never re-identified. Every 22nd run of the
+    J-turn training grid it was identified from (20 of 440; ``python -m study.identify
+    --vehicle sedan_d --write`` uses all) gives the shipped axle stiffnesses and peak friction
+    within 2 % and the shape within 10 %. Measured (2026-12-20): stiffness -0.22 % / -0.45 %,
+    peak +0.18 %, shape +6.2 % (every 11th run: -0.50 / -0.25 / -0.93 / +0.48 %)."""
+    from study.identify import identify_dataset, measured_base
+    from vehicle.grids import grid
+    from vehicle.params import load_vehicle
+    from vehicle.simulate import simulate
+
+    ds = simulate(grid("train")[::22], vehicle="sedan_d", workers=2)
+    _, p = identify_dataset(ds, measured_base(load_vehicle("sedan_d")), "test")
+    shipped = load_single_track("sedan_d")
+    for key, rel in (("cornering_stiffness_front_n_rad", 0.02),
+                     ("cornering_stiffness_rear_n_rad", 0.02), ("peak_friction", 0.02),
+                     ("tyre_shape", 0.10)):
+        assert getattr(p, key) == pytest.approx(getattr(shipped, key), rel=rel), key
+    assert "identified from" in shipped.source
