@@ -53,6 +53,7 @@ def _check_channel(name: str, allowed: Sequence[str], prefix: str = "") -> None:
 #: beyond 1e4 a value is a slip of digits, not a fault.
 FAULT_VALUE_MAX = 1e4
 
+
 @dataclass(frozen=True, kw_only=True)
 class _Fault:
     #: The TOML ``kind``; a field so that :func:`vehicle.config.to_mapping` (and every cache
